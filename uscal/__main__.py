@@ -1,0 +1,5 @@
+import sys
+
+from uscal.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of ``uscal``; each module registers one (see :mod:`uscal.cli`)."""

@@ -1,0 +1,104 @@
+"""The tracked sequence: images, timestamps and named transforms per frame.
+
+A :class:`TrackedSequence` is what a PLUS sequence file (.igs.mha, .mhd,
+.igs.nrrd) or a tracker export holds. Images are stored in the PLUS "MF"
+orientation (``u`` = column, ``v`` = row); a file written in another
+orientation is flipped on read and the original orientation is recorded.
+Transforms follow PLUS: ``AToB`` maps points of frame A into frame B,
+``p_B = AToB @ p_A``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uscal._errors import InputError
+
+
+@dataclass(frozen=True, slots=True)
+class TrackedSequence:
+    """Images, timestamps and named per-frame transforms of one recording.
+
+    Attributes
+    ----------
+    timestamps_s : (N,) ndarray of float, s
+        The (filtered) ``Timestamp`` of each frame.
+    images : (N, H, W) ndarray of uint8, or None
+        B-mode frames in MF orientation; None for a tracker-only sequence.
+    image_valid : (N,) ndarray of bool
+        ``ImageStatus`` (or ``Status``) OK per frame; False for dummy frames.
+    transforms : mapping of str to (N, 4, 4) ndarray of float
+        Per-frame transforms by PLUS name (``"ProbeToTracker"``), mm.
+    transform_valid : mapping of str to (N,) ndarray of bool
+        Validity per frame: the file's status was OK *and* the matrix passed
+        the checks (finite, proper rotation within 1e-4).
+    orientation : str
+        ``UltrasoundImageOrientation`` of the file as read ("MF", "MFA", "UF", ...);
+        images here are always MF.
+    frame_fields : mapping of str to tuple of str
+        Other per-frame fields, raw text per frame ("" where a frame lacks it),
+        kept for lossless round trips (``FrameNumber``, ``UnfilteredTimestamp``...).
+    header_fields : mapping of str to str
+        Other global header fields, raw text, kept for round trips.
+    notes : tuple of str
+        What the reader noticed and recorded (an orientation flip, stray bytes
+        after the pixel data, transforms marked invalid and why).
+    source : str or None
+        The file it was read from, for messages.
+    """
+
+    timestamps_s: NDArray[np.float64]
+    images: NDArray[np.uint8] | None = None
+    image_valid: NDArray[np.bool_] | None = None
+    transforms: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
+    transform_valid: Mapping[str, NDArray[np.bool_]] = field(default_factory=dict)
+    orientation: str = "MF"
+    frame_fields: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    header_fields: Mapping[str, str] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.timestamps_s)
+        if self.images is not None and (self.images.ndim != 3 or self.images.shape[0] != n):
+            raise InputError(
+                f"images must have shape ({n}, H, W) for {n} timestamps, got {self.images.shape}"
+            )
+        if self.image_valid is None:
+            object.__setattr__(
+                self, "image_valid", np.full(n, self.images is not None, dtype=bool)
+            )
+        elif len(self.image_valid) != n:
+            raise InputError(f"image_valid must have {n} entries, got {len(self.image_valid)}")
+        for name, stack in self.transforms.items():
+            if stack.shape != (n, 4, 4):
+                raise InputError(f"transform {name} must have shape ({n}, 4, 4), got {stack.shape}")
+            valid = self.transform_valid.get(name)
+            if valid is None or valid.shape != (n,):
+                raise InputError(f"transform {name} needs a validity array of shape ({n},)")
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames N."""
+        return len(self.timestamps_s)
+
+    @property
+    def has_images(self) -> bool:
+        """True when the sequence carries pixel data (not tracker-only)."""
+        return self.images is not None
+
+    @property
+    def image_size(self) -> tuple[int, int] | None:
+        """``(width, height)`` in px of the images, or None for a tracker-only sequence."""
+        if self.images is None:
+            return None
+        return int(self.images.shape[2]), int(self.images.shape[1])
+
+    @property
+    def transform_names(self) -> tuple[str, ...]:
+        """Names of the per-frame transforms present, in file order."""
+        return tuple(self.transforms)
