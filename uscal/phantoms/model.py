@@ -25,6 +25,16 @@ class Wire:
     front_mm: NDArray[np.float64]
     back_mm: NDArray[np.float64]
 
+    def __eq__(self, other: object) -> bool:
+        """Same name and exactly the same end points (arrays compared element-wise)."""
+        if not isinstance(other, Wire):
+            return NotImplemented
+        return (
+            self.name == other.name
+            and np.array_equal(self.front_mm, other.front_mm)
+            and np.array_equal(self.back_mm, other.back_mm)
+        )
+
     @property
     def direction(self) -> NDArray[np.float64]:
         """Unit vector from the front end point to the back end point."""
@@ -33,7 +43,10 @@ class Wire:
 
 
 def closest_points_of_lines(
-    p1: NDArray[np.float64], d1: NDArray[np.float64], p2: NDArray[np.float64], d2: NDArray[np.float64]
+    p1: NDArray[np.float64],
+    d1: NDArray[np.float64],
+    p2: NDArray[np.float64],
+    d2: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Closest points of two infinite lines ``p1 + s d1`` and ``p2 + t d2`` (3D, mm)."""
     w0 = p1 - p2
@@ -98,6 +111,12 @@ class Landmark:
 
     name: str
     position_mm: NDArray[np.float64]
+
+    def __eq__(self, other: object) -> bool:
+        """Same name and exactly the same position (arrays compared element-wise)."""
+        if not isinstance(other, Landmark):
+            return NotImplemented
+        return self.name == other.name and np.array_equal(self.position_mm, other.position_mm)
 
 
 @dataclass(frozen=True, slots=True)

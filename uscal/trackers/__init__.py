@@ -1,6 +1,56 @@
 """Tracked data in and out: PLUS sequence files, tracker exports, SE(3) maths,
-the named transform repository and pose interpolation at image times."""
+the named transform repository and pose interpolation at image times.
+
+The public names below are imported from their modules on first use, so that
+reading a sequence (``uscal info``) does not pay for scipy.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from uscal.trackers.sequence import TrackedSequence
 
-__all__ = ["TrackedSequence"]
+_EXPORTS = {
+    "read_sequence": "io",
+    "write_sequence": "io",
+    "sequence_kind": "io",
+    "SEQUENCE_SUFFIXES": "io",
+    "TransformRepository": "repository",
+    "frame_transforms": "repository",
+    "read_coordinate_definitions": "repository",
+    "write_coordinate_definitions": "repository",
+    "coordinate_definitions_element": "repository",
+    "split_transform_name": "repository",
+    "interpolate_poses": "interpolate",
+    "check_increasing": "interpolate",
+    "read_tracker_csv": "tracker_csv",
+    "summarize_sequence": "summary",
+    "SequenceSummary": "summary",
+    "invert": "se3",
+    "check_rigid": "se3",
+    "orthonormalize": "se3",
+    "average_poses": "se3",
+    "pose_from_quaternion": "se3",
+    "quaternion_from_pose": "se3",
+    "pose_from_euler": "se3",
+    "euler_from_pose": "se3",
+    "pose_from_rotvec": "se3",
+    "rotvec_from_pose": "se3",
+}
+
+__all__ = ["TrackedSequence", *sorted(_EXPORTS)]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'uscal.trackers' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"uscal.trackers.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -10,7 +10,7 @@ Transforms follow PLUS: ``AToB`` maps points of frame A into frame B,
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,3 +102,42 @@ class TrackedSequence:
     def transform_names(self) -> tuple[str, ...]:
         """Names of the per-frame transforms present, in file order."""
         return tuple(self.transforms)
+
+    def select_frames(self, frames: slice | Sequence[int] | NDArray[np.integer]) -> TrackedSequence:
+        """A sequence of the chosen frames (a slice keeps views of the arrays, no copy).
+
+        Parameters
+        ----------
+        frames : slice or sequence of int
+            0-based frame indices (``slice(10, 20)`` = frames 10..19).
+
+        Returns
+        -------
+        TrackedSequence
+            Same fields, restricted to ``frames``; header fields, orientation,
+            notes and source are kept.
+        """
+        index: slice | NDArray[np.intp]
+        if isinstance(frames, slice):
+            index = frames
+        else:
+            index = np.asarray(frames, dtype=np.intp)
+            if index.ndim != 1:
+                raise InputError(f"frames must be a slice or 1-D indices, got shape {index.shape}")
+            if len(index) and (index.min() < -self.n_frames or index.max() >= self.n_frames):
+                raise InputError(f"frame index out of range for {self.n_frames} frames")
+        picked = np.arange(self.n_frames)[index]
+        valid = self.image_valid
+        assert valid is not None
+        return TrackedSequence(
+            timestamps_s=self.timestamps_s[index],
+            images=None if self.images is None else self.images[index],
+            image_valid=valid[index],
+            transforms={k: v[index] for k, v in self.transforms.items()},
+            transform_valid={k: v[index] for k, v in self.transform_valid.items()},
+            orientation=self.orientation,
+            frame_fields={k: tuple(v[i] for i in picked) for k, v in self.frame_fields.items()},
+            header_fields=dict(self.header_fields),
+            notes=self.notes,
+            source=self.source,
+        )

@@ -1,0 +1,297 @@
+"""Temporal calibration: lag recovery on simulated water-tank recordings, refusals, CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uscal._errors import DegenerateDataError, InputError, TimestampError
+from uscal.calib.temporal import (
+    SCHEMA,
+    count_reversals,
+    estimate_lag,
+    fit_lines_robust,
+    lag_from_dict,
+    temporal_calibration,
+    tracker_position_signal,
+    video_line_signal,
+    write_temporal_report,
+)
+from uscal.calib.temporal_sim import LineRecording, simulate_line_recording
+from uscal.cli import main
+from uscal.trackers.interpolate import interpolate_poses
+from uscal.trackers.io import write_sequence
+from uscal.trackers.repository import frame_transforms
+
+# With 180 frames of 96 x 80 px, 0.6 mm/px and 1 ms timestamp jitter, the
+# block-bootstrap sd of the lag is 0.3-0.5 ms; 2 ms is the accuracy asked of
+# `uscal temporal` and about 5 sd.
+LAG_TOL_S = 0.002
+N_BOOT = 40
+
+
+def _record(lag_s: float, seed: int = 1, **kw: object) -> LineRecording:
+    opts: dict[str, object] = {"duration_s": 12.0, "video_rate_hz": 15.0, "seed": seed}
+    opts.update(kw)
+    return simulate_line_recording(tracker_lag_s=lag_s, **opts)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def recording() -> LineRecording:
+    return _record(0.137, seed=5, dropout_fraction=0.02)
+
+
+@pytest.mark.parametrize(("lag_s", "seed"), [(0.010, 2), (0.137, 3), (0.300, 4), (-0.080, 6)])
+def test_recovers_known_lag(lag_s: float, seed: int) -> None:
+    rec = _record(lag_s, seed=seed)
+    res = temporal_calibration(rec.video, rec.tracker, n_bootstrap=N_BOOT)
+    assert abs(res.tracker_lag_s - lag_s) < LAG_TOL_S
+    assert 0.0 < res.sd_s < 0.002
+    assert res.polarity == 1  # image row grows with depth = with the probe's height
+    # residual: tracker noise 0.1 mm (0.06 mm on the principal axis after
+    # normalisation) plus line noise of ~0.05 px * 0.6 mm/px
+    assert 0.02 < res.residual_rms_mm < 0.3
+    assert res.reversals >= 3
+
+
+def test_sign_convention_matches_pose_interpolation(recording: LineRecording) -> None:
+    """Poses interpolated at image time + estimated lag give the true heights."""
+    res = temporal_calibration(recording.video, recording.tracker, n_bootstrap=N_BOOT)
+    poses, valid = frame_transforms(recording.tracker, "ProbeToReference")
+    t_img = recording.video.timestamps_s
+    for lag, expect_small in ((res.tracker_lag_s, True), (-res.tracker_lag_s, False)):
+        at_img, ok = interpolate_poses(
+            recording.tracker.timestamps_s, poses, valid, t_img, lag_s=lag
+        )
+        err = at_img[ok, 2, 3] - recording.height_mm[ok]
+        rms = float(np.sqrt(np.mean(err**2)))
+        # heights move at up to ~40 mm/s: a 0.27 s sign error costs several mm
+        assert (rms < 0.3) if expect_small else (rms > 2.0)
+
+
+def test_polarity_follows_the_image(recording: LineRecording) -> None:
+    flipped = dataclasses.replace(recording.video, images=recording.video.images[:, ::-1, :].copy())
+    res = temporal_calibration(flipped, recording.tracker, n_bootstrap=N_BOOT)
+    assert res.polarity == -1
+    assert abs(res.tracker_lag_s - recording.tracker_lag_s) < LAG_TOL_S
+
+
+def test_metrics_share_the_minimiser(recording: LineRecording) -> None:
+    ssd = temporal_calibration(recording.video, recording.tracker, n_bootstrap=N_BOOT)
+    cor = temporal_calibration(
+        recording.video, recording.tracker, metric="correlation", n_bootstrap=N_BOOT
+    )
+    assert cor.metric == "correlation"
+    assert cor.tracker_lag_s == pytest.approx(ssd.tracker_lag_s, abs=1e-6)
+    # mean SSD of z-scores = 2 (1 - r): the curves differ by the factor 2 only
+    np.testing.assert_allclose(ssd.cost, 2.0 * cor.cost, equal_nan=True)
+
+
+def test_combined_capture(recording: LineRecording) -> None:
+    res = temporal_calibration(recording.combined(), n_bootstrap=N_BOOT)
+    assert abs(res.tracker_lag_s - recording.tracker_lag_s) < LAG_TOL_S
+
+
+def test_short_tracker_stream_is_cropped_not_clamped() -> None:
+    """A tracker stream covering only part of the video: the overlap is cropped."""
+    rec = _record(0.2, seed=8)
+    trk = rec.tracker
+    keep = (trk.timestamps_s > 3.0) & (trk.timestamps_s < 9.0)
+    short = dataclasses.replace(
+        trk,
+        timestamps_s=trk.timestamps_s[keep],
+        image_valid=trk.image_valid[keep],
+        transforms={k: v[keep] for k, v in trk.transforms.items()},
+        transform_valid={k: v[keep] for k, v in trk.transform_valid.items()},
+    )
+    res = temporal_calibration(rec.video, short, n_bootstrap=N_BOOT)
+    assert abs(res.tracker_lag_s - 0.2) < LAG_TOL_S
+    assert res.n_samples < 0.55 * rec.video.n_frames  # only the covered part is compared
+
+
+def test_roi_excludes_a_brighter_artefact() -> None:
+    rec = _record(0.05, seed=9)
+    images = rec.video.images.copy()
+    images[:, 70:73, :] = 255  # a static bright band near the bottom edge of the image
+    video = dataclasses.replace(rec.video, images=images)
+    with pytest.raises(DegenerateDataError, match=r"moves .* px"):
+        temporal_calibration(video, rec.tracker, n_bootstrap=N_BOOT)
+    res = temporal_calibration(video, rec.tracker, roi_px=(0, 0, 95, 68), n_bootstrap=N_BOOT)
+    assert abs(res.tracker_lag_s - 0.05) < LAG_TOL_S
+
+
+def test_line_fit_ignores_outlying_scanlines(rng: np.random.Generator) -> None:
+    u = np.linspace(0, 95, 40)
+    v = 30.0 + 0.1 * u + rng.normal(0.0, 0.2, 40)
+    v[[3, 17, 30]] = [5.0, 70.0, 1.0]  # three scanlines caught by speckle
+    pts = np.stack([u, v], axis=1)[None]
+    a, b, n_in = fit_lines_robust(pts)
+    assert a[0] == pytest.approx(30.0, abs=0.3)
+    assert b[0] == pytest.approx(0.1, abs=0.01)
+    assert n_in[0] == 37
+
+
+def test_count_reversals() -> None:
+    t = np.linspace(0.0, 10.0, 1000)
+    # extremes at 0.5, 1.5, ..., 9.5 s
+    assert count_reversals(np.sin(2 * np.pi * 0.5 * t), hysteresis=0.2) == 10
+    assert count_reversals(t, hysteresis=0.1) == 0
+    wiggle = t + 0.01 * np.sin(50 * t)  # noise below the hysteresis is not a reversal
+    assert count_reversals(wiggle, hysteresis=0.1) == 0
+
+
+# ----------------------------------------------------------------------------- refusals
+
+
+def test_refuses_small_tracker_swing() -> None:
+    rec = _record(0.1, amplitude_mm=3.0)
+    with pytest.raises(DegenerateDataError, match=r"moves \d+\.\d mm .* at least 8 mm"):
+        temporal_calibration(rec.video, rec.tracker, n_bootstrap=N_BOOT)
+
+
+def test_refuses_small_video_swing(recording: LineRecording) -> None:
+    res_v = video_line_signal(recording.video.images, recording.video.timestamps_s)
+    squeezed = dataclasses.replace(res_v, values_px=0.5 * res_v.values_px)
+    poses, valid = frame_transforms(recording.tracker, "ProbeToReference")
+    trk = tracker_position_signal(recording.tracker.timestamps_s, poses, valid)
+    with pytest.raises(DegenerateDataError, match=r"at least 30 px"):
+        estimate_lag(squeezed, trk, n_bootstrap=N_BOOT)
+
+
+def test_refuses_motion_without_reversals() -> None:
+    rec = _record(0.1, motion="drift", amplitude_mm=12.0)
+    with pytest.raises(DegenerateDataError, match=r"reverses 0 time\(s\).*at least 3"):
+        temporal_calibration(rec.video, rec.tracker, n_bootstrap=N_BOOT)
+
+
+def test_refuses_periodic_motion() -> None:
+    rec = _record(0.1, motion="periodic", period_s=0.8)
+    with pytest.raises(DegenerateDataError, match="ambiguous: the cost has a second minimum"):
+        temporal_calibration(rec.video, rec.tracker, n_bootstrap=N_BOOT)
+
+
+def test_refuses_streams_without_overlap(recording: LineRecording) -> None:
+    late = dataclasses.replace(
+        recording.tracker, timestamps_s=recording.tracker.timestamps_s + 100.0
+    )
+    with pytest.raises(DegenerateDataError, match="do not overlap in time"):
+        temporal_calibration(recording.video, late, n_bootstrap=N_BOOT)
+
+
+def test_refuses_too_few_valid_poses() -> None:
+    rec = _record(0.1, dropout_fraction=0.995, seed=3)
+    with pytest.raises(DegenerateDataError, match="valid poses of 700"):
+        temporal_calibration(rec.video, rec.tracker, n_bootstrap=N_BOOT)
+
+
+def test_refuses_video_without_line(recording: LineRecording) -> None:
+    blank = dataclasses.replace(
+        recording.video, images=np.full_like(recording.video.images, 30)
+    )
+    with pytest.raises(DegenerateDataError, match="a line was found in 0 of 180 frames"):
+        temporal_calibration(blank, recording.tracker, n_bootstrap=N_BOOT)
+
+
+def test_refuses_non_monotonic_timestamps(recording: LineRecording) -> None:
+    ts = recording.video.timestamps_s.copy()
+    ts[50] = ts[48]
+    bad = dataclasses.replace(recording.video, timestamps_s=ts)
+    with pytest.raises(TimestampError, match="not increasing at frame 50"):
+        temporal_calibration(bad, recording.tracker, n_bootstrap=N_BOOT)
+
+
+def test_refuses_lag_beyond_the_range() -> None:
+    rec = _record(0.45, seed=4)
+    with pytest.raises(DegenerateDataError, match="edge of the search range"):
+        temporal_calibration(rec.video, rec.tracker, max_lag_s=0.3, n_bootstrap=N_BOOT)
+
+
+def test_real_nwire_sweep_is_refused_with_the_reason(real_capture_path: Path) -> None:
+    """The real fCal 2.0 capture is a single sweep: one reversal cannot fix a lag."""
+    from uscal.trackers.io import read_sequence
+
+    seq = read_sequence(real_capture_path)
+    poses, valid = frame_transforms(seq, "ProbeToReference")
+    trk = tracker_position_signal(seq.timestamps_s, poses, valid)
+    assert trk.axis[2] == pytest.approx(0.989, abs=0.01)  # mostly along Reference z
+    with pytest.raises(DegenerateDataError, match=r"reverses 1 time\(s\)"):
+        temporal_calibration(seq)
+
+
+# ----------------------------------------------------------------------------- I/O and CLI
+
+
+def test_to_dict_schema(recording: LineRecording) -> None:
+    res = temporal_calibration(recording.video, recording.tracker, n_bootstrap=N_BOOT)
+    d = json.loads(json.dumps(res.to_dict()))
+    assert d["schema"] == SCHEMA
+    assert set(d) >= {"tracker_lag_s", "sd_s", "residual_rms_mm", "metric", "polarity", "search"}
+    assert d["search"]["min_s"] == -0.5 and d["search"]["max_s"] == 0.5
+    assert lag_from_dict(d) == pytest.approx(res.tracker_lag_s)
+    with pytest.raises(InputError, match="schema must be"):
+        lag_from_dict({"schema": "uscal.nwire/1", "tracker_lag_s": 0.1})
+
+
+def test_report_figures(recording: LineRecording, tmp_path: Path) -> None:
+    res = temporal_calibration(recording.video, recording.tracker, n_bootstrap=N_BOOT)
+    files = write_temporal_report(res, tmp_path / "report")
+    assert [f.name for f in files] == ["temporal_cost.png", "temporal_signals.png"]
+    for f in files:
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory, recording: LineRecording) -> Path:
+    d = tmp_path_factory.mktemp("temporal")
+    write_sequence(recording.video, d / "video.igs.mha")
+    write_sequence(recording.tracker, d / "tracker.igs.mha")
+    return d
+
+
+def test_cli_writes_lag_json(files: Path, tmp_path: Path) -> None:
+    out = tmp_path / "lag.json"
+    code = main([
+        "temporal", str(files / "video.igs.mha"), str(files / "tracker.igs.mha"),
+        "--bootstrap", "30", "-o", str(out), "--report", str(tmp_path / "rep"),
+    ])
+    assert code == 0
+    d = json.loads(out.read_text())
+    assert d["schema"] == "uscal.lag/1"
+    assert abs(d["tracker_lag_s"] - 0.137) < LAG_TOL_S
+    assert (tmp_path / "rep" / "temporal_cost.png").is_file()
+
+
+def test_cli_error_leaves_no_output(
+    files: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "lag.json"
+    code = main([
+        "temporal", str(files / "video.igs.mha"), str(files / "tracker.igs.mha"),
+        "--probe-transform", "StylusToReference", "-o", str(out),
+    ])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("uscal: error: ") and err.count("\n") == 1
+    assert "Stylus" in err
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "lag.json"
+    assert main(["temporal", str(tmp_path / "nope.igs.mha"), "-o", str(out)]) == 2
+    assert "nope.igs.mha" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_nwire_signal_needs_config(
+    files: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "lag.json"
+    argv = ["temporal", str(files / "video.igs.mha"), "--signal", "nwire", "-o", str(out)]
+    assert main(argv) == 2
+    assert "needs --config" in capsys.readouterr().err

@@ -1,0 +1,130 @@
+"""Shared options of the commands that read a capture: PLUS sequences or tracker tables.
+
+A capture whose name ends with ``.csv``/``.tsv``/``.txt``/``.tab`` is read as a
+tracker table (:func:`uscal.trackers.tracker_csv.read_tracker_csv`) with the
+column options below; anything else as a PLUS sequence file.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+TABLE_SUFFIXES = (".csv", ".tsv", ".txt", ".tab")
+
+
+def column_list(count: int) -> Callable[[str], tuple[str, ...]]:
+    """argparse type: ``count`` comma-separated column names."""
+
+    def parse(text: str) -> tuple[str, ...]:
+        names = tuple(part.strip() for part in text.split(","))
+        if len(names) != count or not all(names):
+            raise argparse.ArgumentTypeError(
+                f"expected {count} comma-separated column names, got {text!r}"
+            )
+        return names
+
+    parse.__name__ = f"{count} column names"
+    return parse
+
+
+def add_tracker_table_options(parser: argparse.ArgumentParser) -> None:
+    """Options that say how to read a tracker CSV/TSV export."""
+    group = parser.add_argument_group(
+        "tracker tables (.csv/.tsv)",
+        "How to read a tracker export; the rotation form must be named "
+        "(--quaternion-columns with --quaternion-order, or --euler-columns with "
+        "--euler-convention).",
+    )
+    group.add_argument(
+        "--transform-name",
+        default="ProbeToTracker",
+        metavar="AToB",
+        help="PLUS name of the transform in the rows (default: ProbeToTracker)",
+    )
+    group.add_argument(
+        "--time-column",
+        default="timestamp",
+        metavar="COL",
+        help="column of sample times (default: timestamp)",
+    )
+    group.add_argument(
+        "--no-time-column",
+        action="store_true",
+        help="the table has no time column: use --frame-rate-hz",
+    )
+    group.add_argument(
+        "--frame-rate-hz", type=float, metavar="HZ", help="sample rate without a time column"
+    )
+    group.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="factor from the time column's unit to seconds (0.001 for ms)",
+    )
+    group.add_argument(
+        "--position-columns",
+        type=column_list(3),
+        default=("x", "y", "z"),
+        metavar="X,Y,Z",
+        help="position columns in mm (default: x,y,z)",
+    )
+    group.add_argument(
+        "--quaternion-columns",
+        type=column_list(4),
+        metavar="A,B,C,D",
+        help="quaternion columns, in the order given by --quaternion-order",
+    )
+    group.add_argument(
+        "--quaternion-order", choices=("wxyz", "xyzw"), help="quaternion component order"
+    )
+    group.add_argument(
+        "--euler-columns",
+        type=column_list(3),
+        metavar="RX,RY,RZ",
+        help="columns of the angles about x, y, z (in this order)",
+    )
+    group.add_argument(
+        "--euler-convention",
+        choices=("rz_ry_rx", "rx_ry_rz"),
+        help="rz_ry_rx: R = Rz Ry Rx (seed thesis eq. 4.1); rx_ry_rz: R = Rx Ry Rz "
+        "(seed thesis appendix code)",
+    )
+    group.add_argument(
+        "--angle-unit",
+        choices=("deg", "rad"),
+        default="deg",
+        help="Euler angle unit (default: deg)",
+    )
+    group.add_argument("--sep", metavar="CHAR", help="column delimiter (default: detected)")
+
+
+def is_table(path: Path) -> bool:
+    return path.suffix.lower() in TABLE_SUFFIXES
+
+
+def load_capture(path: Path, args: argparse.Namespace) -> Any:
+    """Read ``path`` as a tracker table or a PLUS sequence (library imported lazily)."""
+    if is_table(path):
+        from uscal.trackers.tracker_csv import read_tracker_csv
+
+        return read_tracker_csv(
+            path,
+            name=args.transform_name,
+            time_column=None if args.no_time_column else args.time_column,
+            frame_rate_hz=args.frame_rate_hz,
+            position_columns=args.position_columns,
+            quaternion_columns=args.quaternion_columns,
+            quaternion_order=args.quaternion_order,
+            euler_columns=args.euler_columns,
+            euler_convention=args.euler_convention,
+            angle_unit=args.angle_unit,
+            time_scale=args.time_scale,
+            sep=args.sep,
+        )
+    from uscal.trackers.io import read_sequence
+
+    return read_sequence(path)

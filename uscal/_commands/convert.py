@@ -1,0 +1,67 @@
+"""``uscal convert IN OUT [--frames A:B]``: between PLUS sequence formats, or from a tracker CSV."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from uscal._commands._capture import add_tracker_table_options, load_capture
+
+ORDER = 11
+
+logger = logging.getLogger(__name__)
+
+
+def frame_range(text: str) -> slice:
+    """argparse type: ``A:B`` (0-based, B excluded; either may be empty)."""
+    start, sep, stop = text.partition(":")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected A:B (e.g. 10:50), got {text!r}")
+    try:
+        return slice(int(start) if start.strip() else None, int(stop) if stop.strip() else None)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected whole numbers A:B, got {text!r}") from None
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "convert",
+        help="convert between .igs.mha, .mhd and .igs.nrrd, or from a tracker CSV",
+        description=(
+            "Read a PLUS sequence (.igs.mha/.mha/.mhd/.igs.nrrd) or a tracker table "
+            "(.csv/.tsv) and write it in the format given by OUT's name. Pixels are copied "
+            "bit-exact, transforms with full double precision; images are written as MF."
+        ),
+    )
+    parser.add_argument("input", type=Path, help="sequence file or tracker table")
+    parser.add_argument("output", type=Path, help="output .igs.mha / .mha / .mhd / .igs.nrrd")
+    parser.add_argument(
+        "--frames",
+        type=frame_range,
+        metavar="A:B",
+        help="keep frames A..B-1 (0-based, like a Python slice; 10: or :50 allowed)",
+    )
+    parser.add_argument("--raw", action="store_true", help="write uncompressed pixel data")
+    add_tracker_table_options(parser)
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from uscal._errors import InputError
+    from uscal.trackers.io import sequence_kind, write_sequence
+
+    sequence_kind(args.output)  # refuse an unknown output type before reading
+    sequence = load_capture(args.input, args)
+    if args.frames is not None:
+        picked = range(sequence.n_frames)[args.frames]
+        if len(picked) == 0:
+            raise InputError(
+                f"--frames {args.frames.start}:{args.frames.stop} selects no frame of "
+                f"{sequence.n_frames}"
+            )
+        sequence = sequence.select_frames(args.frames)
+    write_sequence(sequence, args.output, compress=not args.raw)
+    logger.info("wrote %d frames to %s", sequence.n_frames, args.output)
+    print(f"{args.output}: {sequence.n_frames} frames written")
+    return 0

@@ -1,0 +1,167 @@
+"""``uscal nwire CAPTURE --config XML -o result.json``: N-wire ImageToProbe calibration."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+ORDER = 30
+
+logger = logging.getLogger(__name__)
+
+
+def _blocks(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer number of blocks, got {text!r}")
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"need at least 2 blocks, got {value}")
+    return value
+
+
+def _speed(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a speed in m/s, got {text!r}")
+    if not 300.0 <= value <= 3000.0:
+        raise argparse.ArgumentTypeError(f"speed of sound must be within 300..3000 m/s, got {text}")
+    return value
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "nwire",
+        help="calibrate ImageToProbe from a tracked N-wire phantom capture",
+        description=(
+            "Detect the N-wire dots in every frame, compute ImageToProbe (default: the "
+            "in-plane reprojection of every wire minimised over rotation, translation and "
+            "pixel spacing, seeded by PLUS's affine fit) and report PRE3D (as PLUS) and the "
+            "2D reprojection error over all segmented frames and over the frames used."
+        ),
+    )
+    parser.add_argument("capture", type=Path, help="tracked capture (.igs.mha / .mha / .igs.nrrd)")
+    parser.add_argument(
+        "--config", type=Path, required=True, metavar="XML",
+        help="PLUS device-set config: PhantomDefinition, PhantomToReference, Segmentation",
+    )
+    parser.add_argument(
+        "-o", "--output", type=Path, required=True, metavar="JSON",
+        help="result file (schema uscal.nwire/1)",
+    )
+    parser.add_argument("--report", type=Path, metavar="DIR", help="write an HTML report here")
+    parser.add_argument(
+        "--plus-xml", type=Path, metavar="OUT",
+        help="write the PLUS config with the new ImageToProbe in CoordinateDefinitions",
+    )
+    parser.add_argument(
+        "--method", choices=("nonlinear", "linear", "besl"), default="nonlinear",
+        help="nonlinear (default): all-wire 2D refinement; linear: PLUS's affine fit; "
+        "besl: rigid Besl/Horn fit of the middle-wire points",
+    )
+    parser.add_argument(
+        "--validation", type=Path, metavar="CAPTURE2", help="independent capture to evaluate on"
+    )
+    parser.add_argument(
+        "--cross-validate", type=_blocks, metavar="K",
+        help="K-fold cross-validation over contiguous time blocks",
+    )
+    parser.add_argument(
+        "--estimate-lag", action="store_true",
+        help="also estimate the tracker lag (the sweep must move back and forth)",
+    )
+    parser.add_argument(
+        "--tracker-lag", type=float, default=0.0, metavar="S",
+        help="known tracker lag in s (start value with --estimate-lag; default 0)",
+    )
+    parser.add_argument(
+        "--refine-phantom", action="store_true",
+        help="also estimate a small correction of PhantomToReference",
+    )
+    parser.add_argument("--isotropic", action="store_true", help="one pixel spacing for u and v")
+    parser.add_argument(
+        "--speed-of-sound", type=_speed, default=1540.0, metavar="M_PER_S",
+        help="speed of sound in the phantom's medium (e.g. 1480 in water at 20 C; default 1540)",
+    )
+    parser.add_argument(
+        "--scanner-speed-of-sound", type=_speed, default=1540.0, metavar="M_PER_S",
+        help="speed of sound the scanner assumes (default 1540)",
+    )
+    parser.set_defaults(run=run)
+
+
+def _line(label: str, metrics) -> list[str]:
+    r, p = metrics.reprojection, metrics.pre3d
+    return [
+        f"{label}: {metrics.segmented} of {metrics.frames} frames segmented, {metrics.used} used",
+        f"  2D reprojection: RMS {r.rms_mm:.3f} mm ({r.rms_px:.2f} px), mean {r.mean_mm:.3f} mm;"
+        f" per-frame common shift {r.common_shift_rms_mm:.3f} mm RMS, rest {r.rest_rms_mm:.3f} mm",
+        f"  PRE3D: {p.mean_mm:.3f} +- {p.std_mm:.3f} mm (lowest 95%), untrimmed {p.mean_untrimmed_mm:.3f}"
+        f" mm; along wire {p.along_wire_rms_mm:.3f} mm RMS, across {p.across_wire_rms_mm:.3f} mm",
+    ]
+
+
+def summary_lines(result) -> list[str]:
+    """Text summary of an :class:`NWireCalibration` (what the command prints)."""
+    sx, sy = result.spacing_mm_per_px
+    lines = [
+        f"ImageToProbe ({result.method}): spacing {sx:.5f} x {sy:.5f} mm/px"
+        + (f", tracker lag {result.tracker_lag_s * 1000:.1f} ms" if result.tracker_lag_s else ""),
+    ]
+    lines += _line("calibration", result.calibration)
+    used = result.calibration
+    lines.append(
+        f"  over used frames: 2D RMS {used.reprojection_used.rms_mm:.3f} mm, "
+        f"PRE3D {used.pre3d_used.mean_mm:.3f} mm"
+    )
+    if result.validation is not None:
+        lines += _line("validation", result.validation)
+    cv = result.cross_validation
+    if cv is not None:
+        lines.append(
+            f"cross-validation ({cv['blocks']} contiguous blocks, held out): 2D RMS "
+            f"{cv['reprojection2d_mm']['rms']:.3f} mm, PRE3D {cv['pre3d_mm']['mean']:.3f} mm"
+        )
+    lines += list(result.notes)
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    from uscal._files import write_json
+    from uscal.calib.config import read_calibration_config
+    from uscal.calib.nwire import calibrate_nwire
+    from uscal.trackers.io import read_sequence
+
+    config = read_calibration_config(args.config)
+    sequence = read_sequence(args.capture)
+    validation = read_sequence(args.validation) if args.validation is not None else None
+    result = calibrate_nwire(
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        method=args.method,
+        segmentation=config.segmentation,
+        isotropic=args.isotropic,
+        estimate_lag=args.estimate_lag,
+        refine_phantom=args.refine_phantom,
+        tracker_lag_s=args.tracker_lag,
+        speed_of_sound_m_per_s=args.speed_of_sound,
+        scanner_speed_of_sound_m_per_s=args.scanner_speed_of_sound,
+        validation=validation,
+        cross_validate=args.cross_validate,
+    )
+    if args.report is not None:
+        from uscal.calib.report import write_report
+
+        write_report(result, args.report, title=args.capture.name)
+    if args.plus_xml is not None:
+        from uscal.calib.plus_export import write_plus_config
+
+        write_plus_config(result, config, args.plus_xml)
+    write_json(args.output, result.to_dict())
+    for line in summary_lines(result):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0

@@ -1,0 +1,109 @@
+"""``uscal temporal``: measure the tracker-to-video lag from an up-and-down motion."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ORDER = 40
+
+_TRACKER_TABLES = (".csv", ".tsv", ".txt")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``temporal`` subcommand."""
+    p = subparsers.add_parser(
+        "temporal",
+        help="measure the tracker-to-video lag (water-tank line or N-wire dots)",
+        description=(
+            "Temporal calibration: the lag that aligns a video signal (a line such as a "
+            "water-tank bottom, or the N-wire dots) with the probe's motion along its principal "
+            "axis. tracker_lag_s > 0 means the tracker's timestamps are late: the pose of an "
+            "image taken at t is the tracker pose at t + tracker_lag_s. Move the probe up and "
+            "down several times (>= 8 mm, >= 30 px, >= 3 reversals), not at a constant rhythm."
+        ),
+    )
+    p.add_argument("video", type=Path, metavar="VIDEO",
+                   help="video sequence (.igs.mha/.mhd/.igs.nrrd), or one combined capture")
+    p.add_argument("tracker", type=Path, nargs="?", metavar="TRACKER",
+                   help="tracker-only sequence (.igs.mha/.mhd/.igs.nrrd or a tracker CSV); "
+                        "omit for a combined capture")
+    p.add_argument("--probe-transform", default="ProbeToReference", metavar="NAME",
+                   help="pose of the probe, derived through the transform repository "
+                        "(default: ProbeToReference)")
+    p.add_argument("--max-lag", type=float, default=0.5, metavar="S",
+                   help="search the lag in [-S, +S] seconds (default 0.5)")
+    p.add_argument("--metric", choices=("ssd", "correlation"), default="ssd",
+                   help="cost of the normalised signals (default ssd; same minimiser)")
+    p.add_argument("--signal", choices=("line", "nwire"), default="line",
+                   help="video signal: a bright line (water-tank bottom) or the N-wire dots "
+                        "(needs --config)")
+    p.add_argument("--roi", type=int, nargs=4, metavar=("U_MIN", "V_MIN", "U_MAX", "V_MAX"),
+                   help="region of interest of the line, px, inclusive (default: whole image)")
+    p.add_argument("--config", type=Path, metavar="PLUSCONFIG.xml",
+                   help="PLUS device set with the phantom and Segmentation (for --signal nwire)")
+    p.add_argument("--bootstrap", type=int, default=200, metavar="B",
+                   help="block-bootstrap resamples for the lag's sd (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="lag.json",
+                   help="result (uscal.lag/1 JSON)")
+    p.add_argument("--report", type=Path, metavar="DIR",
+                   help="write the cost curve and the aligned signals as PNG into DIR")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the temporal calibration and write ``lag.json``."""
+    import logging
+
+    from uscal._errors import InputError
+    from uscal._files import write_json
+    from uscal.calib.temporal import temporal_calibration, write_temporal_report
+    from uscal.trackers.io import read_sequence
+
+    log = logging.getLogger("uscal.temporal")
+    if not args.max_lag > 0:
+        raise InputError(f"--max-lag must be > 0, got {args.max_lag}")
+    if args.roi is not None:
+        u0, v0, u1, v1 = args.roi
+        if not (u0 < u1 and v0 < v1):
+            raise InputError(f"--roi must have U_MIN < U_MAX and V_MIN < V_MAX, got {args.roi}")
+    phantom = segmentation = None
+    if args.signal == "nwire":
+        if args.config is None:
+            raise InputError("--signal nwire needs --config PLUSCONFIG.xml (phantom, Segmentation)")
+        from uscal.calib.config import read_calibration_config
+
+        config = read_calibration_config(args.config)
+        phantom, segmentation = config.phantom, config.segmentation
+    video = read_sequence(args.video)
+    tracker = None
+    if args.tracker is not None:
+        if args.tracker.suffix.lower() in _TRACKER_TABLES:
+            from uscal.trackers.tracker_csv import read_tracker_csv
+
+            tracker = read_tracker_csv(args.tracker)
+        else:
+            tracker = read_sequence(args.tracker)
+    result = temporal_calibration(
+        video,
+        tracker,
+        probe_transform=args.probe_transform,
+        signal=args.signal,
+        roi_px=tuple(args.roi) if args.roi is not None else None,
+        phantom=phantom,
+        segmentation=segmentation,
+        max_lag_s=args.max_lag,
+        metric=args.metric,
+        n_bootstrap=args.bootstrap,
+        seed=args.seed,
+    )
+    if args.report is not None:
+        for path in write_temporal_report(result, args.report):
+            log.info("wrote %s", path)
+    write_json(args.output, result.to_dict())
+    log.info(
+        "tracker lag %.1f ms (sd %.2f ms), residual %.3f mm -> %s",
+        1e3 * result.tracker_lag_s, 1e3 * result.sd_s, result.residual_rms_mm, args.output,
+    )
+    return 0

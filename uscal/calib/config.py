@@ -1,0 +1,116 @@
+"""What ``uscal nwire --config`` reads from a PLUS device-set configuration.
+
+Only three things (DESIGN.md, "Interfaces"): the ``<PhantomDefinition>``,
+the ``Phantom`` -> ``Reference`` transform of ``<CoordinateDefinitions>``
+(with its ``Error``) and the ``<Segmentation>`` element (attributes missing
+there take PLUS's defaults). Everything else in the file is ignored, but the
+whole ``<CoordinateDefinitions>`` is kept so that the PLUS export can write
+it back with the new ImageToProbe.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uscal._errors import ConfigError, NoTransformPathError
+from uscal.phantoms.model import PhantomDefinition
+
+__all__ = ["CalibrationConfig", "read_calibration_config"]
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationConfig:
+    """The parts of a PLUS config an N-wire calibration needs.
+
+    Attributes
+    ----------
+    phantom : PhantomDefinition
+        N-wire patterns and landmarks, Phantom frame, mm.
+    phantom_to_reference : (4, 4) ndarray of float
+        PhantomToReference (rigid, mm).
+    phantom_to_reference_error_mm : float or None
+        Its PLUS ``Error`` attribute (mean landmark residual), when given.
+    segmentation : SegmentationParameters
+        From ``<Segmentation>`` (PLUS defaults for missing attributes).
+    coordinate_definitions : TransformRepository
+        All transforms of ``<CoordinateDefinitions>`` (for the PLUS export).
+    source : str
+        The config file.
+    """
+
+    phantom: PhantomDefinition
+    phantom_to_reference: NDArray[np.float64]
+    phantom_to_reference_error_mm: float | None
+    segmentation: Any
+    coordinate_definitions: Any = field(repr=False)
+    source: str = ""
+
+
+def read_calibration_config(path: str | os.PathLike[str]) -> CalibrationConfig:
+    """Read phantom, PhantomToReference and segmentation from a PLUS config.
+
+    Parameters
+    ----------
+    path : PLUS device-set XML (``PlusDeviceSet_*.xml``).
+
+    Returns
+    -------
+    CalibrationConfig
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or not XML, has no ``<PhantomDefinition>``, no
+        ``<CoordinateDefinitions>`` or no Phantom -> Reference transform (the
+        message lists the transforms it has), or bad segmentation values; the
+        message starts with the file name.
+    PhantomGeometryError
+        The phantom breaks PLUS's geometry rules.
+    """
+    from uscal.calib.detection import segmentation_parameters_from_config
+    from uscal.phantoms.plus_xml import read_phantom_definition
+    from uscal.trackers.repository import read_coordinate_definitions
+
+    source = Path(path)
+    if not source.is_file():
+        raise ConfigError(f"{source}: no such file")
+    phantom = read_phantom_definition(source)
+    try:
+        repo = read_coordinate_definitions(source)
+    except ConfigError as exc:
+        if "no <CoordinateDefinitions>" in str(exc):
+            raise ConfigError(
+                f"{source}: no <CoordinateDefinitions> element, so no PhantomToReference "
+                f"(register the phantom first, e.g. uscal register-phantom)"
+            ) from None
+        raise
+    try:
+        matrix, _ = repo.get_transform("PhantomToReference")
+    except NoTransformPathError:
+        have = ", ".join(rec.name for rec in repo) or "none"
+        raise ConfigError(
+            f"{source}: <CoordinateDefinitions> has no Phantom -> Reference transform "
+            f"(it has: {have}); register the phantom first"
+        ) from None
+    error = None
+    for name in ("PhantomToReference", "ReferenceToPhantom"):
+        try:
+            error = repo.record(name).error
+            break
+        except NoTransformPathError:
+            continue
+    segmentation = segmentation_parameters_from_config(source)
+    return CalibrationConfig(
+        phantom=phantom,
+        phantom_to_reference=np.asarray(matrix, dtype=np.float64),
+        phantom_to_reference_error_mm=error,
+        segmentation=segmentation,
+        coordinate_definitions=repo,
+        source=str(source),
+    )

@@ -1,0 +1,774 @@
+"""N-fiducial detection: the wire dots of an N-wire phantom in B-mode images, labelled.
+
+Three stages, after PLUS's ``PlusFidPatternRecognition`` (see
+:mod:`uscal.calib._dots`, :mod:`uscal.calib._lines`, :mod:`uscal.calib._labelling`):
+
+1. **Dots.** Four directional line top-hats remove anything longer than a wire
+   echo, a disk opening removes speckle; threshold, 8-connected clusters,
+   intensity-weighted centroids, strongest first.
+2. **Lines and line sets.** Triples of dots whose end-to-end distance fits a
+   pattern's side-wire distance and whose middle dot fits the diagonal; then
+   one line per pattern, pairwise parallel, at the distances the phantom's
+   plane spacing allows and not shifted too far along each other.
+3. **Labels from the geometry.** Every assignment of lines to patterns and of
+   line ends to wire 1 is tested by fitting one affine, orthogonal-axis map
+   from the image into the Phantom frame that puts every dot on its wire;
+   the best one wins if it fits and no other comes close. Unlike PLUS, which
+   sorts by image position and so assumes one way of holding the probe, a
+   probe turned round (image mirrored) or a phantom scanned from its other
+   side is labelled correctly. ``labelling="image-position"`` gives PLUS's rule.
+
+Every frame gets a status: ``"ok"`` or the reason it failed
+("7 candidate dots, need 9", "no pair of lines 9-22 mm apart", ...).
+
+All tolerances are in mm and converted to pixels with the approximate
+spacing, as in PLUS; :func:`segmentation_parameters_from_config` reads them from
+a PLUS device-set config's ``<Segmentation>`` element.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uscal._errors import ConfigError, InputError
+from uscal._progress import progress as _progress_bar
+from uscal.calib import _dots, _labelling, _lines
+from uscal.phantoms.model import PhantomDefinition
+
+__all__ = [
+    "FrameFiducials",
+    "SegmentationParameters",
+    "detect_fiducials",
+    "detect_sequence",
+    "segmentation_parameters_from_config",
+    "segmentation_parameters_from_element",
+]
+
+log = logging.getLogger(__name__)
+
+END_DISTANCE_TOLERANCE_MM = 4.0
+"""Tolerance on the side-wire-to-side-wire distance of a line (PLUS, hard-coded)."""
+
+MIDDLE_DISTANCE_TOLERANCE_MM = 15.0
+"""Tolerance on the distance of the diagonal's dot from a side-wire dot (PLUS, hard-coded)."""
+
+LABELLINGS = ("geometry", "image-position")
+
+
+@dataclass(frozen=True, slots=True)
+class SegmentationParameters:
+    """Parameters of N-fiducial detection: PLUS ``<Segmentation>`` attributes plus uscal's own.
+
+    The first fields carry PLUS's attribute names in snake case and PLUS's
+    defaults (``PlusFidSegmentation.cxx``); lengths are in mm and converted to
+    pixels with ``approximate_spacing_mm_per_pixel``.
+
+    Attributes
+    ----------
+    approximate_spacing_mm_per_pixel : float
+        ApproximateSpacingMmPerPixel: converts every mm parameter to pixels.
+    morphological_opening_circle_radius_mm : float
+        MorphologicalOpeningCircleRadiusMm: radius of the speckle-removing disk.
+    morphological_opening_bar_size_mm : float
+        MorphologicalOpeningBarSizeMm: half length of the line top-hats; a
+        bright structure longer than twice this in some direction is removed.
+    clip_rectangle_origin_px : (int, int)
+        ClipRectangleOrigin: top-left pixel (x, y) of the region of interest.
+    clip_rectangle_size_px : (int, int) or None
+        ClipRectangleSize: its width and height; None (the default) = up to
+        the image border, whatever the image size. The region is clipped to the image.
+    max_line_pair_distance_error_percent : float
+        MaxLinePairDistanceErrorPercent: slack p on the distance of two lines,
+        allowed in [d_min (1 - p), d_max (1 + p)] with d_min, d_max the smallest
+        and largest distance between pattern planes.
+    angle_tolerance_degrees : float
+        AngleToleranceDegrees: lines whose directions differ by less are parallel.
+    max_angle_difference_degrees : float
+        MaxAngleDifferenceDegrees: read and kept, unused (as in PLUS).
+    min_theta_degrees, max_theta_degrees : float
+        MinThetaDegrees, MaxThetaDegrees: allowed angle of a line,
+        ``atan2(dy, dx)`` modulo 180 deg.
+    max_line_shift_mm : float
+        MaxLineShiftMm: largest shift of two lines' midpoints along the lines.
+    threshold_image_percent : float
+        ThresholdImagePercent: after the morphology, pixels below
+        ``min + round((max - min) p / 100)`` are dropped.
+    collinear_points_max_distance_from_line_mm : float
+        CollinearPointsMaxDistanceFromLineMm: largest distance of the middle
+        dot from the line through the end dots.
+    use_original_image_intensity_for_dot_intensity_score : bool
+        UseOriginalImageIntensityForDotIntensityScore: score dots by the raw
+        intensity within 3 px of the centroid instead of the processed one.
+    number_of_maximum_fiducial_point_candidates : int
+        NumberOfMaximumFiducialPointCandidates: only the strongest dots are kept.
+    labelling : {"geometry", "image-position"}
+        uscal: label wires from the phantom geometry (default) or by PLUS's
+        image-position rule (lines by midpoint y, dots by x descending).
+    max_labelling_score_mm : float
+        uscal: the best labelling must put the dots within this RMS distance
+        (mm, shear included) of their wires.
+    min_labelling_margin_ratio : float
+        uscal: the second-best labelling must score at least this many times
+        worse than the best, else the frame is "ambiguous labelling".
+    retry_circle_radius_factor : float
+        uscal: when the dots found with the disk opening do not give a set of
+        lines, the frame is tried again with the disk radius times this factor
+        (the disk can erase a small wire echo); 1 disables the retry. The status
+        of a frame that fails both times is that of the first try.
+    """
+
+    approximate_spacing_mm_per_pixel: float = 0.078
+    morphological_opening_circle_radius_mm: float = 0.27
+    morphological_opening_bar_size_mm: float = 2.0
+    clip_rectangle_origin_px: tuple[int, int] = (0, 0)
+    clip_rectangle_size_px: tuple[int, int] | None = None
+    max_line_pair_distance_error_percent: float = 10.0
+    angle_tolerance_degrees: float = 10.0
+    max_angle_difference_degrees: float = 10.0
+    min_theta_degrees: float = -70.0
+    max_theta_degrees: float = 70.0
+    max_line_shift_mm: float = 10.0
+    threshold_image_percent: float = 10.0
+    collinear_points_max_distance_from_line_mm: float = 0.6
+    use_original_image_intensity_for_dot_intensity_score: bool = False
+    number_of_maximum_fiducial_point_candidates: int = 20
+    labelling: Literal["geometry", "image-position"] = "geometry"
+    max_labelling_score_mm: float = 1.0
+    min_labelling_margin_ratio: float = 2.0
+    retry_circle_radius_factor: float = 0.5
+
+    def __post_init__(self) -> None:
+        problem = self._problem()
+        if problem:
+            raise InputError(f"segmentation parameters: {problem}")
+
+    def _problem(self) -> str:
+        """The first invalid value, described, or ""."""
+        positive = (
+            "approximate_spacing_mm_per_pixel",
+            "collinear_points_max_distance_from_line_mm",
+            "angle_tolerance_degrees",
+            "max_labelling_score_mm",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                return f"{name} must be a positive number, got {value!r}"
+        non_negative = (
+            "morphological_opening_circle_radius_mm",
+            "morphological_opening_bar_size_mm",
+            "max_line_pair_distance_error_percent",
+            "max_line_shift_mm",
+            "threshold_image_percent",
+        )
+        for name in non_negative:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                return f"{name} must be a number >= 0, got {value!r}"
+        if not self.threshold_image_percent <= 100:
+            return f"threshold_image_percent must be <= 100, got {self.threshold_image_percent!r}"
+        if not self.min_theta_degrees < self.max_theta_degrees:
+            return (
+                f"min_theta_degrees ({self.min_theta_degrees!r}) must be below "
+                f"max_theta_degrees ({self.max_theta_degrees!r})"
+            )
+        if self.number_of_maximum_fiducial_point_candidates < 3:
+            return (
+                "number_of_maximum_fiducial_point_candidates must be >= 3, got "
+                f"{self.number_of_maximum_fiducial_point_candidates!r}"
+            )
+        if len(self.clip_rectangle_origin_px) != 2:
+            return f"clip_rectangle_origin_px must be (x, y), got {self.clip_rectangle_origin_px!r}"
+        size = self.clip_rectangle_size_px
+        if size is not None and (len(size) != 2 or min(size) <= 0):
+            return f"clip_rectangle_size_px must be (width, height) > 0 or None, got {size!r}"
+        if self.labelling not in LABELLINGS:
+            return f"labelling must be one of {', '.join(LABELLINGS)}; got {self.labelling!r}"
+        if not 0 <= self.retry_circle_radius_factor <= 1:
+            return (
+                "retry_circle_radius_factor must be in [0, 1], got "
+                f"{self.retry_circle_radius_factor!r}"
+            )
+        if not self.min_labelling_margin_ratio >= 1:
+            return (
+                f"min_labelling_margin_ratio must be >= 1, got {self.min_labelling_margin_ratio!r}"
+            )
+        return ""
+
+
+# PLUS attribute name -> (field name, parser)
+def _parse_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(text)
+    return value
+
+
+def _parse_int(text: str) -> int:
+    value = float(text)
+    if not value.is_integer():
+        raise ValueError(text)
+    return int(value)
+
+
+def _parse_pair(text: str) -> tuple[int, int]:
+    parts = text.split()
+    if len(parts) != 2:
+        raise ValueError(text)
+    return (_parse_int(parts[0]), _parse_int(parts[1]))
+
+
+def _parse_bool(text: str) -> bool:
+    lowered = text.strip().lower()
+    if lowered in ("true", "1", "yes", "on"):
+        return True
+    if lowered in ("false", "0", "no", "off"):
+        return False
+    raise ValueError(text)
+
+
+_PLUS_ATTRIBUTES: dict[str, tuple[str, Callable[[str], object], str]] = {
+    "ApproximateSpacingMmPerPixel": ("approximate_spacing_mm_per_pixel", _parse_float, "a number"),
+    "MorphologicalOpeningCircleRadiusMm": (
+        "morphological_opening_circle_radius_mm",
+        _parse_float,
+        "a number",
+    ),
+    "MorphologicalOpeningBarSizeMm": (
+        "morphological_opening_bar_size_mm",
+        _parse_float,
+        "a number",
+    ),
+    "ClipRectangleOrigin": ("clip_rectangle_origin_px", _parse_pair, "two integers"),
+    "ClipRectangleSize": ("clip_rectangle_size_px", _parse_pair, "two integers"),
+    "MaxLinePairDistanceErrorPercent": (
+        "max_line_pair_distance_error_percent",
+        _parse_float,
+        "a number",
+    ),
+    "AngleToleranceDegrees": ("angle_tolerance_degrees", _parse_float, "a number"),
+    "MaxAngleDifferenceDegrees": ("max_angle_difference_degrees", _parse_float, "a number"),
+    "MinThetaDegrees": ("min_theta_degrees", _parse_float, "a number"),
+    "MaxThetaDegrees": ("max_theta_degrees", _parse_float, "a number"),
+    "MaxLineShiftMm": ("max_line_shift_mm", _parse_float, "a number"),
+    "ThresholdImagePercent": ("threshold_image_percent", _parse_float, "a number"),
+    "CollinearPointsMaxDistanceFromLineMm": (
+        "collinear_points_max_distance_from_line_mm",
+        _parse_float,
+        "a number",
+    ),
+    "UseOriginalImageIntensityForDotIntensityScore": (
+        "use_original_image_intensity_for_dot_intensity_score",
+        _parse_bool,
+        "TRUE or FALSE",
+    ),
+    "NumberOfMaximumFiducialPointCandidates": (
+        "number_of_maximum_fiducial_point_candidates",
+        _parse_int,
+        "an integer",
+    ),
+}
+
+
+def segmentation_parameters_from_element(
+    element: ET.Element | None, *, source: str = "config"
+) -> SegmentationParameters:
+    """Parameters from a PLUS ``<Segmentation>`` element; missing attributes take PLUS's defaults.
+
+    Parameters
+    ----------
+    element : xml.etree.ElementTree.Element or None
+        The ``<Segmentation>`` element; None gives the defaults.
+    source : str
+        Name of the file it came from, for messages.
+
+    Returns
+    -------
+    SegmentationParameters
+
+    Raises
+    ------
+    ConfigError
+        An attribute is not a number (or not TRUE/FALSE, or not two integers),
+        or a value is out of range; the message starts with ``source``.
+
+    Notes
+    -----
+    A ClipRectangleSize of ``0 0`` means no clipping (the whole image), so do
+    a missing ClipRectangleOrigin/Size. Unknown attributes are ignored.
+    """
+    if element is None:
+        return SegmentationParameters()
+    values: dict[str, object] = {}
+    for attribute, (name, parse, expected) in _PLUS_ATTRIBUTES.items():
+        text = element.get(attribute)
+        if text is None:
+            continue
+        try:
+            values[name] = parse(text)
+        except ValueError:
+            raise ConfigError(
+                f"{source}: Segmentation attribute {attribute}={text!r} is not {expected}"
+            ) from None
+    if values.get("clip_rectangle_size_px") == (0, 0):
+        values["clip_rectangle_size_px"] = None
+    try:
+        return SegmentationParameters(**values)  # type: ignore[arg-type]
+    except InputError as exc:
+        problem = str(exc).removeprefix("segmentation parameters: ")
+        raise ConfigError(f"{source}: Segmentation: {problem}") from None
+
+
+def segmentation_parameters_from_config(path: str | os.PathLike[str]) -> SegmentationParameters:
+    """Read the ``<Segmentation>`` element of a PLUS device-set config.
+
+    Parameters
+    ----------
+    path : path-like
+        A PLUS device-set XML file (or any XML file with a ``<Segmentation>``
+        element somewhere in it).
+
+    Returns
+    -------
+    SegmentationParameters
+        PLUS's attributes as found, PLUS's defaults for missing ones (all of
+        them when the file has no ``<Segmentation>`` element). The region of
+        interest defaults to the whole image.
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read or parsed, or an attribute is not a number;
+        the message starts with the file name.
+    """
+    source = os.fspath(path)
+    try:
+        root = ET.parse(source).getroot()
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read: {exc.strerror or exc}") from None
+    except ET.ParseError as exc:
+        raise ConfigError(f"{source}: not a valid XML file: {exc}") from None
+    element = root if root.tag == "Segmentation" else root.find(".//Segmentation")
+    if element is None:
+        log.info("%s: no <Segmentation> element, using the default parameters", source)
+    return segmentation_parameters_from_element(element, source=source)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameFiducials:
+    """The labelled N-wire dots of one image.
+
+    Attributes
+    ----------
+    points_px : (3K, 2) ndarray of float, px
+        Dot of each wire (x = column, y = row) in ``phantom.wire_names`` order;
+        NaN rows for wires not found (all rows when ``ok`` is False).
+    ok : bool
+        True when every wire was found and labelled.
+    status : str
+        ``"ok"`` or why the frame failed.
+    candidates_px : (M, 2) ndarray of float, px
+        All candidate dots, strongest first.
+    candidate_scores : (M,) ndarray of float
+        Their scores (sum of processed intensity / 255).
+    line_fits : (K, 4) ndarray of float
+        Per pattern, the total-least-squares line of its three dots: centre
+        x, y (px; the midpoint of the side-wire dots) and unit direction
+        dx, dy (dx >= 0). NaN when not found.
+    labelling_score_mm : float
+        RMS distance (mm, shear included) of the dots from their wires under
+        the best affine map into the Phantom frame; NaN when not reached or
+        when labelled by image position.
+    labelling_runner_up_mm : float
+        The same for the second-best labelling (inf when there is none).
+    image_to_phantom : (4, 4) ndarray of float
+        The fitted map from pixels (u, v, 0, 1) into the Phantom frame (mm): a
+        rough pose and spacing from this image alone (columns 0, 1 in mm/px,
+        column 2 a unit normal). NaN when not labelled by geometry.
+    """
+
+    points_px: NDArray[np.float64]
+    ok: bool
+    status: str
+    candidates_px: NDArray[np.float64]
+    candidate_scores: NDArray[np.float64]
+    line_fits: NDArray[np.float64]
+    labelling_score_mm: float = math.nan
+    labelling_runner_up_mm: float = math.nan
+    image_to_phantom: NDArray[np.float64] = field(default_factory=lambda: np.full((4, 4), np.nan))
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+
+
+def _fmt(value: float) -> str:
+    """Short number for messages: 9, 22, 0.6, 12.5."""
+    return f"{value:.3g}"
+
+
+@dataclass(frozen=True, slots=True)
+class _Detector:
+    """Everything :func:`detect_fiducials` derives from the phantom and parameters, once."""
+
+    params: SegmentationParameters
+    n_patterns: int
+    limits: _lines.LineLimits
+    geometry: _labelling.WireGeometry
+    hypotheses: _labelling.Hypotheses
+    bar_half_length_px: int
+    disk_radius_px: int
+    retry_disk_radius_px: int
+    end_span_mm: tuple[float, float]
+    pair_distance_mm: tuple[float, float]
+
+    @classmethod
+    def prepare(cls, phantom: PhantomDefinition, params: SegmentationParameters) -> _Detector:
+        if not isinstance(phantom, PhantomDefinition) or not phantom.patterns:
+            raise InputError("phantom must be a PhantomDefinition with at least one N-wire pattern")
+        spacing = params.approximate_spacing_mm_per_pixel
+        end_mm, mid_mm, planes = [], [], []
+        for pattern in phantom.patterns:
+            w1, w2, w3 = pattern.wires
+            d1 = w1.direction
+            offset = w3.front_mm - w1.front_mm
+            across = offset - (offset @ d1) * d1  # wire 1 -> wire 3, perpendicular to wire 1
+            end = float(np.linalg.norm(across))
+            unit = across / end
+            middle = 0.5 * (w2.front_mm + w2.back_mm)
+            end_mm.append(end)
+            mid_mm.append(float((middle - w1.front_mm) @ unit))
+            planes.append((pattern.plane_normal, w1.front_mm))
+        k = len(phantom.patterns)
+        distances = [
+            abs(float(planes[a][0] @ (planes[b][1] - planes[a][1])))
+            for a in range(k)
+            for b in range(a + 1, k)
+        ]
+        p = params.max_line_pair_distance_error_percent / 100.0
+        pair_mm = (min(distances) * (1 - p), max(distances) * (1 + p)) if distances else (0.0, 0.0)
+        limits = _lines.LineLimits(
+            end_distance_px=np.array(end_mm) / spacing,
+            end_tolerance_px=END_DISTANCE_TOLERANCE_MM / spacing,
+            middle_distance_px=np.array(mid_mm) / spacing,
+            middle_tolerance_px=MIDDLE_DISTANCE_TOLERANCE_MM / spacing,
+            collinear_px=params.collinear_points_max_distance_from_line_mm / spacing,
+            theta_range_rad=(
+                math.radians(params.min_theta_degrees),
+                math.radians(params.max_theta_degrees),
+            ),
+            parallel_tolerance_rad=math.radians(params.angle_tolerance_degrees),
+            pair_distance_px=(pair_mm[0] / spacing, pair_mm[1] / spacing),
+            max_shift_px=params.max_line_shift_mm / spacing,
+        )
+        return cls(
+            params=params,
+            n_patterns=k,
+            limits=limits,
+            geometry=_labelling.WireGeometry.from_phantom(phantom),
+            hypotheses=_labelling.Hypotheses.all_for(k),
+            bar_half_length_px=round(params.morphological_opening_bar_size_mm / spacing),
+            disk_radius_px=round(params.morphological_opening_circle_radius_mm / spacing),
+            retry_disk_radius_px=round(
+                params.morphological_opening_circle_radius_mm
+                * params.retry_circle_radius_factor
+                / spacing
+            ),
+            end_span_mm=(
+                min(end_mm) - END_DISTANCE_TOLERANCE_MM,
+                max(end_mm) + END_DISTANCE_TOLERANCE_MM,
+            ),
+            pair_distance_mm=pair_mm,
+        )
+
+    def detect(self, image: NDArray[np.uint8]) -> FrameFiducials:
+        roi = _dots.roi_bounds(
+            image.shape, self.params.clip_rectangle_origin_px, self.params.clip_rectangle_size_px
+        )
+        result, labelled = self._attempt(image, roi, self.disk_radius_px)
+        if result.ok or labelled or self.retry_disk_radius_px == self.disk_radius_px:
+            return result
+        # the disk may have erased a small wire echo: try again with a smaller one
+        retry, _ = self._attempt(image, roi, self.retry_disk_radius_px)
+        if retry.ok:
+            log.debug(
+                "found the dots with a %g px disk after: %s",
+                self.retry_disk_radius_px,
+                result.status,
+            )
+            return retry
+        return result
+
+    def _attempt(
+        self, image: NDArray[np.uint8], roi: tuple[int, int, int, int], disk_radius_px: int
+    ) -> tuple[FrameFiducials, bool]:
+        """One detection with the given disk; also says whether labelling was reached."""
+        params = self.params
+        k = self.n_patterns
+        dots = _dots.find_dots(
+            image,
+            bar_half_length_px=self.bar_half_length_px,
+            disk_radius_px=disk_radius_px,
+            roi=roi,
+            threshold_percent=params.threshold_image_percent,
+            max_candidates=params.number_of_maximum_fiducial_point_candidates,
+            use_original_intensity=params.use_original_image_intensity_for_dot_intensity_score,
+        )
+        centres = dots.centres_px
+
+        def failed(status: str, **extra: object) -> FrameFiducials:
+            return FrameFiducials(
+                points_px=np.full((3 * k, 2), np.nan),
+                ok=False,
+                status=status,
+                candidates_px=centres,
+                candidate_scores=dots.scores,
+                line_fits=np.full((k, 4), np.nan),
+                **extra,  # type: ignore[arg-type]
+            )
+
+        if len(centres) < 3 * k:
+            return failed(f"{len(centres)} candidate dots, need {3 * k}"), False
+        lines = _lines.find_lines(centres, dots.scores, self.limits)
+        if len(lines) == 0:
+            lo, hi = self.end_span_mm
+            return failed(f"no 3 collinear dots spanning {_fmt(lo)}-{_fmt(hi)} mm"), False
+        if len(lines) < k:
+            plural = "s" if len(lines) > 1 else ""
+            return failed(f"{len(lines)} line{plural} of 3 dots, need {k}"), False
+        if k == 1:
+            sets: list[tuple[int, ...]] = [(i,) for i in range(len(lines))]
+        else:
+            checks = _lines.pair_checks(lines, self.limits)
+            sets = list(_lines.line_sets(checks.compatible, k))
+            if not sets:
+                return failed(self._pair_failure(checks)), False
+        return self._label(centres, dots, lines, sets, failed), True
+
+    def _label(
+        self,
+        centres: NDArray[np.float64],
+        dots: _dots.DotCandidates,
+        lines: _lines.Lines,
+        sets: list[tuple[int, ...]],
+        failed: Callable[..., FrameFiducials],
+    ) -> FrameFiducials:
+        """Label the best line set (or the first, by image position)."""
+        params = self.params
+        k = self.n_patterns
+        if params.labelling == "image-position" or k == 1:
+            chosen = sets[0]  # strongest first, as PLUS
+            points = _labelling.label_by_image_position(centres[lines.dots[list(chosen)]])
+            return self._result(points, lines, chosen, dots)
+        labelled = [
+            _labelling.label_lines(
+                centres[lines.dots[list(candidate)]],
+                self.geometry,
+                self.hypotheses,
+                params.approximate_spacing_mm_per_pixel,
+            )
+            for candidate in sets
+        ]
+        pick = min(range(len(sets)), key=lambda i: labelled[i].score_mm)
+        best, best_set = labelled[pick], sets[pick]
+        extra = {
+            "labelling_score_mm": best.score_mm,
+            "labelling_runner_up_mm": best.runner_up_mm,
+        }
+        if not best.score_mm <= params.max_labelling_score_mm:
+            return failed(
+                f"no labelling fits the phantom (best {best.score_mm:.2f} mm from the wires, "
+                f"limit {_fmt(params.max_labelling_score_mm)} mm)",
+                **extra,
+            )
+        if best.runner_up_mm < params.min_labelling_margin_ratio * best.score_mm:
+            return failed(
+                f"ambiguous labelling ({best.score_mm:.2f} mm vs {best.runner_up_mm:.2f} mm)",
+                **extra,
+            )
+        return self._result(
+            best.points_px,
+            lines,
+            tuple(best_set[i] for i in best.line_of),
+            dots,
+            image_to_phantom=best.image_to_phantom,
+            **extra,
+        )
+
+    def _pair_failure(self, checks: _lines.PairChecks) -> str:
+        """Why no set of lines passed the pair checks: the first check no pair passes."""
+        lo, hi = self.pair_distance_mm
+        tol = _fmt(self.params.angle_tolerance_degrees)
+        if not checks.parallel.any():
+            return f"no pair of parallel lines (within {tol} deg)"
+        passed = checks.parallel & checks.distance
+        if not passed.any():
+            return f"no pair of lines {_fmt(lo)}-{_fmt(hi)} mm apart"
+        if not (passed & checks.shift).any():
+            return (
+                f"no pair of lines {_fmt(lo)}-{_fmt(hi)} mm apart and shifted by at most "
+                f"{_fmt(self.params.max_line_shift_mm)} mm"
+            )
+        return (
+            f"no {self.n_patterns} lines pairwise parallel, {_fmt(lo)}-{_fmt(hi)} mm apart "
+            f"and shifted by at most {_fmt(self.params.max_line_shift_mm)} mm"
+        )
+
+    def _result(
+        self,
+        points: NDArray[np.float64],
+        lines: _lines.Lines,
+        line_of_pattern: tuple[int, ...],
+        dots: _dots.DotCandidates,
+        **extra: object,
+    ) -> FrameFiducials:
+        """The successful result; ``line_of_pattern[k]`` = the line labelled as pattern k."""
+        k = self.n_patterns
+        fits = np.empty((k, 4))
+        if self.params.labelling == "image-position" or k == 1:
+            # recover each pattern's line from its labelled dots
+            for pk in range(k):
+                pts = points[pk]
+                fits[pk, :2] = 0.5 * (pts[0] + pts[2])
+                d = pts[2] - pts[0]
+                d = d / np.linalg.norm(d)
+                fits[pk, 2:] = d if d[0] >= 0 else -d
+        else:
+            idx = np.asarray(line_of_pattern)
+            fits[:, :2] = lines.centres_px[idx]
+            fits[:, 2:] = lines.directions[idx]
+        return FrameFiducials(
+            points_px=np.ascontiguousarray(points.reshape(3 * k, 2), dtype=np.float64),
+            ok=True,
+            status="ok",
+            candidates_px=dots.centres_px,
+            candidate_scores=dots.scores,
+            line_fits=fits,
+            **extra,  # type: ignore[arg-type]
+        )
+
+
+def _check_image(image: ArrayLike, name: str = "image") -> NDArray[np.uint8]:
+    arr = np.asarray(image)
+    if arr.ndim != 2 or arr.dtype != np.uint8:
+        raise InputError(f"{name} must be a 2-D uint8 array (H, W), got {arr.dtype} {arr.shape}")
+    return np.ascontiguousarray(arr)
+
+
+def detect_fiducials(
+    image: ArrayLike,
+    phantom: PhantomDefinition,
+    params: SegmentationParameters | None = None,
+) -> FrameFiducials:
+    """Find and label the N-wire dots of one B-mode image.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray of uint8
+        B-mode image in MF orientation (x = column, y = row; first pixel centre (0, 0)).
+    phantom : PhantomDefinition
+        The phantom's N-wire patterns, Phantom frame, mm.
+    params : SegmentationParameters, optional
+        Defaults to ``SegmentationParameters()`` (PLUS's defaults, whole image).
+
+    Returns
+    -------
+    FrameFiducials
+        ``points_px`` in ``phantom.wire_names`` order; ``ok`` and ``status``
+        say whether and why not.
+
+    Raises
+    ------
+    InputError
+        ``image`` is not a 2-D uint8 array, or ``phantom`` has no pattern.
+
+    Notes
+    -----
+    Dots: PLUS ``PlusFidSegmentation`` (line top-hats at 0/45/90/135 deg, disk
+    opening, threshold, 8-connected clusters, intensity-weighted centroids).
+    Lines and line sets: PLUS ``PlusFidLineFinder`` and ``FindPattern``, except
+    that every valid line set is labelled and the best-fitting one is kept
+    (PLUS keeps the first). Labels: the labelling hypothesis (which line is
+    which pattern, which end is wire 1) whose affine map into the Phantom
+    frame puts all dots on their wires with the smallest RMS distance and
+    orthogonal image axes (:mod:`uscal.calib._labelling`); the middle-wire
+    point ``A + alpha (B - A)`` of PLUS ``AddPositionsPerImage`` and of the
+    seed thesis (eqs. 4.8-4.9) follows from the same model.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from uscal.phantoms.model import NWirePattern, PhantomDefinition, Wire
+    >>> def wire(name, x0, x1, z):
+    ...     return Wire(name, np.array([x0, 0.0, z]), np.array([x1, 40.0, z]))
+    >>> phantom = PhantomDefinition((
+    ...     NWirePattern((wire("a1", 30, 30, 20), wire("a2", 55, 35, 20), wire("a3", 60, 60, 20))),
+    ...     NWirePattern((wire("b1", 30, 30, 10), wire("b2", 35, 55, 10), wire("b3", 60, 60, 10))),
+    ...     NWirePattern((wire("c1", 35, 35, 0), wire("c2", 55, 40, 0), wire("c3", 60, 60, 0)))))
+    >>> image = np.zeros((480, 640), np.uint8)
+    >>> # the image plane y = 20 mm, 0.1 mm/px: u = 10 x - 50... mirrored so x grows leftwards
+    >>> for x, z in [(30, 20), (45, 20), (60, 20), (30, 10), (45, 10), (60, 10),
+    ...              (35, 0), (47.5, 0), (60, 0)]:
+    ...     u, v = int(round(700 - 10 * x)), int(round(40 + 10 * (20 - z)))
+    ...     image[v - 3:v + 4, u - 3:u + 4] = 200
+    >>> found = detect_fiducials(image, phantom, SegmentationParameters(
+    ...     approximate_spacing_mm_per_pixel=0.1))
+    >>> found.status
+    'ok'
+    >>> found.points_px[:3].round(1).tolist()
+    [[400.0, 40.0], [250.0, 40.0], [100.0, 40.0]]
+    """
+    detector = _Detector.prepare(phantom, SegmentationParameters() if params is None else params)
+    return detector.detect(_check_image(image))
+
+
+def detect_sequence(
+    images: ArrayLike,
+    phantom: PhantomDefinition,
+    params: SegmentationParameters | None = None,
+    *,
+    progress: bool | None = None,
+) -> list[FrameFiducials]:
+    """:func:`detect_fiducials` on every frame of a stack.
+
+    Parameters
+    ----------
+    images : (N, H, W) ndarray of uint8
+        B-mode frames, MF orientation.
+    phantom : PhantomDefinition
+    params : SegmentationParameters, optional
+    progress : bool or None
+        Show a progress bar: None = only on a terminal.
+
+    Returns
+    -------
+    list of FrameFiducials
+        One per frame; each frame is detected on its own.
+
+    Raises
+    ------
+    InputError
+        ``images`` is not a 3-D uint8 array.
+    """
+    arr = np.asarray(images)
+    if arr.ndim != 3 or arr.dtype != np.uint8:
+        raise InputError(f"images must be a 3-D uint8 array (N, H, W), got {arr.dtype} {arr.shape}")
+    detector = _Detector.prepare(phantom, SegmentationParameters() if params is None else params)
+    results = [
+        detector.detect(np.ascontiguousarray(frame))
+        for frame in _progress_bar(arr, total=len(arr), desc="detecting dots", enabled=progress)
+    ]
+    ok = sum(r.ok for r in results)
+    log.debug("detected the N-wire dots in %d of %d frames", ok, len(results))
+    return results

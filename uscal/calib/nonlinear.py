@@ -1,0 +1,666 @@
+"""Nonlinear ImageToProbe refinement: in-plane reprojection of every wire, exact Jacobian.
+
+The model (DESIGN.md step 4; PLUS ``vtkPlusProbeCalibrationOptimizerAlgo``
+"2D" cost, Carbajal et al. 2013). ImageToProbe is
+
+    ImageToProbe = [[R diag(sx, sy, 1), t], [0, 1]]
+
+with R a rotation (exactly orthogonal by construction), t in mm and the pixel
+spacing (sx, sy) in mm/px (one value when isotropic). For frame f, with
+``G_f = inv(ProbeToReference_f) @ PhantomToReference @ C`` (C an optional
+small rigid correction of the phantom registration, in the Phantom frame),
+each wire line ``a + s d`` (Phantom frame) becomes ``a_p + s d_p`` in the
+Probe frame and ``a' + s d'`` in the "image-mm" frame
+(``a' = R^T (a_p - t)``, ``d' = R^T d_p``). It crosses the image plane
+z = 0 at ``s* = -a'_z / d'_z``, i.e. at ``q = a' + s* d'``. The residual of a
+segmented dot (u, v) is the in-plane vector, in mm,
+
+    r = (q_x - sx u, q_y - sy v)
+
+for every wire, the side wires too. With ``--estimate-lag`` the pose of frame
+f is ``ProbeToReference`` interpolated at ``t_f + tracker_lag_s``
+(:func:`uscal.trackers.interpolate.interpolate_poses`).
+
+Jacobian. Freezing s at s*, ``dq = Pi d(R^T (x_p - t))`` with
+``Pi = I - d' e_z^T / d'_z`` (moving the crossing point along the wire keeps it
+in the plane). For a left rotation perturbation ``R <- exp([e]x) R``,
+``d(R^T y) = R^T [y]x e`` with ``y = x_p(s*) - t``; the rotation vector w of
+``R = exp([w]x) R0`` enters through the left Jacobian of SO(3),
+``e = J_l(w) dw``. Translation: ``-Pi R^T``; spacing: ``-u``, ``-v``; phantom
+correction ``X <- exp([phi]x) X + rho``: ``Pi R^T G_rot (-[exp([phi]x) X]x J_l(phi), I)``;
+lag: ``Pi R^T (dG_f/dt) X_c`` with dG_f/dt the central difference (1 ms) of
+the interpolated pose (the interpolant is piecewise smooth in time). These are
+the exact derivatives of the cost, given to
+:func:`scipy.optimize.least_squares` (trust region reflective, Huber loss).
+
+Outliers: after each solve, frames whose RMS residual exceeds
+``median + n_sigma * 1.4826 * MAD`` (over the frames in use) are excluded and
+the problem is solved again, until no frame is excluded.
+
+Identifiability (DESIGN.md step 6): one frame with all N-wires determines pose
+and spacing (9 dots, 18 equations, 8 unknowns); the phantom correction and the
+lag need rotations and reversals of motion. Before solving, the condition
+number of the column-normalised Jacobian is checked and the solver refuses an
+ill-conditioned problem; the lag also needs the sweep's velocity to reverse
+along its principal axis (else lag and translation are indistinguishable).
+
+References
+----------
+Carbajal G., Lasso A., Gomez A., Fichtinger G., "Improving N-wire phantom-based
+freehand ultrasound calibration", IJCARS 8(6):1063-1072, 2013.
+doi:10.1007/s11548-013-0904-9
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from uscal._errors import DegenerateDataError, InputError
+from uscal.calib.closed_form import complete_image_to_probe
+from uscal.trackers.se3 import invert
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "MAX_CONDITION",
+    "NonlinearSolution",
+    "count_motion_reversals",
+    "refine_nonlinear",
+    "smooth_pose_track",
+    "split_image_to_probe",
+]
+
+MAX_CONDITION = 1e7
+"""Largest condition number of the column-normalised Jacobian that is accepted."""
+
+LAG_STEP_S = 1e-3
+"""Time step of the central difference of the interpolated pose (lag derivative)."""
+
+
+def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """[v]x for (..., 3) vectors: (..., 3, 3)."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def _left_jacobian(w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Left Jacobian of SO(3): exp([w + dw]x) = exp([J_l(w) dw]x) exp([w]x) to first order."""
+    theta = float(np.linalg.norm(w))
+    k = _skew(w)
+    if theta < 1e-8:
+        return np.eye(3) + 0.5 * k
+    return (
+        np.eye(3)
+        + (1.0 - np.cos(theta)) / theta**2 * k
+        + (theta - np.sin(theta)) / theta**3 * (k @ k)
+    )
+
+
+def split_image_to_probe(
+    image_to_probe: ArrayLike,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Nearest ``(R, t, (sx, sy))`` of an ImageToProbe (orthogonal or affine).
+
+    R is the proper rotation nearest to ``[c0/|c0|, c1/|c1|, n]`` (polar
+    decomposition), the spacing the lengths of the first two columns.
+    """
+    m = np.asarray(image_to_probe, dtype=np.float64)
+    sx, sy = np.linalg.norm(m[:3, 0]), np.linalg.norm(m[:3, 1])
+    c0, c1 = m[:3, 0] / sx, m[:3, 1] / sy
+    n = np.cross(c0, c1)
+    u, _, vt = np.linalg.svd(np.column_stack([c0, c1, n / np.linalg.norm(n)]))
+    if np.linalg.det(u @ vt) < 0:
+        u[:, 2] *= -1
+    return u @ vt, m[:3, 3].copy(), np.array([sx, sy])
+
+
+def count_motion_reversals(
+    positions_mm: ArrayLike, *, min_swing_mm: float = 2.0
+) -> tuple[int, float]:
+    """Reversals of motion along the principal axis of a trajectory.
+
+    Parameters
+    ----------
+    positions_mm : (N, 3) array_like of float, mm
+        Probe positions (translation of ProbeToReference) in time order.
+    min_swing_mm : float
+        A reversal counts only once the position has come back this far from
+        the running extreme (hysteresis against tracker noise).
+
+    Returns
+    -------
+    (reversals, range_mm) : number of reversals and peak-to-peak range along
+    the principal (first PCA) axis.
+    """
+    p = np.asarray(positions_mm, dtype=np.float64)
+    if len(p) < 3:
+        return 0, 0.0
+    centred = p - p.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    x = centred @ vt[0]
+    reversals, direction, extreme = 0, 0, x[0]
+    for value in x[1:]:
+        if direction == 0:
+            if abs(value - x[0]) > min_swing_mm:
+                direction, extreme = (1 if value > x[0] else -1), value
+        elif direction > 0:
+            if value > extreme:
+                extreme = value
+            elif extreme - value > min_swing_mm:
+                reversals, direction, extreme = reversals + 1, -1, value
+        elif value < extreme:
+            extreme = value
+        elif value - extreme > min_swing_mm:
+            reversals, direction, extreme = reversals + 1, 1, value
+    return reversals, float(x.max() - x.min())
+
+
+def smooth_pose_track(
+    times_s: ArrayLike, poses: ArrayLike, valid: ArrayLike
+) -> NDArray[np.float64]:
+    """Tracker poses with their noise smoothed out (cubic smoothing splines, GCV).
+
+    Linear interpolation between noisy samples has less noise midway between
+    samples than at them, so a lag estimated on raw poses is pulled towards
+    half a sample period. Smoothing the track first (positions, and rotation
+    vectors relative to the mean rotation, each by a cubic smoothing spline
+    whose weight is chosen by generalised cross-validation; a symmetric
+    smoother, so no phase shift) makes the noise of an interpolated pose
+    independent of where it falls between samples.
+
+    Parameters
+    ----------
+    times_s : (N,) array_like of float, s (strictly increasing over valid samples)
+    poses : (N, 4, 4) array_like of float
+    valid : (N,) array_like of bool
+
+    Returns
+    -------
+    (N, 4, 4) ndarray of float
+        Smoothed poses at ``times_s`` (invalid samples unchanged).
+
+    References
+    ----------
+    Wahba G., "Spline Models for Observational Data", SIAM 1990, ch. 4 (GCV).
+    """
+    from scipy.interpolate import make_smoothing_spline
+
+    t = np.asarray(times_s, dtype=np.float64)
+    p = np.asarray(poses, dtype=np.float64)
+    ok = np.asarray(valid, dtype=bool)
+    out = p.copy()
+    tv, pv = t[ok], p[ok]
+    rot = Rotation.from_matrix(pv[:, :3, :3])
+    mean = rot.mean()
+    rotvec = (mean.inv() * rot).as_rotvec()
+    smooth = np.empty((len(tv), 6))
+    for k in range(3):
+        smooth[:, k] = make_smoothing_spline(tv, pv[:, k, 3])(tv)
+        smooth[:, 3 + k] = make_smoothing_spline(tv, rotvec[:, k])(tv)
+    sel = np.flatnonzero(ok)
+    out[sel, :3, 3] = smooth[:, :3]
+    out[sel, :3, :3] = (mean * Rotation.from_rotvec(smooth[:, 3:])).as_matrix()
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class NonlinearSolution:
+    """Result of :func:`refine_nonlinear`.
+
+    Attributes
+    ----------
+    image_to_probe : (4, 4) ndarray of float
+        ``[[R diag(sx, sy, 1), t], [0, 1]]``; R exactly orthogonal, third column unit.
+    spacing_mm_per_px : (2,) ndarray of float
+        (sx, sy) in mm/px (equal when isotropic).
+    phantom_to_reference : (4, 4) ndarray of float
+        PhantomToReference as used: the input, times the estimated correction
+        when ``refine_phantom``.
+    phantom_correction : (4, 4) ndarray of float
+        The rigid correction C (Phantom frame): ``phantom_to_reference = input @ C``.
+    tracker_lag_s : float
+        Estimated lag (``estimate_lag``), else the lag given.
+    parameter_names : tuple of str
+        Names of the parameters, in Jacobian column order.
+    parameters : (P,) ndarray of float
+        Their values at the optimum (rotations as rotation vectors, rad).
+    jacobian : (M, P) ndarray of float
+        d(residuals)/d(parameters) at the optimum, residuals in mm. Rotation
+        columns are with respect to a left perturbation ``exp([e]x) R`` of the
+        optimum (rad, Probe frame for ImageToProbe, Phantom frame for the correction).
+    residuals_mm : (M,) ndarray of float, mm
+        Residual components (x, y alternating) of the used frames at the optimum.
+    residual_frame : (M,) ndarray of int
+        Frame (index into the input frames) of each residual.
+    residual_wire : (M,) ndarray of int
+        Wire (index into the phantom's wires) of each residual.
+    used : (F,) ndarray of bool
+        Frames kept (not outliers, valid pose).
+    frame_rms_mm : (F,) ndarray of float, mm
+        RMS in-plane residual of each input frame at the optimum (NaN without a pose).
+    condition_number : float
+        Of the column-normalised Jacobian at the optimum.
+    rounds : int
+        Solve / outlier-exclusion rounds.
+    cost : float
+        Final value of the robust cost.
+    """
+
+    image_to_probe: NDArray[np.float64]
+    spacing_mm_per_px: NDArray[np.float64]
+    phantom_to_reference: NDArray[np.float64]
+    phantom_correction: NDArray[np.float64]
+    tracker_lag_s: float
+    parameter_names: tuple[str, ...]
+    parameters: NDArray[np.float64]
+    jacobian: NDArray[np.float64]
+    residuals_mm: NDArray[np.float64]
+    residual_frame: NDArray[np.int64]
+    residual_wire: NDArray[np.int64]
+    used: NDArray[np.bool_]
+    frame_rms_mm: NDArray[np.float64]
+    condition_number: float
+    rounds: int
+    cost: float
+
+
+class _Model:
+    """Residuals and exact Jacobian of the all-wire in-plane cost (see module notes)."""
+
+    def __init__(
+        self,
+        points_px: NDArray[np.float64],
+        probe_to_reference: NDArray[np.float64],
+        phantom_to_reference: NDArray[np.float64],
+        origins_mm: NDArray[np.float64],
+        directions: NDArray[np.float64],
+        *,
+        isotropic: bool,
+        refine_phantom: bool,
+        pose_at_lag: Callable[[float], NDArray[np.float64]] | None,
+    ) -> None:
+        self.points = points_px
+        self.probe_to_reference = probe_to_reference
+        self.phantom_to_reference = phantom_to_reference
+        self.origins, self.directions = origins_mm, directions
+        self.isotropic, self.refine_phantom = isotropic, refine_phantom
+        self.pose_at_lag = pose_at_lag
+        names = ["rot_x_rad", "rot_y_rad", "rot_z_rad", "tx_mm", "ty_mm", "tz_mm"]
+        names += ["s_mm_per_px"] if isotropic else ["sx_mm_per_px", "sy_mm_per_px"]
+        if refine_phantom:
+            names += ["phantom_rot_x_rad", "phantom_rot_y_rad", "phantom_rot_z_rad"]
+            names += ["phantom_tx_mm", "phantom_ty_mm", "phantom_tz_mm"]
+        if pose_at_lag is not None:
+            names += ["tracker_lag_s"]
+        self.names = tuple(names)
+        self.set_frames(np.ones(len(points_px), dtype=bool))
+
+    def set_frames(self, used: NDArray[np.bool_]) -> None:
+        ok = used[:, None] & np.all(np.isfinite(self.points), axis=2)
+        self.obs_frame, self.obs_wire = np.nonzero(ok)
+        self.obs_uv = self.points[self.obs_frame, self.obs_wire]
+
+    # parameter vector layout ------------------------------------------------
+    def unpack(self, x: NDArray[np.float64], r0: NDArray[np.float64]):
+        i = 0
+        w = x[i : i + 3]
+        i += 3
+        t = x[i : i + 3]
+        i += 3
+        if self.isotropic:
+            sx = sy = x[i]
+            i += 1
+        else:
+            sx, sy = x[i], x[i + 1]
+            i += 2
+        phi = rho = None
+        if self.refine_phantom:
+            phi, rho = x[i : i + 3], x[i + 3 : i + 6]
+            i += 6
+        lag = x[i] if self.pose_at_lag is not None else 0.0
+        rot = Rotation.from_rotvec(w).as_matrix() @ r0
+        return w, rot, t, sx, sy, phi, rho, lag
+
+    def _phantom_to_probe(self, lag: float) -> NDArray[np.float64]:
+        p2r = self.probe_to_reference if self.pose_at_lag is None else self.pose_at_lag(lag)
+        return invert(p2r) @ self.phantom_to_reference
+
+    def evaluate(self, x, r0, *, jacobian: bool, fixed_lag: float = 0.0):
+        w, rot, t, sx, sy, phi, rho, lag = self.unpack(x, r0)
+        if self.pose_at_lag is None:
+            lag = fixed_lag
+        g = self._phantom_to_probe(lag)[self.obs_frame]  # (M, 4, 4)
+        a = self.origins[self.obs_wire]
+        d = self.directions[self.obs_wire]
+        if phi is not None:
+            rc = Rotation.from_rotvec(phi).as_matrix()
+            a = a @ rc.T + rho
+            d = d @ rc.T
+        g_rot = g[:, :3, :3]
+        a_p = np.einsum("mij,mj->mi", g_rot, a) + g[:, :3, 3]
+        d_p = np.einsum("mij,mj->mi", g_rot, d)
+        a_i = (a_p - t) @ rot  # R^T (a_p - t), row form
+        d_i = d_p @ rot
+        s = -a_i[:, 2] / d_i[:, 2]
+        q = a_i + s[:, None] * d_i
+        u, v = self.obs_uv[:, 0], self.obs_uv[:, 1]
+        res = np.empty((len(u), 2))
+        res[:, 0] = q[:, 0] - sx * u
+        res[:, 1] = q[:, 1] - sy * v
+        if not jacobian:
+            return res.reshape(-1)
+        m = len(u)
+        n_par = len(self.names)
+        jac = np.zeros((m, 2, n_par))
+        # Pi_xy: rows x, y of I - d' e_z^T / d'_z   (M, 2, 3)
+        pi = np.zeros((m, 2, 3))
+        pi[:, 0, 0] = pi[:, 1, 1] = 1.0
+        pi[:, 0, 2] = -d_i[:, 0] / d_i[:, 2]
+        pi[:, 1, 2] = -d_i[:, 1] / d_i[:, 2]
+        pi_rt = pi @ rot.T  # Pi R^T, (M, 2, 3)
+        y = a_p + s[:, None] * d_p - t  # x_p(s*) - t, Probe frame
+        jl = _left_jacobian(w)
+        jac[:, :, 0:3] = np.einsum("mab,mbc->mac", pi_rt, _skew(y)) @ jl
+        jac[:, :, 3:6] = -pi_rt
+        i = 6
+        if self.isotropic:
+            jac[:, 0, i], jac[:, 1, i] = -u, -v
+            i += 1
+        else:
+            jac[:, 0, i] = -u
+            jac[:, 1, i + 1] = -v
+            i += 2
+        if phi is not None:
+            x_rot = a + s[:, None] * d - rho  # exp([phi]x) X at the crossing
+            pi_rt_g = np.einsum("mab,mbc->mac", pi_rt, g_rot)
+            jac[:, :, i : i + 3] = -np.einsum(
+                "mab,mbc->mac", pi_rt_g, _skew(x_rot)
+            ) @ _left_jacobian(phi)
+            jac[:, :, i + 3 : i + 6] = pi_rt_g
+            i += 6
+        if self.pose_at_lag is not None:
+            g_plus = self._phantom_to_probe(lag + LAG_STEP_S)[self.obs_frame]
+            g_minus = self._phantom_to_probe(lag - LAG_STEP_S)[self.obs_frame]
+            dg = (g_plus - g_minus) / (2.0 * LAG_STEP_S)
+            x_c = a + s[:, None] * d
+            dx_p = np.einsum("mij,mj->mi", dg[:, :3, :3], x_c) + dg[:, :3, 3]
+            jac[:, :, i] = np.einsum("mab,mb->ma", pi_rt, dx_p)
+        return res.reshape(-1), jac.reshape(2 * m, n_par)
+
+
+def _condition(jac: NDArray[np.float64]) -> float:
+    norms = np.linalg.norm(jac, axis=0)
+    if np.any(norms == 0):
+        return float("inf")
+    sv = np.linalg.svd(jac / norms, compute_uv=False)
+    return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+
+
+def _frame_rms(res: NDArray[np.float64], frames: NDArray[np.int64], n: int) -> NDArray[np.float64]:
+    sq = res.reshape(-1, 2) ** 2
+    total = np.bincount(frames, weights=sq.sum(axis=1), minlength=n)
+    count = np.bincount(frames, minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(total / count)
+
+
+def refine_nonlinear(
+    points_px: ArrayLike,
+    probe_to_reference: ArrayLike,
+    phantom_to_reference: ArrayLike,
+    origins_mm: ArrayLike,
+    directions: ArrayLike,
+    initial_image_to_probe: ArrayLike,
+    *,
+    isotropic: bool = False,
+    refine_phantom: bool = False,
+    estimate_lag: bool = False,
+    timestamps_s: ArrayLike | None = None,
+    pose_track: tuple[ArrayLike, ArrayLike, ArrayLike] | None = None,
+    tracker_lag_s: float = 0.0,
+    max_lag_s: float = 0.5,
+    robust_scale_mm: float | None = None,
+    n_sigma: float = 3.0,
+    max_rounds: int = 6,
+    max_condition: float = MAX_CONDITION,
+    method_name: str = "nonlinear",
+) -> NonlinearSolution:
+    """Refine ImageToProbe by minimising the in-plane reprojection of every wire.
+
+    Parameters
+    ----------
+    points_px : (F, W, 2) array_like of float, px
+        Segmented dots per frame in the phantom's wire order; NaN rows for
+        missing dots (those residuals are left out).
+    probe_to_reference : (F, 4, 4) array_like of float
+        ProbeToReference per frame (at image time; used when not estimating the lag).
+    phantom_to_reference : (4, 4) array_like of float
+        PhantomToReference (from the config).
+    origins_mm, directions : (W, 3) array_like of float, Phantom frame
+        Wire lines (:func:`uscal.calib.middle_wire.wire_lines`).
+    initial_image_to_probe : (4, 4) array_like of float
+        Seed (e.g. the affine or Besl fit); orthogonalised.
+    isotropic : bool
+        One spacing for both image axes.
+    refine_phantom : bool
+        Also estimate a rigid correction of PhantomToReference (6 parameters).
+    estimate_lag : bool
+        Also estimate the tracker lag; needs ``timestamps_s`` and ``pose_track``.
+    timestamps_s : (F,) array_like of float, s
+        Image times of the frames (``estimate_lag``, or a fixed ``tracker_lag_s``).
+    pose_track : (times_s (T,), ProbeToReference (T, 4, 4), valid (T,)), optional
+        The tracker poses to interpolate at ``t_f + lag``.
+    tracker_lag_s : float
+        Fixed lag (``estimate_lag=False``) or the starting value, s.
+    max_lag_s : float
+        Bound on the estimated lag, s; frames whose pose cannot be
+        interpolated over the whole range ``lag +- max_lag_s`` are left out.
+    robust_scale_mm : float, optional
+        Huber scale of the residuals; default adaptive (2.5 robust sigmas of
+        the previous round, 1 mm in the first).
+    n_sigma : float
+        Frame-outlier threshold, in robust sigmas of the per-frame RMS.
+    max_rounds : int
+        Maximum solve / exclusion rounds.
+    max_condition : float
+        Refuse when the column-normalised Jacobian's condition number exceeds it.
+    method_name : str
+        Name used in messages.
+
+    Returns
+    -------
+    NonlinearSolution
+
+    Raises
+    ------
+    InputError
+        Inconsistent shapes, or ``estimate_lag`` without timestamps and poses.
+    DegenerateDataError
+        No frame with enough dots, an ill-conditioned problem (with the condition
+        number and the weakest parameter), or a sweep whose velocity never
+        reverses when estimating the lag.
+    """
+    pts = np.asarray(points_px, dtype=np.float64)
+    p2r = np.asarray(probe_to_reference, dtype=np.float64)
+    ph2r = np.asarray(phantom_to_reference, dtype=np.float64)
+    a = np.asarray(origins_mm, dtype=np.float64)
+    d = np.asarray(directions, dtype=np.float64)
+    if pts.ndim != 3 or pts.shape[2] != 2 or pts.shape[1] != len(a):
+        raise InputError(f"points_px must have shape (F, {len(a)}, 2), got {pts.shape}")
+    if p2r.shape != (len(pts), 4, 4):
+        raise InputError(f"probe_to_reference must have shape ({len(pts)}, 4, 4), got {p2r.shape}")
+    n_frames = len(pts)
+    candidate = np.ones(n_frames, dtype=bool)
+    pose_at_lag = None
+    fixed_lag = float(tracker_lag_s)
+    if estimate_lag or (fixed_lag != 0.0 and pose_track is not None):
+        from uscal.trackers.interpolate import interpolate_poses
+
+        if timestamps_s is None or pose_track is None:
+            raise InputError("a tracker lag needs timestamps_s and pose_track")
+        times = np.asarray(timestamps_s, dtype=np.float64)
+        track_t, track_p, track_v = (np.asarray(x) for x in pose_track)
+        if times.shape != (n_frames,):
+            raise InputError(f"timestamps_s must have shape ({n_frames},), got {times.shape}")
+        if estimate_lag:
+            reversals, swing = count_motion_reversals(track_p[track_v, :3, 3])
+            if reversals == 0:
+                raise DegenerateDataError(
+                    f"--estimate-lag: the sweep's velocity never reverses along its "
+                    f"principal axis (range {swing:.1f} mm): lag and translation are "
+                    f"indistinguishable; record a sweep that moves back and forth"
+                )
+            lo, hi = fixed_lag - max_lag_s, fixed_lag + max_lag_s
+        else:
+            lo = hi = fixed_lag
+        for lag in (lo, hi, fixed_lag):
+            _, ok = interpolate_poses(track_t, track_p, track_v, times, lag_s=lag)
+            candidate &= ok
+
+        def pose_at(lag: float, _t=times, _c=candidate) -> NDArray[np.float64]:
+            poses, _ = interpolate_poses(track_t, track_p, track_v, _t, lag_s=lag)
+            out = p2r.copy()
+            out[_c] = poses[_c]
+            return out
+
+        if estimate_lag:
+            pose_at_lag = pose_at
+        else:
+            p2r = pose_at(fixed_lag)
+    model = _Model(
+        pts,
+        p2r,
+        ph2r,
+        a,
+        d,
+        isotropic=isotropic,
+        refine_phantom=refine_phantom,
+        pose_at_lag=pose_at_lag,
+    )
+    enough = np.count_nonzero(np.isfinite(pts).all(axis=2), axis=1) >= 3
+    used = candidate & enough
+    if not used.any():
+        raise DegenerateDataError(f"{method_name} calibration: no frame with 3 or more dots")
+    r0, t0, s0 = split_image_to_probe(initial_image_to_probe)
+    x = np.concatenate([np.zeros(3), t0, [s0.mean()] if isotropic else s0])
+    if refine_phantom:
+        x = np.concatenate([x, np.zeros(6)])
+    if estimate_lag:
+        x = np.concatenate([x, [fixed_lag]])
+    lower = np.full(len(x), -np.inf)
+    upper = np.full(len(x), np.inf)
+    if estimate_lag:
+        lower[-1], upper[-1] = fixed_lag - max_lag_s, fixed_lag + max_lag_s
+
+    model.set_frames(used)
+    _, jac0 = model.evaluate(x, r0, jacobian=True, fixed_lag=fixed_lag)
+    if 2 * len(model.obs_frame) < len(x):
+        raise DegenerateDataError(
+            f"{method_name} calibration: {2 * len(model.obs_frame)} equations for "
+            f"{len(x)} parameters"
+        )
+    cond = _condition(jac0)
+    if not cond <= max_condition:
+        norms = np.linalg.norm(jac0, axis=0)
+        _, _, vt = np.linalg.svd(jac0 / np.where(norms > 0, norms, 1.0))
+        weakest = model.names[int(np.argmax(np.abs(vt[-1])))]
+        raise DegenerateDataError(
+            f"{method_name} calibration is ill-conditioned (condition number {cond:.3g} > "
+            f"{max_condition:.3g}; weakest parameter {weakest}): the poses do not vary "
+            f"enough to determine {', '.join(model.names[6:]) or 'the pose'}"
+        )
+
+    scale = 1.0 if robust_scale_mm is None else float(robust_scale_mm)
+    rounds, result = 0, None
+    while rounds < max_rounds:
+        rounds += 1
+        model.set_frames(used)
+
+        def fun(z, _r0=r0):
+            return model.evaluate(z, _r0, jacobian=False, fixed_lag=fixed_lag)
+
+        def jac(z, _r0=r0):
+            return model.evaluate(z, _r0, jacobian=True, fixed_lag=fixed_lag)[1]
+
+        result = least_squares(
+            fun,
+            x,
+            jac=jac,
+            bounds=(lower, upper),
+            method="trf",
+            loss="huber",
+            f_scale=scale,
+            x_scale="jac",
+            xtol=1e-12,
+            ftol=1e-12,
+            gtol=1e-12,
+            max_nfev=200,
+        )
+        # re-centre the rotation so that w stays small (exact: R = exp([w]) R0)
+        _, rot, *_ = model.unpack(result.x, r0)
+        r0, x = rot, result.x.copy()
+        x[:3] = 0.0
+        model.set_frames(candidate & enough)
+        res_all = model.evaluate(x, r0, jacobian=False, fixed_lag=fixed_lag)
+        frame_rms = _frame_rms(res_all, model.obs_frame, n_frames)
+        in_use = frame_rms[used]
+        med = float(np.median(in_use))
+        mad = 1.4826 * float(np.median(np.abs(in_use - med)))
+        if robust_scale_mm is None:
+            res_used = res_all.reshape(-1, 2)[used[model.obs_frame]].reshape(-1)
+            scale = max(2.5 * 1.4826 * float(np.median(np.abs(res_used))), 1e-3)
+        threshold = med + n_sigma * max(mad, 1e-6)
+        new_used = candidate & enough & (frame_rms <= threshold)
+        if np.array_equal(new_used, used) or not new_used.any():
+            break
+        used = new_used
+    assert result is not None
+    model.set_frames(used)
+    res, jac_opt = model.evaluate(x, r0, jacobian=True, fixed_lag=fixed_lag)
+    _, rot, t, sx, sy, phi, rho, lag = model.unpack(x, r0)
+    image_to_probe = complete_image_to_probe(rot[:, 0] * sx, rot[:, 1] * sy, t)
+    image_to_probe[:3, 2] = rot[:, 2]
+    correction = np.eye(4)
+    if phi is not None:
+        correction[:3, :3] = Rotation.from_rotvec(phi).as_matrix()
+        correction[:3, 3] = rho
+    params = x.copy()
+    params[:3] = Rotation.from_matrix(rot).as_rotvec()
+    if not estimate_lag:
+        lag = fixed_lag
+    logger.info(
+        "%s calibration: %d rounds, %d of %d frames used, RMS %.3f mm",
+        method_name,
+        rounds,
+        int(used.sum()),
+        n_frames,
+        float(np.sqrt(2.0 * np.mean(res**2))),
+    )
+    return NonlinearSolution(
+        image_to_probe=image_to_probe,
+        spacing_mm_per_px=np.array([sx, sy], dtype=np.float64),
+        phantom_to_reference=ph2r @ correction,
+        phantom_correction=correction,
+        tracker_lag_s=float(lag),
+        parameter_names=model.names,
+        parameters=params,
+        jacobian=jac_opt,
+        residuals_mm=res,
+        residual_frame=np.repeat(model.obs_frame, 2).astype(np.int64),
+        residual_wire=np.repeat(model.obs_wire, 2).astype(np.int64),
+        used=used,
+        frame_rms_mm=frame_rms,
+        condition_number=_condition(jac_opt),
+        rounds=rounds,
+        cost=float(result.cost),
+    )

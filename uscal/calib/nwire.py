@@ -1,0 +1,712 @@
+"""The N-wire calibration workflow: a tracked capture in, ImageToProbe and honest figures out.
+
+:func:`calibrate_nwire` runs DESIGN.md's pipeline on a :class:`TrackedSequence`:
+
+1. ProbeToReference per frame through the transform repository
+   (``inv(ReferenceToTracker) @ ProbeToTracker``), PhantomToReference from the config;
+2. N-fiducial detection (:mod:`uscal.calib.detection`), unless dots are given;
+3. middle-wire points and the closed forms (:mod:`uscal.calib.closed_form`):
+   the PLUS affine fit with 3-sigma trimming and, for ``method="besl"``, the
+   Besl/Horn rigid fit with the affine fit's spacing (for a single image, the
+   spacing of its all-wire fit);
+4. for ``method="nonlinear"`` (default), the in-plane reprojection of every wire
+   minimised over rotation, translation and spacing (optionally a
+   PhantomToReference correction and the tracker lag) with outlier frames
+   excluded (:mod:`uscal.calib.nonlinear`);
+5. PRE3D and 2D figures over all segmented frames and the used ones, on an
+   optional validation capture, and K-fold cross-validation over contiguous
+   time blocks (:mod:`uscal.calib.metrics`).
+
+The result's :meth:`NWireCalibration.to_dict` is the ``uscal.nwire/1`` JSON of
+DESIGN.md.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uscal._errors import DegenerateDataError, InputError, NoTransformPathError
+from uscal._validation import as_transform, check_choice
+from uscal.calib.closed_form import AffineFit, BeslFit, affine_lsq, besl_fit
+from uscal.calib.metrics import (
+    SetMetrics,
+    contiguous_blocks,
+    evaluate_set,
+    pre3d_statistics,
+    reprojection_2d_statistics,
+)
+from uscal.calib.middle_wire import middle_wire_points, wire_image_points, wire_lines
+from uscal.calib.nonlinear import NonlinearSolution, refine_nonlinear, smooth_pose_track
+from uscal.phantoms.model import PhantomDefinition
+from uscal.trackers.se3 import invert
+from uscal.trackers.sequence import TrackedSequence
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["METHODS", "NWireCalibration", "calibrate_nwire", "probe_to_reference_of"]
+
+METHODS = ("nonlinear", "linear", "besl")
+"""Calibration methods: all-wire 2D refinement (default), PLUS's affine fit, Besl/Horn."""
+
+SCHEMA = "uscal.nwire/1"
+
+MIN_SEGMENTED = {"nonlinear": 1, "linear": 10, "besl": 1}
+"""Fewest segmented frames each method accepts (PLUS's linear fit needs 10)."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Fit:
+    """One solve of the calibration on a set of frames."""
+
+    image_to_probe: NDArray[np.float64]  # as fitted (medium's speed of sound)
+    phantom_to_reference: NDArray[np.float64]
+    tracker_lag_s: float
+    used: NDArray[np.bool_]
+    solution: NonlinearSolution | None
+    affine: AffineFit | None
+    besl: BeslFit | None
+
+
+@dataclass(frozen=True, slots=True)
+class _Capture:
+    """What one tracked capture contributes: dots, poses and per-frame status."""
+
+    points_px: NDArray[np.float64]  # (N, W, 2)
+    segmented: NDArray[np.bool_]
+    status: tuple[str, ...]
+    timestamps_s: NDArray[np.float64]
+    probe_to_reference: NDArray[np.float64]
+    pose_valid: NDArray[np.bool_]
+    image_size: tuple[int, int] | None
+    fiducials: tuple[Any, ...] | None
+
+
+@dataclass(frozen=True, slots=True)
+class NWireCalibration:
+    """Result of :func:`calibrate_nwire`.
+
+    Attributes
+    ----------
+    image_to_probe : (4, 4) ndarray of float
+        ImageToProbe for use at the scanner's speed of sound: (u, v, 0, 1) px
+        -> Probe mm; third column the unit normal.
+    spacing_mm_per_px : (2,) ndarray of float
+        Lengths of its first two columns.
+    fitted_image_to_probe : (4, 4) ndarray of float
+        As fitted in the phantom's medium (before the speed-of-sound scaling);
+        the figures are computed with it.
+    method : str
+        ``"nonlinear"``, ``"linear"`` or ``"besl"``.
+    image_size : (int, int) or None
+        ``(w, h)`` px.
+    speed_of_sound_m_per_s : dict
+        ``{"scanner": c_scanner, "assumed": c_medium}``.
+    phantom_to_reference : (4, 4) ndarray of float
+        As used (refined when asked).
+    tracker_lag_s : float
+    calibration : SetMetrics
+    validation : SetMetrics or None
+    cross_validation : dict or None
+        ``{"blocks", "pre3d_mm", "reprojection2d_mm", "reprojection2d_px", "per_block"}``.
+    uncertainty : dict
+        Filled by :mod:`uscal.calib.uncertainty` when asked (empty otherwise).
+    solution : NonlinearSolution or None
+        Jacobian, residuals and frame index per residual at the optimum
+        (method ``nonlinear``), for the frame-clustered covariance.
+    affine : AffineFit or None
+        The PLUS-style affine fit (when there were enough frames for it).
+    besl : BeslFit or None
+    phantom : PhantomDefinition
+    points_px : (N, W, 2) ndarray of float
+        Dots of the calibration capture (NaN where missing).
+    segmented, used : (N,) ndarray of bool
+    status : tuple of str
+        Per frame ``"ok"`` or the reason it was not segmented.
+    timestamps_s : (N,) ndarray of float
+    probe_to_reference : (N, 4, 4) ndarray of float
+        Poses of the frames as used (at image time + lag).
+    validation_frames : dict or None
+        ``points_px``, ``segmented``, ``status``, ``timestamps_s`` of the validation capture.
+    fiducials : tuple or None
+        The detector's per-frame results (dots, candidates) when it ran.
+    notes : tuple of str
+    """
+
+    image_to_probe: NDArray[np.float64]
+    spacing_mm_per_px: NDArray[np.float64]
+    fitted_image_to_probe: NDArray[np.float64]
+    method: str
+    image_size: tuple[int, int] | None
+    speed_of_sound_m_per_s: dict[str, float]
+    phantom_to_reference: NDArray[np.float64]
+    tracker_lag_s: float
+    calibration: SetMetrics
+    validation: SetMetrics | None
+    cross_validation: dict[str, Any] | None
+    solution: NonlinearSolution | None
+    affine: AffineFit | None
+    besl: BeslFit | None
+    phantom: PhantomDefinition
+    points_px: NDArray[np.float64]
+    segmented: NDArray[np.bool_]
+    used: NDArray[np.bool_]
+    status: tuple[str, ...]
+    timestamps_s: NDArray[np.float64]
+    probe_to_reference: NDArray[np.float64]
+    validation_frames: dict[str, Any] | None = None
+    fiducials: tuple[Any, ...] | None = field(default=None, repr=False)
+    uncertainty: dict[str, Any] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    def _frames(self) -> list[dict[str, Any]]:
+        names = self.phantom.wire_names
+        out: list[dict[str, Any]] = []
+
+        def add(kind: str, pts, status, times, used) -> None:
+            for i in range(len(pts)):
+                points = {
+                    name: [float(pts[i, j, 0]), float(pts[i, j, 1])]
+                    for j, name in enumerate(names)
+                    if np.all(np.isfinite(pts[i, j]))
+                }
+                out.append(
+                    {
+                        "set": kind,
+                        "index": i,
+                        "timestamp": float(times[i]),
+                        "status": status[i],
+                        "used": bool(used[i]),
+                        "points": points,
+                    }
+                )
+
+        add("calibration", self.points_px, self.status, self.timestamps_s, self.used)
+        if self.validation_frames is not None:
+            v = self.validation_frames
+            add(
+                "validation",
+                v["points_px"],
+                v["status"],
+                v["timestamps_s"],
+                np.zeros(len(v["points_px"]), dtype=bool),
+            )
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``uscal.nwire/1`` JSON content (primitives only, no NaN)."""
+        return {
+            "schema": SCHEMA,
+            "method": self.method,
+            "ImageToProbe": self.image_to_probe.tolist(),
+            "spacing_mm_per_px": [float(s) for s in self.spacing_mm_per_px],
+            "image_size": list(self.image_size) if self.image_size is not None else None,
+            "speed_of_sound_m_per_s": dict(self.speed_of_sound_m_per_s),
+            "PhantomToReference": self.phantom_to_reference.tolist(),
+            "tracker_lag_s": float(self.tracker_lag_s),
+            "calibration": self.calibration.to_dict(),
+            "validation": self.validation.to_dict() if self.validation is not None else None,
+            "cross_validation": self.cross_validation,
+            "uncertainty": dict(self.uncertainty),
+            "frames": self._frames(),
+        }
+
+
+# ---------------------------------------------------------------- inputs
+
+
+def probe_to_reference_of(
+    sequence: TrackedSequence, *, transform: str = "ProbeToReference"
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Per-frame ProbeToReference of a capture, or an error naming what it has.
+
+    Raises
+    ------
+    InputError
+        The capture's transforms do not connect Probe and Reference; the
+        message lists the transforms it has.
+    """
+    from uscal.trackers.repository import frame_transforms
+
+    try:
+        return frame_transforms(sequence, transform)
+    except NoTransformPathError as exc:
+        have = ", ".join(sequence.transform_names) or "none"
+        where = f"{sequence.source}: " if sequence.source else ""
+        raise InputError(
+            f"{where}cannot compute {transform} from the capture's transforms ({exc}); "
+            f"it has: {have} (need ProbeToReference, or ProbeToTracker and ReferenceToTracker)"
+        ) from None
+
+
+def _fiducial_points(
+    fiducials: Any, n_frames: int, n_wires: int
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], list[str], tuple[Any, ...] | None]:
+    """Dots (N, W, 2), ok flags and statuses from FrameFiducials or an array."""
+    if isinstance(fiducials, np.ndarray) or (
+        isinstance(fiducials, (list, tuple)) and fiducials and not hasattr(fiducials[0], "ok")
+    ):
+        pts = np.asarray(fiducials, dtype=np.float64)
+        if pts.shape != (n_frames, n_wires, 2):
+            raise InputError(
+                f"fiducials must have shape ({n_frames}, {n_wires}, 2), got {pts.shape}"
+            )
+        ok = np.all(np.isfinite(pts), axis=(1, 2))
+        missing = np.count_nonzero(~np.all(np.isfinite(pts), axis=2), axis=1)
+        status = ["ok" if k == 0 else f"{k} of {n_wires} dots missing" for k in missing]
+        return pts, ok, status, None
+    items = tuple(fiducials)
+    if len(items) != n_frames:
+        raise InputError(f"fiducials must have one entry per frame ({n_frames}), got {len(items)}")
+    pts = np.array([np.asarray(f.points_px, dtype=np.float64) for f in items])
+    if pts.shape != (n_frames, n_wires, 2):
+        raise InputError(f"fiducial points must have shape ({n_wires}, 2) per frame")
+    ok = np.array([bool(f.ok) for f in items]) & np.all(np.isfinite(pts), axis=(1, 2))
+    return pts, ok, [str(f.status) for f in items], items
+
+
+def _capture(
+    sequence: TrackedSequence,
+    phantom: PhantomDefinition,
+    *,
+    segmentation: Any,
+    fiducials: Any,
+) -> _Capture:
+    n, n_wires = sequence.n_frames, len(phantom.wire_names)
+    p2r, pose_ok = probe_to_reference_of(sequence)
+    if fiducials is None:
+        if not sequence.has_images:
+            raise InputError(
+                f"{sequence.source or 'capture'}: has no images to detect the N-wire dots in"
+            )
+        from uscal.calib.detection import detect_sequence
+
+        fiducials = detect_sequence(sequence.images, phantom, segmentation)
+    pts, ok, status, items = _fiducial_points(fiducials, n, n_wires)
+    image_ok = np.asarray(sequence.image_valid, dtype=bool)
+    for i in range(n):
+        if ok[i] and not image_ok[i]:
+            status[i] = "image marked invalid"
+        elif ok[i] and not pose_ok[i]:
+            status[i] = "ProbeToReference invalid"
+    segmented = ok & image_ok & pose_ok
+    return _Capture(
+        points_px=pts,
+        segmented=segmented,
+        status=tuple(status),
+        timestamps_s=np.asarray(sequence.timestamps_s, dtype=np.float64),
+        probe_to_reference=p2r,
+        pose_valid=pose_ok,
+        image_size=sequence.image_size,
+        fiducials=items,
+    )
+
+
+def _check_enough(capture: _Capture, method: str, what: str) -> None:
+    need = MIN_SEGMENTED[method]
+    got = int(capture.segmented.sum())
+    if got >= need:
+        return
+    reasons = Counter(s for s, ok in zip(capture.status, capture.segmented, strict=True) if not ok)
+    top = "; ".join(f"{r!r} x{c}" for r, c in reasons.most_common(3)) or "none"
+    raise DegenerateDataError(
+        f"{what}: only {got} of {len(capture.segmented)} frames segmented, the {method} "
+        f"method needs at least {need}; top failure reasons: {top}"
+    )
+
+
+# ---------------------------------------------------------------- solving
+
+
+def _approximate_spacing(points_px: NDArray[np.float64], phantom: PhantomDefinition) -> float:
+    """Rough mm/px of one frame: side-wire gap in mm over the side-dot distance in px."""
+    ratios = []
+    for k, pattern in enumerate(phantom.patterns):
+        w1, _, w3 = pattern.wires
+        gap = w3.front_mm - w1.front_mm
+        gap_mm = np.linalg.norm(gap - (gap @ w1.direction) * w1.direction)
+        d_px = np.linalg.norm(points_px[3 * k + 2] - points_px[3 * k])
+        if np.isfinite(d_px) and d_px > 0:
+            ratios.append(gap_mm / d_px)
+    if not ratios:
+        raise DegenerateDataError("cannot estimate a pixel spacing: no pattern fully segmented")
+    return float(np.median(ratios))
+
+
+def _solve(
+    capture: _Capture,
+    mask: NDArray[np.bool_],
+    phantom: PhantomDefinition,
+    phantom_to_reference: NDArray[np.float64],
+    *,
+    method: str,
+    isotropic: bool,
+    estimate_lag: bool,
+    refine_phantom: bool,
+    tracker_lag_s: float,
+    pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+) -> _Fit:
+    """Calibrate on the frames of ``capture`` selected by ``mask`` (segmented ones)."""
+    idx = np.flatnonzero(mask & capture.segmented)
+    pts = capture.points_px[idx]
+    p2r = capture.probe_to_reference[idx]
+    if tracker_lag_s != 0.0 and not estimate_lag:
+        from uscal.trackers.interpolate import interpolate_poses
+
+        lagged, ok = interpolate_poses(*pose_track, capture.timestamps_s[idx], lag_s=tracker_lag_s)
+        p2r = np.where(ok[:, None, None], lagged, p2r)
+    p2p = invert(p2r) @ phantom_to_reference
+    mw = middle_wire_points(pts, phantom)
+    probe_mid = np.einsum("fij,fkj->fki", p2p[:, :3, :3], mw.phantom_mm) + p2p[:, None, :3, 3]
+    n_pat = len(phantom.patterns)
+    frames = np.repeat(np.arange(len(idx)), n_pat)
+    img_flat, probe_flat = mw.image_px.reshape(-1, 2), probe_mid.reshape(-1, 3)
+    affine = None
+    if len(idx) >= MIN_SEGMENTED["linear"]:
+        affine = affine_lsq(img_flat, probe_flat, frames)
+    elif method == "linear":
+        raise DegenerateDataError(
+            f"the linear calibration needs at least {MIN_SEGMENTED['linear']} segmented "
+            f"frames, got {len(idx)}"
+        )
+    used_local = np.ones(len(idx), dtype=bool)
+    besl = solution = None
+    origins, directions = wire_lines(phantom)
+    lag = float(tracker_lag_s)
+    ph2r = phantom_to_reference
+    if affine is not None:
+        seed = affine.image_to_probe
+        spacing = affine.spacing_mm_per_px
+    else:
+        # a single image (or a few): Besl/Horn with a rough spacing seeds the all-wire fit
+        approx = _approximate_spacing(pts[0], phantom)
+        seed = besl_fit(img_flat, probe_flat, spacing_mm_per_px=[approx, approx]).image_to_probe
+        single = refine_nonlinear(
+            pts,
+            p2r,
+            phantom_to_reference,
+            origins,
+            directions,
+            seed,
+            isotropic=isotropic,
+            n_sigma=np.inf,
+            method_name="all-wire",
+        )
+        spacing = single.spacing_mm_per_px
+        seed = single.image_to_probe
+    if method == "linear":
+        assert affine is not None
+        image_to_probe = affine.image_to_probe
+        used_local = ~np.isin(np.arange(len(idx)), frames[affine.frame_outlier])
+    elif method == "besl":
+        keep = np.ones(len(frames), dtype=bool)
+        if affine is not None:
+            keep = ~affine.frame_outlier
+            used_local = ~np.isin(np.arange(len(idx)), frames[affine.frame_outlier])
+        besl = besl_fit(img_flat[keep], probe_flat[keep], spacing_mm_per_px=spacing)
+        image_to_probe = besl.image_to_probe
+    else:
+        # with a fixed lag the poses were interpolated above; the solver sees lag 0
+        solution = refine_nonlinear(
+            pts,
+            capture.probe_to_reference[idx] if estimate_lag else p2r,
+            phantom_to_reference,
+            origins,
+            directions,
+            seed,
+            isotropic=isotropic,
+            refine_phantom=refine_phantom,
+            estimate_lag=estimate_lag,
+            timestamps_s=capture.timestamps_s[idx],
+            pose_track=pose_track if estimate_lag else None,
+            tracker_lag_s=tracker_lag_s if estimate_lag else 0.0,
+        )
+        image_to_probe = solution.image_to_probe
+        used_local = solution.used
+        lag = solution.tracker_lag_s if estimate_lag else lag
+        ph2r = solution.phantom_to_reference
+    used = np.zeros(len(capture.segmented), dtype=bool)
+    used[idx[used_local]] = True
+    return _Fit(
+        image_to_probe=image_to_probe,
+        phantom_to_reference=ph2r,
+        tracker_lag_s=lag,
+        used=used,
+        solution=solution,
+        affine=affine,
+        besl=besl,
+    )
+
+
+def _poses_at_lag(
+    capture: _Capture,
+    lag_s: float,
+    pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """ProbeToReference of each frame at image time + lag (the recorded ones at lag 0)."""
+    if lag_s == 0.0:
+        return capture.probe_to_reference, capture.pose_valid
+    from uscal.trackers.interpolate import interpolate_poses
+
+    return interpolate_poses(*pose_track, capture.timestamps_s, lag_s=lag_s)
+
+
+def _pose_track(
+    capture: _Capture, *, smooth: bool
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    times, poses, valid = capture.timestamps_s, capture.probe_to_reference, capture.pose_valid
+    if smooth and valid.sum() >= 8:
+        poses = smooth_pose_track(times, poses, valid)
+    return times, poses, valid
+
+
+def _evaluate(
+    fit: _Fit,
+    capture: _Capture,
+    phantom: PhantomDefinition,
+    pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+    *,
+    used: NDArray[np.bool_] | None,
+) -> tuple[SetMetrics, NDArray[np.float64]]:
+    p2r, ok = _poses_at_lag(capture, fit.tracker_lag_s, pose_track)
+    p2r = np.where(ok[:, None, None], p2r, np.eye(4))
+    p2p = invert(p2r) @ fit.phantom_to_reference
+    metrics = evaluate_set(
+        fit.image_to_probe,
+        p2p,
+        capture.points_px,
+        phantom,
+        segmented=capture.segmented & ok,
+        used=used,
+    )
+    return metrics, p2r
+
+
+def _cross_validate(
+    capture: _Capture,
+    phantom: PhantomDefinition,
+    phantom_to_reference: NDArray[np.float64],
+    k: int,
+    reference_image_to_probe: NDArray[np.float64],
+    pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+    **options: Any,
+) -> dict[str, Any]:
+    """K-fold cross-validation over contiguous time blocks (pooled held-out figures)."""
+    names = phantom.wire_names
+    origins, directions = wire_lines(phantom)
+    errors, along, residuals, per_block = [], [], [], []
+    for b, block in enumerate(contiguous_blocks(capture.segmented.size, k)):
+        train = np.ones(capture.segmented.size, dtype=bool)
+        train[block] = False
+        test = np.zeros_like(train)
+        test[block] = True
+        test &= capture.segmented
+        if not test.any():
+            continue
+        fit = _solve(
+            capture, train, phantom, phantom_to_reference, pose_track=pose_track, **options
+        )
+        p2r, ok = _poses_at_lag(capture, fit.tracker_lag_s, pose_track)
+        sel = test & ok
+        if not sel.any():
+            continue
+        p2p = invert(p2r[sel]) @ fit.phantom_to_reference
+        pts = capture.points_px[sel]
+        mw = middle_wire_points(pts, phantom)
+        m = fit.image_to_probe
+        mid = np.einsum("fij,fkj->fki", p2p[:, :3, :3], mw.phantom_mm) + p2p[:, None, :3, 3]
+        mapped = mw.image_px[..., :1] * m[:3, 0] + mw.image_px[..., 1:2] * m[:3, 1] + m[:3, 3]
+        err = (mapped - mid).reshape(-1, 3)
+        dirs = np.einsum("fij,kj->fki", p2p[:, :3, :3], mw.diagonal_direction).reshape(-1, 3)
+        res = pts - wire_image_points(m, p2p, origins, directions)
+        errors.append(err)
+        along.append(dirs)
+        residuals.append(res)
+        rep = reprojection_2d_statistics(res, m, names)
+        per_block.append(
+            {
+                "block": b,
+                "frames": [int(block[0]), int(block[-1])],
+                "tested": int(sel.sum()),
+                "pre3d_mean_mm": pre3d_statistics(err, dirs).mean_mm,
+                "reprojection2d_rms_mm": rep.rms_mm,
+                "tracker_lag_s": fit.tracker_lag_s,
+            }
+        )
+    if not errors:
+        raise DegenerateDataError("cross-validation: no block has segmented frames")
+    pre = pre3d_statistics(np.concatenate(errors), np.concatenate(along))
+    rep = reprojection_2d_statistics(np.concatenate(residuals), reference_image_to_probe, names)
+    out = {"blocks": k, "pre3d_mm": pre.to_dict()}
+    rep_d = rep.to_dict()
+    out["reprojection2d_mm"] = rep_d["reprojection2d_mm"]
+    out["reprojection2d_px"] = rep_d["reprojection2d_px"]
+    out["per_block"] = per_block
+    return out
+
+
+def calibrate_nwire(
+    sequence: TrackedSequence,
+    phantom: PhantomDefinition,
+    phantom_to_reference: ArrayLike,
+    *,
+    method: Literal["nonlinear", "linear", "besl"] = "nonlinear",
+    segmentation: Any = None,
+    fiducials: Any = None,
+    isotropic: bool = False,
+    estimate_lag: bool = False,
+    refine_phantom: bool = False,
+    tracker_lag_s: float = 0.0,
+    speed_of_sound_m_per_s: float = 1540.0,
+    scanner_speed_of_sound_m_per_s: float = 1540.0,
+    validation: TrackedSequence | None = None,
+    validation_fiducials: Any = None,
+    cross_validate: int | None = None,
+) -> NWireCalibration:
+    """Calibrate ImageToProbe from a tracked N-wire capture.
+
+    Parameters
+    ----------
+    sequence : TrackedSequence
+        The calibration capture: images (MF) and ProbeToReference (directly or
+        as ProbeToTracker + ReferenceToTracker).
+    phantom : PhantomDefinition
+        The N-wire phantom (Phantom frame, mm).
+    phantom_to_reference : (4, 4) array_like of float
+        PhantomToReference (from the config's CoordinateDefinitions).
+    method : {"nonlinear", "linear", "besl"}
+        All-wire 2D refinement (default), PLUS's affine least squares, or the
+        Besl/Horn rigid fit of the seed thesis.
+    segmentation : SegmentationParameters, optional
+        Detection parameters (default: PLUS's).
+    fiducials : list of FrameFiducials or (N, 3K, 2) array_like, optional
+        Dots already segmented (then no detection runs); NaN rows = missing.
+    isotropic : bool
+        One pixel spacing for both axes (nonlinear).
+    estimate_lag : bool
+        Also estimate the tracker lag (nonlinear); refuses a sweep whose
+        velocity never reverses.
+    refine_phantom : bool
+        Also estimate a small rigid correction of PhantomToReference (nonlinear).
+    tracker_lag_s : float
+        Known lag (or the starting value when estimating it), s.
+    speed_of_sound_m_per_s : float
+        Speed of sound in the phantom's medium during the calibration (e.g.
+        1480 for water at room temperature), m/s.
+    scanner_speed_of_sound_m_per_s : float
+        Speed of sound the scanner assumes (1540), m/s. When the two differ the
+        axial (v) column of the result is scaled by scanner / medium, so that
+        the calibration maps tissue images at the scanner's speed.
+    validation : TrackedSequence, optional
+        An independent capture to evaluate on.
+    validation_fiducials : optional
+        Its dots, as ``fiducials``.
+    cross_validate : int, optional
+        K for K-fold cross-validation over contiguous time blocks.
+
+    Returns
+    -------
+    NWireCalibration
+
+    Raises
+    ------
+    InputError
+        Bad options, a capture without the transforms needed or without images.
+    DegenerateDataError
+        Too few segmented frames (with the top failure reasons), or a problem
+        too ill-conditioned for the method (with the condition number).
+    """
+    check_choice(method, METHODS, "method")
+    ph2r = as_transform(phantom_to_reference, "phantom_to_reference")
+    for name, value in (
+        ("speed_of_sound_m_per_s", speed_of_sound_m_per_s),
+        ("scanner_speed_of_sound_m_per_s", scanner_speed_of_sound_m_per_s),
+    ):
+        if not np.isfinite(value) or not 300.0 <= value <= 3000.0:
+            raise InputError(f"{name} must be within 300..3000 m/s, got {value}")
+    if method != "nonlinear" and (estimate_lag or refine_phantom):
+        raise InputError(
+            f"--estimate-lag and --refine-phantom need the nonlinear method, not {method}"
+        )
+    if cross_validate is not None and cross_validate < 2:
+        raise InputError(f"cross_validate must be at least 2 blocks, got {cross_validate}")
+    where = sequence.source or "calibration capture"
+    capture = _capture(sequence, phantom, segmentation=segmentation, fiducials=fiducials)
+    _check_enough(capture, method, where)
+    pose_track = _pose_track(capture, smooth=estimate_lag)
+    options = dict(
+        method=method,
+        isotropic=isotropic,
+        estimate_lag=estimate_lag,
+        refine_phantom=refine_phantom,
+        tracker_lag_s=float(tracker_lag_s),
+    )
+    fit = _solve(capture, capture.segmented, phantom, ph2r, pose_track=pose_track, **options)
+    calibration, p2r_used = _evaluate(fit, capture, phantom, pose_track, used=fit.used)
+
+    validation_metrics = validation_frames = None
+    if validation is not None:
+        vcap = _capture(
+            validation, phantom, segmentation=segmentation, fiducials=validation_fiducials
+        )
+        if not vcap.segmented.any():
+            _check_enough(vcap, "nonlinear", validation.source or "validation capture")
+        vtrack = _pose_track(vcap, smooth=estimate_lag)
+        validation_metrics, _ = _evaluate(fit, vcap, phantom, vtrack, used=None)
+        validation_frames = {
+            "points_px": vcap.points_px,
+            "segmented": vcap.segmented,
+            "status": vcap.status,
+            "timestamps_s": vcap.timestamps_s,
+        }
+    cv = None
+    if cross_validate is not None:
+        cv = _cross_validate(
+            capture, phantom, ph2r, int(cross_validate), fit.image_to_probe, pose_track, **options
+        )
+
+    fitted = fit.image_to_probe
+    result_m = fitted.copy()
+    ratio = scanner_speed_of_sound_m_per_s / speed_of_sound_m_per_s
+    notes = []
+    if ratio != 1.0:
+        result_m[:3, 1] *= ratio  # axial distances: the scanner assumed c_scanner
+        notes.append(
+            f"axial column scaled by {ratio:.5f} (scanner {scanner_speed_of_sound_m_per_s:g} m/s, "
+            f"medium {speed_of_sound_m_per_s:g} m/s)"
+        )
+    spacing = np.linalg.norm(result_m[:3, :2], axis=0)
+    return NWireCalibration(
+        image_to_probe=result_m,
+        spacing_mm_per_px=spacing,
+        fitted_image_to_probe=fitted,
+        method=method,
+        image_size=capture.image_size,
+        speed_of_sound_m_per_s={
+            "scanner": float(scanner_speed_of_sound_m_per_s),
+            "assumed": float(speed_of_sound_m_per_s),
+        },
+        phantom_to_reference=fit.phantom_to_reference,
+        tracker_lag_s=fit.tracker_lag_s,
+        calibration=calibration,
+        validation=validation_metrics,
+        cross_validation=cv,
+        solution=fit.solution,
+        affine=fit.affine,
+        besl=fit.besl,
+        phantom=phantom,
+        points_px=capture.points_px,
+        segmented=capture.segmented,
+        used=fit.used,
+        status=capture.status,
+        timestamps_s=capture.timestamps_s,
+        probe_to_reference=p2r_used,
+        validation_frames=validation_frames,
+        fiducials=capture.fiducials,
+        notes=tuple(notes),
+    )

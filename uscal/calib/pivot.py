@@ -1,0 +1,650 @@
+"""Stylus pivot calibration: the tip offset in the marker frame from a pivoting stylus.
+
+While the stylus tip rests in a divot and the shaft swings, every tracked pose
+``StylusToReference = [[R_i, t_i], [0, 1]]`` maps the (unknown, constant) tip
+position ``p_tip`` of the ``Stylus`` marker frame onto the (unknown, constant)
+pivot point ``p_pivot`` of the ``Reference`` frame:
+
+    R_i p_tip + t_i = p_pivot   <=>   [R_i | -I] [p_tip; p_pivot] = -t_i
+
+Stacking three rows per pose gives the *algebraic one-step* least-squares
+problem of Yaniv (2015), which PLUS solves with an iterative 3-sigma row
+rejection (``vtkIGSIOPivotCalibrationAlgo::GetPivotPointPosition``). The
+*sphere-fitting* variant fits a sphere to the marker origins ``t_i`` (centre =
+pivot point, radius = tip distance) and then averages ``R_i^T (p_pivot - t_i)``.
+
+:func:`calibrate_pivots` solves the same system for several pivot points at
+once (one per dwell segment of a landmark recording) with one shared tip.
+
+Error figures are distances of the reconstructed tip ``R_i p_tip + t_i`` from
+the pivot point over the poses kept: mean (PLUS's ``Error`` of
+StylusTipToStylus), RMS and max. The poses must swing the shaft in two
+directions: :func:`calibrate_pivot` refuses recordings whose angular range is
+too small, or whose rotations leave a direction of the tip undetermined
+(a swing in one plane, a spin about the shaft).
+
+The ``StylusTip`` frame follows PLUS: origin at the tip, +Z along the tip
+offset (from the marker towards the tip, so -Z points to the marker), Y =
+Z x x_hat (Z x y_hat when Z is within 20 degrees of x_hat), X = Y x Z.
+
+References
+----------
+Z. Yaniv, "Which pivot calibration?", Proc. SPIE 9415, Medical Imaging 2015,
+94152D. doi:10.1117/12.2081348
+PLUS toolkit / IGSIO ``vtkIGSIOPivotCalibrationAlgo`` (orientation convention,
+3-sigma rejection, ``MinimumOrientationDifferenceDeg`` = 15 degrees).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uscal._errors import DegenerateDataError, InputError
+from uscal._validation import ROTATION_TOLERANCE, as_transform_stack, check_choice, rotation_defect
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "PIVOT_METHODS",
+    "MultiPivotCalibration",
+    "PivotCalibration",
+    "angular_range_deg",
+    "calibrate_pivot",
+    "calibrate_pivots",
+    "shaft_range_deg",
+    "stylus_tip_to_stylus",
+]
+
+PIVOT_METHODS = ("algebraic", "sphere")
+"""Pivot calibration methods: Yaniv's algebraic one-step and sphere fitting."""
+
+MIN_SWING_DEG = 15.0
+"""Default smallest angular range of the poses (PLUS's MinimumOrientationDifferenceDeg)."""
+
+MIN_SPREAD_DEG = 2.0
+"""Default smallest RMS tilt of the poses in their least-determined direction."""
+
+MIN_POSES = 10
+"""Default smallest number of poses for a pivot calibration."""
+
+_SIGMA_FLOOR_MM = 1e-4
+_PARALLEL_DEG = 20.0
+_RANGE_SUBSAMPLE = 400
+
+
+def stylus_tip_to_stylus(tip_mm: ArrayLike) -> NDArray[np.float64]:
+    """StylusTipToStylus (4, 4) for a tip offset, with PLUS's axis convention.
+
+    Parameters
+    ----------
+    tip_mm : (3,) array_like of float, mm
+        The tip position in the ``Stylus`` (marker) frame.
+
+    Returns
+    -------
+    (4, 4) ndarray of float
+        Translation ``tip_mm``; rotation columns X, Y, Z with Z =
+        ``tip / |tip|``, Y = ``normalize(Z x x_hat)`` (or ``Z x y_hat`` when Z
+        is within 20 degrees of +-x_hat), X = ``Y x Z`` (IGSIO
+        ``DoPivotCalibrationInternal``). -Z points from the tip to the marker.
+
+    Notes
+    -----
+    Older PLUS configs (e.g. ``PlusDeviceSet_fCal_Sim_RecordPhantomLandmarks.xml``,
+    2009) put the shaft along X instead; only the translation (the tip) matters
+    for landmark registration.
+    """
+    tip = np.asarray(tip_mm, dtype=np.float64)
+    if tip.shape != (3,) or not np.all(np.isfinite(tip)):
+        raise InputError(f"tip_mm must be a finite (3,) vector, got shape {tip.shape}")
+    norm = float(np.linalg.norm(tip))
+    if norm == 0.0:
+        raise InputError("tip_mm must not be zero: the tip frame's Z axis is undefined")
+    z = tip / norm
+    angle = np.degrees(np.arccos(np.clip(abs(z[0]), 0.0, 1.0)))
+    other = np.array([1.0, 0.0, 0.0]) if angle > _PARALLEL_DEG else np.array([0.0, 1.0, 0.0])
+    y = np.cross(z, other)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    out = np.eye(4)
+    out[:3, 0], out[:3, 1], out[:3, 2], out[:3, 3] = x, y, z, tip
+    return out
+
+
+def angular_range_deg(rotations: NDArray[np.float64]) -> float:
+    """Largest rotation angle between two of the given (N, 3, 3) rotations, degrees.
+
+    Evaluated on at most 400 evenly spaced rotations (enough for a smooth swing).
+    """
+    r = rotations
+    if len(r) > _RANGE_SUBSAMPLE:
+        r = r[np.linspace(0, len(r) - 1, _RANGE_SUBSAMPLE).round().astype(int)]
+    flat = r.reshape(len(r), 9)
+    traces = flat @ flat.T  # tr(R_i^T R_j)
+    cos = np.clip((traces - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos.min())))
+
+
+def shaft_range_deg(rotations: NDArray[np.float64], tip_mm: ArrayLike) -> float:
+    """Largest angle between two shaft directions ``R_i tip / |tip|``, degrees.
+
+    ``rotations`` (N, 3, 3) are StylusToReference rotations; evaluated on at
+    most 400 evenly spaced poses.
+    """
+    tip = np.asarray(tip_mm, dtype=np.float64)
+    norm = float(np.linalg.norm(tip))
+    if norm == 0.0:
+        return 0.0
+    r = rotations
+    if len(r) > _RANGE_SUBSAMPLE:
+        r = r[np.linspace(0, len(r) - 1, _RANGE_SUBSAMPLE).round().astype(int)]
+    shafts = r @ (tip / norm)
+    cos = np.clip(shafts @ shafts.T, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos.min())))
+
+
+def _tilt_spread(rotations: NDArray[np.float64], labels: NDArray[np.intp], k: int) -> NDArray:
+    """Singular values (desc.) of the stacked ``R_i - mean_k(R)`` divided by sqrt(N): rad RMS.
+
+    The tip's standard error in direction v is about sigma / (sqrt(N) s(v)), so
+    the smallest value says how well the least-determined tip direction is fixed.
+    """
+    centred = rotations.copy()
+    for g in range(k):
+        sel = labels == g
+        centred[sel] -= rotations[sel].mean(axis=0)
+    sv = np.linalg.svd(centred.reshape(-1, 3), compute_uv=False)
+    return sv / np.sqrt(len(rotations))
+
+
+@dataclass(frozen=True, slots=True)
+class PivotCalibration:
+    """Result of :func:`calibrate_pivot`.
+
+    Attributes
+    ----------
+    tip_mm : (3,) ndarray of float, mm
+        Tip position in the ``Stylus`` (marker) frame.
+    pivot_mm : (3,) ndarray of float, mm
+        Pivot point in the ``Reference`` frame.
+    residuals_mm : (N,) ndarray of float, mm
+        ``|R_i tip + t_i - pivot|`` for every pose (outliers included).
+    inliers : (N,) ndarray of bool
+        Poses kept by the outlier rejection.
+    mean_mm, rms_mm, max_mm : float, mm
+        Residual distance statistics over the inliers; ``mean_mm`` is PLUS's
+        ``Error`` of StylusTipToStylus.
+    tip_sd_mm : (3,) ndarray of float, mm
+        Standard error of ``tip_mm`` per axis from the least-squares
+        covariance (assumes independent row errors; tracker errors correlated
+        over time make the true error larger).
+    angular_range_deg : float, degrees
+        Largest rotation between two inlier poses (spin about the shaft included).
+    shaft_range_deg : float, degrees
+        Largest angle between the shaft directions of two inlier poses (the
+        cone the shaft swept; spin about the shaft does not count).
+    weakest_spread_deg : float, degrees
+        RMS tilt of the inlier poses in their least-determined direction
+        (0 for a swing in one plane or a spin about the shaft).
+    condition_number : float
+        2-norm condition number of the stacked system ``[R_i | -I]``.
+    method : str
+        ``"algebraic"`` or ``"sphere"``.
+    """
+
+    tip_mm: NDArray[np.float64]
+    pivot_mm: NDArray[np.float64]
+    residuals_mm: NDArray[np.float64]
+    inliers: NDArray[np.bool_]
+    mean_mm: float
+    rms_mm: float
+    max_mm: float
+    tip_sd_mm: NDArray[np.float64]
+    angular_range_deg: float
+    shaft_range_deg: float
+    weakest_spread_deg: float
+    condition_number: float
+    method: str
+
+    @property
+    def n_poses(self) -> int:
+        """Number of poses given."""
+        return int(self.inliers.shape[0])
+
+    @property
+    def n_outliers(self) -> int:
+        """Number of poses rejected."""
+        return int(np.count_nonzero(~self.inliers))
+
+    @property
+    def stylus_tip_to_stylus(self) -> NDArray[np.float64]:
+        """StylusTipToStylus (4, 4) with PLUS's axis convention (:func:`stylus_tip_to_stylus`)."""
+        return stylus_tip_to_stylus(self.tip_mm)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``uscal.pivot/1`` JSON content (without file provenance)."""
+        return {
+            "schema": "uscal.pivot/1",
+            "StylusTipToStylus": self.stylus_tip_to_stylus.tolist(),
+            "tip_mm": self.tip_mm.tolist(),
+            "tip_sd_mm": self.tip_sd_mm.tolist(),
+            "pivot_point_reference_mm": self.pivot_mm.tolist(),
+            "method": self.method,
+            "error_mm": self.mean_mm,
+            "residual_mm": {"mean": self.mean_mm, "rms": self.rms_mm, "max": self.max_mm},
+            "poses": {
+                "total": self.n_poses,
+                "used": self.n_poses - self.n_outliers,
+                "outliers": self.n_outliers,
+            },
+            "angular_range_deg": self.angular_range_deg,
+            "shaft_range_deg": self.shaft_range_deg,
+            "weakest_spread_deg": self.weakest_spread_deg,
+            "condition_number": self.condition_number,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class MultiPivotCalibration:
+    """Result of :func:`calibrate_pivots`: one shared tip, one pivot point per segment.
+
+    Attributes
+    ----------
+    tip_mm : (3,) ndarray of float, mm
+        Tip in the ``Stylus`` frame (estimated, or as given when fixed).
+    pivots_mm : (K, 3) ndarray of float, mm
+        Pivot point of each segment, ``Reference`` frame.
+    residuals_mm : (N,) ndarray of float, mm
+        Distance of each pose's reconstructed tip from its segment's pivot point.
+    inliers : (N,) ndarray of bool
+        Poses kept by the outlier rejection.
+    segment_mean_mm, segment_rms_mm, segment_max_mm : (K,) ndarray of float, mm
+        Residual statistics per segment over its inliers.
+    segment_pivot_sd_mm : (K,) ndarray of float, mm
+        Standard error of each pivot point (root of the covariance trace).
+    tip_sd_mm : (3,) ndarray of float, mm
+        Standard error of the tip per axis (zeros when the tip was given).
+    tip_estimated : bool
+        Whether the tip was estimated (False: the given tip was used).
+    weakest_spread_deg : float, degrees
+        RMS tilt of the inlier poses (centred per segment) in the least-determined direction.
+    """
+
+    tip_mm: NDArray[np.float64]
+    pivots_mm: NDArray[np.float64]
+    residuals_mm: NDArray[np.float64]
+    inliers: NDArray[np.bool_]
+    segment_mean_mm: NDArray[np.float64]
+    segment_rms_mm: NDArray[np.float64]
+    segment_max_mm: NDArray[np.float64]
+    segment_pivot_sd_mm: NDArray[np.float64]
+    tip_sd_mm: NDArray[np.float64]
+    tip_estimated: bool
+    weakest_spread_deg: float
+
+
+def _check_poses(stylus_to_reference: ArrayLike) -> NDArray[np.float64]:
+    poses = as_transform_stack(stylus_to_reference, "stylus_to_reference")
+    if not np.all(np.isfinite(poses)):
+        raise InputError("stylus_to_reference must be finite (drop invalid frames first)")
+    if len(poses):
+        ortho, det = rotation_defect(poses[:, :3, :3])
+        if ortho > ROTATION_TOLERANCE or det > ROTATION_TOLERANCE:
+            raise InputError(
+                "stylus_to_reference rotations must be proper and orthonormal "
+                f"(defects {ortho:.2g}, {det:.2g} > {ROTATION_TOLERANCE:g})"
+            )
+    return poses
+
+
+def _robust_sigma(rows: NDArray[np.float64]) -> float:
+    """1.4826 x median absolute row residual (the rows are zero-mean at the solution)."""
+    return max(1.4826 * float(np.median(np.abs(rows))), _SIGMA_FLOOR_MM)
+
+
+def _design(
+    rotations: NDArray[np.float64], labels: NDArray[np.intp], k: int, with_tip: bool
+) -> NDArray[np.float64]:
+    """Rows [R_i | -E_k(i)] of the multi-pivot system (3N, 3 + 3K) or [-E_k] (3N, 3K)."""
+    n = len(rotations)
+    a = np.zeros((n, 3, (3 if with_tip else 0) + 3 * k))
+    off = 3 if with_tip else 0
+    if with_tip:
+        a[:, :, :3] = rotations
+    cols = off + 3 * labels
+    for j in range(3):
+        a[np.arange(n), j, cols + j] = -1.0
+    return a.reshape(3 * n, -1)
+
+
+def _solve_rows(
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    n: int,
+    *,
+    outlier_sigma: float,
+    max_iterations: int,
+    min_inliers: int,
+    keep: NDArray[np.bool_] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+    """Least squares with iterative k-sigma rejection of poses (3 rows each).
+
+    Returns the solution, the inlier mask (N,) and the (N, 3) row residuals.
+    A pose is an outlier when any of its rows exceeds ``outlier_sigma`` times
+    the robust scale of all rows (PLUS counts a pose with any rejected row as
+    an outlier too); the fit is redone on the inliers until the set settles.
+    """
+    inl = np.ones(n, dtype=bool) if keep is None else keep.copy()
+    x = np.zeros(a.shape[1])
+    res = np.zeros((n, 3))
+    for _ in range(max(1, max_iterations)):
+        rows = np.repeat(inl, 3)
+        x, *_ = np.linalg.lstsq(a[rows], b[rows], rcond=None)
+        res = (a @ x - b).reshape(n, 3)
+        if not np.isfinite(outlier_sigma):
+            break
+        sigma = _robust_sigma(res[inl])
+        new = np.all(np.abs(res) <= outlier_sigma * sigma, axis=1)
+        if keep is not None:
+            new &= keep
+        if int(new.sum()) < min_inliers:
+            raise DegenerateDataError(
+                f"pivot calibration: only {int(new.sum())} of {n} poses fit the pivot model "
+                f"within {outlier_sigma:g} sigma ({sigma:.3g} mm); need at least {min_inliers} "
+                "(is the tip resting in the divot?)"
+            )
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    return x, inl, res
+
+
+def _sphere_solution(
+    rotations: NDArray[np.float64], positions: NDArray[np.float64], inl: NDArray[np.bool_]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Algebraic sphere fit of the marker origins, then the tip (Yaniv 2015, sec. 2.3)."""
+    t = positions[inl]
+    # |t_i - c|^2 = r^2  <=>  2 t_i . c + (r^2 - |c|^2) = |t_i|^2
+    a = np.c_[2.0 * t, np.ones(len(t))]
+    sol, *_ = np.linalg.lstsq(a, np.einsum("ij,ij->i", t, t), rcond=None)
+    centre = sol[:3]
+    # p_tip = mean_i R_i^T (c - t_i)
+    tips = np.einsum("nji,nj->ni", rotations[inl], centre - t)
+    return tips.mean(axis=0), centre
+
+
+def calibrate_pivot(
+    stylus_to_reference: ArrayLike,
+    *,
+    method: Literal["algebraic", "sphere"] = "algebraic",
+    outlier_sigma: float = 3.0,
+    max_iterations: int = 20,
+    min_poses: int = MIN_POSES,
+    min_swing_deg: float = MIN_SWING_DEG,
+    min_spread_deg: float = MIN_SPREAD_DEG,
+) -> PivotCalibration:
+    """Tip offset and pivot point from poses of a stylus pivoting about its tip.
+
+    Parameters
+    ----------
+    stylus_to_reference : (N, 4, 4) array_like of float
+        StylusToReference (marker to reference) per valid frame, mm.
+    method : {"algebraic", "sphere"}
+        Yaniv's algebraic one-step least squares (as PLUS), or sphere fitting.
+    outlier_sigma : float
+        Reject poses with a residual row beyond this many robust sigmas
+        (``inf`` keeps all poses).
+    max_iterations : int
+        Most refits of the rejection loop.
+    min_poses : int
+        Fewest poses (before and after rejection).
+    min_swing_deg : float
+        Smallest angular range (largest rotation between two poses); PLUS's default is 15.
+    min_spread_deg : float
+        Smallest RMS tilt in the least-determined direction.
+
+    Returns
+    -------
+    PivotCalibration
+
+    Raises
+    ------
+    InputError
+        Bad shapes, non-finite values, improper rotations, unknown method.
+    DegenerateDataError
+        Too few poses, a swing too small (the message gives the angular range
+        and the weakest spread), or too many outliers.
+
+    Notes
+    -----
+    Algebraic: ``[R_i | -I] [p_tip; p_pivot] = -t_i`` (Yaniv 2015, eq. 3).
+    Sphere: ``2 t_i . c + k = |t_i|^2`` for centre ``c`` (the pivot), then
+    ``p_tip = mean R_i^T (c - t_i)`` (Yaniv 2015, sec. 2.3). Both share the
+    outlier rejection on the residual rows ``R_i p_tip + t_i - p_pivot``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from scipy.spatial.transform import Rotation
+    >>> rng = np.random.default_rng(1)
+    >>> rot = Rotation.from_rotvec(rng.uniform(-0.4, 0.4, (60, 3))).as_matrix()
+    >>> tip, pivot = np.array([5.0, -2.0, 160.0]), np.array([10.0, 20.0, -300.0])
+    >>> poses = np.tile(np.eye(4), (60, 1, 1))
+    >>> poses[:, :3, :3] = rot
+    >>> poses[:, :3, 3] = pivot - rot @ tip
+    >>> cal = calibrate_pivot(poses)
+    >>> np.round(cal.tip_mm, 6).tolist(), cal.rms_mm < 1e-9
+    ([5.0, -2.0, 160.0], True)
+    """
+    check_choice(method, PIVOT_METHODS, "method")
+    poses = _check_poses(stylus_to_reference)
+    n = len(poses)
+    if n < min_poses:
+        raise DegenerateDataError(
+            f"pivot calibration needs at least {min_poses} valid poses, got {n}"
+        )
+    rotations, positions = poses[:, :3, :3], poses[:, :3, 3]
+    _check_swing(rotations, np.zeros(n, dtype=np.intp), 1, min_swing_deg, min_spread_deg)
+
+    labels = np.zeros(n, dtype=np.intp)
+    a = _design(rotations, labels, 1, with_tip=True)
+    b = -positions.reshape(-1)
+    x, inl, _ = _solve_rows(
+        a, b, n, outlier_sigma=outlier_sigma, max_iterations=max_iterations, min_inliers=min_poses
+    )
+    if method == "sphere":
+        # start from the algebraic inliers: a sphere cap is easily dragged by a glitch
+        for _ in range(max(1, max_iterations)):
+            tip, pivot = _sphere_solution(rotations, positions, inl)
+            res = rotations @ tip + positions - pivot
+            if not np.isfinite(outlier_sigma):
+                break
+            sigma = _robust_sigma(res[inl])
+            new = np.all(np.abs(res) <= outlier_sigma * sigma, axis=1)
+            if new.sum() < min_poses:
+                raise DegenerateDataError(
+                    f"pivot calibration: only {int(new.sum())} of {n} poses fit the sphere "
+                    f"within {outlier_sigma:g} sigma; need at least {min_poses}"
+                )
+            if np.array_equal(new, inl):
+                break
+            inl = new
+        x = np.r_[tip, pivot]
+    tip, pivot = x[:3], x[3:]
+    _check_swing(rotations[inl], labels[inl], 1, min_swing_deg, min_spread_deg, after=True)
+
+    res_vec = rotations @ tip + positions - pivot
+    dist = np.linalg.norm(res_vec, axis=1)
+    d_in = dist[inl]
+    a_in = a[np.repeat(inl, 3)]
+    sv = np.linalg.svd(a_in, compute_uv=False)
+    dof = max(3 * int(inl.sum()) - 6, 1)
+    sigma2 = float(np.sum(res_vec[inl] ** 2)) / dof
+    cov = sigma2 * np.linalg.inv(a_in.T @ a_in)
+    spread = _tilt_spread(rotations[inl], labels[inl], 1)
+    if (~inl).any():
+        logger.info("pivot calibration: %d of %d poses rejected as outliers", (~inl).sum(), n)
+    return PivotCalibration(
+        tip_mm=tip.copy(),
+        pivot_mm=pivot.copy(),
+        residuals_mm=dist,
+        inliers=inl,
+        mean_mm=float(d_in.mean()),
+        rms_mm=float(np.sqrt(np.mean(d_in**2))),
+        max_mm=float(d_in.max()),
+        tip_sd_mm=np.sqrt(np.diag(cov)[:3]),
+        angular_range_deg=angular_range_deg(rotations[inl]),
+        shaft_range_deg=shaft_range_deg(rotations[inl], tip),
+        weakest_spread_deg=float(np.degrees(spread[-1])),
+        condition_number=float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf"),
+        method=method,
+    )
+
+
+def _check_swing(
+    rotations: NDArray[np.float64],
+    labels: NDArray[np.intp],
+    k: int,
+    min_swing_deg: float,
+    min_spread_deg: float,
+    *,
+    after: bool = False,
+) -> None:
+    """Refuse poses whose rotations cannot determine the tip (DegenerateDataError)."""
+    which = "the inlier poses" if after else "the poses"
+    if k == 1:
+        rng_deg = angular_range_deg(rotations)
+        if rng_deg < min_swing_deg:
+            raise DegenerateDataError(
+                f"stylus swing too small to determine the tip: angular range of {which} "
+                f"{rng_deg:.1f} deg, need at least {min_swing_deg:g} deg "
+                "(swing the shaft further while the tip rests in the divot)"
+            )
+    spread = float(np.degrees(_tilt_spread(rotations, labels, k)[-1]))
+    if spread < min_spread_deg:
+        ranges = f"angular range {angular_range_deg(rotations):.1f} deg, " if k == 1 else ""
+        raise DegenerateDataError(
+            f"stylus swing does not determine the tip in every direction: {ranges}"
+            f"RMS tilt in the weakest direction {spread:.2f} deg, need at least "
+            f"{min_spread_deg:g} deg (swing the shaft in two directions, not in one "
+            "plane or only about its axis)"
+        )
+
+
+def calibrate_pivots(
+    stylus_to_reference: ArrayLike,
+    labels: ArrayLike,
+    *,
+    tip_mm: ArrayLike | None = None,
+    outlier_sigma: float = 3.0,
+    max_iterations: int = 20,
+    min_spread_deg: float = MIN_SPREAD_DEG,
+) -> MultiPivotCalibration:
+    """One pivot point per segment of poses, with a shared (or given) tip offset.
+
+    Parameters
+    ----------
+    stylus_to_reference : (N, 4, 4) array_like of float
+        StylusToReference of the poses of all segments, mm.
+    labels : (N,) array_like of int
+        Segment index 0..K-1 of each pose (every segment must have 3 poses or more).
+    tip_mm : (3,) array_like of float, optional
+        A known tip (``Stylus`` frame, mm). When given, only the pivot points
+        are estimated (``p_pivot,k`` = robust mean of the tip positions).
+        When omitted, the tip is estimated with them.
+    outlier_sigma, max_iterations : as :func:`calibrate_pivot`.
+    min_spread_deg : float
+        Smallest RMS tilt (rotations centred per segment) in the
+        least-determined direction, required to estimate the tip.
+
+    Returns
+    -------
+    MultiPivotCalibration
+
+    Raises
+    ------
+    InputError
+        Bad shapes or labels.
+    DegenerateDataError
+        The tip is to be estimated but the swings do not determine it.
+
+    Notes
+    -----
+    ``[R_i | -E_k(i)] [p_tip; p_1; ...; p_K] = -t_i`` where ``E_k`` selects
+    segment k's pivot: the algebraic one-step system of Yaniv (2015) with one
+    pivot per segment.
+    """
+    poses = _check_poses(stylus_to_reference)
+    n = len(poses)
+    lab = np.asarray(labels)
+    if lab.shape != (n,) or (n and not np.issubdtype(lab.dtype, np.integer)):
+        raise InputError(f"labels must be ({n},) integers, got shape {lab.shape}")
+    lab = lab.astype(np.intp)
+    if n == 0 or lab.min() < 0:
+        raise InputError("labels must be non-negative and there must be poses")
+    k = int(lab.max()) + 1
+    counts = np.bincount(lab, minlength=k)
+    if np.any(counts < 3):
+        raise InputError(f"every segment needs at least 3 poses, got counts {counts.tolist()}")
+    rotations, positions = poses[:, :3, :3], poses[:, :3, 3]
+    estimate = tip_mm is None
+    if estimate:
+        _check_swing(rotations, lab, k, 0.0, min_spread_deg)
+        a = _design(rotations, lab, k, with_tip=True)
+        b = -positions.reshape(-1)
+    else:
+        tip_fixed = np.asarray(tip_mm, dtype=np.float64)
+        if tip_fixed.shape != (3,) or not np.all(np.isfinite(tip_fixed)):
+            raise InputError(f"tip_mm must be a finite (3,) vector, got shape {tip_fixed.shape}")
+        a = _design(rotations, lab, k, with_tip=False)
+        b = -(rotations @ tip_fixed + positions).reshape(-1)
+    x, inl, res = _solve_rows(
+        a, b, n, outlier_sigma=outlier_sigma, max_iterations=max_iterations, min_inliers=3
+    )
+    if estimate:
+        tip, pivots = x[:3], x[3:].reshape(k, 3)
+    else:
+        tip, pivots = tip_fixed, x.reshape(k, 3)
+    dist = np.linalg.norm(res, axis=1)
+    seg_mean, seg_rms, seg_max, seg_sd = (np.full(k, np.nan) for _ in range(4))
+    rows = np.repeat(inl, 3)
+    dof = max(int(rows.sum()) - a.shape[1], 1)
+    sigma2 = float(np.sum(res[inl] ** 2)) / dof
+    ata = a[rows].T @ a[rows]
+    try:
+        cov = sigma2 * np.linalg.inv(ata)
+    except np.linalg.LinAlgError as exc:
+        raise DegenerateDataError(
+            "pivot points: a segment has no poses left after outlier rejection"
+        ) from exc
+    off = 3 if estimate else 0
+    for g in range(k):
+        sel = inl & (lab == g)
+        if not sel.any():
+            raise DegenerateDataError(
+                f"pivot points: segment {g} has no poses left after outlier rejection"
+            )
+        seg_mean[g] = dist[sel].mean()
+        seg_rms[g] = np.sqrt(np.mean(dist[sel] ** 2))
+        seg_max[g] = dist[sel].max()
+        block = cov[off + 3 * g : off + 3 * g + 3, off + 3 * g : off + 3 * g + 3]
+        seg_sd[g] = np.sqrt(np.trace(block))
+    spread = float(np.degrees(_tilt_spread(rotations[inl], lab[inl], k)[-1]))
+    return MultiPivotCalibration(
+        tip_mm=np.array(tip, dtype=np.float64),
+        pivots_mm=np.array(pivots, dtype=np.float64),
+        residuals_mm=dist,
+        inliers=inl,
+        segment_mean_mm=seg_mean,
+        segment_rms_mm=seg_rms,
+        segment_max_mm=seg_max,
+        segment_pivot_sd_mm=seg_sd,
+        tip_sd_mm=np.sqrt(np.diag(cov)[:3]) if estimate else np.zeros(3),
+        tip_estimated=estimate,
+        weakest_spread_deg=spread,
+    )

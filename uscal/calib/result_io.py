@@ -1,0 +1,135 @@
+"""Reading a calibration result (``uscal.nwire/1`` JSON) for the commands that use one.
+
+``uscal shape`` and ``uscal validate`` need only the calibrated chain from a
+result file: ``schema`` and ``ImageToProbe``, and ``image_size`` and
+``tracker_lag_s`` when present (DESIGN.md, "Interfaces"). Everything else in
+the file is ignored, so a hand-written file with just these keys works too.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uscal._errors import InputError
+
+SCHEMA = "uscal.nwire/1"
+"""The schema tag a calibration result must carry."""
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationChain:
+    """The part of a calibration result that maps image pixels into the Probe frame.
+
+    Attributes
+    ----------
+    image_to_probe : (4, 4) ndarray of float
+        ``ImageToProbe``: pixels ``(u, v, 0, 1)`` to mm in Probe (carries the spacing).
+    image_size : tuple of int (width, height) in px, or None
+        The image size the calibration was made for; None when the file does not say.
+    tracker_lag_s : float
+        Tracker-to-video lag, s (``> 0``: tracker timestamps are late); 0 when absent.
+    source : str or None
+        The file it was read from, for messages.
+    """
+
+    image_to_probe: NDArray[np.float64]
+    image_size: tuple[int, int] | None = None
+    tracker_lag_s: float = 0.0
+    source: str | None = None
+
+    @property
+    def spacing_mm_per_px(self) -> tuple[float, float]:
+        """Lengths of the first two columns of ``ImageToProbe`` (mm/px along u and v)."""
+        sx, sy = np.linalg.norm(self.image_to_probe[:3, :2], axis=0)
+        return float(sx), float(sy)
+
+    def check_image_size(self, image_size: tuple[int, int], what: str = "the images") -> None:
+        """Raise InputError when the calibration was made for another image size.
+
+        Parameters
+        ----------
+        image_size : (width, height) in px of the images the chain is applied to.
+        what : how the images are named in the message (e.g. the sweep's file name).
+        """
+        if self.image_size is not None and tuple(self.image_size) != tuple(image_size):
+            w, h = self.image_size
+            raise InputError(
+                f"{self.source or 'calibration'}: image_size is {w}x{h} px but "
+                f"{what} are {image_size[0]}x{image_size[1]} px"
+            )
+
+
+def read_calibration_json(path: str | os.PathLike[str]) -> CalibrationChain:
+    """Read ``ImageToProbe`` (and ``image_size``, ``tracker_lag_s``) from a result JSON.
+
+    Parameters
+    ----------
+    path : a ``uscal.nwire/1`` JSON file (as written by ``uscal nwire``).
+
+    Returns
+    -------
+    CalibrationChain
+
+    Raises
+    ------
+    InputError
+        The file is missing or not JSON, its ``schema`` is not ``uscal.nwire/1``,
+        ``ImageToProbe`` is missing or not a finite 4x4 affine matrix of rank 3
+        with last row 0 0 0 1, ``image_size`` is not two positive integers, or
+        ``tracker_lag_s`` is not a finite number. The message starts with the file name.
+    """
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{name}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{name}: cannot read ({exc})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{name}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{name}: expected a JSON object, got {type(data).__name__}")
+    schema = data.get("schema")
+    if schema != SCHEMA:
+        raise InputError(f"{name}: schema must be {SCHEMA!r}, got {schema!r}")
+    if "ImageToProbe" not in data:
+        raise InputError(f"{name}: no ImageToProbe")
+    try:
+        matrix = np.asarray(data["ImageToProbe"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: ImageToProbe must be a 4x4 array of numbers") from None
+    if matrix.shape != (4, 4):
+        raise InputError(f"{name}: ImageToProbe must have shape (4, 4), got {matrix.shape}")
+    if not np.all(np.isfinite(matrix)):
+        raise InputError(f"{name}: ImageToProbe must be finite")
+    if not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise InputError(f"{name}: ImageToProbe must have last row 0 0 0 1, got {matrix[3]}")
+    if np.linalg.matrix_rank(matrix[:3, :3]) < 3:
+        raise InputError(f"{name}: ImageToProbe's 3x3 part is singular")
+    image_size = None
+    if data.get("image_size") is not None:
+        size = data["image_size"]
+        if (
+            not isinstance(size, list | tuple)
+            or len(size) != 2
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)
+        ):
+            raise InputError(f"{name}: image_size must be [width, height] in px, got {size!r}")
+        image_size = (int(size[0]), int(size[1]))
+    lag = data.get("tracker_lag_s", 0.0)
+    if lag is None:
+        lag = 0.0
+    if not isinstance(lag, int | float) or isinstance(lag, bool) or not math.isfinite(lag):
+        raise InputError(f"{name}: tracker_lag_s must be a number of seconds, got {lag!r}")
+    return CalibrationChain(
+        image_to_probe=matrix, image_size=image_size, tracker_lag_s=float(lag), source=name
+    )

@@ -1,0 +1,232 @@
+"""Rigid-transform maths on 4x4 homogeneous matrices and (N, 4, 4) stacks.
+
+Transforms follow PLUS: ``AToB`` maps points of frame A into frame B,
+``p_B = AToB @ p_A`` with homogeneous column vectors; translations in mm.
+Rotation maths goes through :class:`scipy.spatial.transform.Rotation`.
+
+Quaternions are always named by their component order, ``"wxyz"`` (scalar
+first, as PLUS and most optical trackers export) or ``"xyzw"`` (scalar last,
+as scipy); there is no default. Euler angles are always given as
+``(rx, ry, rz)`` = ``(alpha, beta, gamma)`` in radians together with a named
+convention (see :data:`EULER_CONVENTIONS`); there is no default either,
+because a wrong guess gives plausible-looking, wrong poses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from uscal._errors import InputError
+from uscal._validation import check_choice
+from uscal.trackers._rigid import _stack, check_rigid, invert, rotation_defects
+
+__all__ = [
+    "EULER_CONVENTIONS",
+    "QUATERNION_ORDERS",
+    "average_poses",
+    "check_rigid",
+    "euler_from_pose",
+    "invert",
+    "orthonormalize",
+    "pose_from_euler",
+    "pose_from_quaternion",
+    "pose_from_rotvec",
+    "quaternion_from_pose",
+    "rotation_defects",
+    "rotvec_from_pose",
+]
+
+QUATERNION_ORDERS = ("wxyz", "xyzw")
+"""Component orders accepted wherever a quaternion is read or written."""
+
+EULER_CONVENTIONS: dict[str, tuple[str, str]] = {
+    "rz_ry_rx": ("xyz", "R = Rz(gamma) @ Ry(beta) @ Rx(alpha) (seed thesis eq. 4.1)"),
+    "rx_ry_rz": ("XYZ", "R = Rx(alpha) @ Ry(beta) @ Rz(gamma) (seed thesis appendix code)"),
+}
+"""Named Euler conventions: name -> (scipy sequence, the composition it means).
+
+Angles are always ``(alpha, beta, gamma)`` about x, y and z. ``"rz_ry_rx"``
+rotates about the fixed x axis first, then y, then z (scipy extrinsic
+``"xyz"``); ``"rx_ry_rz"`` composes ``Rx @ Ry @ Rz`` (scipy intrinsic ``"XYZ"``).
+"""
+
+
+def _poses(rotation: Rotation, positions_mm: ArrayLike) -> NDArray[np.float64]:
+    mats = rotation.as_matrix()
+    single = mats.ndim == 2
+    mats = mats.reshape(-1, 3, 3)
+    pos = np.asarray(positions_mm, dtype=np.float64).reshape(-1, 3)
+    if len(pos) != len(mats):
+        raise InputError(f"got {len(mats)} rotations but {len(pos)} positions")
+    out = np.zeros((len(mats), 4, 4))
+    out[:, :3, :3] = mats
+    out[:, :3, 3] = pos
+    out[:, 3, 3] = 1.0
+    return out[0] if single else out
+
+
+def _rotation_of(transforms: ArrayLike) -> tuple[Rotation, NDArray[np.float64], bool]:
+    stack, single = _stack(transforms, "transforms")
+    return Rotation.from_matrix(stack[:, :3, :3]), stack[:, :3, 3], single
+
+
+def _quat_to_scipy(quaternions: ArrayLike, order: str) -> NDArray[np.float64]:
+    check_choice(order, QUATERNION_ORDERS, "quaternion order")
+    q = np.asarray(quaternions, dtype=np.float64)
+    if q.shape[-1] != 4:
+        raise InputError(f"quaternions must have shape (4,) or (N, 4), got {q.shape}")
+    return q[..., [1, 2, 3, 0]] if order == "wxyz" else q
+
+
+def pose_from_quaternion(
+    quaternions: ArrayLike, positions_mm: ArrayLike, *, order: str
+) -> NDArray[np.float64]:
+    """Rigid transforms from unit quaternions and positions.
+
+    Parameters
+    ----------
+    quaternions : (4,) or (N, 4) array_like of float
+        Rotations, components in ``order``; normalised here (tracker exports
+        round them to a few digits), refused when zero.
+    positions_mm : (3,) or (N, 3) array_like of float, mm
+    order : {"wxyz", "xyzw"}
+        Component order, scalar first or scalar last.
+
+    Returns
+    -------
+    (4, 4) or (N, 4, 4) ndarray of float
+    """
+    q = _quat_to_scipy(quaternions, order)
+    norms = np.linalg.norm(q, axis=-1)
+    if np.any(~np.isfinite(norms)) or np.any(norms < 1e-12):
+        raise InputError("quaternions must be finite and non-zero")
+    return _poses(Rotation.from_quat(q), positions_mm)
+
+
+def quaternion_from_pose(transforms: ArrayLike, *, order: str) -> NDArray[np.float64]:
+    """Unit quaternions (components in ``order``, scalar part >= 0) of rigid transforms.
+
+    Returns (4,) for a (4, 4) input, (N, 4) for (N, 4, 4).
+    """
+    check_choice(order, QUATERNION_ORDERS, "quaternion order")
+    rot, _, single = _rotation_of(transforms)
+    q = rot.as_quat(canonical=True)
+    if order == "wxyz":
+        q = q[:, [3, 0, 1, 2]]
+    return q[0] if single else q
+
+
+def _euler_sequence(convention: str) -> str:
+    check_choice(convention, tuple(EULER_CONVENTIONS), "Euler convention")
+    return EULER_CONVENTIONS[convention][0]
+
+
+def pose_from_euler(
+    angles_rad: ArrayLike, positions_mm: ArrayLike, *, convention: str
+) -> NDArray[np.float64]:
+    """Rigid transforms from Euler angles ``(alpha, beta, gamma)`` about x, y, z and positions.
+
+    Parameters
+    ----------
+    angles_rad : (3,) or (N, 3) array_like of float, rad
+        ``(alpha, beta, gamma)`` = rotation about x, y and z.
+    positions_mm : (3,) or (N, 3) array_like of float, mm
+    convention : {"rz_ry_rx", "rx_ry_rz"}
+        ``"rz_ry_rx"``: ``R = Rz(gamma) Ry(beta) Rx(alpha)`` (seed thesis eq. 4.1);
+        ``"rx_ry_rz"``: ``R = Rx(alpha) Ry(beta) Rz(gamma)`` (the composition
+        ``transl . Rx . Ry . Rz`` of the seed thesis's appendix code).
+
+    Returns
+    -------
+    (4, 4) or (N, 4, 4) ndarray of float
+        ``[[R, p], [0, 1]]``: the translation is applied after the rotation.
+
+    Examples
+    --------
+    >>> t = pose_from_euler([0.0, 0.0, np.pi / 2], [0.0, 0.0, 0.0], convention="rz_ry_rx")
+    >>> np.round(t[:3, :3] @ [1.0, 0.0, 0.0], 12).tolist()
+    [0.0, 1.0, 0.0]
+    """
+    seq = _euler_sequence(convention)
+    angles = np.asarray(angles_rad, dtype=np.float64)
+    if angles.shape[-1] != 3:
+        raise InputError(f"angles must have shape (3,) or (N, 3), got {angles.shape}")
+    return _poses(Rotation.from_euler(seq, angles), positions_mm)
+
+
+def euler_from_pose(transforms: ArrayLike, *, convention: str) -> NDArray[np.float64]:
+    """Euler angles ``(alpha, beta, gamma)`` (rad) of rigid transforms (:func:`pose_from_euler`)."""
+    seq = _euler_sequence(convention)
+    rot, _, single = _rotation_of(transforms)
+    angles = rot.as_euler(seq)
+    return angles[0] if single else angles
+
+
+def pose_from_rotvec(rotvecs_rad: ArrayLike, positions_mm: ArrayLike) -> NDArray[np.float64]:
+    """Rigid transforms from axis-angle vectors (axis * angle, rad) and positions (mm)."""
+    r = np.asarray(rotvecs_rad, dtype=np.float64)
+    if r.shape[-1] != 3:
+        raise InputError(f"rotation vectors must have shape (3,) or (N, 3), got {r.shape}")
+    return _poses(Rotation.from_rotvec(r), positions_mm)
+
+
+def rotvec_from_pose(transforms: ArrayLike) -> NDArray[np.float64]:
+    """Axis-angle vectors (axis * angle, rad; angle in [0, pi]) of rigid transforms."""
+    rot, _, single = _rotation_of(transforms)
+    v = rot.as_rotvec()
+    return v[0] if single else v
+
+
+def orthonormalize(transforms: ArrayLike) -> NDArray[np.float64]:
+    """Nearest proper rigid transforms (polar decomposition of the rotation block).
+
+    The rotation block ``M`` is replaced by ``U diag(1, 1, det(U V^T)) V^T``
+    from its SVD ``M = U S V^T`` (the closest rotation in the Frobenius norm);
+    translations are kept. Use it on purpose (e.g. after averaging); readers
+    never call it: a bad rotation in a file is reported, not repaired.
+
+    Returns (4, 4) or (N, 4, 4) as given.
+    """
+    stack, single = _stack(transforms, "transforms")
+    u, _, vt = np.linalg.svd(stack[:, :3, :3])
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    out = stack.copy()
+    out[:, :3, :3] = u @ vt
+    out[:, 3] = [0.0, 0.0, 0.0, 1.0]
+    return out[0] if single else out
+
+
+def average_poses(
+    transforms: ArrayLike, *, weights: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """Mean of rigid transforms: chordal L2 mean rotation and weighted mean translation.
+
+    Parameters
+    ----------
+    transforms : (N, 4, 4) array_like of float
+    weights : (N,) array_like of float, optional
+        Non-negative weights (default equal).
+
+    Returns
+    -------
+    (4, 4) ndarray of float
+
+    Notes
+    -----
+    The rotation is :meth:`scipy.spatial.transform.Rotation.mean` (Markley et
+    al. 2007, "Averaging quaternions", doi:10.2514/1.28949).
+    """
+    stack, _ = _stack(transforms, "transforms")
+    if len(stack) == 0:
+        raise InputError("cannot average zero poses")
+    w = np.ones(len(stack)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != (len(stack),) or np.any(w < 0) or not np.any(w > 0):
+        raise InputError(f"weights must be {len(stack)} non-negative values, not all zero")
+    rot = Rotation.from_matrix(stack[:, :3, :3]).mean(weights=w)
+    out = np.eye(4)
+    out[:3, :3] = rot.as_matrix()
+    out[:3, 3] = np.average(stack[:, :3, 3], axis=0, weights=w)
+    return out
