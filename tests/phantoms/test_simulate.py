@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -12,10 +13,15 @@ from uscal._errors import InputError
 from uscal.calib.middle_wire import middle_wire_points
 from uscal.phantoms.model import PhantomDefinition
 from uscal.phantoms.plus_xml import read_phantom_definition
-from uscal.phantoms.simulate import MARKER_LAYOUT_MM, simulate_nwire_geometry
+from uscal.phantoms.simulate import (
+    MARKER_LAYOUT_MM,
+    simulate_nwire_capture,
+    simulate_nwire_geometry,
+)
 from uscal.trackers.se3 import invert
 
 SMALL = {"image_size_px": (400, 300), "spacing_mm_per_px": (0.16, 0.15)}
+_SMALL_ARGS = ["--image-size", "400", "300", "--spacing", "0.16", "0.15"]
 
 
 @pytest.fixture(scope="module")
@@ -242,3 +248,250 @@ def test_bad_options_raise(fcal20: PhantomDefinition, kwargs: dict, match: str) 
 def test_phantom_must_be_a_definition() -> None:
     with pytest.raises(InputError, match="phantom must be a PhantomDefinition"):
         simulate_nwire_geometry("fcal-2.0", n_frames=10)
+
+
+# ------------------------------------------------------------------ B-mode rendering
+
+
+@pytest.fixture(scope="module")
+def rendered() -> dict:
+    """Small rendered captures of both phantoms (rendering is the slow part: once)."""
+    from uscal.phantoms.builtin import builtin_phantom
+
+    out = {}
+    for name, seed in (("fcal-2.0", 21), ("fcal-3.1", 22)):
+        out[name] = simulate_nwire_capture(
+            builtin_phantom(name), seed=seed, n_frames=40, tracker_noise_mm=0.1, **SMALL
+        )
+    return out
+
+
+def _segmentation(capture):
+    from uscal.calib.detection import segmentation_parameters_from_element
+    from uscal.phantoms.simulate import device_set_config
+
+    return segmentation_parameters_from_element(device_set_config(capture).find("Segmentation"))
+
+
+@pytest.mark.parametrize("name", ["fcal-2.0", "fcal-3.1"])
+def test_detected_dots_match_the_truth_dots(rendered: dict, name: str) -> None:
+    """The detector tuned on real PLUS frames finds the rendered dots within 0.5 px (median)."""
+    from uscal.calib.detection import detect_sequence
+
+    capture = rendered[name]
+    fiducials = detect_sequence(capture.images, capture.geometry.phantom, _segmentation(capture))
+    ok = np.array([f.ok for f in fiducials])
+    assert ok.mean() >= 0.9
+    found = np.array([f.points_px for f in fiducials])[ok]
+    distance = np.linalg.norm(found - capture.geometry.points_px[ok], axis=-1)
+    assert np.median(distance) <= 0.5
+    assert np.percentile(distance, 95) <= 1.0
+    # no systematic offset (the echoes are centred on the crossings), px
+    assert np.abs(np.mean(found - capture.geometry.points_px[ok], axis=(0, 1))).max() < 0.15
+
+
+def test_rendered_images_look_like_bmode(rendered: dict) -> None:
+    capture = rendered["fcal-2.0"]
+    images = capture.images
+    assert images.dtype == np.uint8 and images.shape == (40, 300, 400)
+    g = capture.geometry
+    clean = [i for i, d in enumerate(capture.dropout) if not d]
+    frame = clean[0]
+    u, v = np.round(g.points_px[frame]).astype(int).T
+    # bright wire echoes at the crossings, dark water elsewhere (mid-depth rows)
+    assert np.all(images[frame, v, u] > 200)
+    assert np.median(images[frame, 100:250]) < 40
+    # near-field band at the top, brighter than the water below it
+    assert images[frame, :5].mean() > 3 * images[frame, 100:250].mean() + 20
+    # speckle: some texture, not a constant background
+    assert images[frame, 100:250].std() > 1.0
+    # echoes widen with depth: the deepest dot's bright blob is wider than the shallowest
+    widths = [
+        np.count_nonzero(images[frame, vv, max(0, uu - 40) : uu + 40] > 128)
+        for uu, vv in zip(u, v, strict=True)
+    ]
+    assert widths[int(np.argmax(v))] > widths[int(np.argmin(v))]
+
+
+def test_dropouts_are_flagged_and_dark() -> None:
+    from uscal.phantoms.builtin import builtin_phantom
+    from uscal.phantoms.simulate import BModeParameters
+
+    capture = simulate_nwire_capture(
+        builtin_phantom("fcal-2.0"),
+        seed=1,
+        n_frames=30,
+        bmode=BModeParameters(dropout_probability=0.5),
+        **SMALL,
+    )
+    kinds = set(capture.dropout)
+    assert {"dark frame", "dark side"} <= kinds
+    dark = [i for i, d in enumerate(capture.dropout) if d == "dark frame"]
+    clean = [i for i, d in enumerate(capture.dropout) if not d]
+    assert capture.images[dark].max() < capture.images[clean].max() / 2
+    assert capture.truth_dict()["dropout"] == list(capture.dropout)
+
+
+def test_rendering_is_fast_enough() -> None:
+    import time
+
+    from uscal.phantoms.builtin import builtin_phantom
+
+    start = time.process_time()  # CPU time: robust to a busy machine
+    simulate_nwire_capture(builtin_phantom("fcal-2.0"), seed=0, n_frames=100)  # 640 x 480
+    assert time.process_time() - start < 8.0  # ~1.5 s on an idle core
+
+
+# ------------------------------------------------------------------- files and CLI
+
+
+def test_written_capture_reads_back(rendered: dict, tmp_path: Path) -> None:
+    from uscal.calib.config import read_calibration_config
+    from uscal.calib.validation import read_truth_json
+    from uscal.phantoms.simulate import write_simulated_capture
+    from uscal.trackers.io import read_sequence
+    from uscal.trackers.repository import frame_transforms
+
+    capture = rendered["fcal-3.1"]
+    files = write_simulated_capture(capture, tmp_path / "sim")
+    sequence = read_sequence(files.capture)
+    np.testing.assert_array_equal(sequence.images, capture.images)
+    np.testing.assert_allclose(sequence.timestamps_s, capture.geometry.timestamps_s, atol=1e-6)
+    p2r, valid = frame_transforms(sequence, "ProbeToReference")
+    assert valid.all()
+    expected = invert(capture.geometry.reference_to_tracker_measured) @ (
+        capture.geometry.probe_to_tracker
+    )
+    np.testing.assert_allclose(p2r, expected, atol=1e-6)
+    config = read_calibration_config(files.config)
+    assert config.phantom == capture.geometry.phantom
+    np.testing.assert_allclose(config.phantom_to_reference, capture.geometry.phantom_to_reference)
+    assert config.segmentation.approximate_spacing_mm_per_pixel == pytest.approx(0.155)
+    truth = read_truth_json(files.truth)
+    np.testing.assert_allclose(truth.image_to_probe, capture.geometry.image_to_probe)
+
+
+def test_writing_leaves_no_partial_set(rendered: dict, tmp_path: Path, monkeypatch) -> None:
+    import uscal.phantoms.simulate as simulate
+
+    def fail(path, data):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(simulate, "write_json", fail)
+    with pytest.raises(OSError, match="disk full"):
+        simulate.write_simulated_capture(rendered["fcal-2.0"], tmp_path / "sim")
+    assert list((tmp_path / "sim").iterdir()) == []
+
+
+def test_phantom_registration_error_is_as_asked(fcal20: PhantomDefinition) -> None:
+    from uscal.phantoms.simulate import perturbed_phantom_to_reference
+
+    sim = simulate_nwire_geometry(fcal20, n_frames=5, seed=0, **SMALL)
+    stated = perturbed_phantom_to_reference(sim, error_mm=0.5, seed=1)
+    ends = np.array([p for w in fcal20.wires for p in (w.front_mm, w.back_mm)])
+    h = _homogeneous(ends)
+    moved = (h @ stated.T - h @ sim.phantom_to_reference.T)[:, :3]
+    assert np.sqrt(np.mean(np.sum(moved**2, axis=1))) == pytest.approx(0.5, rel=1e-9)
+
+
+def test_cli_simulate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from uscal.cli import main
+
+    out = tmp_path / "sim"
+    code = main(
+        [
+            "simulate",
+            "nwire",
+            "-o",
+            str(out),
+            "--phantom",
+            "fcal-3.1",
+            "--frames",
+            "12",
+            "--seed",
+            "3",
+            "--image-size",
+            "400",
+            "300",
+            "--spacing",
+            "0.16",
+            "0.15",
+            "--tracker-noise-mm",
+            "0.2",
+            "0.1",
+            "--lag-s",
+            "0.02",
+            "--lose-wires",
+            "0.2",
+            "--phantom-registration-error-mm",
+            "0.3",
+        ]
+    )
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "simulated 12 frames of 400x300 px" in printed
+    assert sorted(p.name for p in out.iterdir()) == ["capture.igs.mha", "config.xml", "truth.json"]
+    truth = json.loads((out / "truth.json").read_text(encoding="utf-8"))
+    assert truth["tracker_lag_s"] == 0.02 and truth["parameters"]["tracker_noise_mm"] == [0.2, 0.1]
+    assert truth["parameters"]["seed"] == 3
+
+
+def test_cli_simulate_with_a_plus_phantom_file(tmp_path: Path, fcal20_config_path: Path) -> None:
+    from uscal.cli import main
+
+    code = main(
+        [
+            "simulate",
+            "nwire",
+            "-o",
+            str(tmp_path / "s"),
+            "--phantom",
+            str(fcal20_config_path),
+            "--frames",
+            "3",
+            "--image-size",
+            "400",
+            "300",
+            "--spacing",
+            "0.16",
+            "0.15",
+        ]
+    )
+    assert code == 0
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--image-size", "100", "80"], "too small for the phantom"),
+        (["--phantom", "fcal-9"], "not a built-in phantom"),
+        (["--frames", "1"], "--frames must be at least 2"),
+        (["--tracker-noise-mm", "0.1", "0.1", "0.1"], "takes one or two values"),
+    ],
+)
+def test_cli_simulate_bad_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], message: str
+) -> None:
+    from uscal.cli import main
+
+    out = tmp_path / "sim"
+    assert main(["simulate", "nwire", "-o", str(out), "--frames", "5", *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_cli_simulate_needs_a_kind(capsys: pytest.CaptureFixture[str]) -> None:
+    from uscal.cli import main
+
+    assert main(["simulate"]) == 2
+    assert "choose what to simulate" in capsys.readouterr().err
+
+
+def test_cli_simulate_output_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from uscal.cli import main
+
+    target = tmp_path / "taken"
+    target.write_text("x", encoding="utf-8")
+    assert main(["simulate", "nwire", "-o", str(target), "--frames", "3", *_SMALL_ARGS]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+    assert target.read_text(encoding="utf-8") == "x"

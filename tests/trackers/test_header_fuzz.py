@@ -42,23 +42,28 @@ def test_nrrd_parser_on_random_bytes(data: bytes) -> None:
         assert str(exc).startswith("fuzz.nrrd: ")
 
 
+_FRAME_NAME = st.text(
+    alphabet=st.characters(min_codepoint=0x21, max_codepoint=0x7E, exclude_characters="="),
+    min_size=1,
+    max_size=20,
+)
+
+
 @settings(max_examples=200, deadline=None)
-@given(st.dictionaries(_KEY, _VALUE, max_size=12))
-def test_metaio_parser_recovers_written_fields(fields: dict[str, str]) -> None:
+@given(
+    st.dictionaries(_KEY.filter(lambda k: not k.startswith("Seq_Frame")), _VALUE, max_size=12),
+    st.lists(st.tuples(st.integers(0, 9999), _FRAME_NAME, _VALUE), max_size=12),
+)
+def test_metaio_parser_recovers_written_fields(
+    fields: dict[str, str], frame_fields: list[tuple[int, str, str]]
+) -> None:
     fields = {k: v.strip() for k, v in fields.items() if k != "ElementDataFile"}
-    text = "".join(f"{k} = {v}\n" for k, v in fields.items()) + "ElementDataFile = LOCAL\n"
-    try:
-        header = parse_metaio_header(text.encode(), "f.mha")
-    except SequenceFormatError as exc:
-        # only a malformed Seq_Frame name may be refused
-        assert "malformed frame field name" in str(exc)
-        return
-    frame = {f"Seq_Frame{i}_{n}": v for i, n, v in header.frame_fields}
-    for key, value in fields.items():
-        if key.startswith("Seq_Frame") and key not in header.fields:
-            assert any(k.endswith(key.split("_", 2)[-1]) for k in frame)
-        else:
-            assert header.fields[key] == value
+    frame_fields = [(i, n, v.strip()) for i, n, v in frame_fields]
+    text = "".join(f"{k} = {v}\n" for k, v in fields.items())
+    text += "".join(f"Seq_Frame{i:04d}_{n} = {v}\n" for i, n, v in frame_fields)
+    header = parse_metaio_header((text + "ElementDataFile = LOCAL\n").encode(), "f.mha")
+    assert header.fields == {**fields, "ElementDataFile": "LOCAL"}
+    assert header.frame_fields == frame_fields
 
 
 def _valid_file() -> bytes:
@@ -110,10 +115,6 @@ def test_reader_on_damaged_files(tmp_path: Path, cut: int, flips: list[tuple[int
         for name, stack in seq.transforms.items():
             assert stack.shape == (seq.n_frames, 4, 4)
             assert seq.transform_valid[name].shape == (seq.n_frames,)
-
-
-def test_undamaged_file_reads() -> None:
-    assert len(VALID) > 100  # the fuzzed file is a real, readable file
 
 
 def test_valid_fuzz_base_file(tmp_path: Path) -> None:

@@ -79,6 +79,29 @@ def test_real_capture_pixels_match_independent_decode(
     np.testing.assert_array_equal(real_sequence.images.ravel(), pixels)
 
 
+def test_real_capture_read_is_fast_and_holds_one_copy_of_the_pixels(
+    real_capture_path: Path,
+) -> None:
+    import time
+    import tracemalloc
+
+    start = time.process_time()  # CPU time: robust to other jobs on the machine
+    seq = read_sequence(real_capture_path)
+    cpu_s = time.process_time() - start
+    assert cpu_s < 1.0
+    pixel_bytes = seq.images.nbytes  # type: ignore[union-attr]
+    del seq
+    tracemalloc.start()
+    try:
+        again = read_sequence(real_capture_path)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert again.n_frames == 190
+    # one copy of the 96 MB of pixels plus bounded buffers (4 MB inflate chunks, header)
+    assert pixel_bytes <= peak < pixel_bytes + 32e6
+
+
 # ---------------------------------------------------------------- round trips
 
 FORMATS = [
@@ -442,7 +465,6 @@ _F0 = ["Seq_Frame0000_Timestamp = 1"]
             _metaio(_one_frame(ElementType="MET_USHORT"), _F0, bytes(24)),
             r"MET_USHORT is not supported",
         ),
-        (_metaio(_one_frame(ElementType="MET_OTHER"), _F0, bytes(12)), r"MET_OTHER with 4 x 3"),
         (_metaio(_one_frame(NDims="2"), _F0, bytes(12)), r"NDims = 2 does not match DimSize"),
         (_metaio(_one_frame(DimSize="4 x 1"), _F0, bytes(12)), r"DimSize must be whole numbers"),
         (_metaio(_one_frame(DimSize="<drop>"), _F0, bytes(12)), r"no DimSize"),
@@ -479,6 +501,17 @@ _F0 = ["Seq_Frame0000_Timestamp = 1"]
             r"UltrasoundImageOrientation 'FM' is not supported",
         ),
         (_metaio(_one_frame(), _F0, bytes(12), end="LIST"), r"one file per slice"),
+        (_metaio(_one_frame(), _F0, bytes(12), end=""), r"ElementDataFile is empty"),
+        (_metaio(_one_frame(dims="0 0 99999999999"), _F0), r"99999999999 frames, more than"),
+        # sizes far beyond the bytes present are refused before anything is allocated
+        (
+            _metaio(_one_frame(dims="100000 100000 100000"), _F0, bytes(10)),
+            r"needs 1000000000000000 bytes, only 10 follow",
+        ),
+        (
+            _metaio(_one_frame("100000 100000 100000", CompressedData="True"), _F0, b"x\x9c"),
+            r"2 bytes cannot inflate to the 1000000000000000 bytes",
+        ),
         (_metaio(_one_frame(BinaryData="False"), _F0, bytes(12)), r"BinaryData = False"),
     ],
 )
@@ -568,3 +601,128 @@ def test_failed_write_leaves_no_file(
     with pytest.raises(SequenceFormatError, match="line break"):
         write_sequence(bad, tmp_path / "out.igs.mha")
     assert list(tmp_path.iterdir()) == []
+
+
+# ---------------------------------------------------------------- captures from the wild
+
+
+def test_video_only_capture_round_trip(
+    tmp_path: Path, make_sequence: Callable[..., TrackedSequence]
+) -> None:
+    seq = make_sequence(names=())
+    assert seq.transform_names == ()
+    for name in ("v.igs.mha", "v.mhd", "v.igs.nrrd"):
+        write_sequence(seq, tmp_path / name)
+        _assert_same(seq, read_sequence(tmp_path / name))
+
+
+def test_windows_line_endings(tmp_path: Path) -> None:
+    pixels = np.arange(12, dtype=np.uint8)
+    text = "\r\n".join([*_one_frame(), "Seq_Frame0000_Timestamp = 1.25", "ElementDataFile = LOCAL"])
+    path = tmp_path / "crlf.igs.mha"
+    path.write_bytes(text.encode() + b"\r\n" + pixels.tobytes())
+    seq = read_sequence(path)
+    np.testing.assert_array_equal(seq.images.ravel(), pixels)  # type: ignore[union-attr]
+    assert seq.timestamps_s.tolist() == [1.25]
+
+
+def test_rgb_metaio_and_nrrd_are_read_as_grey(tmp_path: Path) -> None:
+    rgb = np.zeros((1, 3, 4, 3), dtype=np.uint8)
+    rgb[..., 0] = 200  # pure red 200 -> luma 0.299 * 200 = 59.8 -> 60
+    rgb[0, 1, 2] = [10, 20, 30]  # 0.299*10 + 0.587*20 + 0.114*30 = 18.13 -> 18
+    path = tmp_path / "rgb.igs.mha"
+    path.write_bytes(_metaio(_one_frame(ElementNumberOfChannels="3"), _F0, rgb.tobytes()))
+    seq = read_sequence(path)
+    expected = np.full((1, 3, 4), 60, dtype=np.uint8)
+    expected[0, 1, 2] = 18
+    np.testing.assert_array_equal(seq.images, expected)
+    assert any("converted to grey" in note for note in seq.notes)
+    lines = ["NRRD0004", "type: uint8", "dimension: 4", "sizes: 3 4 3 1",
+             "kinds: RGB-color domain domain list", "encoding: raw"]  # fmt: skip
+    nrrd = tmp_path / "rgb.igs.nrrd"
+    nrrd.write_bytes(("\n".join(lines) + "\n\n").encode() + rgb.tobytes())
+    np.testing.assert_array_equal(read_sequence(nrrd).images, expected)
+    path.write_bytes(_metaio(_one_frame(ElementNumberOfChannels="2"), _F0, bytes(24)))
+    with pytest.raises(SequenceFormatError, match="ElementNumberOfChannels = 2 is not supported"):
+        read_sequence(path)
+
+
+def test_compressed_data_size_larger_than_the_stream_is_a_note(tmp_path: Path) -> None:
+    stream = zlib.compress(bytes(12))
+    fields = _one_frame(CompressedData="True", CompressedDataSize=str(len(stream) + 3))
+    path = tmp_path / "pad.igs.mha"
+    path.write_bytes(_metaio(fields, _F0, stream + b"pad"))
+    seq = read_sequence(path)
+    assert seq.images is not None and seq.images.shape == (1, 3, 4)
+    assert any("3 bytes after the compressed pixel data ignored" in n for n in seq.notes)
+
+
+def test_detached_nrrd_header(tmp_path: Path) -> None:
+    import gzip
+
+    pixels = np.arange(24, dtype=np.uint8)
+    (tmp_path / "data.raw.gz").write_bytes(gzip.compress(pixels.tobytes()))
+    lines = ["NRRD0004", "type: unsigned char", "dimension: 3", "sizes: 4 3 2",
+             "encoding: gzip", "data file: data.raw.gz", "Seq_Frame0000_Timestamp:=1",
+             "Seq_Frame0001_Timestamp:=2"]  # fmt: skip
+    (tmp_path / "seq.nhdr").write_text("\n".join(lines) + "\n")
+    seq = read_sequence(tmp_path / "seq.nhdr")
+    np.testing.assert_array_equal(seq.images.ravel(), pixels)  # type: ignore[union-attr]
+    with pytest.raises(SequenceFormatError, match="detached NRRD headers"):
+        write_sequence(seq, tmp_path / "out.nhdr")
+
+
+@pytest.mark.parametrize(
+    ("name", "fields", "message"),
+    [
+        ("o.igs.mha", {"a = b": "1"}, "field name 'a = b' cannot be written"),
+        ("o.igs.nrrd", {"Probe:Id": "1"}, "field name 'Probe:Id' cannot be written"),
+        ("o.igs.mha", {"Seq_Frame0000_X": "1"}, "looks like a frame field"),
+        ("o.igs.mha", {"Note": " padded "}, "surrounding spaces"),
+    ],
+)
+def test_writer_refuses_fields_that_would_not_read_back(
+    tmp_path: Path, name: str, fields: dict[str, str], message: str
+) -> None:
+    seq = TrackedSequence(timestamps_s=np.array([1.0]), header_fields=fields)
+    with pytest.raises(SequenceFormatError, match=message):
+        write_sequence(seq, tmp_path / name)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("dims", "element", "ndims", "data"),
+    [
+        ("1 1 2", "MET_OTHER", 3, b""),  # PLUS tracker-only: void pixel type, no bytes
+        ("1 1 1 2", "MET_OTHER", 4, b""),  # the same with the z dimension written
+        ("1 1 2", "MET_UCHAR", 3, b"\x00\x00"),  # blank 1x1 frames, no ImageStatus fields
+        ("1 1 1 2", "MET_UCHAR", 4, b"\x00\x00"),
+        ("4 3 2", "MET_OTHER", 3, b""),
+    ],
+)
+def test_tracker_only_forms_written_by_plus(
+    tmp_path: Path, dims: str, element: str, ndims: int, data: bytes
+) -> None:
+    fields = [*_header(dims, element)]
+    fields[1] = f"NDims = {ndims}"
+    path = tmp_path / "t.igs.mha"
+    path.write_bytes(_metaio(fields, _FRAME2, data))
+    seq = read_sequence(path)
+    _check_tracker_only(seq)
+    assert any("tracker-only" in note for note in seq.notes)
+
+
+def test_images_with_the_z_dimension_written(tmp_path: Path) -> None:
+    """Newer PLUS writes 2D frames as NDims = 4, DimSize = W H 1 N."""
+    pixels = np.arange(24, dtype=np.uint8)
+    fields = _header("4 3 1 2")
+    fields[1] = "NDims = 4"
+    path = tmp_path / "z.igs.mha"
+    path.write_bytes(_metaio(fields, _FRAME2, pixels.tobytes()))
+    seq = read_sequence(path)
+    assert seq.images is not None and seq.images.shape == (2, 3, 4)
+    np.testing.assert_array_equal(seq.images.ravel(), pixels)
+    fields[4] = "DimSize = 4 3 2 2"
+    path.write_bytes(_metaio(fields, _FRAME2, bytes(48)))
+    with pytest.raises(SequenceFormatError, match="sequence of volumes"):
+        read_sequence(path)

@@ -109,7 +109,21 @@ def is_table(path: Path) -> bool:
 def load_capture(path: Path, args: argparse.Namespace) -> Any:
     """Read ``path`` as a tracker table or a PLUS sequence (library imported lazily)."""
     if is_table(path):
+        from uscal._errors import InputError
         from uscal.trackers.tracker_csv import read_tracker_csv
+
+        if (args.quaternion_columns is None) == (args.euler_columns is None):
+            raise InputError(
+                f"{path}: a tracker table needs --quaternion-columns with --quaternion-order, "
+                "or --euler-columns with --euler-convention"
+            )
+        if args.euler_columns is not None and args.euler_convention is None:
+            raise InputError(
+                f"{path}: --euler-columns needs --euler-convention: rz_ry_rx (R = Rz Ry Rx, "
+                "seed thesis eq. 4.1) or rx_ry_rz (R = Rx Ry Rz, seed thesis appendix code)"
+            )
+        if args.quaternion_columns is not None and args.quaternion_order is None:
+            raise InputError(f"{path}: --quaternion-columns needs --quaternion-order wxyz or xyzw")
 
         return read_tracker_csv(
             path,

@@ -15,7 +15,7 @@ def _blocks(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer number of blocks, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a number of blocks, got {text!r}") from None
     if value < 2:
         raise argparse.ArgumentTypeError(f"need at least 2 blocks, got {value}")
     return value
@@ -25,7 +25,7 @@ def _speed(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a speed in m/s, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a speed in m/s, got {text!r}") from None
     if not 300.0 <= value <= 3000.0:
         raise argparse.ArgumentTypeError(f"speed of sound must be within 300..3000 m/s, got {text}")
     return value
@@ -98,8 +98,9 @@ def _line(label: str, metrics) -> list[str]:
         f"{label}: {metrics.segmented} of {metrics.frames} frames segmented, {metrics.used} used",
         f"  2D reprojection: RMS {r.rms_mm:.3f} mm ({r.rms_px:.2f} px), mean {r.mean_mm:.3f} mm;"
         f" per-frame common shift {r.common_shift_rms_mm:.3f} mm RMS, rest {r.rest_rms_mm:.3f} mm",
-        f"  PRE3D: {p.mean_mm:.3f} +- {p.std_mm:.3f} mm (lowest 95%), untrimmed {p.mean_untrimmed_mm:.3f}"
-        f" mm; along wire {p.along_wire_rms_mm:.3f} mm RMS, across {p.across_wire_rms_mm:.3f} mm",
+        f"  PRE3D: {p.mean_mm:.3f} +- {p.std_mm:.3f} mm (lowest 95%), untrimmed "
+        f"{p.mean_untrimmed_mm:.3f} mm; along wire {p.along_wire_rms_mm:.3f} mm RMS, "
+        f"across {p.across_wire_rms_mm:.3f} mm",
     ]
 
 
@@ -155,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     if args.report is not None:
         from uscal.calib.report import write_report
 
-        write_report(result, args.report, title=args.capture.name)
+        write_report(result, args.report, images=sequence.images, title=args.capture.name)
     if args.plus_xml is not None:
         from uscal.calib.plus_export import write_plus_config
 

@@ -123,6 +123,18 @@ def enhance_dots(
     margin = bar_half_length_px + disk_radius_px
     cx0, cy0 = max(x0 - margin, 0), max(y0 - margin, 0)
     cx1, cy1 = min(x1 + margin, width), min(y1 + margin, height)
+    # Openings are anti-extensive, so nothing outside the bounding box of the
+    # non-zero pixels ever becomes non-zero, and a box grown by the structuring
+    # elements' reach gives exactly the result of the whole image: process only that.
+    bx, by, bw, bh = cv2.boundingRect(image[cy0:cy1, cx0:cx1])
+    if bw == 0 or bh == 0:
+        return out
+    cx0, cy0, cx1, cy1 = (
+        max(cx0 + bx - margin - 1, cx0),
+        max(cy0 + by - margin - 1, cy0),
+        min(cx0 + bx + bw + margin + 1, cx1),
+        min(cy0 + by + bh + margin + 1, cy1),
+    )
     work = image[cy0:cy1, cx0:cx1]
     if bar_half_length_px > 0:
         for kernel in _line_kernels(bar_half_length_px):
@@ -130,7 +142,10 @@ def enhance_dots(
             work = cv2.subtract(work, opened)  # saturating: clamped at 0
     if disk_radius_px > 0:
         work = cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px))
-    out[y0:y1, x0:x1] = work[y0 - cy0 : y1 - cy0, x0 - cx0 : x1 - cx0]
+    px0, py0 = max(x0, cx0), max(y0, cy0)
+    px1, py1 = min(x1, cx1), min(y1, cy1)
+    if px1 > px0 and py1 > py0:
+        out[py0:py1, px0:px1] = work[py0 - cy0 : py1 - cy0, px0 - cx0 : px1 - cx0]
     return out
 
 

@@ -81,6 +81,17 @@ class Lines:
     def __len__(self) -> int:
         return len(self.dots)
 
+    def strongest(self, count: int) -> Lines:
+        """The first ``count`` lines (they are sorted strongest first)."""
+        if len(self) <= count:
+            return self
+        return Lines(
+            self.dots[:count],
+            self.centres_px[:count],
+            self.directions[:count],
+            self.intensities[:count],
+        )
+
 
 def _wrap_half_turn(angle: NDArray[np.float64]) -> NDArray[np.float64]:
     """Angles modulo pi, in (-pi/2, pi/2]."""

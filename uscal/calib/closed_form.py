@@ -103,7 +103,7 @@ def _trimmed_lstsq(
         res = design[keep] @ coef - target[keep]
         mean, std = res.mean(), res.std()  # population std, as PLUS
         bad = np.abs(res - mean) >= n_sigma * std
-        if std == 0.0 or not bad.any():
+        if std <= 1e-9 or not bad.any():  # residuals at round-off: nothing to trim
             break
         idx = np.flatnonzero(keep)
         keep[idx[bad]] = False
@@ -222,7 +222,13 @@ class BeslFit:
     registration: RigidRegistration
 
 
-def besl_fit(image_px: ArrayLike, probe_mm: ArrayLike, *, spacing_mm_per_px: ArrayLike) -> BeslFit:
+def besl_fit(
+    image_px: ArrayLike,
+    probe_mm: ArrayLike,
+    *,
+    spacing_mm_per_px: ArrayLike,
+    max_condition: float = MAX_CONDITION_AFFINE,
+) -> BeslFit:
     """Rigid (Besl-McKay / Horn) ImageToProbe for a known pixel spacing.
 
     Parameters
@@ -233,6 +239,9 @@ def besl_fit(image_px: ArrayLike, probe_mm: ArrayLike, *, spacing_mm_per_px: Arr
         The corresponding middle-wire points, Probe frame.
     spacing_mm_per_px : (2,) array_like of float
         (sx, sy) in mm/px, e.g. from :func:`affine_lsq`.
+    max_condition : float
+        Refuse image points whose spread (largest over smallest principal
+        axis) exceeds this: nearly collinear points leave the rotation undetermined.
 
     Returns
     -------
@@ -243,7 +252,7 @@ def besl_fit(image_px: ArrayLike, probe_mm: ArrayLike, *, spacing_mm_per_px: Arr
     InputError
         Bad shapes or a non-positive spacing.
     DegenerateDataError
-        Fewer than 3 pairs or collinear points (from ``register_rigid``).
+        Fewer than 3 pairs, or (nearly) collinear points, with the condition number.
 
     Notes
     -----
@@ -260,7 +269,16 @@ def besl_fit(image_px: ArrayLike, probe_mm: ArrayLike, *, spacing_mm_per_px: Arr
         raise InputError(
             f"image_px and probe_mm must have the same length, got {len(uv)} and {len(xyz)}"
         )
+    if len(uv) < 3:
+        raise DegenerateDataError(f"Besl/Horn calibration needs 3 points or more, got {len(uv)}")
     image_mm = np.column_stack([uv * spacing, np.zeros(len(uv))])
+    sv = np.linalg.svd(image_mm[:, :2] - image_mm[:, :2].mean(axis=0), compute_uv=False)
+    cond = float(sv[0] / sv[1]) if sv[1] > 0 else float("inf")
+    if not cond <= max_condition:
+        raise DegenerateDataError(
+            f"the Besl/Horn calibration is ill-conditioned: the middle-wire image points are "
+            f"(nearly) collinear (condition number {cond:.3g} > {max_condition:.3g})"
+        )
     reg = register_rigid(image_mm, xyz)
     m = reg.source_to_target @ np.diag([spacing[0], spacing[1], 1.0, 1.0])
     return BeslFit(image_to_probe=m, spacing_mm_per_px=spacing.copy(), registration=reg)

@@ -16,10 +16,14 @@ Three stages, after PLUS's ``PlusFidPatternRecognition`` (see
    the best one wins if it fits and no other comes close. Unlike PLUS, which
    sorts by image position and so assumes one way of holding the probe, a
    probe turned round (image mirrored) or a phantom scanned from its other
-   side is labelled correctly. ``labelling="image-position"`` gives PLUS's rule.
+   side is labelled correctly. ``labelling="image-position"`` gives PLUS's rule;
+   a symmetric phantom, whose labellings fit alike, gets PLUS's labels when they
+   are among those that fit.
 
-Every frame gets a status: ``"ok"`` or the reason it failed
-("7 candidate dots, need 9", "no pair of lines 9-22 mm apart", ...).
+A frame whose dots do not give a line set is tried again with a smaller disk
+(the disk opening can erase a small wire echo). Every frame gets a status:
+``"ok"`` or the reason it failed ("7 candidate dots, need 9", "no pair of
+lines 9-22 mm apart", ...).
 
 All tolerances are in mm and converted to pixels with the approximate
 spacing, as in PLUS; :func:`segmentation_parameters_from_config` reads them from
@@ -28,6 +32,7 @@ a PLUS device-set config's ``<Segmentation>`` element.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import os
@@ -60,6 +65,12 @@ END_DISTANCE_TOLERANCE_MM = 4.0
 
 MIDDLE_DISTANCE_TOLERANCE_MM = 15.0
 """Tolerance on the distance of the diagonal's dot from a side-wire dot (PLUS, hard-coded)."""
+
+MAX_LINES = 60
+"""Only the strongest candidate lines enter the search for line sets (bounds time on clutter)."""
+
+MAX_LINE_SETS = 16
+"""At most this many valid line sets (strongest first) are labelled; the best fit is kept."""
 
 LABELLINGS = ("geometry", "image-position")
 
@@ -115,7 +126,7 @@ class SegmentationParameters:
         image-position rule (lines by midpoint y, dots by x descending).
     max_labelling_score_mm : float
         uscal: the best labelling must put the dots within this RMS distance
-        (mm, shear included) of their wires.
+        (mm) of their wires.
     min_labelling_margin_ratio : float
         uscal: the second-best labelling must score at least this many times
         worse than the best, else the frame is "ambiguous labelling".
@@ -385,15 +396,20 @@ class FrameFiducials:
         x, y (px; the midpoint of the side-wire dots) and unit direction
         dx, dy (dx >= 0). NaN when not found.
     labelling_score_mm : float
-        RMS distance (mm, shear included) of the dots from their wires under
-        the best affine map into the Phantom frame; NaN when not reached or
-        when labelled by image position.
+        RMS distance (mm) of the dots from their wires under the best-fitting
+        map into the Phantom frame (orthogonal image axes, free spacings);
+        NaN when not reached or when labelled by image position.
     labelling_runner_up_mm : float
         The same for the second-best labelling (inf when there is none).
     image_to_phantom : (4, 4) ndarray of float
         The fitted map from pixels (u, v, 0, 1) into the Phantom frame (mm): a
         rough pose and spacing from this image alone (columns 0, 1 in mm/px,
         column 2 a unit normal). NaN when not labelled by geometry.
+    labelled_by : str
+        How the wires were named: "geometry"; "image-position" (asked for, or
+        a single-pattern phantom); "geometry+image-position" (several
+        labellings fit a symmetric phantom alike and PLUS's image-position one
+        is among them); "" when the frame failed.
     """
 
     points_px: NDArray[np.float64]
@@ -405,6 +421,7 @@ class FrameFiducials:
     labelling_score_mm: float = math.nan
     labelling_runner_up_mm: float = math.nan
     image_to_phantom: NDArray[np.float64] = field(default_factory=lambda: np.full((4, 4), np.nan))
+    labelled_by: str = ""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -427,6 +444,7 @@ class _Detector:
     limits: _lines.LineLimits
     geometry: _labelling.WireGeometry
     hypotheses: _labelling.Hypotheses
+    identity: _labelling.Hypotheses
     bar_half_length_px: int
     disk_radius_px: int
     retry_disk_radius_px: int
@@ -451,6 +469,7 @@ class _Detector:
             mid_mm.append(float((middle - w1.front_mm) @ unit))
             planes.append((pattern.plane_normal, w1.front_mm))
         k = len(phantom.patterns)
+        geometry = _labelling.WireGeometry.from_phantom(phantom)
         distances = [
             abs(float(planes[a][0] @ (planes[b][1] - planes[a][1])))
             for a in range(k)
@@ -476,8 +495,9 @@ class _Detector:
             params=params,
             n_patterns=k,
             limits=limits,
-            geometry=_labelling.WireGeometry.from_phantom(phantom),
-            hypotheses=_labelling.Hypotheses.all_for(k),
+            geometry=geometry,
+            hypotheses=geometry.hypotheses(),
+            identity=_labelling.Hypotheses.identity(k),
             bar_half_length_px=round(params.morphological_opening_bar_size_mm / spacing),
             disk_radius_px=round(params.morphological_opening_circle_radius_mm / spacing),
             retry_disk_radius_px=round(
@@ -540,7 +560,7 @@ class _Detector:
 
         if len(centres) < 3 * k:
             return failed(f"{len(centres)} candidate dots, need {3 * k}"), False
-        lines = _lines.find_lines(centres, dots.scores, self.limits)
+        lines = _lines.find_lines(centres, dots.scores, self.limits).strongest(MAX_LINES)
         if len(lines) == 0:
             lo, hi = self.end_span_mm
             return failed(f"no 3 collinear dots spanning {_fmt(lo)}-{_fmt(hi)} mm"), False
@@ -551,7 +571,7 @@ class _Detector:
             sets: list[tuple[int, ...]] = [(i,) for i in range(len(lines))]
         else:
             checks = _lines.pair_checks(lines, self.limits)
-            sets = list(_lines.line_sets(checks.compatible, k))
+            sets = list(itertools.islice(_lines.line_sets(checks.compatible, k), MAX_LINE_SETS))
             if not sets:
                 return failed(self._pair_failure(checks)), False
         return self._label(centres, dots, lines, sets, failed), True
@@ -570,19 +590,19 @@ class _Detector:
         if params.labelling == "image-position" or k == 1:
             chosen = sets[0]  # strongest first, as PLUS
             points = _labelling.label_by_image_position(centres[lines.dots[list(chosen)]])
-            return self._result(points, lines, chosen, dots)
+            return self._result(points, lines, _by_image_position(lines, centres, chosen), dots)
+        # sort each set's lines by their offset across the image (the hypotheses assume it)
+        sets = [_sorted_across(lines, candidate) for candidate in sets]
+        spacing = params.approximate_spacing_mm_per_pixel
         labelled = [
             _labelling.label_lines(
-                centres[lines.dots[list(candidate)]],
-                self.geometry,
-                self.hypotheses,
-                params.approximate_spacing_mm_per_pixel,
+                centres[lines.dots[list(candidate)]], self.geometry, self.hypotheses, spacing
             )
             for candidate in sets
         ]
         pick = min(range(len(sets)), key=lambda i: labelled[i].score_mm)
         best, best_set = labelled[pick], sets[pick]
-        extra = {
+        extra: dict[str, object] = {
             "labelling_score_mm": best.score_mm,
             "labelling_runner_up_mm": best.runner_up_mm,
         }
@@ -592,17 +612,34 @@ class _Detector:
                 f"limit {_fmt(params.max_labelling_score_mm)} mm)",
                 **extra,
             )
-        if best.runner_up_mm < params.min_labelling_margin_ratio * best.score_mm:
-            return failed(
-                f"ambiguous labelling ({best.score_mm:.2f} mm vs {best.runner_up_mm:.2f} mm)",
+        tie = params.min_labelling_margin_ratio * best.score_mm
+        if best.runner_up_mm >= tie:
+            return self._result(
+                best.points_px,
+                lines,
+                tuple(best_set[i] for i in best.line_of),
+                dots,
+                image_to_phantom=best.image_to_phantom,
+                labelled_by="geometry",
                 **extra,
             )
-        return self._result(
-            best.points_px,
-            lines,
-            tuple(best_set[i] for i in best.line_of),
-            dots,
-            image_to_phantom=best.image_to_phantom,
+        # Several labellings fit alike: the phantom is symmetric (fCal 1.0's two
+        # N-wires are, under a half turn). Take PLUS's image-position labels if
+        # they are among those that fit, else give up.
+        points = _labelling.label_by_image_position(centres[lines.dots[list(best_set)]])
+        by_position = _labelling.label_lines(points, self.geometry, self.identity, spacing)
+        if by_position.score_mm < tie:
+            return self._result(
+                points,
+                lines,
+                _by_image_position(lines, centres, best_set),
+                dots,
+                image_to_phantom=by_position.image_to_phantom,
+                labelled_by="geometry+image-position",
+                **extra,
+            )
+        return failed(
+            f"ambiguous labelling ({best.score_mm:.2f} mm vs {best.runner_up_mm:.2f} mm)",
             **extra,
         )
 
@@ -635,19 +672,9 @@ class _Detector:
     ) -> FrameFiducials:
         """The successful result; ``line_of_pattern[k]`` = the line labelled as pattern k."""
         k = self.n_patterns
-        fits = np.empty((k, 4))
-        if self.params.labelling == "image-position" or k == 1:
-            # recover each pattern's line from its labelled dots
-            for pk in range(k):
-                pts = points[pk]
-                fits[pk, :2] = 0.5 * (pts[0] + pts[2])
-                d = pts[2] - pts[0]
-                d = d / np.linalg.norm(d)
-                fits[pk, 2:] = d if d[0] >= 0 else -d
-        else:
-            idx = np.asarray(line_of_pattern)
-            fits[:, :2] = lines.centres_px[idx]
-            fits[:, 2:] = lines.directions[idx]
+        idx = np.asarray(line_of_pattern)
+        fits = np.column_stack([lines.centres_px[idx], lines.directions[idx]])
+        extra.setdefault("labelled_by", "image-position")
         return FrameFiducials(
             points_px=np.ascontiguousarray(points.reshape(3 * k, 2), dtype=np.float64),
             ok=True,
@@ -657,6 +684,21 @@ class _Detector:
             line_fits=fits,
             **extra,  # type: ignore[arg-type]
         )
+
+
+def _by_image_position(
+    lines: _lines.Lines, centres: NDArray[np.float64], chosen: tuple[int, ...]
+) -> tuple[int, ...]:
+    """The lines ``chosen`` in PLUS's pattern order: by the mean y of their dots."""
+    mean_y = [float(centres[lines.dots[i], 1].mean()) for i in chosen]
+    return tuple(chosen[i] for i in np.argsort(mean_y, kind="stable"))
+
+
+def _sorted_across(lines: _lines.Lines, chosen: tuple[int, ...]) -> tuple[int, ...]:
+    """The lines ``chosen`` sorted by the offset of their centres across the first line."""
+    dx, dy = lines.directions[chosen[0]]
+    offsets = [float(lines.centres_px[i] @ (-dy, dx)) for i in chosen]
+    return tuple(chosen[i] for i in np.argsort(offsets, kind="stable"))
 
 
 def _check_image(image: ArrayLike, name: str = "image") -> NDArray[np.uint8]:

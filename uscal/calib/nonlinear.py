@@ -30,8 +30,8 @@ in the plane). For a left rotation perturbation ``R <- exp([e]x) R``,
 correction ``X <- exp([phi]x) X + rho``: ``Pi R^T G_rot (-[exp([phi]x) X]x J_l(phi), I)``;
 lag: ``Pi R^T (dG_f/dt) X_c`` with dG_f/dt the central difference (1 ms) of
 the interpolated pose (the interpolant is piecewise smooth in time). These are
-the exact derivatives of the cost, given to
-:func:`scipy.optimize.least_squares` (trust region reflective, Huber loss).
+the exact derivatives of the cost, used by a Levenberg-Marquardt solver of the
+Huber-reweighted normal equations (IRLS; bounds only on the lag).
 
 Outliers: after each solve, frames whose RMS residual exceeds
 ``median + n_sigma * 1.4826 * MAD`` (over the frames in use) are excluded and
@@ -53,13 +53,13 @@ doi:10.1007/s11548-013-0904-9
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import DegenerateDataError, InputError
@@ -79,6 +79,9 @@ __all__ = [
 
 MAX_CONDITION = 1e7
 """Largest condition number of the column-normalised Jacobian that is accepted."""
+
+NARROW_LAG_S = 0.05
+"""Half-width of the second lag search, around the first estimate (end frames come back)."""
 
 LAG_STEP_S = 1e-3
 """Time step of the central difference of the interpolated pose (lag derivative)."""
@@ -166,28 +169,40 @@ def count_motion_reversals(
 
 
 def smooth_pose_track(
-    times_s: ArrayLike, poses: ArrayLike, valid: ArrayLike
-) -> NDArray[np.float64]:
-    """Tracker poses with their noise smoothed out (cubic smoothing splines, GCV).
+    times_s: ArrayLike,
+    poses: ArrayLike,
+    valid: ArrayLike,
+    *,
+    upsample: int = 4,
+    max_gap_s: float = 0.5,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """A tracker track with its noise smoothed out (cubic smoothing splines, GCV).
 
     Linear interpolation between noisy samples has less noise midway between
     samples than at them, so a lag estimated on raw poses is pulled towards
-    half a sample period. Smoothing the track first (positions, and rotation
-    vectors relative to the mean rotation, each by a cubic smoothing spline
-    whose weight is chosen by generalised cross-validation; a symmetric
-    smoother, so no phase shift) makes the noise of an interpolated pose
-    independent of where it falls between samples.
+    half a sample period (by 15-35 ms at 10 Hz and 0.1-0.25 mm marker noise in
+    simulation). The track is smoothed instead: positions, and rotation vectors
+    relative to the mean rotation, each by a cubic smoothing spline whose weight
+    is chosen by generalised cross-validation (a symmetric smoother: no phase
+    shift), and sampled ``upsample`` times per original interval so that linear
+    interpolation of the result (:func:`uscal.trackers.interpolate.interpolate_poses`)
+    follows the spline.
 
     Parameters
     ----------
     times_s : (N,) array_like of float, s (strictly increasing over valid samples)
     poses : (N, 4, 4) array_like of float
     valid : (N,) array_like of bool
+    upsample : int
+        Samples per original interval.
+    max_gap_s : float
+        Intervals longer than this (s) are not bridged: their inner samples are invalid.
 
     Returns
     -------
-    (N, 4, 4) ndarray of float
-        Smoothed poses at ``times_s`` (invalid samples unchanged).
+    times_s : (M,) ndarray of float, s
+    poses : (M, 4, 4) ndarray of float
+    valid : (M,) ndarray of bool
 
     References
     ----------
@@ -198,19 +213,22 @@ def smooth_pose_track(
     t = np.asarray(times_s, dtype=np.float64)
     p = np.asarray(poses, dtype=np.float64)
     ok = np.asarray(valid, dtype=bool)
-    out = p.copy()
     tv, pv = t[ok], p[ok]
     rot = Rotation.from_matrix(pv[:, :3, :3])
     mean = rot.mean()
     rotvec = (mean.inv() * rot).as_rotvec()
-    smooth = np.empty((len(tv), 6))
+    steps = np.arange(upsample) / upsample
+    fine = np.concatenate([(tv[:-1, None] + steps * np.diff(tv)[:, None]).ravel(), tv[-1:]])
+    gap = np.repeat(np.diff(tv), upsample)
+    fine_ok = np.concatenate([(gap <= max_gap_s) | (np.arange(len(gap)) % upsample == 0), [True]])
+    smooth = np.empty((len(fine), 6))
     for k in range(3):
-        smooth[:, k] = make_smoothing_spline(tv, pv[:, k, 3])(tv)
-        smooth[:, 3 + k] = make_smoothing_spline(tv, rotvec[:, k])(tv)
-    sel = np.flatnonzero(ok)
-    out[sel, :3, 3] = smooth[:, :3]
-    out[sel, :3, :3] = (mean * Rotation.from_rotvec(smooth[:, 3:])).as_matrix()
-    return out
+        smooth[:, k] = make_smoothing_spline(tv, pv[:, k, 3])(fine)
+        smooth[:, 3 + k] = make_smoothing_spline(tv, rotvec[:, k])(fine)
+    out = np.tile(np.eye(4), (len(fine), 1, 1))
+    out[:, :3, 3] = smooth[:, :3]
+    out[:, :3, :3] = (mean * Rotation.from_rotvec(smooth[:, 3:])).as_matrix()
+    return fine, out, fine_ok
 
 
 @dataclass(frozen=True, slots=True)
@@ -349,8 +367,8 @@ class _Model:
         g_rot = g[:, :3, :3]
         a_p = np.einsum("mij,mj->mi", g_rot, a) + g[:, :3, 3]
         d_p = np.einsum("mij,mj->mi", g_rot, d)
-        a_i = (a_p - t) @ rot  # R^T (a_p - t), row form
-        d_i = d_p @ rot
+        a_i = np.einsum("mi,ij->mj", a_p - t, rot)  # R^T (a_p - t), row form
+        d_i = np.einsum("mi,ij->mj", d_p, rot)
         s = -a_i[:, 2] / d_i[:, 2]
         q = a_i + s[:, None] * d_i
         u, v = self.obs_uv[:, 0], self.obs_uv[:, 1]
@@ -398,12 +416,86 @@ class _Model:
         return res.reshape(-1), jac.reshape(2 * m, n_par)
 
 
+@dataclass(frozen=True, slots=True)
+class _LMResult:
+    x: NDArray[np.float64]
+    cost: float
+    iterations: int
+
+
+def _huber(res: NDArray[np.float64], c: float) -> tuple[float, NDArray[np.float64]]:
+    """Huber cost ``sum rho(r)`` and IRLS weights ``rho'(r) / r`` of residuals."""
+    a = np.abs(res)
+    inner = a <= c
+    cost = float(np.sum(np.where(inner, 0.5 * res**2, c * a - 0.5 * c * c)))
+    return cost, np.where(inner, 1.0, c / np.maximum(a, 1e-300))
+
+
+def _huber_levenberg_marquardt(
+    fun_jac: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]],
+    x0: NDArray[np.float64],
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+    *,
+    f_scale: float,
+    max_iterations: int = 100,
+    tol: float = 1e-12,
+) -> _LMResult:
+    """Minimise the Huber cost of ``fun_jac``'s residuals (Levenberg-Marquardt, IRLS).
+
+    Each step solves the Marquardt-damped, Huber-reweighted normal equations
+    ``(J^T W J + lambda diag(J^T W J)) dx = -J^T W r`` (iteratively reweighted
+    least squares: W = rho'(r)/r; Holland & Welsch 1977), projects onto the
+    bounds, and is accepted when the Huber cost decreases. The problem has at
+    most 15 parameters, so the normal equations are formed with ``einsum``
+    (no multithreaded BLAS, whose start-up dominates at this size and stalls
+    on a loaded machine).
+
+    References
+    ----------
+    Marquardt D. W., SIAM J. Appl. Math. 11(2):431-441, 1963. doi:10.1137/0111030
+    Holland P. W., Welsch R. E., Commun. Stat. 6(9):813-827, 1977. doi:10.1080/03610927708827533
+    """
+    x = np.clip(x0, lower, upper)
+    res, jac = fun_jac(x)
+    cost, w = _huber(res, f_scale)
+    damping = 1e-3
+    it = 0
+    while it < max_iterations:
+        it += 1
+        normal = np.einsum("mi,m,mj->ij", jac, w, jac)
+        grad = np.einsum("mi,m,m->i", jac, w, res)
+        diag = np.maximum(np.diag(normal), 1e-30)
+        improved = False
+        while damping < 1e12:
+            step = np.linalg.solve(normal + damping * np.diag(diag), -grad)
+            x_new = np.clip(x + step, lower, upper)
+            res_new, jac_new = fun_jac(x_new)
+            cost_new, w_new = _huber(res_new, f_scale)
+            if cost_new <= cost:
+                improved = True
+                break
+            damping *= 4.0
+        if not improved:
+            break
+        small_step = np.all(np.abs(x_new - x) <= tol * (np.abs(x) + tol))
+        small_gain = cost - cost_new <= tol * max(cost, 1e-300)
+        x, res, jac, w = x_new, res_new, jac_new, w_new
+        cost = cost_new
+        damping = max(damping / 3.0, 1e-12)
+        if small_step or small_gain:
+            break
+    return _LMResult(x=x, cost=cost, iterations=it)
+
+
 def _condition(jac: NDArray[np.float64]) -> float:
-    norms = np.linalg.norm(jac, axis=0)
+    """Condition number of the column-normalised Jacobian (from its normal matrix)."""
+    norms = np.sqrt(np.einsum("mi,mi->i", jac, jac))
     if np.any(norms == 0):
         return float("inf")
-    sv = np.linalg.svd(jac / norms, compute_uv=False)
-    return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+    normal = np.einsum("mi,mj->ij", jac, jac) / np.outer(norms, norms)
+    eig = np.linalg.eigvalsh(normal)
+    return float(np.sqrt(eig[-1] / eig[0])) if eig[0] > 0 else float("inf")
 
 
 def _frame_rms(res: NDArray[np.float64], frames: NDArray[np.int64], n: int) -> NDArray[np.float64]:
@@ -572,12 +664,18 @@ def refine_nonlinear(
     cond = _condition(jac0)
     if not cond <= max_condition:
         norms = np.linalg.norm(jac0, axis=0)
-        _, _, vt = np.linalg.svd(jac0 / np.where(norms > 0, norms, 1.0))
+        _, sv, vt = np.linalg.svd(jac0 / np.where(norms > 0, norms, 1.0), full_matrices=False)
         weakest = model.names[int(np.argmax(np.abs(vt[-1])))]
+        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")  # precise, for the message
+        wanted = ["rotation, translation and pixel spacing"]
+        if refine_phantom:
+            wanted.append("the PhantomToReference correction")
+        if estimate_lag:
+            wanted.append("the tracker lag")
         raise DegenerateDataError(
             f"{method_name} calibration is ill-conditioned (condition number {cond:.3g} > "
-            f"{max_condition:.3g}; weakest parameter {weakest}): the poses do not vary "
-            f"enough to determine {', '.join(model.names[6:]) or 'the pose'}"
+            f"{max_condition:.3g}, weakest parameter {weakest}): the frames do not determine "
+            f"{' and '.join(wanted)}; record more varied probe positions and rotations"
         )
 
     scale = 1.0 if robust_scale_mm is None else float(robust_scale_mm)
@@ -586,26 +684,10 @@ def refine_nonlinear(
         rounds += 1
         model.set_frames(used)
 
-        def fun(z, _r0=r0):
-            return model.evaluate(z, _r0, jacobian=False, fixed_lag=fixed_lag)
+        def fun_jac(z, _r0=r0):
+            return model.evaluate(z, _r0, jacobian=True, fixed_lag=fixed_lag)
 
-        def jac(z, _r0=r0):
-            return model.evaluate(z, _r0, jacobian=True, fixed_lag=fixed_lag)[1]
-
-        result = least_squares(
-            fun,
-            x,
-            jac=jac,
-            bounds=(lower, upper),
-            method="trf",
-            loss="huber",
-            f_scale=scale,
-            x_scale="jac",
-            xtol=1e-12,
-            ftol=1e-12,
-            gtol=1e-12,
-            max_nfev=200,
-        )
+        result = _huber_levenberg_marquardt(fun_jac, x, lower, upper, f_scale=scale)
         # re-centre the rotation so that w stays small (exact: R = exp([w]) R0)
         _, rot, *_ = model.unpack(result.x, r0)
         r0, x = rot, result.x.copy()
@@ -638,6 +720,18 @@ def refine_nonlinear(
     params[:3] = Rotation.from_matrix(rot).as_rotvec()
     if not estimate_lag:
         lag = fixed_lag
+    elif max_lag_s > NARROW_LAG_S:
+        # frames near the ends were left out for the whole +-max_lag_s search range;
+        # solve again around the estimate so that they come back
+        seed = complete_image_to_probe(rot[:, 0] * sx, rot[:, 1] * sy, t)
+        narrow = refine_nonlinear(
+            pts, p2r, ph2r, a, d, seed, isotropic=isotropic, refine_phantom=refine_phantom,
+            estimate_lag=True, timestamps_s=timestamps_s, pose_track=pose_track,
+            tracker_lag_s=float(lag), max_lag_s=NARROW_LAG_S, robust_scale_mm=robust_scale_mm,
+            n_sigma=n_sigma, max_rounds=max_rounds, max_condition=max_condition,
+            method_name=method_name,
+        )
+        return dataclasses.replace(narrow, rounds=narrow.rounds + rounds)
     logger.info(
         "%s calibration: %d rounds, %d of %d frames used, RMS %.3f mm",
         method_name,

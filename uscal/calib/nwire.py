@@ -23,6 +23,7 @@ DESIGN.md.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections import Counter
 from dataclasses import dataclass, field
@@ -118,7 +119,9 @@ class NWireCalibration:
         Filled by :mod:`uscal.calib.uncertainty` when asked (empty otherwise).
     solution : NonlinearSolution or None
         Jacobian, residuals and frame index per residual at the optimum
-        (method ``nonlinear``), for the frame-clustered covariance.
+        (method ``nonlinear``), for the frame-clustered covariance; its
+        ``residual_frame``, ``used`` and ``frame_rms_mm`` index the capture's
+        frames (0..N-1).
     affine : AffineFit or None
         The PLUS-style affine fit (when there were enough frames for it).
     besl : BeslFit or None
@@ -213,6 +216,7 @@ class NWireCalibration:
             "validation": self.validation.to_dict() if self.validation is not None else None,
             "cross_validation": self.cross_validation,
             "uncertainty": dict(self.uncertainty),
+            "notes": list(self.notes),
             "frames": self._frames(),
         }
 
@@ -428,6 +432,16 @@ def _solve(
         )
         image_to_probe = solution.image_to_probe
         used_local = solution.used
+        # index the solution by the capture's frames (not by the segmented subset)
+        n_all = len(capture.segmented)
+        used_all = np.zeros(n_all, dtype=bool)
+        used_all[idx[used_local]] = True
+        rms_all = np.full(n_all, np.nan)
+        rms_all[idx] = solution.frame_rms_mm
+        solution = dataclasses.replace(
+            solution, residual_frame=idx[solution.residual_frame], used=used_all,
+            frame_rms_mm=rms_all,
+        )
         lag = solution.tracker_lag_s if estimate_lag else lag
         ph2r = solution.phantom_to_reference
     used = np.zeros(len(capture.segmented), dtype=bool)
@@ -461,7 +475,7 @@ def _pose_track(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     times, poses, valid = capture.timestamps_s, capture.probe_to_reference, capture.pose_valid
     if smooth and valid.sum() >= 8:
-        poses = smooth_pose_track(times, poses, valid)
+        return smooth_pose_track(times, poses, valid)
     return times, poses, valid
 
 
@@ -484,6 +498,8 @@ def _evaluate(
         segmented=capture.segmented & ok,
         used=used,
     )
+    # frames without a pose at image time + lag are segmented but cannot be evaluated
+    metrics = dataclasses.replace(metrics, segmented=int(capture.segmented.sum()))
     return metrics, p2r
 
 

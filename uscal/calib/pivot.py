@@ -9,7 +9,9 @@ pivot point ``p_pivot`` of the ``Reference`` frame:
 
 Stacking three rows per pose gives the *algebraic one-step* least-squares
 problem of Yaniv (2015), which PLUS solves with an iterative 3-sigma row
-rejection (``vtkIGSIOPivotCalibrationAlgo::GetPivotPointPosition``). The
+rejection (``vtkIGSIOPivotCalibrationAlgo::GetPivotPointPosition``); uscal
+rejects whole poses by their residual distance at the same false-rejection
+rate, which does not depend on the orientation of the reference frame. The
 *sphere-fitting* variant fits a sphere to the marker origins ``t_i`` (centre =
 pivot point, radius = tip distance) and then averages ``R_i^T (p_pivot - t_i)``.
 
@@ -302,9 +304,24 @@ def _check_poses(stylus_to_reference: ArrayLike) -> NDArray[np.float64]:
     return poses
 
 
-def _robust_sigma(rows: NDArray[np.float64]) -> float:
-    """1.4826 x median absolute row residual (the rows are zero-mean at the solution)."""
-    return max(1.4826 * float(np.median(np.abs(rows))), _SIGMA_FLOOR_MM)
+def _outlier_test(
+    res: NDArray[np.float64], outlier_sigma: float
+) -> tuple[NDArray[np.bool_], float]:
+    """Poses whose residual distance is within the k-sigma bound, and the robust sigma.
+
+    ``sigma`` per axis from the median squared residual distance of all poses
+    (``d^2 / sigma^2`` is chi-square with 3 degrees of freedom for isotropic
+    Gaussian errors; its median is 2.366). A pose is kept when ``d^2 <=
+    sigma^2 chi2_3^-1(q)`` with ``q = (1 - 2 Phi(-k))^3``: the same false
+    rejection rate as PLUS's test of each of the three rows at k sigma, but
+    independent of the orientation of the reference frame.
+    """
+    from scipy.stats import chi2, norm
+
+    d2 = np.einsum("ij,ij->i", res, res)
+    sigma2 = max(float(np.median(d2)) / chi2.median(3), _SIGMA_FLOOR_MM**2)
+    q = (1.0 - 2.0 * norm.sf(outlier_sigma)) ** 3
+    return d2 <= sigma2 * chi2.ppf(q, 3), float(np.sqrt(sigma2))
 
 
 def _design(
@@ -335,9 +352,8 @@ def _solve_rows(
     """Least squares with iterative k-sigma rejection of poses (3 rows each).
 
     Returns the solution, the inlier mask (N,) and the (N, 3) row residuals.
-    A pose is an outlier when any of its rows exceeds ``outlier_sigma`` times
-    the robust scale of all rows (PLUS counts a pose with any rejected row as
-    an outlier too); the fit is redone on the inliers until the set settles.
+    Outliers by :func:`_outlier_test` on the residual distance of each pose;
+    the fit is redone on the inliers until the set settles.
     """
     inl = np.ones(n, dtype=bool) if keep is None else keep.copy()
     x = np.zeros(a.shape[1])
@@ -348,8 +364,7 @@ def _solve_rows(
         res = (a @ x - b).reshape(n, 3)
         if not np.isfinite(outlier_sigma):
             break
-        sigma = _robust_sigma(res[inl])
-        new = np.all(np.abs(res) <= outlier_sigma * sigma, axis=1)
+        new, sigma = _outlier_test(res, outlier_sigma)
         if keep is not None:
             new &= keep
         if int(new.sum()) < min_inliers:
@@ -367,12 +382,31 @@ def _solve_rows(
 def _sphere_solution(
     rotations: NDArray[np.float64], positions: NDArray[np.float64], inl: NDArray[np.bool_]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Algebraic sphere fit of the marker origins, then the tip (Yaniv 2015, sec. 2.3)."""
+    """Sphere fit of the marker origins, then the tip (Yaniv 2015, sec. 2.3).
+
+    The algebraic (Kasa) fit ``2 t_i . c + k = |t_i|^2`` underestimates the
+    radius on a small cap, so it only seeds the geometric fit
+    ``min sum (|t_i - c| - r)^2`` (Gauss-Newton, scipy ``least_squares``).
+    """
+    from scipy.optimize import least_squares
+
     t = positions[inl]
     # |t_i - c|^2 = r^2  <=>  2 t_i . c + (r^2 - |c|^2) = |t_i|^2
     a = np.c_[2.0 * t, np.ones(len(t))]
     sol, *_ = np.linalg.lstsq(a, np.einsum("ij,ij->i", t, t), rcond=None)
-    centre = sol[:3]
+    centre0 = sol[:3]
+    radius0 = float(np.sqrt(max(sol[3] + centre0 @ centre0, 0.0)))
+
+    def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.linalg.norm(t - p[:3], axis=1) - p[3]
+
+    def jacobian(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        d = t - p[:3]
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+        return np.c_[-d / norm, -np.ones(len(t))]
+
+    fit = least_squares(residual, np.r_[centre0, radius0], jac=jacobian, method="lm")
+    centre = fit.x[:3]
     # p_tip = mean_i R_i^T (c - t_i)
     tips = np.einsum("nji,nj->ni", rotations[inl], centre - t)
     return tips.mean(axis=0), centre
@@ -397,7 +431,8 @@ def calibrate_pivot(
     method : {"algebraic", "sphere"}
         Yaniv's algebraic one-step least squares (as PLUS), or sphere fitting.
     outlier_sigma : float
-        Reject poses with a residual row beyond this many robust sigmas
+        Reject poses whose residual distance is beyond the k-sigma bound of
+        :func:`_outlier_test` (as likely as a row beyond k sigma in PLUS)
         (``inf`` keeps all poses).
     max_iterations : int
         Most refits of the rejection loop.
@@ -423,8 +458,9 @@ def calibrate_pivot(
     Notes
     -----
     Algebraic: ``[R_i | -I] [p_tip; p_pivot] = -t_i`` (Yaniv 2015, eq. 3).
-    Sphere: ``2 t_i . c + k = |t_i|^2`` for centre ``c`` (the pivot), then
-    ``p_tip = mean R_i^T (c - t_i)`` (Yaniv 2015, sec. 2.3). Both share the
+    Sphere: the algebraic fit ``2 t_i . c + k = |t_i|^2`` for the centre ``c``
+    (the pivot), refined by the geometric fit ``min sum (|t_i - c| - r)^2``,
+    then ``p_tip = mean R_i^T (c - t_i)`` (Yaniv 2015, sec. 2.3). Both share the
     outlier rejection on the residual rows ``R_i p_tip + t_i - p_pivot``.
 
     Examples
@@ -464,8 +500,7 @@ def calibrate_pivot(
             res = rotations @ tip + positions - pivot
             if not np.isfinite(outlier_sigma):
                 break
-            sigma = _robust_sigma(res[inl])
-            new = np.all(np.abs(res) <= outlier_sigma * sigma, axis=1)
+            new, _ = _outlier_test(res, outlier_sigma)
             if new.sum() < min_poses:
                 raise DegenerateDataError(
                     f"pivot calibration: only {int(new.sum())} of {n} poses fit the sphere "
@@ -541,6 +576,8 @@ def calibrate_pivots(
     labels: ArrayLike,
     *,
     tip_mm: ArrayLike | None = None,
+    tip_prior_mm: ArrayLike | None = None,
+    tip_prior_sd_mm: ArrayLike | None = None,
     outlier_sigma: float = 3.0,
     max_iterations: int = 20,
     min_spread_deg: float = MIN_SPREAD_DEG,
@@ -557,6 +594,12 @@ def calibrate_pivots(
         A known tip (``Stylus`` frame, mm). When given, only the pivot points
         are estimated (``p_pivot,k`` = robust mean of the tip positions).
         When omitted, the tip is estimated with them.
+    tip_prior_mm, tip_prior_sd_mm : (3,) array_like of float, mm, optional
+        A previous estimate of the tip (e.g. a pivot calibration) and its
+        standard error per axis: when estimating the tip, three rows
+        ``(sigma / sd_j) (p_tip,j - prior_j) = 0`` are added (``sigma`` the
+        robust row scale), so that the result is the weighted combination of
+        both (generalised least squares).
     outlier_sigma, max_iterations : as :func:`calibrate_pivot`.
     min_spread_deg : float
         Smallest RMS tilt (rotations centred per segment) in the
@@ -606,16 +649,32 @@ def calibrate_pivots(
     x, inl, res = _solve_rows(
         a, b, n, outlier_sigma=outlier_sigma, max_iterations=max_iterations, min_inliers=3
     )
+    rows = np.repeat(inl, 3)
+    a_fit, b_fit = a[rows], b[rows]
+    if estimate and tip_prior_mm is not None:
+        prior = np.asarray(tip_prior_mm, dtype=np.float64)
+        prior_sd = np.asarray(tip_prior_sd_mm, dtype=np.float64) * np.ones(3)
+        if prior.shape != (3,) or not np.all(np.isfinite(prior)):
+            raise InputError("tip_prior_mm must be a finite (3,) vector")
+        if not np.all(np.isfinite(prior_sd)) or np.any(prior_sd <= 0):
+            raise InputError("tip_prior_sd_mm must be positive and finite (one or three values)")
+        sigma = float(np.sqrt(np.mean(res[inl] ** 2)))
+        weight = sigma / prior_sd
+        prior_rows = np.zeros((3, a.shape[1]))
+        prior_rows[:, :3] = np.diag(weight)
+        a_fit = np.r_[a_fit, prior_rows]
+        b_fit = np.r_[b_fit, weight * prior]
+        x, *_ = np.linalg.lstsq(a_fit, b_fit, rcond=None)
+        res = (a @ x - b).reshape(n, 3)
     if estimate:
         tip, pivots = x[:3], x[3:].reshape(k, 3)
     else:
         tip, pivots = tip_fixed, x.reshape(k, 3)
     dist = np.linalg.norm(res, axis=1)
     seg_mean, seg_rms, seg_max, seg_sd = (np.full(k, np.nan) for _ in range(4))
-    rows = np.repeat(inl, 3)
     dof = max(int(rows.sum()) - a.shape[1], 1)
     sigma2 = float(np.sum(res[inl] ** 2)) / dof
-    ata = a[rows].T @ a[rows]
+    ata = a_fit.T @ a_fit
     try:
         cov = sigma2 * np.linalg.inv(ata)
     except np.linalg.LinAlgError as exc:

@@ -85,7 +85,7 @@ def write_plus_config(result, config, path: str | os.PathLike[str]) -> None:
         coords = ET.SubElement(root, "CoordinateDefinitions")
     metrics = result.validation if result.validation is not None else result.calibration
     error = metrics.pre3d.mean_mm
-    date = _dt.datetime.now(_dt.timezone.utc).strftime("%Y.%m.%d %H:%M:%S")
+    date = _dt.datetime.now(_dt.UTC).strftime("%Y.%m.%d %H:%M:%S")
     attrs = {"Date": date}
     if np.isfinite(error):
         attrs["Error"] = f"{error:.6g}"

@@ -69,6 +69,8 @@ __all__ = [
 MIN_LANDMARKS = 4
 """Fewest matched, non-coplanar landmarks accepted for a registration."""
 
+_FLE_FLOOR_MM = 0.05
+
 
 # ----------------------------------------------------------------- TRE (Fitzpatrick)
 
@@ -234,16 +236,28 @@ def _check_non_coplanar(
 
 def _loo_errors(
     landmarks: NDArray[np.float64], points: NDArray[np.float64], use: NDArray[np.bool_]
-) -> NDArray[np.float64]:
-    out = np.full(len(landmarks), np.nan)
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Leave-one-out prediction error of each used landmark and its expected size.
+
+    For landmark i: the fit on the others predicts its point; the error
+    ``e_i`` of that prediction has an expected RMS of ``sqrt(FLE^2 + TRE_i^2)``
+    with the FLE estimated from the others' residuals (Fitzpatrick 1998). NaN
+    where not computed (fewer than 4 landmarks used).
+    """
+    err = np.full(len(landmarks), np.nan)
+    expected = np.full(len(landmarks), np.nan)
     idx = np.flatnonzero(use)
     if len(idx) < 4:
-        return out
+        return err, expected
     for i in idx:
         rest = idx[idx != i]
         reg = register_rigid(landmarks[rest], points[rest])
-        out[i] = float(np.linalg.norm(reg.apply(landmarks[i : i + 1])[0] - points[i]))
-    return out
+        err[i] = float(np.linalg.norm(reg.apply(landmarks[i : i + 1])[0] - points[i]))
+        n_rest = len(rest)
+        fle = reg.rms_mm * np.sqrt(n_rest / (n_rest - 2))
+        tre = float(expected_tre_mm(landmarks[rest], landmarks[i : i + 1], fle)[0])
+        expected[i] = float(np.hypot(fle, tre))
+    return err, expected
 
 
 def register_landmarks(
@@ -275,9 +289,11 @@ def register_landmarks(
         Points of the ``Phantom`` frame where the expected TRE is wanted (the N-wires).
     target_names : sequence of str, optional
     outlier_threshold_mm, outlier_ratio : float
-        A landmark is flagged when its leave-one-out error exceeds both
-        ``outlier_threshold_mm`` and ``outlier_ratio`` times the median
-        leave-one-out error of the landmarks used.
+        A landmark is flagged when its leave-one-out error (its distance from
+        where a fit on the other landmarks puts it) exceeds both
+        ``outlier_threshold_mm`` and ``outlier_ratio`` times its expected RMS
+        ``sqrt(FLE^2 + TRE^2)`` (FLE estimated from the other landmarks'
+        residuals, TRE at that landmark by Fitzpatrick's formula).
     reject_outliers : bool
         Drop flagged landmarks from the fit, one at a time (worst first), as
         long as at least 4 non-coplanar landmarks remain.
@@ -310,13 +326,13 @@ def register_landmarks(
     flagged = np.zeros(n, dtype=bool)
     warnings: list[str] = []
     while True:
-        loo = _loo_errors(lm, pts, use)
-        valid = use & ~np.isnan(loo)
-        if not valid.any():
-            break
-        median = float(np.median(loo[valid]))
-        candidates = valid & (loo > outlier_threshold_mm) & (loo > outlier_ratio * median)
-        candidates &= ~flagged
+        loo, expected = _loo_errors(lm, pts, use)
+        valid = use & ~np.isnan(loo) & ~flagged
+        candidates = (
+            valid
+            & (loo > outlier_threshold_mm)
+            & (loo > outlier_ratio * np.maximum(expected, _FLE_FLOOR_MM))
+        )
         if not candidates.any():
             break
         worst = int(np.argmax(np.where(candidates, loo, -np.inf)))
@@ -334,7 +350,8 @@ def register_landmarks(
         action = "left out of the fit" if can_drop else "kept in the fit"
         warnings.append(
             f"landmark {names[worst]}: the touched point is {loo[worst]:.1f} mm from where the "
-            f"other landmarks put it (median {median:.2f} mm): likely the wrong divot; {action}"
+            f"other landmarks put it (expected about {expected[worst]:.2f} mm): likely the "
+            f"wrong divot; {action}"
         )
         logger.warning("%s", warnings[-1])
         if not can_drop:
@@ -342,7 +359,7 @@ def register_landmarks(
         use = keep
     reg = register_rigid(lm[use], pts[use])
     residuals = np.linalg.norm(reg.apply(lm) - pts, axis=1)
-    loo = _loo_errors(lm, pts, use)
+    loo, _ = _loo_errors(lm, pts, use)
     r_used = residuals[use]
     n_used = int(use.sum())
     rms = float(np.sqrt(np.mean(r_used**2)))
@@ -606,6 +623,8 @@ def detect_touches(
     *,
     params: DetectionParameters | None = None,
     refine_tip: bool = True,
+    tip_sd_mm: ArrayLike | None = None,
+    max_tip_sd_mm: float | None = None,
     min_spread_deg: float = MIN_SPREAD_DEG,
 ) -> TouchDetection:
     """Find the dwells of the stylus tip in divots and their pivot points.
@@ -623,6 +642,12 @@ def detect_touches(
     refine_tip : bool
         Estimate the tip again from all touches together (one pivot per
         touch) when their swings determine it; otherwise keep ``tip_mm``.
+    tip_sd_mm : (3,) array_like of float, mm, optional
+        Standard error of ``tip_mm`` (from its pivot calibration): the refined
+        tip is then the weighted combination of ``tip_mm`` and the touches.
+    max_tip_sd_mm : float, optional
+        Without ``tip_sd_mm``: replace ``tip_mm`` by the touches' estimate
+        only when its standard error (norm) is at most this.
     min_spread_deg : float
         Swing needed to refine the tip (see :func:`uscal.calib.pivot.calibrate_pivots`).
 
@@ -682,11 +707,26 @@ def detect_touches(
     multi = None
     if refine_tip:
         try:
-            multi = calibrate_pivots(poses[sel], labels[sel], min_spread_deg=min_spread_deg)
+            multi = calibrate_pivots(
+                poses[sel],
+                labels[sel],
+                tip_prior_mm=None if tip_sd_mm is None else tip,
+                tip_prior_sd_mm=tip_sd_mm,
+                min_spread_deg=min_spread_deg,
+            )
             refined = True
         except DegenerateDataError as exc:
             warnings.append(f"tip offset not refined from the touches: {exc}")
             logger.info("%s", warnings[-1])
+        if refined and max_tip_sd_mm is not None and tip_sd_mm is None:
+            sd = float(np.linalg.norm(multi.tip_sd_mm))
+            if sd > max_tip_sd_mm:
+                warnings.append(
+                    f"tip offset not refined from the touches: their swings fix it to only "
+                    f"{sd:.2f} mm (standard error; a refinement needs <= {max_tip_sd_mm:g} mm)"
+                )
+                logger.info("%s", warnings[-1])
+                multi, refined = None, False
     if multi is None:
         multi = calibrate_pivots(poses[sel], labels[sel], tip_mm=tip)
     out_tip = multi.tip_mm
@@ -720,6 +760,7 @@ def detect_touches(
                 f"touches {a + 1} and {b + 1} are only {d:.1f} mm apart (landmarks are "
                 f"{params.min_landmark_distance_mm:g} mm or more apart)"
             )
+            logger.warning("%s", warnings[-1])
     return TouchDetection(
         touches=tuple(touches),
         tip_mm=out_tip,
@@ -940,7 +981,9 @@ def register_phantom(
     phantom: Any,
     *,
     tip_mm: ArrayLike | None = None,
+    tip_sd_mm: ArrayLike | None = None,
     refine_tip: bool = True,
+    max_refined_tip_sd_mm: float = 0.15,
     params: DetectionParameters | None = None,
     fle_mm: float | None = None,
     reject_outliers: bool = True,
@@ -964,8 +1007,15 @@ def register_phantom(
     tip_mm : (3,) array_like, optional
         Stylus tip (StylusTipToStylus translation); estimated from the
         recording when omitted.
+    tip_sd_mm : (3,) array_like, optional
+        Standard error of ``tip_mm`` (``tip_sd_mm`` of ``uscal pivot``).
     refine_tip : bool
-        Refine the tip from the touches when their swings allow.
+        Refine the tip from the touches when their swings allow: with
+        ``tip_sd_mm``, combined by precision; without it, the touches' tip
+        replaces ``tip_mm`` only when its standard error is at most
+        ``max_refined_tip_sd_mm`` (otherwise the given tip is kept).
+    max_refined_tip_sd_mm : float, mm
+        See ``refine_tip``.
     params : DetectionParameters, optional
     fle_mm, reject_outliers, outlier_threshold_mm : see :func:`register_landmarks`.
     pair_tolerance_mm, match_tolerance_mm : see :func:`match_touches`.
@@ -1012,7 +1062,15 @@ def register_phantom(
         source = "given"
         tip_given = tip0.copy()
         refine = refine_tip
-    detection = detect_touches(poses, times, tip0, params=params, refine_tip=refine)
+    detection = detect_touches(
+        poses,
+        times,
+        tip0,
+        params=params,
+        refine_tip=refine,
+        tip_sd_mm=tip_sd_mm if tip_mm is not None else None,
+        max_tip_sd_mm=max_refined_tip_sd_mm if tip_mm is not None else None,
+    )
     warnings.extend(detection.warnings)
     tip, refined = detection.tip_mm, detection.tip_refined
     if source == "given" and refined:
@@ -1026,7 +1084,13 @@ def register_phantom(
         raise DegenerateDataError(
             f"found {len(detection.touches)} landmark touches in the recording, need at least "
             f"{MIN_LANDMARKS} non-coplanar ones (rest the tip in each divot for more than "
-            f"{(params or DetectionParameters()).detection_time_s:g} s while swinging the shaft)"
+            f"{(params or DetectionParameters()).detection_time_s:g} s while swinging the shaft"
+            + (
+                "; is the stylus calibration the one of this stylus? without one the tip is "
+                "estimated from the recording)"
+                if tip_mm is not None
+                else ")"
+            )
         )
     # frames indices back to the caller's numbering
     touches = [
@@ -1079,6 +1143,7 @@ def register_phantom(
     missing = [lm_names[j] for j in range(len(lm_names)) if j not in set(assignment.tolist())]
     if missing:
         warnings.append(f"landmarks not touched: {', '.join(missing)}")
+        logger.info("%s", warnings[-1])
     touch_landmarks = tuple(lm_names[j] if j >= 0 else None for j in assignment)
     return PhantomRegistration(
         registration=registration,

@@ -11,7 +11,9 @@ phantom). Two 1D signals are built:
   on its principal axis (first PCA axis).
 
 For a candidate lag ``L`` the tracker signal is interpolated at
-``t_video + L`` (DESIGN.md: the pose of an image taken at ``t`` is the tracker
+``t_video + L`` by a cubic smoothing spline, a zero-phase low-pass with a 3 Hz
+cutoff (linear interpolation of noisy samples would ripple the cost with the
+tracker's sample period) (DESIGN.md: the pose of an image taken at ``t`` is the tracker
 pose at ``t + tracker_lag_s``; ``> 0`` means the tracker's timestamps are
 late). Only video samples whose ``t + L`` falls inside the tracker's recorded
 span (and not inside a tracking gap) are compared: the overlap is *cropped*,
@@ -476,6 +478,24 @@ def _noise_sd(x: NDArray[np.float64]) -> float:
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
 
 
+def _smoothing_spline(tt: NDArray[np.float64], x: NDArray[np.float64], cutoff_hz: float) -> Any:
+    """Zero-phase low-pass of ``x(tt)``: a cubic smoothing spline with a chosen cutoff.
+
+    ``make_smoothing_spline`` minimises ``sum (x_i - g(t_i))^2 + lam int g''^2``;
+    for samples every ``h`` seconds its transfer function is
+    ``1 / (1 + lam h omega^4)`` (no phase shift), so ``lam = 1 / (h (2 pi f_c)^4)``
+    halves the amplitude at ``f_c`` and keeps the slower hand motion (at
+    ``f_c / 2`` the gain is 0.94). Generalised cross-validation would choose the
+    weight from the data, but is slow and can pick a straight line for a clean
+    periodic signal.
+    """
+    from scipy.interpolate import make_smoothing_spline
+
+    h = float(np.median(np.diff(tt)))
+    lam = 1.0 / (h * (2.0 * math.pi * cutoff_hz) ** 4)
+    return make_smoothing_spline(tt, x, lam=lam)
+
+
 def _swing(x: NDArray[np.float64]) -> float:
     """Peak-to-peak range between the 1st and 99th percentiles."""
     lo, hi = np.percentile(x, [1.0, 99.0])
@@ -590,10 +610,14 @@ class TemporalCalibration:
 
 
 def _interp_with_gaps(
-    tt: NDArray[np.float64], x: NDArray[np.float64], q: NDArray[np.float64], max_gap_s: float
+    tt: NDArray[np.float64],
+    x: NDArray[np.float64],
+    q: NDArray[np.float64],
+    max_gap_s: float,
+    interpolant: Any = None,
 ) -> NDArray[np.float64]:
-    """Linear interpolation of ``x(tt)`` at ``q``; NaN outside the span or in a gap."""
-    out = np.interp(q, tt, x)
+    """``x(tt)`` at ``q`` (linear, or ``interpolant(q)``); NaN outside the span or in a gap."""
+    out = np.interp(q, tt, x) if interpolant is None else np.asarray(interpolant(q), dtype=float)
     j = np.searchsorted(tt, q, side="right")
     inside = (q >= tt[0]) & (q <= tt[-1])
     jc = np.clip(j, 1, len(tt) - 1)
@@ -655,6 +679,7 @@ def estimate_lag(
     step_s: float | None = None,
     resolution_s: float = 1e-4,
     max_gap_s: float = 0.25,
+    tracker_cutoff_hz: float | None = 3.0,
     min_tracker_swing_mm: float = MIN_TRACKER_SWING_MM,
     min_video_swing_px: float = MIN_VIDEO_SWING_PX,
     min_reversals: int = MIN_REVERSALS,
@@ -676,6 +701,9 @@ def estimate_lag(
     step_s : coarse step, s; default ``min(5 ms, video period / 2)``.
     resolution_s : fine grid step, s (the parabola refines below it).
     max_gap_s : tracker gaps longer than this are not interpolated across, s.
+    tracker_cutoff_hz : cutoff (half amplitude) of the zero-phase smoothing spline
+        that interpolates the tracker signal, Hz (hand motion has little above
+        2 Hz); None = linear interpolation of the raw samples.
     min_tracker_swing_mm, min_video_swing_px : smallest accepted swings.
     min_reversals : fewest accepted reversals of the tracker motion.
     ambiguity : a second local minimum whose cost is within ``ambiguity`` of
@@ -738,6 +766,15 @@ def estimate_lag(
             "(move the probe up and down several times)"
         )
 
+    # The tracker signal between its samples: a cubic smoothing spline (a
+    # zero-phase low-pass, so no lag of its own). Linear
+    # interpolation of noisy samples has less noise midway between samples than
+    # at them, which ripples the cost with the tracker's sample period and pulls
+    # the lag towards where video times fall between tracker samples.
+    spline = None
+    if tracker_cutoff_hz is not None and len(tt) >= 8:
+        spline = _smoothing_spline(tt, x, tracker_cutoff_hz)
+
     # coarse search over the whole range
     period = float(np.median(np.diff(tv)))
     step = float(step_s) if step_s is not None else min(0.005, 0.5 * period)
@@ -745,7 +782,7 @@ def estimate_lag(
         raise InputError(f"step_s must be > 0, got {step}")
     n_half = math.floor(max_lag_s / step + 1e-9)
     lags = np.arange(-n_half, n_half + 1) * step
-    b = _interp_with_gaps(tt, x, (tv[None, :] + lags[:, None]).reshape(-1), max_gap_s)
+    b = _interp_with_gaps(tt, x, (tv[None, :] + lags[:, None]).reshape(-1), max_gap_s, spline)
     b = b.reshape(len(lags), len(tv))
     used = np.isfinite(b).astype(np.float64)
     r, n_used = _correlation_rows(y, b, used)
@@ -781,10 +818,12 @@ def estimate_lag(
     hi = min(lags[i_best] + half, lags[finite[-1]])
     n_fine = round((hi - lo) / resolution_s)
     fine = lo + np.arange(n_fine + 1) * resolution_s
-    edges = _interp_with_gaps(tt, x, np.concatenate([tv + lo, tv + hi]), max_gap_s)
+    edges = _interp_with_gaps(tt, x, np.concatenate([tv + lo, tv + hi]), max_gap_s, spline)
     fixed = np.isfinite(edges[: len(tv)]) & np.isfinite(edges[len(tv) :])
     # a gap inside the bracket also invalidates a sample
-    bf = _interp_with_gaps(tt, x, (tv[None, fixed] + fine[:, None]).reshape(-1), max_gap_s)
+    bf = _interp_with_gaps(
+        tt, x, (tv[None, fixed] + fine[:, None]).reshape(-1), max_gap_s, spline
+    )
     bf = bf.reshape(len(fine), int(fixed.sum()))
     inner = np.all(np.isfinite(bf), axis=0)
     bf = bf[:, inner]
@@ -800,7 +839,7 @@ def estimate_lag(
     lag = _parabola_vertex(fine, fine_cost, i_f)
 
     # residual at the estimate (tracker interpolated exactly at the refined lag)
-    b_star = _interp_with_gaps(tt, x, t_f + lag, max_gap_s)
+    b_star = _interp_with_gaps(tt, x, t_f + lag, max_gap_s, spline)
     za = (a_f - a_f.mean()) / a_f.std()
     zb = (b_star - b_star.mean()) / b_star.std()
     d = za - polarity * zb

@@ -186,7 +186,8 @@ def simulate_line_recording(
     line_noise : sd of the additive speckle-like image noise, grey levels
         (the line peaks at about 200 over a background of 30).
     tracker_noise_mm : sd of the tracker's position noise, mm.
-    jitter_s : sd of the timestamp jitter of both streams, s.
+    jitter_s : sd of the timestamp jitter of both streams, s (clipped to +-40 % of
+        a frame period).
     dropout_fraction : fraction of tracker samples flagged INVALID.
     seed : seed or generator.
 
@@ -244,8 +245,10 @@ def simulate_line_recording(
     # video stream: physical times, recorded timestamps
     n_video = round(duration_s * video_rate_hz)
     t_video = np.arange(n_video) / video_rate_hz
-    ts_video = t_video + rng.normal(0.0, jitter_s, n_video)
-    ts_video = np.maximum.accumulate(ts_video + np.arange(n_video) * 1e-9)
+    # jitter clipped to +-40 % of a frame period, so that timestamps stay increasing
+    ts_video = t_video + np.clip(
+        rng.normal(0.0, jitter_s, n_video), -0.4 / video_rate_hz, 0.4 / video_rate_hz
+    )
     poses_v = probe_to_reference(t_video)
 
     # line of the bottom (z = 0) in each image: solve z(u, v) = 0 per column
@@ -276,8 +279,9 @@ def simulate_line_recording(
     t0, t1 = -1.0, duration_s + 1.0
     n_trk = round((t1 - t0) * tracker_rate_hz)
     tau = t0 + np.arange(n_trk) / tracker_rate_hz
-    ts_trk = tau + tracker_lag_s + rng.normal(0.0, jitter_s, n_trk)
-    ts_trk = np.maximum.accumulate(ts_trk + np.arange(n_trk) * 1e-9)
+    ts_trk = tau + tracker_lag_s + np.clip(
+        rng.normal(0.0, jitter_s, n_trk), -0.4 / tracker_rate_hz, 0.4 / tracker_rate_hz
+    )
     probe_ref = probe_to_reference(tau)
     probe_ref[:, :3, 3] += rng.normal(0.0, tracker_noise_mm, (n_trk, 3))
     probe_to_tracker = reference_to_tracker[None] @ probe_ref

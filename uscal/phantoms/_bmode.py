@@ -208,24 +208,25 @@ def render_frames(
     # speckle correlation lengths: the PSF at mid depth, in px
     lat_mid, ax_mid, _ = params.sigmas_mm(np.array(0.5 * height * sy))
     blur = (float(lat_mid) / sx, float(ax_mid) / sy)
+    # sd of white noise blurred by a 2D Gaussian: 1 / (2 sqrt(pi) sigma) per axis
+    blurred_sd = 1.0 / (4.0 * np.pi * blur[0] * blur[1]) ** 0.5
+    scale = np.float32(params.speckle_level / np.sqrt(np.pi / 2.0) / blurred_sd)
+    floor = np.float32(10.0 ** (-params.dynamic_range_db / 20.0))
+    to_display = np.float32(255.0 / -np.log(floor))
     images = np.empty((n_frames, height, width), np.uint8)
     dropouts: list[str] = []
+    display = np.empty((height, width), np.float32)
     for i in range(n_frames):
         field = rng.standard_normal((2, height, width), dtype=np.float32)
+        field *= scale  # Rayleigh envelope of mean speckle_level after the blur
         re = cv2.GaussianBlur(field[0], (0, 0), sigmaX=blur[0], sigmaY=blur[1])
         im = cv2.GaussianBlur(field[1], (0, 0), sigmaX=blur[0], sigmaY=blur[1])
-        # Rayleigh speckle of mean speckle_level: scale the complex field
-        scale = np.float32(params.speckle_level / np.sqrt(np.pi / 2.0)) / np.float32(
-            max(float(np.sqrt(0.5 * (re.var() + im.var()))), 1e-12)
-        )
-        re *= scale
-        im *= scale
         # echoes add coherently to the in-phase part; the envelope is |re + i im|
         re += near_field
         _add_clutter(re, floor_lines[i], rows_mm, cols_mm, sx, sy, params, rng)
         frame_gain = max(0.2, 1.0 + params.gain_jitter * rng.standard_normal())
         _add_echoes(re, points_px[i], wire_direction_image[i], sx, sy, frame_gain, params, rng)
-        amplitude = np.sqrt(re * re + im * im)
+        amplitude = cv2.magnitude(re, im)
         amplitude *= depth_profile * np.float32(frame_gain)
         kind = ""
         if rng.random() < params.dropout_probability:
@@ -240,7 +241,13 @@ def render_frames(
                 else:
                     amplitude[:, cut:] *= np.float32(0.02)
         dropouts.append(kind)
-        images[i] = np.round(255.0 * compress(amplitude, params.dynamic_range_db)).astype(np.uint8)
+        # log compression (as compress(), fused): 255 (1 + ln(a) / ln(1 / floor)), rounded
+        np.maximum(amplitude, floor, out=amplitude)
+        cv2.log(amplitude, display)
+        display *= to_display
+        display += np.float32(255.5)
+        np.clip(display, 0.0, 255.0, out=display)
+        images[i] = display.astype(np.uint8)
     return images, tuple(dropouts)
 
 

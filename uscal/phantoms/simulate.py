@@ -24,12 +24,22 @@ time (first-order autoregressive with correlation time
 ``tracker_noise_correlation_s``); the reported pose is the least-squares
 rigid fit of the tool's marker layout to the noisy markers (Arun et al.
 1987, the SVD form of Horn's method), as a tracker does.
+
+Layers: :func:`simulate_nwire_geometry` (truth, motion, poses, exact dots;
+the motion is in :mod:`uscal.phantoms._trajectory`),
+:func:`simulate_nwire_capture` (plus B-mode frames rendered by
+:mod:`uscal.phantoms._bmode`) and :func:`write_simulated_capture`
+(``capture.igs.mha``, a PLUS device-set ``config.xml`` and ``truth.json`` of
+schema ``uscal.truth/1``).
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -37,6 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
+from uscal._files import atomic_output, write_json
 from uscal._validation import as_transform
 from uscal.phantoms._bmode import BModeParameters, render_frames
 from uscal.phantoms._trajectory import (
@@ -52,11 +63,16 @@ from uscal.trackers.sequence import TrackedSequence
 __all__ = [
     "MARKER_LAYOUT_MM",
     "BModeParameters",
+    "CaptureFiles",
     "SimulatedCapture",
     "SimulatedNWire",
+    "device_set_config",
     "make_truth_chain",
+    "perturbed_phantom_to_reference",
+    "segmentation_attributes",
     "simulate_nwire_capture",
     "simulate_nwire_geometry",
+    "write_simulated_capture",
 ]
 
 logger = logging.getLogger(__name__)
@@ -656,3 +672,214 @@ def simulate_nwire_capture(
         rng=rng,
     )
     return SimulatedCapture(geometry=geometry, images=images, dropout=dropout, bmode=params)
+
+
+CAPTURE_FILE = "capture.igs.mha"
+CONFIG_FILE = "config.xml"
+TRUTH_FILE = "truth.json"
+
+
+def segmentation_attributes(
+    spacing_mm_per_px: tuple[float, float], image_size_px: tuple[int, int]
+) -> dict[str, str]:
+    """PLUS ``<Segmentation>`` attributes suited to a simulated image.
+
+    The approximate spacing is the mean of ``sx`` and ``sy`` (a config's
+    spacing is only approximate); the disk radius is PLUS's 0.27 mm rounded to
+    at least one pixel; the region of interest leaves a 2 mm frame round the
+    image (the near-field band and the edges). Everything else is PLUS's default.
+    """
+    sx, sy = spacing_mm_per_px
+    width, height = image_size_px
+    spacing = 0.5 * (sx + sy)
+    radius_px = max(1, round(0.27 / spacing))
+    margin = (round(2.0 / sx), round(2.0 / sy))
+    return {
+        "ApproximateSpacingMmPerPixel": f"{spacing:.6g}",
+        "MorphologicalOpeningCircleRadiusMm": f"{radius_px * spacing:.6g}",
+        "MorphologicalOpeningBarSizeMm": "2.0",
+        "ClipRectangleOrigin": f"{margin[0]} {margin[1]}",
+        "ClipRectangleSize": f"{width - 2 * margin[0]} {height - 2 * margin[1]}",
+        "MaxLinePairDistanceErrorPercent": "10",
+        "AngleToleranceDegrees": "10",
+        "MaxAngleDifferenceDegrees": "10",
+        "MinThetaDegrees": "-70",
+        "MaxThetaDegrees": "70",
+        "MaxLineShiftMm": "10.0",
+        "ThresholdImagePercent": "10",
+        "CollinearPointsMaxDistanceFromLineMm": "0.6",
+        "UseOriginalImageIntensityForDotIntensityScore": "FALSE",
+        "NumberOfMaximumFiducialPointCandidates": "20",
+    }
+
+
+def device_set_config(
+    capture: SimulatedCapture,
+    *,
+    phantom_to_reference: ArrayLike | None = None,
+    sequence_file: str = CAPTURE_FILE,
+) -> ET.Element:
+    """A PLUS device-set ``<PlusConfiguration>`` for a simulated capture.
+
+    It holds a ``SavedDataSource`` device that plays ``sequence_file``,
+    ``<CoordinateDefinitions>`` with Phantom -> Reference, ``<Segmentation>``
+    (:func:`segmentation_attributes`), the ``<PhantomDefinition>`` and the
+    frame names of PLUS's probe calibration algorithm.
+
+    Parameters
+    ----------
+    capture : SimulatedCapture
+    phantom_to_reference : (4, 4) array-like or None
+        The PhantomToReference the config states (default: the truth; pass a
+        perturbed one to simulate a phantom registration error).
+    sequence_file : str
+        File name of the capture, relative to the config.
+    """
+    from uscal.phantoms.plus_xml import phantom_definition_to_xml
+    from uscal.trackers.repository import TransformRepository, coordinate_definitions_element
+
+    g = capture.geometry
+    matrix = g.phantom_to_reference if phantom_to_reference is None else phantom_to_reference
+    root = ET.Element("PlusConfiguration", {"version": "2.1"})
+    collection = ET.SubElement(root, "DataCollection", {"StartupDelaySec": "1.0"})
+    ET.SubElement(
+        collection,
+        "DeviceSet",
+        {
+            "Name": "uscal simulated N-wire capture",
+            "Description": "Simulated tracked freehand capture with known truth (uscal simulate)",
+        },
+    )
+    device = ET.SubElement(
+        collection,
+        "Device",
+        {
+            "Id": "TrackedVideoDevice",
+            "Type": "SavedDataSource",
+            "SequenceFile": sequence_file,
+            "UseData": "IMAGE_AND_TRANSFORM",
+            "UseOriginalTimestamps": "TRUE",
+            "RepeatEnabled": "FALSE",
+        },
+    )
+    sources = ET.SubElement(device, "DataSources")
+    ET.SubElement(sources, "DataSource", {"Type": "Video", "Id": "Video"})
+    channels = ET.SubElement(device, "OutputChannels")
+    ET.SubElement(
+        channels, "OutputChannel", {"Id": "TrackedVideoStream", "VideoDataSourceId": "Video"}
+    )
+    repo = TransformRepository().set_transform("PhantomToReference", matrix)
+    root.append(coordinate_definitions_element(repo))
+    ET.SubElement(
+        root, "Segmentation", segmentation_attributes(g.spacing_mm_per_px, g.image_size_px)
+    )
+    root.append(phantom_definition_to_xml(g.phantom))
+    ET.SubElement(
+        root,
+        "vtkPlusProbeCalibrationAlgo",
+        {
+            "ImageCoordinateFrame": "Image",
+            "ProbeCoordinateFrame": "Probe",
+            "PhantomCoordinateFrame": "Phantom",
+            "ReferenceCoordinateFrame": "Reference",
+        },
+    )
+    return root
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureFiles:
+    """Paths of the files :func:`write_simulated_capture` wrote."""
+
+    capture: Path
+    config: Path
+    truth: Path
+
+
+def write_simulated_capture(
+    capture: SimulatedCapture,
+    directory: str | os.PathLike[str],
+    *,
+    phantom_to_reference: ArrayLike | None = None,
+) -> CaptureFiles:
+    """Write ``capture.igs.mha``, ``config.xml`` and ``truth.json`` into ``directory``.
+
+    Each file appears whole or not at all; when one fails, the ones already
+    written by this call are removed, so the folder never holds a mixed set.
+
+    Parameters
+    ----------
+    capture : SimulatedCapture
+    directory : folder (created if missing).
+    phantom_to_reference : (4, 4) array-like or None
+        PhantomToReference stated in the config (default: the truth).
+
+    Returns
+    -------
+    CaptureFiles
+    """
+    from uscal.trackers.io import write_sequence
+
+    folder = Path(directory)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: exists and is not a folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    files = CaptureFiles(folder / CAPTURE_FILE, folder / CONFIG_FILE, folder / TRUTH_FILE)
+    written: list[Path] = []
+    try:
+        write_sequence(capture.to_sequence(), files.capture)
+        written.append(files.capture)
+        root = device_set_config(capture, phantom_to_reference=phantom_to_reference)
+        ET.indent(root)
+        with atomic_output(files.config) as handle:
+            handle.write('<?xml version="1.0" encoding="utf-8"?>\n')
+            handle.write(ET.tostring(root, encoding="unicode") + "\n")
+        written.append(files.config)
+        write_json(files.truth, capture.truth_dict())
+        written.append(files.truth)
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
+    logger.info("wrote %s, %s, %s", *(p.name for p in (files.capture, files.config, files.truth)))
+    return files
+
+
+def perturbed_phantom_to_reference(
+    geometry: SimulatedNWire,
+    *,
+    error_mm: float,
+    seed: int | np.random.Generator | None = 0,
+) -> NDArray[np.float64]:
+    """PhantomToReference with a simulated registration error, for the config file.
+
+    A random small rigid motion of the phantom about the centroid of its wire
+    end points (rotation and translation drawn with equal weight), scaled so
+    that the RMS displacement of the wire end points is ``error_mm``.
+
+    Returns
+    -------
+    (4, 4) ndarray of float
+        ``PhantomToReference @ E`` with E the perturbation in the Phantom frame.
+    """
+    if not np.isfinite(error_mm) or error_mm < 0.0:
+        raise InputError(f"error_mm must be >= 0, got {error_mm}")
+    rng = np.random.default_rng(seed)
+    ends = np.array([p for w in geometry.phantom.wires for p in (w.front_mm, w.back_mm)])
+    centre = ends.mean(axis=0)
+    spread = float(np.sqrt(np.mean(np.sum((ends - centre) ** 2, axis=1))))
+    rotvec = rng.normal(0.0, 1.0 / spread, 3)
+    shift = rng.normal(0.0, 1.0, 3)
+    scale = 1.0
+    for _ in range(6):  # the displacement is nearly linear in the scale: converges fast
+        rot = Rotation.from_rotvec(rotvec * scale).as_matrix()
+        moved = (ends - centre) @ rot.T + centre + shift * scale
+        rms = float(np.sqrt(np.mean(np.sum((moved - ends) ** 2, axis=1))))
+        if rms == 0.0:
+            break
+        scale *= error_mm / rms
+    rot = Rotation.from_rotvec(rotvec * scale).as_matrix()
+    perturbation = np.eye(4)
+    perturbation[:3, :3] = rot
+    perturbation[:3, 3] = centre - rot @ centre + shift * scale
+    return geometry.phantom_to_reference @ perturbation

@@ -137,11 +137,26 @@ def cmm_curve(cmm_points_mm: ArrayLike, *, step_mm: float = CURVE_STEP_MM) -> ND
     return spline(np.linspace(0.0, chord[-1], n))
 
 
+def _densify(run: NDArray[np.float64], max_step_mm: float) -> NDArray[np.float64]:
+    """Insert points so that no segment of ``run`` is longer than ``max_step_mm``."""
+    if len(run) < 2:
+        return run
+    seg = np.linalg.norm(np.diff(run, axis=0), axis=1)
+    parts = np.maximum(np.ceil(seg / max_step_mm).astype(int), 1)
+    if np.all(parts == 1):
+        return run
+    t = np.concatenate([np.arange(p) / p for p in parts])
+    start = np.repeat(np.arange(len(seg)), parts)
+    pts = run[start] + t[:, None] * (run[start + 1] - run[start])
+    return np.vstack([pts, run[-1:]])
+
+
 class _Polylines:
     """Exact point-to-polyline distances for a set of polylines (runs of vertices)."""
 
-    def __init__(self, runs: list[NDArray[np.float64]]) -> None:
-        runs = [r for r in runs if len(r) >= 1]
+    def __init__(self, runs: list[NDArray[np.float64]], max_step_mm: float = 0.02) -> None:
+        # subdivide long segments, so that the nearest vertex's segments hold the nearest point
+        runs = [_densify(r, max_step_mm) for r in runs if len(r) >= 1]
         self.vertices = np.concatenate(runs)
         ends = np.cumsum([len(r) for r in runs])
         has_next = np.ones(len(self.vertices), bool)
@@ -229,6 +244,19 @@ class CMMComparison:
         }
 
 
+def hausdorff(a: ArrayLike, b: ArrayLike) -> float:
+    """Symmetric Hausdorff distance between two point sets (rows with NaN ignored).
+
+    ``max(max_a min_b |a - b|, max_b min_a |a - b|)``, with cKDTree; any dimension.
+    """
+    pa, pb = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    pa = pa[np.all(np.isfinite(pa), axis=1)]
+    pb = pb[np.all(np.isfinite(pb), axis=1)]
+    if len(pa) == 0 or len(pb) == 0:
+        raise InputError("Hausdorff distance needs two non-empty point sets")
+    return float(max(cKDTree(pb).query(pa)[0].max(), cKDTree(pa).query(pb)[0].max()))
+
+
 def _runs_of(points: NDArray[np.float64]) -> list[NDArray[np.float64]]:
     """Split (N, 3) points with NaN rows into runs of consecutive finite rows."""
     ok = np.all(np.isfinite(points), axis=1)
@@ -297,18 +325,17 @@ def compare(
     dist, foot_s = curve_lines.distance(points)
     s0, s1 = float(foot_s.min()), float(foot_s.max())
     total = float(curve_lines.arclength[-1])
+    verts = curve_lines.vertices
     samples = np.interp(
         np.linspace(s0, s1, max(int(np.ceil((s1 - s0) / step_mm)) + 1, 2)),
         curve_lines.arclength,
-        np.arange(len(curve)),
+        np.arange(len(verts)),
     )
-    lo = np.floor(samples).astype(int).clip(0, len(curve) - 1)
-    hi = np.minimum(lo + 1, len(curve) - 1)
+    lo = np.floor(samples).astype(int).clip(0, len(verts) - 1)
+    hi = np.minimum(lo + 1, len(verts) - 1)
     frac = (samples - lo)[:, None]
-    swept = curve[lo] * (1 - frac) + curve[hi] * frac
+    swept = verts[lo] * (1 - frac) + verts[hi] * frac
     cover, _ = _Polylines(runs).distance(swept)
-    d_est_cmm, _ = cKDTree(cmm).query(points)
-    d_cmm_est, _ = cKDTree(points).query(cmm)
     gaps = np.linalg.norm(np.diff(cmm, axis=0), axis=1)
     return CMMComparison(
         directed_max_mm=float(dist.max()),
@@ -318,7 +345,7 @@ def compare(
         coverage_mean_mm=float(cover.mean()),
         swept_length_mm=s1 - s0,
         curve_length_mm=total,
-        hausdorff_raw_mm=float(max(d_est_cmm.max(), d_cmm_est.max())),
+        hausdorff_raw_mm=hausdorff(points, cmm),
         half_largest_gap_mm=float(gaps.max() / 2.0),
         n_points=len(points),
         distances_mm=dist,

@@ -310,9 +310,11 @@ class KalmanFilter:
             raise RuntimeError("update() needs predict() first")
         self._predicted = False
         z = _centre_of(measurement)
+        just_started = False
         if self._mean is None:  # not started: the first measurement starts the filter
             if z is None:
                 return FilterState(_NAN4, _NAN44, _NAN4, _NAN44, False)
+            just_started = True
             self._mean = np.array([z[0], z[1], 0.0, 0.0])
             self._cov = self.initial_covariance.copy()
             self.predict()
@@ -332,7 +334,7 @@ class KalmanFilter:
             cov = 0.5 * (cov + cov.T)
         self._mean, self._cov = mean, cov
         state = FilterState(mean, cov, prior_mean, prior_cov, z is not None)
-        if z is not None:
+        if z is not None and not just_started:  # a start from z is no process-noise sample
             self._adapt(prev_mean, prev_cov, mean, cov)
         return state
 
@@ -420,7 +422,7 @@ class AdaptiveKalmanFilter(KalmanFilter):
         self,
         *,
         window: int = 5,
-        process_noise_floor: float = 1.0,
+        process_noise_floor: float = 4.0,
         estimate_mean: bool = True,
         **kwargs: Any,
     ):
@@ -433,7 +435,20 @@ class AdaptiveKalmanFilter(KalmanFilter):
         self.estimate_mean = bool(estimate_mean)
         super().__init__(**kwargs)
 
+    def _floored(self, matrix: NDArray[np.float64]) -> NDArray[np.float64]:
+        """PSD projection with the floor, in frame units (px, px/frame) where position
+        and rate are comparable."""
+        scale = np.array([1.0, 1.0, self.dt_s, self.dt_s])
+        outer = np.outer(scale, scale)
+        return regularize_covariance(matrix * outer, self.process_noise_floor) / outer
+
+    @property
+    def n_samples(self) -> int:
+        """Process-noise samples in the window (estimation runs once it holds N)."""
+        return len(self._q)
+
     def _reset_adaptation(self) -> None:
+        self.process_noise = self._floored(self.initial_process_noise)
         self._q: collections.deque = collections.deque(maxlen=self.window)
         self._delta: collections.deque = collections.deque(maxlen=self.window)
         self.process_mean = np.zeros(4)
@@ -449,10 +464,7 @@ class AdaptiveKalmanFilter(KalmanFilter):
         dev = q - q.mean(axis=0)
         sample = dev.T @ dev / (n - 1)
         estimate = sample - np.sum(self._delta, axis=0) / n  # (N-1)/N * 1/(N-1) = 1/N
-        # floor in frame units (px, px/frame), where position and rate are comparable
-        scale = np.array([1.0, 1.0, self.dt_s, self.dt_s])
-        per_frame = regularize_covariance(estimate * np.outer(scale, scale), self.process_noise_floor)
-        self.process_noise = per_frame / np.outer(scale, scale)
+        self.process_noise = self._floored(estimate)
         if self.estimate_mean:
             self.process_mean = q.mean(axis=0)  # qbar, the process noise's mean (mu_p)
 
@@ -473,7 +485,12 @@ class ParticleFilter:
        and a direct least-squares ellipse (Fitzgibbon; OpenCV ``fitEllipseDirect``)
        is fitted to them: its centre is the estimate;
     4. the particles are resampled systematically by weight and moved by the same
-       Kalman correction (the thesis "breeds" new particles around the corrected ones).
+       Kalman correction (the thesis "breeds" new particles around the corrected ones);
+    5. the ellipse centres feed a constant-velocity :class:`AdaptiveKalmanFilter`
+       (measurement noise 0.25 px^2) whose prediction is the PF's prediction (gating)
+       and its estimate in frames without a measurement (bridging); the particles take
+       its rate (points of one contour move together), so the ring stays on the section
+       when it moves faster than its own radius per frame.
 
     Deviations from the thesis's appendix B.4: weights from the distance to the
     contour (a Gaussian) instead of ``1/|median radius - particle radius|``, which
@@ -558,8 +575,13 @@ class ParticleFilter:
         self._rng = np.random.default_rng(self._seed)
         start = KalmanFilter._check_px(initial_px) if initial_px is not None else self._initial_px
         self._particles: NDArray[np.float64] | None = None
-        self._centre: NDArray[np.float64] | None = None
-        self._centre_cov = self.initial_covariance.copy()
+        # the ellipse centres feed a constant-velocity AKF: prediction, gating, bridging
+        self._centre_filter = AdaptiveKalmanFilter(
+            dt_s=self.dt_s,
+            measurement_noise=0.25 * np.eye(2),
+            measurement_floor_px2=0.01,
+            initial_covariance=self.initial_covariance,
+        )
         self._cov = self.initial_covariance.copy()
         self._prior_centre, self._prior_centre_cov = _NAN4, _NAN44
         self._predicted = False
@@ -571,9 +593,8 @@ class ParticleFilter:
         box = self._rng.uniform(-self.initial_spread_px, self.initial_spread_px, (j, 2))
         self._particles = np.zeros((j, 4))
         self._particles[:, :2] = centre_px + box
-        self._centre = np.array([centre_px[0], centre_px[1], 0.0, 0.0])
         self._cov = self.initial_covariance.copy()
-        self._centre_cov = self.initial_covariance.copy()
+        self._centre_filter.reset(centre_px)
 
     @property
     def started(self) -> bool:
@@ -597,8 +618,9 @@ class ParticleFilter:
             noise = self._rng.standard_normal(self._particles.shape) @ self._noise_chol.T
             self._particles = self._particles @ psi.T + noise
             self._cov = psi @ self._cov @ psi.T + self.process_noise
-            self._prior_centre = psi @ self._centre
-            self._prior_centre_cov = psi @ self._centre_cov @ psi.T + self.process_noise
+            self._centre_filter.predict()
+            self._prior_centre = self._centre_filter._prior_mean
+            self._prior_centre_cov = self._centre_filter._prior_cov
         self._predicted = True
         return self._prior_centre[:2].copy()
 
@@ -610,10 +632,7 @@ class ParticleFilter:
         if measurement is None:
             if self._particles is None:
                 return FilterState(_NAN4, _NAN44, _NAN4, _NAN44, False)
-            self._centre, self._centre_cov = self._prior_centre, self._prior_centre_cov
-            return FilterState(
-                self._centre, self._centre_cov, self._prior_centre, self._prior_centre_cov, False
-            )
+            return self._centre_filter.update(None)
         contour = getattr(measurement, "contour_px", None)
         if contour is None:
             raise InputError("the particle filter needs cross-sections with contour_px")
@@ -669,14 +688,15 @@ class ParticleFilter:
         ikh = np.eye(4)
         ikh[:, :2] -= gain
         self._cov = ikh @ self._cov @ ikh.T + gain @ r @ gain.T
-        # -- the centre's state: ellipse centre, velocity of the corrected best particles ---
-        velocity = corrected[:, 2:].mean(axis=0)
-        mean = np.array([centre_px[0], centre_px[1], velocity[0], velocity[1]])
-        cov = self._prior_centre_cov.copy()
+        # -- the estimate: the ellipse centre; its rate from the centre filter ---------------
+        st = self._centre_filter.update(centre_px)
+        # contour points move with the section: every particle takes the section's rate
+        self._particles[:, 2:] = st.mean[2:]
+        mean = np.array([centre_px[0], centre_px[1], st.mean[2], st.mean[3]])
+        cov = st.covariance.copy()
         cov[:2, :2] = np.eye(2) * centre_var
         cov[:2, 2:] = cov[2:, :2] = 0.0
-        self._centre, self._centre_cov = mean, cov
-        return FilterState(mean, cov, self._prior_centre, self._prior_centre_cov, True)
+        return FilterState(mean, cov, st.prior_mean, st.prior_covariance, True)
 
     def step(self, measurement: Any) -> FilterState:
         """Predict and update for one frame; ``None`` = no measurement."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -148,3 +149,357 @@ def thesis_noise(
         j = np.clip(j + 0.2 + np.sqrt(0.01) * rng.standard_normal(j.shape), 0.0, 1.0)
         out[k] = j
     return out
+
+
+# ---------------------------------------------------------------- tracked 3D sweeps
+
+
+@dataclass(frozen=True, slots=True)
+class SweepTruth:
+    """What a simulated tracked sweep was made from.
+
+    Attributes
+    ----------
+    centreline_mm : (K, 3) ndarray of float, mm
+        The catheter's centreline in Reference, densely sampled (0.05 mm).
+    points_mm : (N, 3) ndarray of float, mm
+        Where the centreline crosses each image plane (Reference).
+    centres_px : (N, 2) ndarray of float, px
+        The same points in the Image frame ``(u, v)``.
+    image_to_probe : (4, 4) ndarray of float
+        The calibration used.
+    image_to_reference : (N, 4, 4) ndarray of float
+        True ImageToReference of every image.
+    tracker_lag_s : float
+        Lag between the recorded tracker stream and the images (> 0: tracker late).
+    image_size : (width, height), px
+    dropout_frames, distractor_frames : (D,) ndarray of int
+        Frames with the cross-section blanked out / with a distractor blob.
+    diameter_mm : float
+        The tube's diameter.
+    """
+
+    centreline_mm: NDArray[np.float64]
+    points_mm: NDArray[np.float64]
+    centres_px: NDArray[np.float64]
+    image_to_probe: NDArray[np.float64]
+    image_to_reference: NDArray[np.float64]
+    tracker_lag_s: float
+    image_size: tuple[int, int]
+    dropout_frames: NDArray[np.intp]
+    distractor_frames: NDArray[np.intp]
+    diameter_mm: float
+
+    def calibration_dict(self) -> dict:
+        """The calibration as a minimal ``uscal.nwire/1`` JSON object (what shape reads)."""
+        sx, sy = np.linalg.norm(self.image_to_probe[:3, :2], axis=0)
+        return {
+            "schema": "uscal.nwire/1",
+            "ImageToProbe": self.image_to_probe.tolist(),
+            "spacing_mm_per_px": [float(sx), float(sy)],
+            "image_size": list(self.image_size),
+            "tracker_lag_s": self.tracker_lag_s,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class SimulatedSweep:
+    """A simulated tracked sweep (:func:`simulate_tracked_sweep`): the capture and its truth."""
+
+    sequence: TrackedSequence
+    truth: SweepTruth
+
+
+def default_image_to_probe(
+    spacing_mm_per_px: float = 0.1, image_size: tuple[int, int] = (480, 400)
+) -> NDArray[np.float64]:
+    """A plausible ImageToProbe for simulations: image below the probe face, slightly tilted.
+
+    The image's top centre sits 5 mm below the probe origin; the u axis along
+    the probe's x, v along -z (into the body), rotated by a few degrees so that
+    no axis is exactly aligned.
+    """
+    rot = Rotation.from_euler("xyz", [90.0 + 1.5, -2.0, 3.0], degrees=True).as_matrix()
+    w, _ = image_size
+    t = np.eye(4)
+    t[:3, 0] = rot[:, 0] * spacing_mm_per_px
+    t[:3, 1] = rot[:, 1] * spacing_mm_per_px
+    t[:3, 2] = rot[:, 2]
+    t[:3, 3] = -rot[:, 0] * spacing_mm_per_px * (w - 1) / 2.0 + np.array([0.0, 0.0, -5.0])
+    return t
+
+
+def _smooth_noise(rng: np.random.Generator, n_terms: int = 3) -> tuple[NDArray, NDArray, NDArray]:
+    """Random smooth functions of tau in [0, 1]: sums of sines (amplitudes, freqs, phases)."""
+    amp = rng.normal(0.0, 1.0, n_terms) / np.arange(1, n_terms + 1)
+    freq = rng.uniform(0.5, 2.5, n_terms) * np.arange(1, n_terms + 1)
+    phase = rng.uniform(0, 2 * np.pi, n_terms)
+    return amp, freq, phase
+
+
+def _eval_noise(params: tuple[NDArray, NDArray, NDArray], tau: NDArray) -> NDArray:
+    amp, freq, phase = params
+    return np.sum(amp[:, None] * np.sin(2 * np.pi * freq[:, None] * tau[None, :] + phase[:, None]),
+                  axis=0)
+
+
+def simulate_tracked_sweep(
+    *,
+    centreline_mm: ArrayLike | None = None,
+    n_frames: int = 260,
+    image_size: tuple[int, int] = (480, 400),
+    spacing_mm_per_px: float = 0.1,
+    diameter_mm: float = 3.0,
+    frame_rate_hz: float = 25.0,
+    tracker_lag_s: float = 0.0,
+    image_to_probe: ArrayLike | None = None,
+    tilt_deg: float = 8.0,
+    dropout_rate: float = 0.0,
+    distractor_rate: float = 0.0,
+    speckle: bool = True,
+    seed: int | np.random.Generator | None = 0,
+) -> SimulatedSweep:
+    """Simulate a tracked transverse sweep along a 3D catheter, with known truth.
+
+    The catheter is a tube of ``diameter_mm`` around ``centreline_mm`` (default:
+    the spline through the thesis's curvy catheter's CMM points). The image
+    plane moves along it, roughly transverse (its normal along the tangent,
+    tilted by up to ``tilt_deg`` with smooth random wobble and rolling), the
+    catheter drifting across the image as a freehand sweep does, at a speed that
+    varies. Each image is rendered as B-mode: the tube's cross-section bright
+    (anti-aliased, so its centroid is sub-pixel exact), a fainter comet-tail
+    artefact with reverberation bands below it (deeper = larger v), Rayleigh
+    speckle on a dark background; ``dropout_rate`` of the frames lose the
+    cross-section (probe contact lost: runs of 1-3 frames), and ``distractor_rate``
+    of the frames show a bright blob as large as the catheter or larger, at least
+    10 mm away from it, for 1-4 frames.
+
+    Poses: ``ProbeToReference = ImageToReference @ inv(ImageToProbe)``; the
+    capture stores ``ProbeToTracker = ReferenceToTracker @ ProbeToReference``
+    sampled at ``t - tracker_lag_s`` (tracker late by the lag) and a constant
+    ``ReferenceToTracker``, as PLUS does.
+
+    Parameters
+    ----------
+    centreline_mm : (M, 3) array_like of float, mm, optional
+        Points the centreline's spline passes through, in Reference.
+    n_frames, image_size, spacing_mm_per_px, frame_rate_hz : sweep and images.
+    diameter_mm : the tube's diameter.
+    tracker_lag_s : lag of the recorded tracker stream, s.
+    image_to_probe : (4, 4) array_like, optional
+        The calibration (default :func:`default_image_to_probe`).
+    tilt_deg : largest tilt of the image plane from transverse.
+    dropout_rate, distractor_rate : fractions of frames affected.
+    speckle : add speckle (False: clean images, for tests of the geometry).
+    seed : randomness.
+
+    Returns
+    -------
+    SimulatedSweep
+    """
+    from uscal.shape.cmm import _Polylines, cmm_curve, thesis_cmm_points
+
+    if n_frames < 2:
+        raise InputError(f"n_frames must be >= 2, got {n_frames}")
+    if not 0.0 <= dropout_rate < 1.0 or not 0.0 <= distractor_rate < 1.0:
+        raise InputError("dropout_rate and distractor_rate must be in [0, 1)")
+    rng = np.random.default_rng(seed)
+    w, h = (int(image_size[0]), int(image_size[1]))
+    sp = float(spacing_mm_per_px)
+    radius_mm = diameter_mm / 2.0
+    pts = thesis_cmm_points("curvy") if centreline_mm is None else np.asarray(centreline_mm, float)
+    curve = cmm_curve(pts, step_mm=0.05)
+    arclength = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))]
+    total = float(arclength[-1])
+    margin = min(6.0, 0.1 * total)
+    i2p = default_image_to_probe(sp, (w, h)) if image_to_probe is None else np.asarray(
+        image_to_probe, float
+    )
+    i2p_rot = i2p[:3, :3] / np.r_[np.linalg.norm(i2p[:3, :2], axis=0), 1.0]
+    tangents = np.gradient(curve, arclength, axis=0)
+    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+
+    speed_f, speed_phase = float(rng.uniform(1.0, 2.5)), float(rng.uniform(0, 2 * np.pi))
+    tilt_a, tilt_b, roll = (_smooth_noise(rng) for _ in range(3))
+    drift_u, drift_v = _smooth_noise(rng), _smooth_noise(rng)
+    duration = (n_frames - 1) / frame_rate_hz
+    t0 = 100.0 + float(rng.uniform(0, 10))
+
+    def pose(times: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """ImageToReference (M, 4, 4), curve point (M, 3), image position (M, 2) at times."""
+        tau = np.clip((times - t0) / duration, 0.0, 1.0)
+        # monotonic progress with a varying speed (0.47..1.53 of the mean)
+        om = 2 * np.pi * speed_f
+        frac = tau + 0.4 * (np.sin(om * tau + speed_phase) - np.sin(speed_phase)
+                            - tau * (np.sin(om + speed_phase) - np.sin(speed_phase))) / om
+        s = margin + (total - 2 * margin) * np.clip(frac, 0.0, 1.0)
+        c = np.stack([np.interp(s, arclength, curve[:, i]) for i in range(3)], axis=1)
+        tg = np.stack([np.interp(s, arclength, tangents[:, i]) for i in range(3)], axis=1)
+        tg /= np.linalg.norm(tg, axis=1, keepdims=True)
+        down = np.array([0.0, 0.0, -1.0])
+        a = down - (tg @ down)[:, None] * tg
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        lat = np.cross(a, tg)
+        base = np.stack([lat, a, tg], axis=2)  # columns: u axis, v axis, normal
+        k = np.deg2rad(tilt_deg) / 1.8
+        rotvec = (
+            k * _eval_noise(tilt_a, tau)[:, None] * lat
+            + k * _eval_noise(tilt_b, tau)[:, None] * a
+            + 0.5 * k * _eval_noise(roll, tau)[:, None] * tg
+        )
+        rot = Rotation.from_rotvec(rotvec).as_matrix() @ base
+        uv = np.stack(
+            [w / 2.0 + 0.18 * w * np.tanh(_eval_noise(drift_u, tau) / 2),
+             0.42 * h + 0.12 * h * np.tanh(_eval_noise(drift_v, tau) / 2)], axis=1
+        )
+        m = np.tile(np.eye(4), (len(times), 1, 1))
+        m[:, :3, 0] = rot[:, :, 0] * sp
+        m[:, :3, 1] = rot[:, :, 1] * sp
+        m[:, :3, 2] = rot[:, :, 2]
+        m[:, :3, 3] = c - uv[:, :1] * m[:, :3, 0] - uv[:, 1:] * m[:, :3, 1]
+        return m, c, uv
+
+    times = t0 + np.arange(n_frames) / frame_rate_hz
+    image_to_reference, points, centres = pose(times)
+
+    def probe_to_reference(m: NDArray) -> NDArray:
+        out = np.tile(np.eye(4), (len(m), 1, 1))
+        r_img = m[:, :3, :3] / np.r_[sp, sp, 1.0]
+        rot = r_img @ i2p_rot.T
+        out[:, :3, :3] = rot
+        out[:, :3, 3] = m[:, :3, 3] - rot @ i2p[:3, 3]
+        return out
+
+    recorded, _, _ = pose(times - tracker_lag_s)
+    p2r = probe_to_reference(recorded)
+    ref_to_tracker = np.eye(4)
+    ref_to_tracker[:3, :3] = Rotation.from_euler("zyx", [30.0, -20.0, 10.0], degrees=True).as_matrix()
+    ref_to_tracker[:3, 3] = [150.0, -80.0, -1200.0]
+    probe_to_tracker = ref_to_tracker @ p2r
+
+    dropouts = _events(rng, n_frames, dropout_rate, 1, 3)
+    distractors = _events(rng, n_frames, distractor_rate, 1, 4)
+    images = np.empty((n_frames, h, w), dtype=np.uint8)
+    distractor_at: dict[int, tuple[float, float, float]] = {}
+    for k in np.flatnonzero(distractors):
+        if k == 0 or not distractors[k - 1]:
+            for _ in range(100):
+                du, dv = rng.uniform(0.1 * w, 0.9 * w), rng.uniform(0.15 * h, 0.9 * h)
+                if np.hypot(du - centres[k, 0], dv - centres[k, 1]) * sp > 10.0 + 2 * radius_mm:
+                    break
+            size = rng.uniform(1.0, 1.6) * radius_mm / sp
+        distractor_at[int(k)] = (du, dv, size)
+    vv, uu = np.mgrid[0:h, 0:w]
+    for k in range(n_frames):
+        img = _background(rng, h, w, speckle)
+        if not dropouts[k]:
+            near = int(np.argmin(np.linalg.norm(curve - points[k], axis=1)))
+            span = int(np.ceil(4.0 * radius_mm / 0.05)) + 2
+            local = _Polylines([curve[max(near - span, 0) : near + span + 1]])
+            _draw_section(img, image_to_reference[k], centres[k], local, radius_mm, sp, rng, speckle)
+        if k in distractor_at:
+            du, dv, size = distractor_at[k]
+            blob = np.clip(size - np.hypot(uu - du, (vv - dv) * 0.8) + 0.5, 0.0, 1.0)
+            img = np.maximum(img, 215.0 * blob * (rng.uniform(0.85, 1.0, img.shape) if speckle else 1))
+        images[k] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+    sequence = TrackedSequence(
+        timestamps_s=times,
+        images=images,
+        transforms={
+            "ProbeToTracker": probe_to_tracker,
+            "ReferenceToTracker": np.repeat(ref_to_tracker[None], n_frames, axis=0),
+        },
+        transform_valid={
+            "ProbeToTracker": np.ones(n_frames, bool),
+            "ReferenceToTracker": np.ones(n_frames, bool),
+        },
+        orientation="MF",
+        header_fields={"ElementSpacing": f"{sp:g} {sp:g} 1"},
+        source="simulated sweep",
+    )
+    truth = SweepTruth(
+        centreline_mm=curve,
+        points_mm=points,
+        centres_px=centres,
+        image_to_probe=i2p,
+        image_to_reference=image_to_reference,
+        tracker_lag_s=float(tracker_lag_s),
+        image_size=(w, h),
+        dropout_frames=np.flatnonzero(dropouts),
+        distractor_frames=np.flatnonzero(distractors),
+        diameter_mm=float(diameter_mm),
+    )
+    return SimulatedSweep(sequence, truth)
+
+
+def _events(rng: np.random.Generator, n: int, rate: float, shortest: int, longest: int) -> NDArray:
+    """Boolean (n,) mask of runs of ``shortest..longest`` frames covering about ``rate`` of n,
+    never in the first 3 frames (the tracker's acquisition)."""
+    mask = np.zeros(n, bool)
+    if rate <= 0:
+        return mask
+    target = int(round(rate * n))
+    for _ in range(10 * n):
+        if mask.sum() >= target:
+            break
+        length = int(rng.integers(shortest, longest + 1))
+        start = int(rng.integers(3, max(n - length, 4)))
+        if not mask[max(start - 2, 0) : start + length + 2].any():
+            mask[start : start + length] = True
+    return mask
+
+
+def _background(rng: np.random.Generator, h: int, w: int, speckle: bool) -> NDArray[np.float64]:
+    """Dark water/gel background with Rayleigh speckle of a grain of about 2 px."""
+    if not speckle:
+        return np.full((h, w), 12.0)
+    field = rng.rayleigh(1.0, (h, w)).astype(np.float32)
+    field = cv2.GaussianBlur(field, (0, 0), 0.8)
+    return (18.0 * field / 1.25).astype(np.float64)
+
+
+def _draw_section(
+    img: NDArray[np.float64],
+    image_to_reference: NDArray[np.float64],
+    centre_px: NDArray[np.float64],
+    lines: Any,
+    radius_mm: float,
+    sp: float,
+    rng: np.random.Generator,
+    speckle: bool,
+) -> None:
+    """Draw the tube's cross-section (anti-aliased) and its comet tail into ``img``."""
+    h, w = img.shape
+    half = int(np.ceil(2.0 * radius_mm / sp)) + 4
+    u0, v0 = int(round(centre_px[0])), int(round(centre_px[1]))
+    ua, ub = max(u0 - half, 0), min(u0 + half + 1, w)
+    va, vb = max(v0 - half, 0), min(v0 + half + 1, h)
+    if ua >= ub or va >= vb:
+        return
+    vv, uu = np.mgrid[va:vb, ua:ub]
+    p = (image_to_reference[:3, 0] * uu[..., None] + image_to_reference[:3, 1] * vv[..., None]
+         + image_to_reference[:3, 3])
+    d, _ = lines.distance(p.reshape(-1, 3))
+    cover = np.clip((radius_mm - d.reshape(uu.shape)) / sp + 0.5, 0.0, 1.0)
+    grain = rng.uniform(0.9, 1.0, cover.shape) if speckle else 1.0
+    patch = img[va:vb, ua:ub]
+    np.maximum(patch, 225.0 * cover * grain, out=patch)
+    # comet tail: below each column's lowest section pixel, fading with reverberation bands
+    cols = np.flatnonzero(cover.max(axis=0) > 0.5)
+    if cols.size == 0:
+        return
+    width = cover.max(axis=0)[cols]
+    bottom = va + np.array([np.flatnonzero(cover[:, c] > 0.5).max() for c in cols])
+    depth_px = int(np.ceil(6.0 / sp))
+    dz = np.arange(1, depth_px + 1)
+    profile = 115.0 * np.exp(-dz * sp / 2.5) * (0.55 + 0.45 * np.cos(2 * np.pi * dz * sp / 0.9)) ** 2
+    lateral = np.sin(np.pi * (np.arange(cols.size) + 0.5) / cols.size) * width
+    for j, c in enumerate(cols):
+        rows = bottom[j] + dz
+        keep = rows < h
+        col = ua + c
+        values = profile[keep] * lateral[j]
+        if speckle:
+            values = values * rng.uniform(0.7, 1.1, values.shape)
+        img[rows[keep], col] = np.maximum(img[rows[keep], col], values)

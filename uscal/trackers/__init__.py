@@ -24,6 +24,8 @@ _EXPORTS = {
     "coordinate_definitions_element": "repository",
     "split_transform_name": "repository",
     "interpolate_poses": "interpolate",
+    "frame_transforms_at": "interpolate",
+    "sequence_repository": "repository",
     "check_increasing": "interpolate",
     "read_tracker_csv": "tracker_csv",
     "summarize_sequence": "summary",

@@ -7,6 +7,7 @@ with the file name; nothing else escapes for bad input.
 
 from __future__ import annotations
 
+import os
 import re
 import zlib
 from dataclasses import dataclass, field
@@ -23,6 +24,9 @@ FRAME_FIELD = re.compile(r"^Seq_Frame(\d+)_(.+)$")
 _CHUNK_BYTES = 1 << 22
 """Decompressed bytes produced per zlib call (bounds the transient buffer)."""
 
+_MAX_HEADER_BYTES = 1 << 28
+"""Largest header read (256 MB: some 300 000 frames of PLUS fields)."""
+
 _METAIO_END = re.compile(rb"(?:^|\n)[ \t]*ElementDataFile[ \t]*=[^\n]*(?:\n|$)")
 _NRRD_END = re.compile(rb"\r?\n\r?\n")
 
@@ -34,7 +38,6 @@ class RawHeader:
     fields: dict[str, str] = field(default_factory=dict)
     frame_fields: list[tuple[int, str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
-    data_offset: int = 0
 
 
 def _clip(text: str, limit: int = 60) -> str:
@@ -62,6 +65,12 @@ def read_header_bytes(handle: BinaryIO, source: str, *, nrrd: bool) -> tuple[byt
                 return buffer, len(buffer)
             raise SequenceFormatError(
                 f"{source}: no ElementDataFile line: not a MetaIO header or the header is truncated"
+            )
+        if len(buffer) >= _MAX_HEADER_BYTES:
+            what = "an empty line" if nrrd else "an ElementDataFile line"
+            raise SequenceFormatError(
+                f"{source}: no end of the header ({what}) in the first "
+                f"{_MAX_HEADER_BYTES >> 20} MB: not a sequence file"
             )
         size *= 2
 
@@ -215,6 +224,19 @@ def read_raw_pixels(
     return pixels, stray
 
 
+def zlib_hint(handle: BinaryIO) -> str:
+    """A hint when the bytes at the handle's position look like a zlib stream (position kept)."""
+    try:
+        pos = handle.tell()
+        first = handle.read(2)
+        handle.seek(pos)
+    except (OSError, ValueError):
+        return ""
+    if _looks_zlib(first):
+        return " (the data look zlib-compressed although the header says they are not)"
+    return ""
+
+
 def _looks_zlib(first_two: bytes) -> bool:
     return (
         len(first_two) == 2
@@ -224,6 +246,11 @@ def _looks_zlib(first_two: bytes) -> bool:
 
 
 def _count_rest(handle: BinaryIO) -> int:
+    """Bytes from the current position to the end of the file."""
+    try:
+        return max(os.fstat(handle.fileno()).st_size - handle.tell(), 0)
+    except (OSError, AttributeError, ValueError):
+        pass
     rest = 0
     while True:
         chunk = handle.read(1 << 20)

@@ -19,8 +19,10 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from uscal._errors import InputError, TimestampError
+from uscal.trackers.repository import TransformRepository, sequence_repository
+from uscal.trackers.sequence import TrackedSequence
 
-__all__ = ["check_increasing", "interpolate_poses"]
+__all__ = ["check_increasing", "frame_transforms_at", "interpolate_poses"]
 
 
 def check_increasing(times_s: ArrayLike, *, name: str = "timestamps") -> NDArray[np.float64]:
@@ -41,7 +43,7 @@ def check_increasing(times_s: ArrayLike, *, name: str = "timestamps") -> NDArray
         kind = "repeated" if steps[i] == 0 else "decreasing"
         raise TimestampError(
             f"{name} must be strictly increasing: {len(bad)} non-increasing steps, the first "
-            f"{kind} at index {i + 1} ({t[i]!r} -> {t[i + 1]!r} s)"
+            f"{kind} at index {i + 1} ({float(t[i])!r} -> {float(t[i + 1])!r} s)"
         )
     return t
 
@@ -86,11 +88,24 @@ def interpolate_poses(
     InputError
         Shapes that do not match, negative ``max_gap_s``, non-finite ``lag_s``.
 
+    Notes
+    -----
+    Between valid samples ``(t0, T0)`` and ``(t1, T1)`` with
+    ``s = (q - t0) / (t1 - t0)``: ``R(q) = R0 (R0^T R1)^s`` (slerp) and
+    ``p(q) = (1 - s) p0 + s p1``, through :class:`scipy.spatial.transform.Slerp`.
+    Translation and rotation are interpolated separately, as PLUS does
+    (``vtkPlusBuffer`` interpolation), not along a screw motion.
+
+    References
+    ----------
+    K. Shoemake, "Animating rotation with quaternion curves", SIGGRAPH 1985,
+    doi:10.1145/325165.325242.
+
     Examples
     --------
     >>> from uscal.trackers.se3 import pose_from_rotvec
     >>> p = pose_from_rotvec([[0, 0, 0], [0, 0, 1.0]], [[0, 0, 0], [10, 0, 0]])
-    >>> out, ok = interpolate_poses([0.0, 1.0], p, [True, True], [0.25])
+    >>> out, ok = interpolate_poses([0.0, 1.0], p, [True, True], [0.25], max_gap_s=1.0)
     >>> float(round(out[0, 0, 3], 9)), bool(ok[0])
     (2.5, True)
     """
@@ -142,3 +157,71 @@ def interpolate_poses(
     out[exact] = pv[j[exact] - 1]  # a sample hit exactly is returned as recorded
     out_valid[use] = True
     return out, out_valid
+
+
+def frame_transforms_at(
+    sequence: TrackedSequence,
+    name: str,
+    query_times_s: ArrayLike | None = None,
+    *,
+    static: TransformRepository | None = None,
+    lag_s: float = 0.0,
+    max_gap_s: float = 0.5,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """``AToB`` through the repository at ``query_times_s + lag_s``.
+
+    Each per-frame transform of ``sequence`` (``ProbeToTracker``,
+    ``ReferenceToTracker``, ...) is interpolated separately at the shifted
+    times (:func:`interpolate_poses`), then the chain is composed, so the lag
+    is applied the same way to every tracked stream. ``static`` edges
+    (``PhantomToReference``) are constant.
+
+    Parameters
+    ----------
+    sequence : TrackedSequence
+        Its ``timestamps_s`` must be strictly increasing.
+    name : str
+        ``"AToB"``, e.g. ``"ProbeToReference"``.
+    query_times_s : (M,) array_like of float, s, optional
+        Default: the sequence's own timestamps (image times).
+    static : TransformRepository, optional
+    lag_s : float, s
+        Tracker lag (``> 0``: tracker timestamps are late).
+    max_gap_s : float, s
+
+    Returns
+    -------
+    matrices : (M, 4, 4) ndarray of float
+        Rows where ``valid`` is False are NaN (as in :func:`interpolate_poses`).
+    valid : (M,) ndarray of bool
+        Every part of the chain valid and interpolable at that time.
+
+    Raises
+    ------
+    TimestampError
+        The sequence's timestamps are not strictly increasing.
+    NoTransformPathError
+        No chain connects the frames.
+    """
+    times = check_increasing(
+        sequence.timestamps_s, name=f"{sequence.source or 'sequence'} timestamps"
+    )
+    q = times if query_times_s is None else np.asarray(query_times_s, dtype=np.float64)
+    shifted: dict[str, NDArray[np.float64]] = {}
+    shifted_valid: dict[str, NDArray[np.bool_]] = {}
+    for tname, stack in sequence.transforms.items():
+        poses, ok = interpolate_poses(
+            times, stack, sequence.transform_valid[tname], q, lag_s=lag_s, max_gap_s=max_gap_s
+        )
+        poses[~ok] = np.eye(4)
+        shifted[tname] = poses
+        shifted_valid[tname] = ok
+    at_queries = TrackedSequence(
+        timestamps_s=q, transforms=shifted, transform_valid=shifted_valid, source=sequence.source
+    )
+    matrices, valid = sequence_repository(at_queries, static, prefer=name).get_transform(name)
+    if matrices.ndim == 2:
+        matrices = np.broadcast_to(matrices, (len(q), 4, 4)).copy()
+    valid_arr = np.broadcast_to(np.asarray(valid, dtype=bool), (len(q),)).copy()
+    matrices[~valid_arr] = np.nan
+    return matrices, valid_arr

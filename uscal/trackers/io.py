@@ -13,9 +13,14 @@ Reading
       layout) is flipped to MF in place and recorded in ``notes``;
     * tracker-only files in the three forms PLUS writes are recognised:
       ``DimSize = 0 0 N`` with ``MET_OTHER`` and no pixel bytes, ``0 0 N`` with
-      ``MET_UCHAR`` followed by stray bytes, and ``1 1 N`` dummy images whose
-      ``ImageStatus`` is never OK; ``images`` is then None. Bytes after the
-      pixel data are ignored and recorded; missing bytes are an error;
+      ``MET_UCHAR`` followed by stray bytes, and ``1 1 N`` (or ``1 1 1 N``)
+      dummy images whose ``ImageStatus`` is never OK; a void element type
+      (``MET_OTHER``) has no pixel bytes whatever the sizes; ``images`` is then
+      None. Bytes after the pixel data are ignored and recorded; missing bytes
+      are an error (checked before the pixel array is allocated);
+    * 2D frames written with a z size of 1 (``NDims = 4``, ``DimSize = W H 1 N``)
+      are read as 2D; RGB(A) frames are converted to grey (BT.601 luma) with a
+      warning;
     * every transform's rotation is checked (finite, last row ``0 0 0 1``,
       orthonormal and det +1 within 1e-4): a failing frame is marked invalid
       and the reason is recorded, the matrix is never repaired.
@@ -64,7 +69,7 @@ SEQUENCE_SUFFIXES = (".igs.mha", ".seq.mha", ".mha", ".mhd", ".igs.nrrd", ".seq.
 _METAIO_ELEMENT_BYTES = {
     "MET_CHAR": 1, "MET_UCHAR": 1, "MET_SHORT": 2, "MET_USHORT": 2, "MET_INT": 4,
     "MET_UINT": 4, "MET_LONG": 4, "MET_ULONG": 4, "MET_LONG_LONG": 8, "MET_ULONG_LONG": 8,
-    "MET_FLOAT": 4, "MET_DOUBLE": 8, "MET_OTHER": 0,
+    "MET_FLOAT": 4, "MET_DOUBLE": 8, "MET_OTHER": 0, "MET_NONE": 0, "": 0,
 }  # fmt: skip
 _NRRD_UCHAR = ("uchar", "unsigned char", "uint8", "uint8_t")
 _NRRD_OTHER = (
@@ -116,6 +121,18 @@ _NRRD_DEFAULT_SPACE = {
     "space directions": "(1,0) (0,1) none",
     "space origin": "(0,0)",
 }
+
+_MAX_FRAMES = 10_000_000
+"""Most frames in one file (a day of tracking at 100 Hz); more is a corrupt header."""
+
+_MAX_DEFLATE_RATIO = 1032
+"""Largest expansion of a deflate stream (zlib technical details)."""
+
+_CHANNELS = (1, 3, 4)
+_NRRD_VECTOR_KINDS = frozenset(
+    {"vector", "covariant-vector", "normal", "rgb-color", "rgba-color", "3-color", "4-color"}
+)
+_LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R BT.601
 
 _ORIENTATION = re.compile(r"^([MU])([FN])([AD]?)$")
 
@@ -196,7 +213,7 @@ def read_sequence(path: str | os.PathLike[str]) -> TrackedSequence:
         else:
             raw = _metaio.parse_metaio_header(header_bytes, source)
             layout = _metaio_layout(raw.fields, source)
-        notes = list(raw.notes)
+        notes = [*raw.notes, *layout.notes]
         if layout.data_file is None:
             handle.seek(offset)
             pixels = _read_pixels(handle, layout, source, notes)
@@ -223,6 +240,7 @@ class _Layout:
     """What the header says about the pixel data (internal)."""
 
     __slots__ = (
+        "channels",
         "compressed",
         "compressed_size",
         "data_file",
@@ -230,6 +248,7 @@ class _Layout:
         "gzip",
         "height",
         "n_frames",
+        "notes",
         "width",
     )
 
@@ -244,7 +263,11 @@ class _Layout:
         compressed_size: int | None,
         data_file: str | None,
         gzip: bool,
+        channels: int = 1,
+        notes: list[str] | None = None,
     ) -> None:
+        self.channels = channels
+        self.notes = notes if notes is not None else []
         self.width = width
         self.height = height
         self.n_frames = n_frames
@@ -256,15 +279,25 @@ class _Layout:
 
     @property
     def n_bytes(self) -> int:
-        return self.width * self.height * self.n_frames
+        return self.width * self.height * self.n_frames * self.channels
 
     @property
     def what(self) -> str:
-        return f"{self.width} x {self.height} x {self.n_frames} (width x height x frames)"
+        channels = f" x {self.channels} channels" if self.channels > 1 else ""
+        return f"{self.width} x {self.height} x {self.n_frames}{channels} (width x height x frames)"
 
 
 def _frame_dims(sizes: list[int], key: str, source: str) -> tuple[int, int, int]:
     """(width, height, frames) from 2, 3 or 4 sizes (a 3D size must be one slice)."""
+    width, height, frames = _frame_dims_unchecked(sizes, key, source)
+    if frames > _MAX_FRAMES:
+        raise SequenceFormatError(
+            f"{source}: {key} gives {frames} frames, more than the {_MAX_FRAMES} uscal reads"
+        )
+    return width, height, frames
+
+
+def _frame_dims_unchecked(sizes: list[int], key: str, source: str) -> tuple[int, int, int]:
     if len(sizes) == 2:
         return sizes[0], sizes[1], 1
     if len(sizes) == 3:
@@ -292,37 +325,40 @@ def _metaio_layout(fields: dict[str, str], source: str) -> _Layout:
                 f"{source}: NDims = {fields['NDims']} does not match DimSize = {fields['DimSize']}"
             )
     width, height, n_frames = _frame_dims(sizes, "DimSize", source)
-    element = fields.get("ElementType", "")
+    element = fields.get("ElementType", "").strip()
+    layout_notes: list[str] = []
     if element not in _METAIO_ELEMENT_BYTES:
-        if element == "" and width * height == 0:
-            element = "MET_OTHER"
-        else:
-            raise SequenceFormatError(f"{source}: unknown ElementType {element!r}")
+        raise SequenceFormatError(f"{source}: unknown ElementType {element!r}")
+    if _METAIO_ELEMENT_BYTES[element] == 0 and width * height > 0:
+        # PLUS writes tracker-only files with a void pixel type: no pixel bytes at all
+        layout_notes.append(
+            f"ElementType {element or '(none)'} with DimSize {fields['DimSize'].strip()}: "
+            "no pixel data, read as a tracker-only sequence"
+        )
+        width = height = 0
     if width * height > 0:
-        if element == "MET_OTHER":
-            raise SequenceFormatError(
-                f"{source}: ElementType MET_OTHER with {width} x {height} images: "
-                "unknown pixel type"
-            )
         if element != "MET_UCHAR":
             raise SequenceFormatError(
                 f"{source}: ElementType {element} is not supported: uscal reads 8-bit "
                 "B-mode images (MET_UCHAR)"
             )
-        channels = _metaio.parse_ints(
+        channel_list = _metaio.parse_ints(
             fields.get("ElementNumberOfChannels", "1"), "ElementNumberOfChannels", source
         )
-        if channels != [1]:
+        if len(channel_list) != 1 or channel_list[0] not in _CHANNELS:
             raise SequenceFormatError(
                 f"{source}: ElementNumberOfChannels = {fields['ElementNumberOfChannels']} is not "
-                "supported: uscal reads single-channel images"
+                "supported: uscal reads 1 (grey), 3 (RGB) or 4 (RGBA) channels"
             )
+        channels = channel_list[0]
         if "BinaryData" in fields and not _metaio.parse_bool(
             fields["BinaryData"], "BinaryData", source
         ):
             raise SequenceFormatError(
                 f"{source}: BinaryData = False (text pixels) is not supported"
             )
+    else:
+        channels = 1
     compressed = _metaio.parse_bool(fields.get("CompressedData", "False"), "CompressedData", source)
     compressed_size = None
     if compressed and "CompressedDataSize" in fields:
@@ -331,6 +367,8 @@ def _metaio_layout(fields: dict[str, str], source: str) -> _Layout:
             raise SequenceFormatError(f"{source}: CompressedDataSize must be one number")
         compressed_size = values[0]
     data_file = fields["ElementDataFile"]
+    if not data_file:
+        raise SequenceFormatError(f"{source}: ElementDataFile is empty (expected LOCAL or a file)")
     if data_file.upper() == "LOCAL":
         data_file_name = None
     elif data_file.upper() == "LIST" or data_file.split()[0].lower() == "list":
@@ -352,6 +390,8 @@ def _metaio_layout(fields: dict[str, str], source: str) -> _Layout:
         compressed_size=compressed_size,
         data_file=data_file_name,
         gzip=False,
+        channels=channels,
+        notes=layout_notes,
     )
 
 
@@ -369,12 +409,28 @@ def _nrrd_layout(fields: dict[str, str], source: str) -> _Layout:
     kinds = fields.get("kinds", "").split()
     if kinds and len(kinds) != len(sizes):
         raise SequenceFormatError(f"{source}: kinds: {fields['kinds']} does not match sizes")
-    if kinds and any(k.lower() in ("vector", "rgb-color", "rgba-color") for k in kinds):
+    channels = 1
+    if kinds and kinds[0].lower() in _NRRD_VECTOR_KINDS:
+        channels = sizes[0]
+        sizes, kinds = sizes[1:], kinds[1:]
+        if channels not in _CHANNELS:
+            raise SequenceFormatError(
+                f"{source}: {channels} components per pixel are not supported: uscal reads "
+                "1 (grey), 3 (RGB) or 4 (RGBA)"
+            )
+    if any(k.lower() in _NRRD_VECTOR_KINDS for k in kinds):
         raise SequenceFormatError(
-            f"{source}: multi-component (kinds: {fields['kinds']}) images are not supported"
+            f"{source}: kinds: {fields['kinds']}: only the first axis may hold pixel components"
         )
     width, height, n_frames = _frame_dims(sizes, "sizes", source)
     element = fields.get("type", "").strip().lower()
+    layout_notes: list[str] = []
+    if element in ("", "void", "none") and width * height > 0:
+        layout_notes.append(
+            f"NRRD type {element or '(none)'} with sizes {fields['sizes'].strip()}: "
+            "no pixel data, read as a tracker-only sequence"
+        )
+        width = height = 0
     if width * height > 0:
         if not element:
             raise SequenceFormatError(f"{source}: no 'type' field in the NRRD header")
@@ -400,7 +456,7 @@ def _nrrd_layout(fields: dict[str, str], source: str) -> _Layout:
         if skip in fields and fields[skip].strip() != "0":
             raise SequenceFormatError(f"{source}: NRRD '{skip}' is not supported")
     data_file = fields.get("data file", fields.get("datafile"))
-    if data_file is not None and (data_file.upper().startswith("LIST") or " " in data_file):
+    if data_file is not None and (data_file.upper().startswith("LIST") or "%" in data_file):
         raise SequenceFormatError(
             f"{source}: NRRD data file: {data_file} (several files) is not supported"
         )
@@ -413,6 +469,8 @@ def _nrrd_layout(fields: dict[str, str], source: str) -> _Layout:
         compressed_size=None,
         data_file=data_file,
         gzip=True,
+        channels=channels,
+        notes=layout_notes,
     )
 
 
@@ -427,6 +485,12 @@ def _read_pixels(
             notes.append(f"{stray} stray bytes after the header ignored (no pixel data expected)")
         return None
     if not layout.compressed:
+        available = _metaio._count_rest(handle)
+        if available < n_bytes:  # checked before allocating what the header claims
+            raise SequenceFormatError(
+                f"{source}: truncated pixel data: {layout.what} needs {n_bytes} bytes, "
+                f"only {available} follow{_metaio.zlib_hint(handle)}"
+            )
         pixels, stray = _metaio.read_raw_pixels(handle, n_bytes, source, what=layout.what)
         if stray:
             notes.append(f"{stray} bytes after the pixel data ignored")
@@ -442,14 +506,14 @@ def _read_pixels(
     else:
         compressed = handle.read()
         stray = 0
+    if n_bytes > _MAX_DEFLATE_RATIO * len(compressed) + 1024:
+        raise SequenceFormatError(
+            f"{source}: truncated compressed data: {len(compressed)} bytes cannot inflate to the "
+            f"{n_bytes} bytes of {layout.what}"
+        )
     pixels, after = _metaio.inflate_pixels(
         compressed, n_bytes, source, what=layout.what, gzip=layout.gzip
     )
-    if after and layout.compressed_size is not None:
-        raise SequenceFormatError(
-            f"{source}: CompressedDataSize = {layout.compressed_size} but the compressed "
-            f"stream ends {after} bytes earlier"
-        )
     stray += after
     if stray:
         notes.append(f"{stray} bytes after the compressed pixel data ignored")
@@ -501,6 +565,16 @@ def _parse_timestamps(values: list[str | None], source: str) -> NDArray[np.float
             raise SequenceFormatError(
                 f"{source}: Seq_Frame{i:04d}_Timestamp is not a number: {value[:40]!r}"
             ) from None
+    return out
+
+
+def _to_grey(colour: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """(N, H, W, C) RGB(A) -> (N, H, W) grey, frame by frame (bounded temporary memory)."""
+    out = np.empty(colour.shape[:3], dtype=np.uint8)
+    for i, frame in enumerate(colour):
+        grey = frame[..., :3].astype(np.float32) @ _LUMA
+        np.clip(np.rint(grey), 0, 255, out=grey)
+        out[i] = grey
     return out
 
 
@@ -582,15 +656,16 @@ def _assemble(
     images: NDArray[np.uint8] | None = None
     orientation = "MF"
     if pixels is not None:
-        if (
-            layout.width == 1
-            and layout.height == 1
-            and status_raw is not None
-            and not image_ok.any()
-        ):
-            notes.append(
-                "1 x 1 dummy images with ImageStatus INVALID: read as a tracker-only sequence"
+        if layout.width == 1 and layout.height == 1 and (status_raw is None or not image_ok.any()):
+            notes.append("1 x 1 dummy images (no ImageStatus OK): read as a tracker-only sequence")
+        elif layout.channels > 1:
+            images = _to_grey(pixels.reshape(n, layout.height, layout.width, layout.channels))
+            message = (
+                f"{layout.channels}-channel colour images converted to grey "
+                "(ITU-R BT.601 luma); writing them back keeps only the grey values"
             )
+            notes.append(message)
+            logger.warning("%s: %s", source, message)
         else:
             images = pixels.reshape(n, layout.height, layout.width)
     if images is not None:
@@ -618,7 +693,7 @@ def _assemble(
     transforms: dict[str, NDArray[np.float64]] = {}
     transform_valid: dict[str, NDArray[np.bool_]] = {}
     frame_fields: dict[str, tuple[str, ...]] = {}
-    names = [k[: -len("Transform")] for k in per_frame if k.endswith("Transform")]
+    names = [k[: -len("Transform")] for k in per_frame if k.endswith("Transform") and len(k) > 9]
     for name in names:
         matrices, present = _parse_matrices(name, per_frame.pop(f"{name}Transform"), source)
         status = per_frame.pop(f"{name}TransformStatus", None)
@@ -685,7 +760,11 @@ def _frame_lines(sequence: TrackedSequence, *, nrrd: bool) -> Iterable[tuple[str
     """(key, value) of every per-frame field, frame by frame, in PLUS's order."""
     n = sequence.n_frames
     status_key = "Status" if nrrd else "ImageStatus"
+    # regenerated from the data, never copied from frame_fields
     skip = {f"{name}TransformStatus" for name in sequence.transforms}
+    skip |= {f"{name}Transform" for name in sequence.transforms} | {"Timestamp"}
+    if sequence.images is not None:
+        skip |= {"ImageStatus", "Status"}
     extra = [(k, v) for k, v in sequence.frame_fields.items() if k not in skip]
     raw_status = {
         name: sequence.frame_fields.get(f"{name}TransformStatus") for name in sequence.transforms
@@ -716,17 +795,30 @@ def _written_orientation(sequence: TrackedSequence) -> str:
     return "MFA" if sequence.orientation.upper() == "MFA" else "MF"
 
 
-def _check_writable(sequence: TrackedSequence, path: Path) -> None:
+def _check_writable(sequence: TrackedSequence, path: Path, *, nrrd: bool) -> None:
+    """Refuse what the file could not hold or would read back differently."""
     if sequence.images is not None and sequence.images.dtype != np.uint8:
         raise SequenceFormatError(
             f"{path}: images must be uint8 to be written, got {sequence.images.dtype}"
         )
-    for key, value in [*sequence.header_fields.items()]:
-        if "\n" in key or "\n" in value or "\r" in value:
-            raise SequenceFormatError(f"{path}: header field {key!r} contains a line break")
-    for key, values in sequence.frame_fields.items():
+    separator = ":" if nrrd else "="
+    fields = [("header", k, (v,)) for k, v in sequence.header_fields.items()]
+    fields += [("frame", k, v) for k, v in sequence.frame_fields.items()]
+    for kind, key, values in fields:
+        if key != key.strip() or not key or "\n" in key or "\r" in key or separator in key:
+            raise SequenceFormatError(
+                f"{path}: {kind} field name {key!r} cannot be written (empty, surrounding "
+                f"spaces, a line break or {separator!r})"
+            )
+        if kind == "header" and key.startswith("Seq_Frame"):
+            raise SequenceFormatError(f"{path}: header field {key!r} looks like a frame field")
         if any("\n" in v or "\r" in v for v in values):
-            raise SequenceFormatError(f"{path}: frame field {key!r} contains a line break")
+            raise SequenceFormatError(f"{path}: {kind} field {key!r} contains a line break")
+        if any(v != v.strip() for v in values):
+            raise SequenceFormatError(
+                f"{path}: {kind} field {key!r} has a value with surrounding spaces "
+                "(it would not read back the same)"
+            )
 
 
 def _pixel_chunks(
@@ -782,7 +874,11 @@ def write_sequence(
     """
     path = Path(path)
     kind = sequence_kind(path)
-    _check_writable(sequence, path)
+    if path.name.lower().endswith(".nhdr"):
+        raise SequenceFormatError(
+            f"{path}: writing detached NRRD headers is not supported; use .nrrd"
+        )
+    _check_writable(sequence, path, nrrd=kind == "nrrd")
     if not 0 <= compression_level <= 9:
         raise SequenceFormatError(
             f"{path}: compression_level must be 0..9, got {compression_level}"

@@ -41,6 +41,7 @@ from uscal._errors import (
 )
 from uscal._files import atomic_output
 from uscal.trackers._rigid import invert
+from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
     "TransformRecord",
@@ -49,6 +50,7 @@ __all__ = [
     "frame_transforms",
     "join_transform_name",
     "read_coordinate_definitions",
+    "sequence_repository",
     "split_transform_name",
     "write_coordinate_definitions",
 ]
@@ -224,6 +226,14 @@ class TransformRepository:
             raise InputError(f"{from_frame}To{to_frame} must have last row 0 0 0 1")
         key = (from_frame, to_frame)
         reverse = (to_frame, from_frame)
+        if arr.ndim == 3:
+            for other in self._edges.values():
+                same_edge = (other.from_frame, other.to_frame) in (key, reverse)
+                if other.matrix.ndim == 3 and len(other.matrix) != len(arr) and not same_edge:
+                    raise InputError(
+                        f"{from_frame}To{to_frame} has {len(arr)} frames but {other.name} has "
+                        f"{len(other.matrix)}: per-frame transforms must share their frames"
+                    )
         if key not in self._edges and reverse not in self._edges:
             if self._connected(from_frame, to_frame):
                 route = " -> ".join(self.path(from_frame, to_frame))
@@ -383,7 +393,7 @@ class TransformRepository:
             edge, edge_valid = self._edge(a, b)
             result = np.matmul(edge, result)
             valid = np.logical_and(valid, edge_valid)
-        if isinstance(valid, np.ndarray) and valid.ndim == 0:
+        if np.ndim(valid) == 0:
             valid = bool(valid)
         return result, valid
 
@@ -437,8 +447,69 @@ class TransformRepository:
         return repo
 
 
+def sequence_repository(
+    sequence: TrackedSequence,
+    static: TransformRepository | None = None,
+    *,
+    prefer: str | None = None,
+) -> TransformRepository:
+    """A repository with ``static``'s edges plus every per-frame transform of ``sequence``.
+
+    Per-frame edges are (N, 4, 4) stacks with their validity, not persistent
+    (they are not written to ``CoordinateDefinitions``). A per-frame
+    transform replaces a static one of the same frames (with a warning).
+    Files often record redundant transforms (``ProbeToTracker``,
+    ``ReferenceToTracker`` *and* ``ProbeToReference``): a per-frame
+    transform that would close a cycle is left out with a warning, never
+    mixed in; ``prefer`` (a transform name) is added first so that a
+    transform recorded in the file is used as recorded. A name that is not
+    ``<From>To<To>`` is skipped with a warning.
+
+    Parameters
+    ----------
+    sequence : TrackedSequence
+    static : TransformRepository, optional
+        Copied, not modified.
+    prefer : str, optional
+        ``"AToB"`` to add before the others when the sequence records it
+        (or its inverse).
+
+    Returns
+    -------
+    TransformRepository
+    """
+    repo = static.copy() if static is not None else TransformRepository()
+    names = list(sequence.transforms)
+    if prefer is not None:
+        try:
+            frm, to = split_transform_name(prefer)
+        except InputError:
+            frm = to = ""
+        first = [n for n in names if n in (prefer, join_transform_name(to, frm))]
+        names = first + [n for n in names if n not in first]
+    for tname in names:
+        try:
+            frm, to = split_transform_name(tname)
+        except InputError:
+            logger.warning("%s: transform %r is not <From>To<To>; skipped", sequence.source, tname)
+            continue
+        if static is not None and ((frm, to) in repo._edges or (to, frm) in repo._edges):
+            logger.warning("%s: the per-frame transform replaces the static one", tname)
+        try:
+            repo.set(
+                frm,
+                to,
+                sequence.transforms[tname],
+                valid=sequence.transform_valid[tname],
+                persistent=False,
+            )
+        except TransformCycleError as exc:
+            logger.warning("%s: %s not used: %s", sequence.source, tname, exc)
+    return repo
+
+
 def frame_transforms(
-    sequence: object,
+    sequence: TrackedSequence,
     name: str,
     static: TransformRepository | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
@@ -466,19 +537,9 @@ def frame_transforms(
     ------
     NoTransformPathError
         The frames are not connected by the sequence's and ``static``'s transforms.
-    TransformCycleError
-        The sequence's transforms and ``static`` together form a cycle.
     """
-    n = int(sequence.n_frames)  # type: ignore[attr-defined]
-    repo = static.copy() if static is not None else TransformRepository()
-    seq_transforms = sequence.transforms  # type: ignore[attr-defined]
-    seq_valid = sequence.transform_valid  # type: ignore[attr-defined]
-    for tname, stack in seq_transforms.items():
-        frm, to = split_transform_name(tname)
-        if static is not None and ((frm, to) in repo._edges or (to, frm) in repo._edges):
-            logger.warning("%s: the per-frame transform replaces the static one", tname)
-        repo.set(frm, to, stack, valid=seq_valid[tname], persistent=False)
-    matrices, valid = repo.get_transform(name)
+    n = sequence.n_frames
+    matrices, valid = sequence_repository(sequence, static, prefer=name).get_transform(name)
     matrices = np.broadcast_to(matrices, (n, 4, 4)).copy() if matrices.ndim == 2 else matrices
     valid_arr = np.broadcast_to(np.asarray(valid, dtype=bool), (n,)).copy()
     return matrices, valid_arr

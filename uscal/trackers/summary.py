@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uscal._errors import UscalError
+from uscal.trackers.repository import frame_transforms
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = ["SequenceSummary", "TransformSummary", "summarize_sequence"]
@@ -54,9 +56,13 @@ class SequenceSummary:
     first_bad_timestamp_frame : int or None
         Frame index where time first fails to increase.
     transforms : tuple of TransformSummary
+        The per-frame transforms in the file.
     notes : tuple of str
         The reader's notes.
     warnings : tuple of str
+    derived : tuple of TransformSummary
+        ``ProbeToReference`` through the transform repository when the file has
+        ``ProbeToTracker`` and ``ReferenceToTracker`` but not ``ProbeToReference``.
     """
 
     source: str | None
@@ -77,6 +83,7 @@ class SequenceSummary:
     transforms: tuple[TransformSummary, ...]
     notes: tuple[str, ...]
     warnings: tuple[str, ...]
+    derived: tuple[TransformSummary, ...] = ()
 
     @property
     def timestamps_increasing(self) -> bool:
@@ -117,6 +124,10 @@ class SequenceSummary:
                     "fraction_valid": t.fraction_valid,
                 }
                 for t in self.transforms
+            },
+            "derived_transforms": {
+                t.name: {"valid_frames": t.valid_frames, "fraction_valid": t.fraction_valid}
+                for t in self.derived
             },
             "notes": list(self.notes),
             "warnings": list(self.warnings),
@@ -162,6 +173,11 @@ class SequenceSummary:
                 )
         else:
             lines.append("transforms:  none")
+        for t in self.derived:
+            lines.append(
+                f"derived:     {t.name} {t.valid_frames}/{t.frames} valid "
+                f"({100 * t.fraction_valid:.1f} %, through the transform repository)"
+            )
         for warning in self.warnings:
             lines.append(f"warning: {warning}")
         for note in self.notes:
@@ -220,6 +236,15 @@ def summarize_sequence(sequence: TrackedSequence) -> SequenceSummary:
     for ts in transforms:
         if n and ts.valid_frames == 0:
             warnings.append(f"{ts.name} is invalid in every frame")
+    derived: tuple[TransformSummary, ...] = ()
+    names = set(sequence.transforms)
+    if {"ProbeToTracker", "ReferenceToTracker"} <= names and "ProbeToReference" not in names:
+        try:
+            _, valid = frame_transforms(sequence, "ProbeToReference")
+        except UscalError as exc:  # e.g. the file's transforms form a cycle
+            warnings.append(f"ProbeToReference cannot be derived: {exc}")
+        else:
+            derived = (TransformSummary("ProbeToReference", int(valid.sum()), n),)
     valid_images = int(np.sum(sequence.image_valid)) if sequence.images is not None else 0
     return SequenceSummary(
         source=sequence.source,
@@ -240,4 +265,5 @@ def summarize_sequence(sequence: TrackedSequence) -> SequenceSummary:
         transforms=transforms,
         notes=tuple(sequence.notes),
         warnings=tuple(warnings),
+        derived=derived,
     )

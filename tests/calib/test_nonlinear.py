@@ -1,0 +1,253 @@
+"""Nonlinear all-wire refinement: exact Jacobian, recovery of the truth, outliers, refusals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uscal._errors import DegenerateDataError
+from uscal.calib.metrics import mapped_point_errors
+from uscal.calib.middle_wire import wire_image_points, wire_lines
+from uscal.calib.nonlinear import (
+    _Model,
+    count_motion_reversals,
+    refine_nonlinear,
+    smooth_pose_track,
+    split_image_to_probe,
+)
+from uscal.phantoms.model import PhantomDefinition
+from uscal.phantoms.plus_xml import read_phantom_definition
+from uscal.phantoms.simulate import simulate_nwire_geometry
+from uscal.trackers.interpolate import interpolate_poses
+from uscal.trackers.se3 import invert
+
+CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
+
+
+def fcal20(plus_dir: Path) -> PhantomDefinition:
+    """The fCal 2.0 phantom of the shared PLUS config."""
+    return read_phantom_definition(plus_dir / CONFIG)
+
+
+@pytest.fixture(scope="module")
+def phantom(plus_dir):
+    return fcal20(plus_dir)
+
+
+@pytest.fixture(scope="module")
+def exact(phantom):
+    """A noise-free capture (no tracker noise, no timestamp jitter)."""
+    return simulate_nwire_geometry(
+        phantom, n_frames=60, seed=21, tracker_noise_mm=0.0, timestamp_jitter_s=0.0,
+        image_size_px=(700, 500), spacing_mm_per_px=(0.09, 0.082),
+    )
+
+
+def _perturbed(m, rng):
+    """A seed a few degrees and millimetres and per cent off."""
+    from scipy.spatial.transform import Rotation
+
+    r, t, s = split_image_to_probe(m)
+    out = np.eye(4)
+    rot = Rotation.from_rotvec(rng.normal(0, 0.04, 3)).as_matrix() @ r
+    out[:3, :3] = rot @ np.diag([s[0] * 1.03, s[1] * 0.97, 1.0])
+    out[:3, 3] = t + rng.normal(0, 2.0, 3)
+    return out
+
+
+def test_wire_image_points_match_the_simulator(exact, phantom):
+    origins, directions = wire_lines(phantom)
+    p2p = invert(exact.probe_to_reference_true) @ exact.phantom_to_reference
+    pts = wire_image_points(exact.image_to_probe, p2p, origins, directions)
+    vis = exact.visible
+    np.testing.assert_allclose(pts[vis], exact.points_px[vis], atol=1e-8)
+
+
+@pytest.mark.parametrize("isotropic", [False, True])
+def test_jacobian_matches_finite_differences(exact, phantom, isotropic, rng):
+    origins, directions = wire_lines(phantom)
+    t = exact.timestamps_s
+    p2r = exact.probe_to_reference_true
+    ok = np.ones(len(t), dtype=bool)
+
+    def pose_at(lag):
+        poses, valid = interpolate_poses(t, p2r, ok, t, lag_s=lag)
+        return np.where(valid[:, None, None], poses, p2r)
+
+    model = _Model(
+        exact.points_px, p2r, exact.phantom_to_reference, origins, directions,
+        isotropic=isotropic, refine_phantom=True, pose_at_lag=pose_at,
+    )
+    inner = np.zeros(len(t), dtype=bool)
+    inner[5:-5] = True
+    model.set_frames(inner)
+    r0, t0, s0 = split_image_to_probe(exact.image_to_probe)
+    x = np.concatenate([
+        rng.normal(0, 0.05, 3), t0, [s0.mean()] if isotropic else s0,
+        rng.normal(0, 0.03, 3), rng.normal(0, 1.0, 3), [0.023],
+    ])
+    _, jac = model.evaluate(x, r0, jacobian=True)
+    numeric = np.empty_like(jac)
+    for i in range(len(x)):
+        h = 1e-6 if i < len(x) - 1 else 1e-5
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        numeric[:, i] = (
+            model.evaluate(xp, r0, jacobian=False) - model.evaluate(xm, r0, jacobian=False)
+        ) / (2 * h)
+    scale = np.abs(numeric).max(axis=0)
+    # lag column: the interpolant is piecewise smooth, so compare away from the knots
+    assert np.all(np.abs(jac - numeric).max(axis=0) <= 1e-5 * scale)
+
+
+def test_recovers_the_truth_from_a_perturbed_seed(exact, phantom, rng):
+    origins, directions = wire_lines(phantom)
+    ok = exact.all_visible
+    sol = refine_nonlinear(
+        exact.points_px[ok], exact.probe_to_reference_true[ok], exact.phantom_to_reference,
+        origins, directions, _perturbed(exact.image_to_probe, rng),
+    )
+    np.testing.assert_allclose(sol.image_to_probe, exact.image_to_probe, atol=1e-7)
+    rot = sol.image_to_probe[:3, :3] @ np.diag([1 / sol.spacing_mm_per_px[0],
+                                                1 / sol.spacing_mm_per_px[1], 1.0])
+    np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-12)
+    assert np.linalg.det(rot) == pytest.approx(1.0, abs=1e-12)
+    assert np.linalg.norm(sol.image_to_probe[:3, 2]) == pytest.approx(1.0, abs=1e-12)
+    # the solution exposes what the frame-clustered covariance needs
+    assert sol.jacobian.shape == (sol.residuals_mm.size, 8)
+    assert sol.residual_frame.shape == sol.residuals_mm.shape
+    assert set(np.unique(sol.residual_frame)) == set(np.flatnonzero(sol.used))
+    assert sol.parameter_names[6:] == ("sx_mm_per_px", "sy_mm_per_px")
+
+
+def test_single_frame_determines_pose_and_spacing(exact, phantom, rng):
+    origins, directions = wire_lines(phantom)
+    k = int(np.flatnonzero(exact.all_visible)[0])
+    sol = refine_nonlinear(
+        exact.points_px[k : k + 1], exact.probe_to_reference_true[k : k + 1],
+        exact.phantom_to_reference, origins, directions,
+        _perturbed(exact.image_to_probe, rng), n_sigma=np.inf,
+    )
+    err = mapped_point_errors(sol.image_to_probe, exact.image_to_probe, exact.image_size_px)
+    assert err["max_mm"] < 1e-6
+
+
+def test_noisy_capture_meets_the_accuracy_target(phantom):
+    sim = simulate_nwire_geometry(phantom, n_frames=120, seed=4, tracker_noise_mm=0.15)
+    origins, directions = wire_lines(phantom)
+    rng = np.random.default_rng(4)
+    pts = sim.points_px + rng.normal(0, 1.5, sim.points_px.shape)  # ~0.15 mm dot noise
+    p2r = invert(sim.reference_to_tracker_measured) @ sim.probe_to_tracker
+    sol = refine_nonlinear(
+        pts, p2r, sim.phantom_to_reference, origins, directions,
+        _perturbed(sim.image_to_probe, rng),
+    )
+    err = mapped_point_errors(sol.image_to_probe, sim.image_to_probe, sim.image_size_px)
+    assert err["mean_mm"] < 0.1
+
+
+def test_outlier_frames_are_excluded(exact, phantom, rng):
+    origins, directions = wire_lines(phantom)
+    ok = exact.all_visible
+    pts = exact.points_px[ok] + rng.normal(0, 0.5, exact.points_px[ok].shape)
+    bad = [3, 17, 30]
+    pts[bad] += 40.0  # ~3.5 mm off: mislabelled or mis-segmented frames
+    sol = refine_nonlinear(
+        pts, exact.probe_to_reference_true[ok], exact.phantom_to_reference,
+        origins, directions, exact.image_to_probe,
+    )
+    assert not sol.used[bad].any()
+    assert sol.used.sum() >= ok.sum() - 6
+    err = mapped_point_errors(sol.image_to_probe, exact.image_to_probe, exact.image_size_px)
+    assert err["mean_mm"] < 0.05
+
+
+def test_refuses_phantom_correction_without_rotations(phantom):
+    sim = simulate_nwire_geometry(
+        phantom, n_frames=40, seed=2, max_tilt_deg=0, max_yaw_deg=0, max_roll_deg=0,
+        tracker_noise_mm=0.0,
+    )
+    origins, directions = wire_lines(phantom)
+    ok = sim.all_visible
+    args = (sim.points_px[ok], sim.probe_to_reference_true[ok], sim.phantom_to_reference,
+            origins, directions, sim.image_to_probe)
+    with pytest.raises(DegenerateDataError, match=r"ill-conditioned \(condition number .*"
+                       r"PhantomToReference correction"):
+        refine_nonlinear(*args, refine_phantom=True)
+    assert refine_nonlinear(*args).condition_number < 1e3  # the plain problem is fine
+
+
+def test_estimates_the_lag(phantom):
+    sim = simulate_nwire_geometry(phantom, n_frames=150, seed=6, tracker_lag_s=0.12,
+                                  tracker_noise_mm=0.05)
+    origins, directions = wire_lines(phantom)
+    p2r = invert(sim.reference_to_tracker_measured) @ sim.probe_to_tracker
+    t = sim.timestamps_s
+    ok = np.ones(len(t), dtype=bool)
+    track = smooth_pose_track(t, p2r, ok)
+    vis = sim.all_visible
+    sol = refine_nonlinear(
+        sim.points_px[vis], p2r[vis], sim.phantom_to_reference, origins, directions,
+        sim.image_to_probe, estimate_lag=True, timestamps_s=t[vis], pose_track=track,
+    )
+    assert sol.tracker_lag_s == pytest.approx(0.12, abs=0.01)
+    assert sol.parameter_names[-1] == "tracker_lag_s"
+    err = mapped_point_errors(sol.image_to_probe, sim.image_to_probe, sim.image_size_px)
+    assert err["mean_mm"] < 0.1
+
+
+def test_refuses_the_lag_when_the_sweep_never_reverses(phantom):
+    sim = simulate_nwire_geometry(phantom, n_frames=60, seed=8, tracker_noise_mm=0.0)
+    origins, directions = wire_lines(phantom)
+    p2r = sim.probe_to_reference_true
+    centred = p2r[:, :3, 3] - p2r[:, :3, 3].mean(axis=0)
+    axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+    order = np.argsort(centred @ axis)  # the same frames as one monotonic pass
+    p2r, pts = p2r[order], sim.points_px[order]
+    assert count_motion_reversals(p2r[:, :3, 3]) [0] == 0
+    t = sim.timestamps_s
+    with pytest.raises(DegenerateDataError, match="never reverses"):
+        refine_nonlinear(
+            pts, p2r, sim.phantom_to_reference, origins, directions, sim.image_to_probe,
+            estimate_lag=True, timestamps_s=t, pose_track=(t, p2r, np.ones(len(t), bool)),
+        )
+
+
+def test_count_motion_reversals_ignores_noise():
+    t = np.linspace(0, 10, 500)
+    x = 20 * np.sin(2 * np.pi * t / 4)  # 2.5 periods: 5 reversals
+    rng = np.random.default_rng(0)
+    pos = np.column_stack([x, 0.2 * x, np.zeros_like(x)]) + rng.normal(0, 0.3, (500, 3))
+    reversals, swing = count_motion_reversals(pos)
+    assert reversals == 5
+    assert swing == pytest.approx(2 * 20 * np.hypot(1, 0.2), rel=0.05)
+    assert count_motion_reversals(np.column_stack([t, t, t]))[0] == 0
+
+
+@settings(deadline=None, max_examples=8)
+@given(
+    rotvec=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
+    shift=st.lists(st.floats(-500.0, 500.0), min_size=3, max_size=3),
+)
+def test_moving_the_reference_frame_changes_nothing(exact, phantom, rotvec, shift):
+    """ImageToProbe is equivariant: a rigid change of Reference (poses and phantom) is invisible."""
+    from uscal.trackers.se3 import pose_from_rotvec
+
+    change = pose_from_rotvec(rotvec, shift)  # ReferenceToNewReference
+    origins, directions = wire_lines(phantom)
+    ok = exact.all_visible
+    seed = exact.image_to_probe @ np.diag([1.02, 0.98, 1.0, 1.0])
+    base = refine_nonlinear(
+        exact.points_px[ok], exact.probe_to_reference_true[ok], exact.phantom_to_reference,
+        origins, directions, seed,
+    )
+    moved = refine_nonlinear(
+        exact.points_px[ok], change @ exact.probe_to_reference_true[ok],
+        change @ exact.phantom_to_reference, origins, directions, seed,
+    )
+    np.testing.assert_allclose(moved.image_to_probe, base.image_to_probe, atol=1e-7)

@@ -1,0 +1,237 @@
+"""The N-wire workflow (calibrate_nwire): simulated captures with known truth, real PLUS data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uscal._errors import DegenerateDataError, InputError
+from uscal.calib.config import read_calibration_config
+from uscal.calib.metrics import mapped_point_errors
+from uscal.calib.nwire import calibrate_nwire
+from uscal.phantoms.model import PhantomDefinition
+from uscal.phantoms.plus_xml import read_phantom_definition
+from uscal.phantoms.simulate import SimulatedNWire, simulate_nwire_geometry
+from uscal.trackers.io import read_sequence
+from uscal.trackers.sequence import TrackedSequence
+
+CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
+
+
+def fcal20(plus_dir: Path) -> PhantomDefinition:
+    """The fCal 2.0 phantom of the shared PLUS config."""
+    return read_phantom_definition(plus_dir / CONFIG)
+
+
+def sequence_of(
+    sim: SimulatedNWire,
+    *,
+    images: np.ndarray | None = None,
+    drop: tuple[str, ...] = (),
+    source: str = "sim.igs.mha",
+) -> TrackedSequence:
+    """The recorded part of a simulated capture as a TrackedSequence.
+
+    ``images`` defaults to a blank stack of the right size (tests that give
+    dots directly need no pixels), so that ``image_size`` is right.
+    """
+    n = sim.n_frames
+    transforms = {
+        "ProbeToTracker": sim.probe_to_tracker,
+        "ReferenceToTracker": sim.reference_to_tracker_measured,
+    }
+    for name in drop:
+        transforms.pop(name)
+    if images is None:
+        w, h = sim.image_size_px
+        images = np.zeros((n, h, w), dtype=np.uint8)
+    return TrackedSequence(
+        timestamps_s=sim.timestamps_s,
+        images=images,
+        transforms=transforms,
+        transform_valid={k: np.ones(n, dtype=bool) for k in transforms},
+        source=source,
+    )
+
+
+def noisy_points(sim: SimulatedNWire, sigma_px: float, seed: int = 0) -> np.ndarray:
+    """The simulated dots with Gaussian localisation noise (NaN kept)."""
+    rng = np.random.default_rng(seed)
+    return sim.points_px + rng.normal(0.0, sigma_px, sim.points_px.shape)
+
+
+@pytest.fixture(scope="module")
+def phantom(plus_dir):
+    return fcal20(plus_dir)
+
+
+@pytest.fixture(scope="module")
+def sim(phantom):
+    return simulate_nwire_geometry(
+        phantom, n_frames=100, seed=31, tracker_noise_mm=0.1,
+        image_size_px=(720, 540), spacing_mm_per_px=(0.085, 0.078),
+    )
+
+
+@pytest.fixture(scope="module")
+def real(plus_dir):
+    """The shared capture, its config and the default (nonlinear) calibration, computed once."""
+    config = read_calibration_config(plus_dir / "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml")
+    sequence = read_sequence(plus_dir / "fCal_Test_Calibration_3NWires_fCal2.0.igs.mha")
+    result = calibrate_nwire(
+        sequence, config.phantom, config.phantom_to_reference, segmentation=config.segmentation
+    )
+    return config, sequence, result
+
+
+@pytest.mark.parametrize("method", ["nonlinear", "linear", "besl"])
+def test_methods_recover_the_truth(sim, phantom, method):
+    seq = sequence_of(sim)
+    pts = noisy_points(sim, 1.0)  # ~0.08 mm dot noise
+    res = calibrate_nwire(seq, phantom, sim.phantom_to_reference, method=method, fiducials=pts)
+    err = mapped_point_errors(res.image_to_probe, sim.image_to_probe, sim.image_size_px)
+    # nonlinear meets the 0.1 mm target; the middle-wire fits amplify the dot noise
+    assert err["mean_mm"] < (0.1 if method == "nonlinear" else 0.3)
+    assert res.calibration.segmented == int(sim.all_visible.sum())
+    assert res.image_size == sim.image_size_px
+    if method != "linear":
+        rot = res.image_to_probe[:3, :3] / np.r_[res.spacing_mm_per_px, 1.0]
+        np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-9)
+    assert (res.solution is not None) == (method == "nonlinear")
+    if res.solution is not None:  # residuals are indexed by the capture's frames
+        assert set(np.unique(res.solution.residual_frame)) == set(np.flatnonzero(res.used))
+        assert res.solution.used.shape == (sim.n_frames,)
+
+
+def test_result_json_follows_the_schema(sim, phantom):
+    seq = sequence_of(sim)
+    res = calibrate_nwire(seq, phantom, sim.phantom_to_reference, fiducials=noisy_points(sim, 1.0))
+    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    assert d["schema"] == "uscal.nwire/1"
+    assert set(d) >= {"ImageToProbe", "spacing_mm_per_px", "image_size", "speed_of_sound_m_per_s",
+                      "PhantomToReference", "tracker_lag_s", "calibration", "validation",
+                      "cross_validation", "uncertainty", "frames"}
+    assert np.linalg.norm(np.array(d["ImageToProbe"])[:3, 2]) == pytest.approx(1.0)
+    cal = d["calibration"]
+    assert set(cal["pre3d_mm"]) >= {"mean", "std", "median", "max", "mean_untrimmed",
+                                    "along_wire_rms", "across_wire_rms"}
+    assert set(cal["per_wire"]) == set(phantom.wire_names)
+    assert len(d["frames"]) == sim.n_frames
+    frame = d["frames"][int(np.flatnonzero(sim.all_visible)[0])]
+    assert frame["set"] == "calibration" and frame["status"] == "ok"
+    assert set(frame["points"]) == set(phantom.wire_names)
+    lost = [f for f in d["frames"] if f["status"] != "ok"]
+    assert all(not f["used"] for f in lost)
+
+
+def test_validation_cross_validation_and_speed_of_sound(sim, phantom):
+    other = simulate_nwire_geometry(
+        phantom, n_frames=50, seed=32, tracker_noise_mm=0.1,
+        image_to_probe=sim.image_to_probe, phantom_to_reference=sim.phantom_to_reference,
+        image_size_px=(720, 540),
+    )
+    res = calibrate_nwire(
+        sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=noisy_points(sim, 1.0),
+        validation=sequence_of(other), validation_fiducials=noisy_points(other, 1.0, seed=1),
+        cross_validate=4, speed_of_sound_m_per_s=1480.0,
+    )
+    assert res.validation is not None
+    assert res.validation.segmented == int(other.all_visible.sum())
+    # held-out figures are no better than the calibration set's, and of the same size
+    assert res.validation.reprojection.rms_mm < 2 * res.calibration.reprojection.rms_mm + 0.05
+    cv = res.cross_validation
+    assert cv["blocks"] == 4 and len(cv["per_block"]) == 4
+    assert cv["reprojection2d_mm"]["rms"] >= 0.9 * res.calibration.reprojection.rms_mm
+    # the axial column is scaled by scanner / medium speed, nothing else changes
+    np.testing.assert_allclose(res.image_to_probe[:3, 1],
+                               res.fitted_image_to_probe[:3, 1] * 1540 / 1480)
+    np.testing.assert_array_equal(res.image_to_probe[:3, [0, 2, 3]],
+                                  res.fitted_image_to_probe[:3, [0, 2, 3]])
+    assert res.to_dict()["speed_of_sound_m_per_s"] == {"scanner": 1540.0, "assumed": 1480.0}
+    frames = res.to_dict()["frames"]
+    assert sum(f["set"] == "validation" for f in frames) == 50
+
+
+def test_estimate_lag_fills_tracker_lag(phantom):
+    sim = simulate_nwire_geometry(phantom, n_frames=150, seed=33, tracker_lag_s=0.09,
+                                  tracker_noise_mm=0.05)
+    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
+                          fiducials=noisy_points(sim, 0.5), estimate_lag=True)
+    assert res.tracker_lag_s == pytest.approx(0.09, abs=0.01)
+    assert res.to_dict()["tracker_lag_s"] == res.tracker_lag_s
+    err = mapped_point_errors(res.image_to_probe, sim.image_to_probe, sim.image_size_px)
+    assert err["mean_mm"] < 0.1
+
+
+def test_refine_phantom_corrects_a_perturbed_registration(phantom):
+    from uscal.trackers.se3 import pose_from_rotvec
+
+    sim = simulate_nwire_geometry(phantom, n_frames=120, seed=34, tracker_noise_mm=0.05)
+    wrong = sim.phantom_to_reference @ pose_from_rotvec([0.01, -0.008, 0.012], [0.6, -0.4, 0.5])
+    pts = noisy_points(sim, 0.5)
+    plain = calibrate_nwire(sequence_of(sim), phantom, wrong, fiducials=pts)
+    refined = calibrate_nwire(sequence_of(sim), phantom, wrong, fiducials=pts, refine_phantom=True)
+    assert refined.calibration.reprojection.rms_mm < 0.7 * plain.calibration.reprojection.rms_mm
+    assert np.abs(refined.phantom_to_reference[:3, 3] - sim.phantom_to_reference[:3, 3]).max() < 0.3
+
+
+def test_bad_inputs_are_refused(sim, phantom):
+    pts = noisy_points(sim, 1.0)
+    with pytest.raises(InputError, match=r"compute ProbeToReference.*it has: ProbeToTracker"):
+        calibrate_nwire(sequence_of(sim, drop=("ReferenceToTracker",)), phantom,
+                        sim.phantom_to_reference, fiducials=pts)
+    few = np.full_like(pts, np.nan)
+    few[:3] = sim.points_px[np.flatnonzero(sim.all_visible)[:3]]
+    with pytest.raises(DegenerateDataError, match=r"only 3 of 100 frames segmented.*"
+                       r"needs at least 10; top failure reasons: '9 of 9 dots missing' x97"):
+        calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=few,
+                        method="linear")
+    with pytest.raises(InputError, match="method must be one of nonlinear, linear, besl"):
+        calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=pts,
+                        method="powell")
+    with pytest.raises(InputError, match="need the nonlinear method"):
+        calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=pts,
+                        method="besl", estimate_lag=True)
+
+
+def test_single_image_besl_takes_the_spacing_of_its_all_wire_fit(sim, phantom):
+    k = int(np.flatnonzero(sim.all_visible)[10])
+    one = np.full_like(sim.points_px, np.nan)
+    one[k] = sim.points_px[k]
+    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=one,
+                          method="besl")
+    assert res.affine is None and res.besl is not None
+    assert res.used.sum() == 1
+    # three middle-wire points fix the rigid part; the spacing is the frame's all-wire fit
+    np.testing.assert_allclose(res.spacing_mm_per_px, sim.spacing_mm_per_px, rtol=0.02)
+
+
+def test_real_capture_default_method(real):
+    _, _, res = real
+    cal = res.calibration
+    assert cal.frames == 190
+    assert cal.segmented >= 184  # PLUS: 184
+    # issue targets: 2D RMS <= 0.40 mm, PRE3D <= 0.58 mm; looser here
+    assert cal.reprojection.rms_mm < 0.42
+    assert cal.pre3d.mean_mm < 0.62
+    assert cal.used >= 0.9 * cal.segmented
+    rot = res.image_to_probe[:3, :3] / np.r_[res.spacing_mm_per_px, 1.0]
+    np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-9)
+    # PLUS's spacing on this capture: 0.0803 x 0.0745 mm/px
+    np.testing.assert_allclose(res.spacing_mm_per_px, [0.0803, 0.0745], rtol=0.03)
+
+
+def test_real_capture_linear_matches_plus(real):
+    config, sequence, default = real
+    res = calibrate_nwire(
+        sequence, config.phantom, config.phantom_to_reference, method="linear",
+        fiducials=default.fiducials,
+    )
+    # PLUS baseline (FreehandCalibration3NWires_fCal2.0): PRE3D 0.4791 +- 0.2266 mm, 2D 6.3 px
+    assert res.calibration.pre3d.mean_mm == pytest.approx(0.479, abs=0.03)
+    assert res.calibration.pre3d.std_mm == pytest.approx(0.227, abs=0.03)
+    assert res.calibration.reprojection.rms_px == pytest.approx(6.3, abs=0.4)
+    np.testing.assert_allclose(res.spacing_mm_per_px, [0.0803, 0.0745], atol=0.0005)

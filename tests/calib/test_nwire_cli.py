@@ -1,0 +1,215 @@
+"""``uscal nwire``: outputs on the real capture, and one-line refusals of bad input."""
+
+from __future__ import annotations
+
+import json
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from uscal.cli import main
+from uscal.phantoms.model import PhantomDefinition
+from uscal.phantoms.plus_xml import read_phantom_definition
+from uscal.phantoms.simulate import SimulatedNWire, simulate_nwire_geometry
+from uscal.trackers.io import write_sequence
+from uscal.trackers.sequence import TrackedSequence
+
+CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
+
+
+def fcal20(plus_dir: Path) -> PhantomDefinition:
+    """The fCal 2.0 phantom of the shared PLUS config."""
+    return read_phantom_definition(plus_dir / CONFIG)
+
+
+def render_dots(points_px: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """(N, H, W) uint8 images with a bright blurred dot at every finite point."""
+    w, h = image_size
+    out = np.zeros((len(points_px), h, w), dtype=np.uint8)
+    for img, pts in zip(out, points_px, strict=True):
+        for u, v in pts:
+            if np.isfinite(u) and np.isfinite(v):
+                cv2.circle(img, (round(u * 16), round(v * 16)), 4 * 16, 255, -1, cv2.LINE_AA, 4)
+        img[:] = cv2.GaussianBlur(img, (0, 0), 1.2)
+    return out
+
+
+def sequence_of(
+    sim: SimulatedNWire,
+    *,
+    images: np.ndarray | None = None,
+    drop: tuple[str, ...] = (),
+    source: str = "sim.igs.mha",
+) -> TrackedSequence:
+    """The recorded part of a simulated capture as a TrackedSequence.
+
+    ``images`` defaults to a blank stack of the right size (tests that give
+    dots directly need no pixels), so that ``image_size`` is right.
+    """
+    n = sim.n_frames
+    transforms = {
+        "ProbeToTracker": sim.probe_to_tracker,
+        "ReferenceToTracker": sim.reference_to_tracker_measured,
+    }
+    for name in drop:
+        transforms.pop(name)
+    if images is None:
+        w, h = sim.image_size_px
+        images = np.zeros((n, h, w), dtype=np.uint8)
+    return TrackedSequence(
+        timestamps_s=sim.timestamps_s,
+        images=images,
+        transforms=transforms,
+        transform_valid={k: np.ones(n, dtype=bool) for k in transforms},
+        source=source,
+    )
+
+
+def _refused(capsys, argv: list[str], pattern: str, *outputs: Path) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0, err
+    assert err.startswith("uscal: error: ")
+    assert re.search(pattern, err), err
+    for out in outputs:
+        assert not out.exists()
+        assert not list(out.parent.glob(f".{out.name}*"))  # no temporary file left either
+    return err
+
+
+@pytest.fixture(scope="module")
+def rendered(plus_dir, tmp_path_factory):
+    """Small synthetic captures with rendered dots (820 x 616, the config's spacing)."""
+    phantom = fcal20(plus_dir)
+    folder = tmp_path_factory.mktemp("nwire_cli")
+    paths = {}
+    common = dict(image_size_px=(820, 616), spacing_mm_per_px=(0.08, 0.075), tracker_noise_mm=0.0)
+    still = simulate_nwire_geometry(phantom, n_frames=24, seed=2, max_tilt_deg=0,
+                                    max_yaw_deg=0, max_roll_deg=0, **common)
+    paths["no_rotation"] = folder / "no_rotation.igs.mha"
+    write_sequence(sequence_of(still, images=render_dots(still.points_px, (820, 616))),
+                   paths["no_rotation"])
+    moving = simulate_nwire_geometry(phantom, n_frames=40, seed=8, **common)
+    p2r = moving.probe_to_reference_true
+    centred = p2r[:, :3, 3] - p2r[:, :3, 3].mean(axis=0)
+    order = np.argsort(centred @ np.linalg.svd(centred, full_matrices=False)[2][0])
+    seq = sequence_of(moving, images=render_dots(moving.points_px[order], (820, 616)))
+    seq = type(seq)(
+        timestamps_s=seq.timestamps_s, images=seq.images,
+        transforms={k: v[order] for k, v in seq.transforms.items()},
+        transform_valid=seq.transform_valid,
+    )
+    paths["monotonic"] = folder / "monotonic.igs.mha"
+    write_sequence(seq, paths["monotonic"])
+    blank = sequence_of(still, images=np.zeros((24, 616, 820), dtype=np.uint8))
+    paths["blank"] = folder / "blank.igs.mha"
+    write_sequence(blank, paths["blank"])
+    paths["no_reference"] = folder / "no_reference.igs.mha"
+    write_sequence(sequence_of(still, images=blank.images, drop=("ReferenceToTracker",)),
+                   paths["no_reference"])
+    return paths
+
+
+def test_real_capture_writes_json_plus_config_and_report(
+    real_capture_path, fcal20_config_path, tmp_path, capsys
+):
+    out, xml, report = tmp_path / "r.json", tmp_path / "plus.xml", tmp_path / "report"
+    code = main(["nwire", str(real_capture_path), "--config", str(fcal20_config_path),
+                 "-o", str(out), "--plus-xml", str(xml), "--report", str(report)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "2D reprojection: RMS" in text and "PRE3D" in text
+    d = json.loads(out.read_text())
+    assert d["schema"] == "uscal.nwire/1" and d["method"] == "nonlinear"
+    assert d["image_size"] == [820, 616]
+    assert d["calibration"]["segmented"] >= 184
+    coords = ET.parse(xml).getroot().find(".//CoordinateDefinitions")
+    image_to_probe = [t for t in coords.findall("Transform")
+                      if (t.get("From"), t.get("To")) == ("Image", "Probe")]
+    assert len(image_to_probe) == 1
+    m = np.array(image_to_probe[0].get("Matrix").split(), dtype=float).reshape(4, 4)
+    ours = np.array(d["ImageToProbe"])
+    np.testing.assert_allclose(m[:3, [0, 1, 3]], ours[:3, [0, 1, 3]], rtol=1e-9)
+    # PLUS scales the third column by the mean spacing
+    assert np.linalg.norm(m[:3, 2]) == pytest.approx(np.mean(d["spacing_mm_per_px"]))
+    assert float(image_to_probe[0].get("Error")) == pytest.approx(
+        d["calibration"]["pre3d_mm"]["mean"], rel=1e-5)
+    # the rest of the config is still there: it reads back as a calibration config
+    from uscal.calib.config import read_calibration_config
+
+    assert read_calibration_config(xml).phantom.wire_names == tuple(
+        d["calibration"]["per_wire"])
+    for name in ("index.html", "frames.png", "residuals.png", "histograms.png", "planes3d.png"):
+        assert (report / name).stat().st_size > 1000
+    assert "PRE3D" in (report / "index.html").read_text()
+
+
+def _config_without(plus_dir: Path, tmp_path: Path, pattern: str) -> Path:
+    text = (plus_dir / CONFIG).read_text()
+    new = re.sub(pattern, "", text, flags=re.S)
+    assert new != text
+    path = tmp_path / "config.xml"
+    path.write_text(new)
+    return path
+
+
+def test_config_without_phantom_to_reference(plus_dir, rendered, tmp_path, capsys):
+    config = _config_without(plus_dir, tmp_path, r'<Transform From="Phantom" To="Reference".*?/>')
+    out = tmp_path / "r.json"
+    _refused(capsys, ["nwire", str(rendered["no_rotation"]), "--config", str(config), "-o",
+                      str(out)], r"config\.xml: .*no Phantom -> Reference transform.*it has: "
+                      r"ImageToTransducerOriginPixel", out)
+
+
+def test_config_without_phantom_definition(plus_dir, rendered, tmp_path, capsys):
+    config = _config_without(plus_dir, tmp_path, r"<PhantomDefinition>.*</PhantomDefinition>")
+    out = tmp_path / "r.json"
+    _refused(capsys, ["nwire", str(rendered["no_rotation"]), "--config", str(config), "-o",
+                      str(out)], r"config\.xml: no <PhantomDefinition>", out)
+
+
+def test_capture_without_the_transforms(rendered, fcal20_config_path, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    _refused(capsys, ["nwire", str(rendered["no_reference"]), "--config",
+                      str(fcal20_config_path), "-o", str(out)],
+             r"no_reference\.igs\.mha: cannot compute ProbeToReference.*it has: ProbeToTracker",
+             out)
+
+
+def test_too_few_segmented_frames(rendered, fcal20_config_path, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    _refused(capsys, ["nwire", str(rendered["blank"]), "--config", str(fcal20_config_path),
+                      "-o", str(out)],
+             r"only 0 of 24 frames segmented.*top failure reasons: '.*' x24", out)
+
+
+def test_ill_conditioned_phantom_refinement(rendered, fcal20_config_path, tmp_path, capsys):
+    out, xml = tmp_path / "r.json", tmp_path / "plus.xml"
+    argv = ["nwire", str(rendered["no_rotation"]), "--config", str(fcal20_config_path),
+            "-o", str(out), "--plus-xml", str(xml)]
+    _refused(capsys, [*argv, "--refine-phantom"], r"ill-conditioned \(condition number "
+             r"[0-9.e+]+ > 1e\+07", out, xml)
+    assert main(argv) == 0  # the plain calibration of the same capture is well posed
+    capsys.readouterr()
+    assert out.exists() and xml.exists()
+
+
+def test_lag_needs_a_sweep_that_reverses(rendered, fcal20_config_path, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    _refused(capsys, ["nwire", str(rendered["monotonic"]), "--config", str(fcal20_config_path),
+                      "-o", str(out), "--estimate-lag"], r"never reverses", out)
+
+
+def test_usage_errors(rendered, fcal20_config_path, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    base = ["nwire", str(rendered["no_rotation"]), "--config", str(fcal20_config_path),
+            "-o", str(out)]
+    with pytest.raises(SystemExit) as exc:
+        main([*base, "--cross-validate", "1"])
+    assert exc.value.code == 2
+    assert "at least 2 blocks" in capsys.readouterr().err
+    _refused(capsys, [*base, "--method", "linear", "--estimate-lag"], "need the nonlinear", out)

@@ -1,0 +1,12 @@
+"""Helpers of the shape tests (imported by name: pytest puts this folder on sys.path)."""
+
+from __future__ import annotations
+
+from uscal.shape.simulate import SimulatedSweep, simulate_tracked_sweep
+
+
+def small_sweep(**kwargs) -> SimulatedSweep:
+    """60 frames of 240 x 200 px at 0.2 mm/px (the 3 mm tube is 15 px wide)."""
+    options = dict(n_frames=60, image_size=(240, 200), spacing_mm_per_px=0.2, seed=11)
+    options.update(kwargs)
+    return simulate_tracked_sweep(**options)

@@ -1,0 +1,75 @@
+"""Tests of `uscal demo`: simulate, calibrate, validate against the truth, report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from uscal.cli import main
+
+SMALL = ["--image-size", "400", "300", "--spacing", "0.16", "0.15"]
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str, int]:
+    out = tmp_path_factory.mktemp("demo") / "out"
+    import contextlib
+    import io
+
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        code = main(["demo", "-o", str(out), "--seed", "2", *SMALL])  # 150 frames
+    return out, buffer.getvalue(), code
+
+
+def test_demo_runs_end_to_end(demo_run: tuple[Path, str, int]) -> None:
+    out, printed, code = demo_run
+    assert code == 0
+    for name in ("capture.igs.mha", "config.xml", "truth.json", "result.json", "validation.json"):
+        assert (out / name).is_file(), name
+    assert (out / "report" / "index.html").is_file()
+    for phrase in ("frames segmented:", "2D reprojection RMS:", "PRE3D:", "error vs truth"):
+        assert phrase in printed
+    assert "within the accuracy target" in printed
+
+
+def test_demo_result_is_within_the_accuracy_target(demo_run: tuple[Path, str, int]) -> None:
+    out, _, _ = demo_run
+    check = json.loads((out / "validation.json").read_text(encoding="utf-8"))
+    assert check["schema"] == "uscal.validation/1"
+    assert check["mapped_points_mm"]["mean"] <= 0.1
+    assert check["mapped_points_mm"]["max"] <= 0.3
+    result = json.loads((out / "result.json").read_text(encoding="utf-8"))
+    assert result["schema"] == "uscal.nwire/1"
+    assert result["calibration"]["segmented"] >= 135
+
+
+def test_validate_agrees_with_the_demo(
+    demo_run: tuple[Path, str, int], capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, _, _ = demo_run
+    code = main(
+        [
+            "validate",
+            str(out / "result.json"),
+            "--truth",
+            str(out / "truth.json"),
+            "--json",
+            "--tolerance-mm",
+            "0.1",
+        ]
+    )
+    data = json.loads(capsys.readouterr().out)
+    demo = json.loads((out / "validation.json").read_text(encoding="utf-8"))
+    assert code == 0
+    for key in ("mean", "p95", "max"):
+        assert data["mapped_points_mm"][key] == pytest.approx(demo["mapped_points_mm"][key])
+
+
+def test_demo_bad_input_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "demo"
+    assert main(["demo", "-o", str(out), "--phantom", "no-such-phantom"]) == 2
+    assert "not a built-in phantom" in capsys.readouterr().err
+    assert not out.exists()

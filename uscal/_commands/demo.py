@@ -1,0 +1,137 @@
+"""``uscal demo``: simulate a capture, calibrate it, check the result against the truth."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from uscal._commands.simulate import add_phantom_option, add_simulation_options, simulate_from_args
+
+ORDER = 1
+
+MEAN_BOUND_MM = 0.1
+"""Mean mapped-point error vs truth the demo expects (the project's accuracy target)."""
+
+MAX_BOUND_MM = 0.3
+"""Max mapped-point error vs truth over the image the demo expects."""
+
+DEMO_FRAMES = 150
+"""Frames of the demo capture (PLUS's fCal acquires 140 calibration images)."""
+
+DEMO_NOISE_MM = 0.1
+"""Tracker noise per marker of the demo capture, 3D RMS mm (Polaris Vega-like)."""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "demo",
+        help="simulate an N-wire capture, calibrate it and check the result against the truth",
+        description=(
+            "The main job end to end on a simulated capture (no data needed): simulate a "
+            "tracked freehand sweep over an fCal phantom with known truth (uscal simulate "
+            "nwire), calibrate it as `uscal nwire` does, validate the result against the truth "
+            "(uscal validate --truth) and write an HTML report. Writes into DIR: "
+            "capture.igs.mha, config.xml, truth.json, result.json, validation.json, report/."
+        ),
+    )
+    parser.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("demo-output"),
+        metavar="DIR",
+        help="output folder (default demo-output)",
+    )
+    add_phantom_option(parser)
+    # enough frames for the accuracy target at a Polaris-like noise
+    # (benchmarks/bench_simulated_accuracy.py)
+    add_simulation_options(parser, frames=DEMO_FRAMES, tracker_noise_mm=DEMO_NOISE_MM)
+    parser.add_argument("--no-report", action="store_true", help="skip the HTML report")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from uscal._files import write_json
+    from uscal.calib.config import read_calibration_config
+    from uscal.calib.nwire import calibrate_nwire
+    from uscal.calib.validation import read_truth_json, validate_against_truth
+    from uscal.trackers.io import read_sequence
+
+    start = time.perf_counter()
+    out: Path = args.output
+    capture, files = simulate_from_args(args, out)
+    g = capture.geometry
+    t_sim = time.perf_counter() - start
+    # calibrate from the files, as a user would: uscal nwire capture.igs.mha --config config.xml
+    config = read_calibration_config(files.config)
+    sequence = read_sequence(files.capture)
+    result = calibrate_nwire(
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        segmentation=config.segmentation,
+        tracker_lag_s=0.0,
+    )
+    result_path = out / "result.json"
+    write_json(result_path, result.to_dict())
+    t_cal = time.perf_counter() - start - t_sim
+    truth = read_truth_json(files.truth)
+    check = validate_against_truth(
+        result.image_to_probe,
+        truth.image_to_probe,
+        truth.image_size,
+        tracker_lag_s=result.tracker_lag_s,
+        true_tracker_lag_s=truth.tracker_lag_s,
+    )
+    validation_path = out / "validation.json"
+    write_json(
+        validation_path,
+        {
+            "schema": "uscal.validation/1",
+            "mode": "truth",
+            "result": str(result_path),
+            **check.to_dict(),
+        },
+    )
+    report_path = None
+    if not args.no_report:
+        from uscal.calib.report import write_report
+
+        report_path = write_report(
+            result, out / "report", images=sequence.images, title="uscal demo (simulated)"
+        )
+    cal = result.calibration
+    sx, sy = g.spacing_mm_per_px
+    ex, ey = result.spacing_mm_per_px
+    within = check.mapped_mean_mm <= MEAN_BOUND_MM and check.mapped_max_mm <= MAX_BOUND_MM
+    w, h = g.image_size_px
+    print(
+        f"uscal demo: simulated {args.phantom} capture, {g.n_frames} frames of {w}x{h} px "
+        f"(seed {args.seed}, tracker noise {', '.join(f'{n:g}' for n in args.tracker_noise_mm)}"
+        f" mm per marker), {t_sim:.1f} s"
+    )
+    print(f"  frames segmented: {cal.segmented} of {cal.frames} ({cal.used} used by the solver)")
+    print(
+        f"  2D reprojection RMS: {cal.reprojection.rms_mm:.3f} mm "
+        f"({cal.reprojection.rms_px:.2f} px)"
+    )
+    print(f"  PRE3D: {cal.pre3d.mean_mm:.3f} +- {cal.pre3d.std_mm:.3f} mm")
+    print(
+        f"  spacing: {ex:.5f} x {ey:.5f} mm/px (true {sx:.5f} x {sy:.5f}); "
+        f"calibration {t_cal:.1f} s"
+    )
+    print(
+        f"  error vs truth over the image: mean {check.mapped_mean_mm:.3f} mm, "
+        f"95% {check.mapped_p95_mm:.3f} mm, max {check.mapped_max_mm:.3f} mm; "
+        f"rotation {check.rotation_error_deg:.3f} deg"
+    )
+    print(
+        f"  {'within' if within else 'OUTSIDE'} the accuracy target "
+        f"(mean <= {MEAN_BOUND_MM} mm, max <= {MAX_BOUND_MM} mm)"
+    )
+    for path in (files.capture, files.config, files.truth, result_path, validation_path):
+        print(f"wrote {path}")
+    if report_path is not None:
+        print(f"wrote {report_path}")
+    return 0

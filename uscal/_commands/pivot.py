@@ -1,0 +1,135 @@
+"""``uscal pivot``: stylus tip calibration from a pivoting recording."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ORDER = 25
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``pivot`` subcommand."""
+    from uscal._commands._capture import add_tracker_table_options
+
+    p = subparsers.add_parser(
+        "pivot",
+        help="calibrate a stylus tip by pivoting (StylusTipToStylus)",
+        description=(
+            "Pivot calibration: rest the stylus tip in a divot and swing the shaft in a cone "
+            "(two directions, 30-60 degrees) while recording. Computes the tip offset in the "
+            "Stylus marker frame and the pivot point in Reference by the algebraic one-step "
+            "least squares (Yaniv 2015, as PLUS) with 3-sigma outlier rejection, or by sphere "
+            "fitting; refuses a swing too small to determine the tip. A tracker table "
+            "(.csv/.tsv) holds one transform: name it with --transform-name "
+            "(e.g. StylusToReference, or StylusToTracker with --reference Tracker)."
+        ),
+    )
+    p.add_argument(
+        "recording",
+        type=Path,
+        metavar="RECORDING",
+        help="tracker recording (.igs.mha / .mha / .igs.nrrd, or .csv/.tsv)",
+    )
+    p.add_argument(
+        "--stylus", default="Stylus", metavar="FRAME", help="stylus marker frame (default: Stylus)"
+    )
+    p.add_argument(
+        "--reference",
+        default="Reference",
+        metavar="FRAME",
+        help="reference frame (default: Reference)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("algebraic", "sphere"),
+        default="algebraic",
+        help="algebraic one-step least squares (default) or sphere fitting",
+    )
+    p.add_argument(
+        "--outlier-sigma",
+        type=float,
+        default=3.0,
+        metavar="K",
+        help="reject poses with a residual beyond K robust sigmas (default 3)",
+    )
+    p.add_argument(
+        "--min-swing-deg",
+        type=float,
+        default=15.0,
+        metavar="DEG",
+        help="smallest angular range of the poses (default 15, as PLUS)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        metavar="stylus.json",
+        help="write the calibration (uscal.pivot/1 JSON) here",
+    )
+    p.add_argument(
+        "--plus-xml",
+        type=Path,
+        metavar="OUT.xml",
+        help="also write a PLUS CoordinateDefinitions fragment with StylusTipToStylus",
+    )
+    add_tracker_table_options(p)
+    p.set_defaults(run=run, transform_name="StylusToReference")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the pivot calibration; write the JSON (and the PLUS XML)."""
+    import logging
+
+    import numpy as np
+
+    from uscal._commands._capture import load_capture
+    from uscal._errors import InputError
+    from uscal._files import write_json
+    from uscal.calib.pivot import calibrate_pivot
+    from uscal.calib.stylus_io import stylus_poses, write_pivot_plus_xml
+
+    log = logging.getLogger("uscal.pivot")
+    if not args.outlier_sigma > 0:
+        raise InputError(f"--outlier-sigma must be > 0, got {args.outlier_sigma}")
+    if not args.min_swing_deg >= 0:
+        raise InputError(f"--min-swing-deg must be >= 0, got {args.min_swing_deg}")
+    sequence = load_capture(args.recording, args)
+    poses, valid = stylus_poses(sequence, stylus=args.stylus, reference=args.reference)
+    poses = poses[valid]
+    result = calibrate_pivot(
+        poses,
+        method=args.method,
+        outlier_sigma=args.outlier_sigma,
+        min_swing_deg=args.min_swing_deg,
+    )
+    data = result.to_dict()
+    tip_key = f"{args.stylus}TipTo{args.stylus}"
+    if tip_key != "StylusTipToStylus":
+        data[tip_key] = data.pop("StylusTipToStylus")
+    data.update(
+        {
+            "recording": str(args.recording),
+            "stylus": args.stylus,
+            "reference": args.reference,
+            "frames": {"total": int(sequence.n_frames), "valid": int(np.count_nonzero(valid))},
+        }
+    )
+    if args.plus_xml is not None:
+        write_pivot_plus_xml(
+            args.plus_xml, result.stylus_tip_to_stylus, result.mean_mm, stylus=args.stylus
+        )
+    write_json(args.output, data)
+    log.info(
+        "tip (%.2f, %.2f, %.2f) mm, error %.3f mm mean / %.3f mm RMS, %d of %d poses used, "
+        "swing %.0f deg -> %s",
+        *result.tip_mm,
+        result.mean_mm,
+        result.rms_mm,
+        result.n_poses - result.n_outliers,
+        result.n_poses,
+        result.shaft_range_deg,
+        args.output,
+    )
+    return 0

@@ -1,0 +1,237 @@
+"""``uscal register-phantom``: PhantomToReference from stylus touches of the landmarks."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ORDER = 26
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``register-phantom`` subcommand."""
+    from uscal._commands._capture import add_tracker_table_options
+
+    p = subparsers.add_parser(
+        "register-phantom",
+        help="register the phantom to the reference from landmark touches (PhantomToReference)",
+        description=(
+            "Landmark registration: record while touching the phantom's landmark divots with "
+            "the calibrated stylus, in any order; at each divot rest the tip for 2-4 s while "
+            "swinging the shaft. The touches are found automatically (tip still within 1.5 mm "
+            "for >= 1 s while a point 10 cm up the shaft moves > 30 mm, as PLUS), matched to "
+            "the phantom's landmarks by their geometry, and registered (Horn). Needs at least "
+            "4 non-coplanar landmarks. Writes PhantomToReference with its Error (mean landmark "
+            "residual), the residual per landmark, a warning for a touch of the wrong divot, "
+            "and the expected error at the N-wires. The stylus tip comes from "
+            "--stylus-calibration, else from the config's StylusTipToStylus, else from the "
+            "touches' swings; it is refined from the touches unless --no-refine-tip."
+        ),
+    )
+    p.add_argument(
+        "recording",
+        type=Path,
+        metavar="RECORDING",
+        help="tracker recording (.igs.mha / .mha / .igs.nrrd, or .csv/.tsv)",
+    )
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--config",
+        type=Path,
+        metavar="CONFIG.xml",
+        help="PLUS device-set config with the PhantomDefinition (landmarks)",
+    )
+    source.add_argument(
+        "--phantom", metavar="NAME", help="a built-in phantom: fcal-2.0 or fcal-3.1"
+    )
+    p.add_argument(
+        "--stylus-calibration",
+        type=Path,
+        metavar="stylus.json",
+        help="stylus tip from uscal pivot (JSON) or a PLUS XML with StylusTipToStylus",
+    )
+    p.add_argument(
+        "--stylus", default="Stylus", metavar="FRAME", help="stylus marker frame (default: Stylus)"
+    )
+    p.add_argument(
+        "--reference",
+        default="Reference",
+        metavar="FRAME",
+        help="reference frame (default: Reference)",
+    )
+    p.add_argument(
+        "--no-refine-tip",
+        action="store_true",
+        help="use the given stylus tip as it is (do not refine it from the touches)",
+    )
+    p.add_argument(
+        "--keep-outliers",
+        action="store_true",
+        help="keep a landmark flagged as a wrong-divot touch in the fit",
+    )
+    p.add_argument(
+        "--fle-mm",
+        type=float,
+        metavar="MM",
+        help="known fiducial localisation error for the expected TRE "
+        "(default: estimated from the residuals)",
+    )
+    p.add_argument(
+        "--tip-box-mm",
+        type=float,
+        default=1.5,
+        metavar="MM",
+        help="the resting tip stays within a box of this diagonal (default 1.5)",
+    )
+    p.add_argument(
+        "--min-dwell-s",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="shortest rest in a divot (default 1)",
+    )
+    p.add_argument(
+        "--shaft-motion-mm",
+        type=float,
+        default=30.0,
+        metavar="MM",
+        help="a point 10 cm up the shaft moves at least this much (default 30)",
+    )
+    p.add_argument(
+        "--min-landmark-distance-mm",
+        type=float,
+        default=15.0,
+        metavar="MM",
+        help="landmarks are at least this far apart (default 15)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        metavar="phantom.json",
+        help="write the registration (uscal.phantom_registration/1 JSON) here",
+    )
+    p.add_argument(
+        "--plus-xml",
+        type=Path,
+        metavar="OUT.xml",
+        help="also write a PLUS config with the new PhantomToReference (the input "
+        "config copied, or the phantom definition), for uscal nwire --config",
+    )
+    add_tracker_table_options(p)
+    p.set_defaults(run=run, transform_name="StylusToReference")
+
+
+def _tip_from_config(config: Path, stylus: str) -> tuple[object | None, str | None]:
+    """The config's ``<stylus>Tip`` <-> ``<stylus>`` transform, if it has one."""
+    import xml.etree.ElementTree as ET
+
+    from uscal.calib.stylus_io import read_stylus_calibration
+
+    frames = {(f"{stylus}Tip", stylus), (stylus, f"{stylus}Tip")}
+    root = ET.parse(config).getroot()  # already read once as the phantom definition
+    for item in root.iter("Transform"):
+        if (item.get("From"), item.get("To")) in frames:
+            return read_stylus_calibration(config, stylus=stylus), str(config)
+    return None, None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Detect the touches, register, write the JSON (and the PLUS config)."""
+    import logging
+
+    from uscal._commands._capture import load_capture
+    from uscal._errors import InputError
+    from uscal._files import write_json
+    from uscal.calib.pivot import stylus_tip_to_stylus
+    from uscal.calib.registration import DetectionParameters, register_phantom
+    from uscal.calib.stylus_io import (
+        read_stylus_calibration,
+        stylus_poses,
+        write_registration_plus_xml,
+    )
+
+    log = logging.getLogger("uscal.register_phantom")
+    if args.fle_mm is not None and not args.fle_mm >= 0:
+        raise InputError(f"--fle-mm must be >= 0, got {args.fle_mm}")
+    params = DetectionParameters(
+        detection_time_s=args.min_dwell_s,
+        tip_box_mm=args.tip_box_mm,
+        shaft_motion_mm=args.shaft_motion_mm,
+        min_landmark_distance_mm=args.min_landmark_distance_mm,
+    )
+    if args.config is not None:
+        from uscal.phantoms.plus_xml import read_phantom_definition
+
+        phantom = read_phantom_definition(args.config)
+        phantom_label = str(args.config)
+    else:
+        from uscal.phantoms.builtin import builtin_phantom
+
+        phantom = builtin_phantom(args.phantom).definition
+        phantom_label = args.phantom
+    calibration, tip_file = None, None
+    if args.stylus_calibration is not None:
+        calibration = read_stylus_calibration(args.stylus_calibration, stylus=args.stylus)
+        tip_file = str(args.stylus_calibration)
+    elif args.config is not None:
+        calibration, tip_file = _tip_from_config(args.config, args.stylus)
+    if calibration is None and args.no_refine_tip:
+        raise InputError("--no-refine-tip needs a stylus calibration (--stylus-calibration)")
+    sequence = load_capture(args.recording, args)
+    poses, valid = stylus_poses(sequence, stylus=args.stylus, reference=args.reference)
+    result = register_phantom(
+        poses,
+        valid,
+        sequence.timestamps_s,
+        phantom,
+        tip_mm=None if calibration is None else calibration.tip_mm,
+        tip_sd_mm=None if calibration is None else calibration.tip_sd_mm,
+        refine_tip=not args.no_refine_tip,
+        params=params,
+        fle_mm=args.fle_mm,
+        reject_outliers=not args.keep_outliers,
+    )
+    data = result.to_dict()
+    data["stylus"]["calibration_file"] = tip_file
+    data.update(
+        {
+            "recording": str(args.recording),
+            "phantom": phantom_label,
+            "stylus_frame": args.stylus,
+            "reference_frame": args.reference,
+        }
+    )
+    if args.plus_xml is not None:
+        tip_error = None
+        if result.tip_source == "given" and calibration is not None:
+            tip_error = calibration.error_mm
+        elif result.touches:
+            import numpy as np
+
+            tip_error = float(np.mean([t.residual_rms_mm for t in result.touches]))
+        write_registration_plus_xml(
+            args.plus_xml,
+            result.phantom_to_reference,
+            result.registration.fre_mean_mm,
+            config=args.config,
+            phantom=phantom if args.config is None else None,
+            stylus_tip_to_stylus=stylus_tip_to_stylus(result.tip_mm),
+            stylus_error_mm=tip_error,
+            stylus=args.stylus,
+            reference=args.reference,
+        )
+    write_json(args.output, data)
+    reg = result.registration
+    log.info(
+        "%d touches, %d landmarks used, FRE %.3f mm mean (%.3f max), expected TRE at the "
+        "N-wires <= %.3f mm -> %s",
+        len(result.touches),
+        int(reg.used.sum()),
+        reg.fre_mean_mm,
+        reg.fre_max_mm,
+        reg.tre_max_mm,
+        args.output,
+    )
+    return 0

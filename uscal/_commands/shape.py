@@ -1,0 +1,237 @@
+"""``uscal shape``: catheter centreline from a tracked transverse sweep."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ORDER = 60
+
+
+def _threshold(text: str) -> float | str:
+    if text.lower() == "otsu":
+        return "otsu"
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'otsu', got {text!r}") from None
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``shape`` subcommand."""
+    p = subparsers.add_parser(
+        "shape",
+        help="catheter 3D centreline from a tracked transverse sweep (KF / AKF / PF)",
+        description=(
+            "Track the catheter's cross-section through a tracked transverse sweep (threshold, "
+            "largest blob near the prediction; Kalman, adaptive Kalman or particle filter) and "
+            "map the tracked centres through ImageToReference = ProbeToReference @ ImageToProbe "
+            "(the calibration's tracker lag applied) to a 3D centreline in Reference. Short gaps "
+            "are bridged by the tracker, long ones reported as lost. With --cmm, the centreline "
+            "is compared with CMM points (a spline through them)."
+        ),
+    )
+    p.add_argument(
+        "sweep",
+        type=Path,
+        metavar="SWEEP",
+        help="tracked sweep (.igs.mha/.mhd/.igs.nrrd) with ProbeToReference "
+        "(or ProbeToTracker + ReferenceToTracker)",
+    )
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        required=True,
+        metavar="RESULT.json",
+        help="calibration (uscal.nwire/1 JSON: ImageToProbe, image_size, tracker_lag_s)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("kf", "akf", "pf"),
+        default="akf",
+        help="tracker: kf (thesis Algorithm 3.1), akf (adaptive, Myers-Tapley), "
+        "pf (condensation with ellipse fit); default akf",
+    )
+    p.add_argument(
+        "--smooth",
+        action="store_true",
+        help="Rauch-Tung-Striebel smoothing of the kf/akf track (offline)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        metavar="centreline.csv",
+        help="centreline CSV: frame,timestamp_s,u_px,v_px,x_mm,y_mm,z_mm,status",
+    )
+    p.add_argument(
+        "--cmm",
+        metavar="CMM.csv",
+        help="CMM points (three numeric columns x y z, mm, in Reference) to compare "
+        "with; 'thesis:straight|curvy|planar|unplanar' for the thesis's points",
+    )
+    p.add_argument(
+        "--report",
+        type=Path,
+        metavar="DIR",
+        help="write figures (3D centreline, residuals, u/v track) and a JSON summary",
+    )
+    seg = p.add_argument_group("segmentation")
+    seg.add_argument(
+        "--threshold",
+        type=_threshold,
+        default=128.0,
+        metavar="LEVEL|otsu",
+        help="intensity level of the cross-section (pixels > LEVEL), or otsu (default 128)",
+    )
+    seg.add_argument(
+        "--open-radius-px",
+        type=int,
+        default=1,
+        metavar="PX",
+        help="radius of the morphological opening (default 1)",
+    )
+    seg.add_argument(
+        "--gate-px",
+        type=float,
+        default=40.0,
+        metavar="PX",
+        help="search radius around the prediction (default 40)",
+    )
+    seg.add_argument(
+        "--diameter-mm",
+        type=float,
+        metavar="MM",
+        help="catheter diameter: blobs outside 0.25-4x its cross-section's area "
+        "are ignored (a size window in mm, converted with the spacing)",
+    )
+    seg.add_argument(
+        "--min-area-px",
+        type=float,
+        default=12.0,
+        metavar="PX",
+        help="smallest blob, px (default 12; overridden by --diameter-mm)",
+    )
+    seg.add_argument(
+        "--max-area-px",
+        type=float,
+        metavar="PX",
+        help="largest blob, px (default none; overridden by --diameter-mm)",
+    )
+    trk = p.add_argument_group("tracking")
+    trk.add_argument(
+        "--initial-px",
+        type=float,
+        nargs=2,
+        metavar=("U", "V"),
+        help="insertion point in the first frame (default: its largest blob)",
+    )
+    trk.add_argument(
+        "--max-gap-frames",
+        type=int,
+        default=10,
+        metavar="N",
+        help="bridge gaps of up to N frames without the catheter (default 10)",
+    )
+    trk.add_argument(
+        "--max-lost-fraction",
+        type=float,
+        default=0.5,
+        metavar="F",
+        help="refuse the sweep when more than this fraction is lost (default 0.5)",
+    )
+    trk.add_argument("--seed", type=int, default=0, help="seed of the particle filter (default 0)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Reconstruct the centreline and write the CSV (and the report)."""
+    import logging
+
+    import numpy as np
+
+    from uscal._errors import InputError
+    from uscal.calib.result_io import read_calibration_json
+    from uscal.shape.cmm import THESIS_CATHETERS, compare, read_cmm_csv, thesis_cmm_points
+    from uscal.shape.reconstruct import reconstruct, write_centreline_csv
+    from uscal.shape.segmentation import SegmentationOptions
+    from uscal.trackers.io import read_sequence
+
+    log = logging.getLogger("uscal.shape")
+    if args.smooth and args.method == "pf":
+        raise InputError("--smooth works with --method kf or akf, not pf")
+    if args.max_gap_frames < 0:
+        raise InputError(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
+    if not 0.0 <= args.max_lost_fraction <= 1.0:
+        raise InputError(f"--max-lost-fraction must be in [0, 1], got {args.max_lost_fraction}")
+    if not args.gate_px > 0:
+        raise InputError(f"--gate-px must be > 0, got {args.gate_px}")
+    calibration = read_calibration_json(args.calibration)
+    cmm = None
+    if args.cmm is not None:
+        if args.cmm.startswith("thesis:"):
+            name = args.cmm.split(":", 1)[1]
+            if name not in THESIS_CATHETERS:
+                raise InputError(
+                    f"--cmm {args.cmm}: the thesis's catheters are {', '.join(THESIS_CATHETERS)}"
+                )
+            cmm = thesis_cmm_points(name)
+        else:
+            cmm = read_cmm_csv(args.cmm)
+    sequence = read_sequence(args.sweep)
+    min_area, max_area = args.min_area_px, args.max_area_px
+    if args.diameter_mm is not None:
+        if not args.diameter_mm > 0:
+            raise InputError(f"--diameter-mm must be > 0, got {args.diameter_mm}")
+        sx, sy = calibration.spacing_mm_per_px
+        nominal = np.pi * (args.diameter_mm / 2.0) ** 2 / (sx * sy)
+        min_area, max_area = max(0.25 * nominal, 1.0), 4.0 * nominal
+    segmentation = SegmentationOptions(
+        threshold=args.threshold,
+        open_radius_px=args.open_radius_px,
+        min_area_px=min_area,
+        max_area_px=max_area,
+        gate_px=args.gate_px,
+    )
+    centreline = reconstruct(
+        sequence,
+        calibration,
+        args.method,
+        segmentation=segmentation,
+        smooth=args.smooth,
+        max_gap_frames=args.max_gap_frames,
+        max_lost_fraction=args.max_lost_fraction,
+        initial_px=args.initial_px,
+        seed=args.seed,
+    )
+    comparison = compare(centreline, cmm) if cmm is not None else None
+    write_centreline_csv(args.output, centreline)
+    counts = centreline.counts()
+    print(
+        f"{args.output}: {centreline.n_frames} frames, {counts['measured']} measured, "
+        f"{counts['bridged']} bridged, {counts['lost']} lost ({centreline.method})"
+    )
+    for note in centreline.notes:
+        log.info("%s", note)
+    if comparison is not None:
+        c = comparison
+        print(
+            f"CMM: directed distance max {c.directed_max_mm:.2f} mm, mean "
+            f"{c.directed_mean_mm:.2f} mm, rms {c.directed_rms_mm:.2f} mm; coverage "
+            f"{c.coverage_mm:.2f} mm over {c.swept_length_mm:.1f} of {c.curve_length_mm:.1f} mm; "
+            f"Hausdorff to the raw points {c.hausdorff_raw_mm:.2f} mm (half the largest CMM gap "
+            f"{c.half_largest_gap_mm:.2f} mm)"
+        )
+    if args.report is not None:
+        from uscal.shape.report import write_shape_report
+
+        files = write_shape_report(
+            args.report,
+            centreline,
+            cmm_points_mm=cmm,
+            comparison=comparison,
+            source=str(args.sweep),
+        )
+        print(f"report: {', '.join(str(f) for f in files)}")
+    return 0

@@ -1,0 +1,311 @@
+"""``uscal simulate nwire -o DIR``: a simulated tracked N-wire capture with known truth."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+ORDER = 70
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _non_negative(text)
+    if value == 0.0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value != value or abs(value) == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return value
+
+
+def load_phantom(text: str) -> Any:
+    """A built-in phantom name (``fcal-2.0``, ``fcal-3.1``) or a PLUS XML file, as a definition."""
+    from uscal._errors import InputError
+    from uscal.phantoms.builtin import BUILTIN_NAMES, builtin_phantom
+    from uscal.phantoms.plus_xml import read_phantom_definition
+
+    if text in BUILTIN_NAMES:
+        return builtin_phantom(text).definition
+    path = Path(text)
+    if path.is_file():
+        return read_phantom_definition(path)
+    raise InputError(
+        f"{text}: not a built-in phantom ({', '.join(BUILTIN_NAMES)}) nor a PLUS XML file"
+    )
+
+
+def add_phantom_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--phantom",
+        default="fcal-2.0",
+        metavar="NAME|XML",
+        help="fcal-2.0 (default), fcal-3.1, or a PLUS config / PhantomDefinition XML file",
+    )
+
+
+def add_simulation_options(
+    parser: argparse.ArgumentParser, *, frames: int = 100, tracker_noise_mm: float = 0.15
+) -> None:
+    """Options shared by ``uscal simulate nwire`` and ``uscal demo`` (with their defaults)."""
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument(
+        "--frames",
+        type=_positive_int,
+        default=frames,
+        metavar="N",
+        help=f"frames (default {frames})",
+    )
+    parser.add_argument(
+        "--image-size",
+        type=_positive_int,
+        nargs=2,
+        default=(640, 480),
+        metavar=("W", "H"),
+        help="image width and height in px (default 640 480)",
+    )
+    parser.add_argument(
+        "--spacing",
+        type=_positive,
+        nargs=2,
+        default=(0.1, 0.093),
+        metavar=("SX", "SY"),
+        help="true pixel spacing in mm/px along u and v (default 0.1 0.093)",
+    )
+    parser.add_argument(
+        "--frame-rate",
+        type=_positive,
+        default=10.0,
+        metavar="HZ",
+        help="image rate (default 10)",
+    )
+    parser.add_argument(
+        "--tracker-noise-mm",
+        type=_non_negative,
+        nargs="+",
+        default=[tracker_noise_mm],
+        metavar="MM",
+        help="3D RMS noise of each tracked marker: one value for both tools, or PROBE "
+        f"REFERENCE (default {tracker_noise_mm:g}, Polaris-like; 0 = noise-free)",
+    )
+    parser.add_argument(
+        "--noise-correlation-s",
+        type=_non_negative,
+        default=0.0,
+        metavar="S",
+        help="correlation time of the tracker noise (default 0: white)",
+    )
+    parser.add_argument(
+        "--timestamp-jitter-s",
+        type=_non_negative,
+        default=0.0005,
+        metavar="S",
+        help="SD of the image timestamps about the acquisition times (default 0.0005)",
+    )
+    parser.add_argument(
+        "--lag-s",
+        type=_number,
+        default=0.0,
+        metavar="S",
+        help="tracker lag: tracker timestamps late by S seconds (default 0)",
+    )
+    parser.add_argument(
+        "--lose-wires",
+        type=_non_negative,
+        default=0.0,
+        metavar="FRACTION",
+        help="fraction of the sweep (0..0.6) spent sliding off the side or past the wire ends",
+    )
+    parser.add_argument(
+        "--max-tilt-deg",
+        type=_non_negative,
+        default=15.0,
+        metavar="DEG",
+        help="amplitude of the elevation tilt (default 15)",
+    )
+    parser.add_argument(
+        "--max-yaw-deg",
+        type=_non_negative,
+        default=15.0,
+        metavar="DEG",
+        help="amplitude of the yaw about the depth axis (default 15)",
+    )
+    parser.add_argument(
+        "--max-roll-deg",
+        type=_non_negative,
+        default=12.0,
+        metavar="DEG",
+        help="amplitude of the in-plane roll (default 12)",
+    )
+    parser.add_argument(
+        "--flip-probe", action="store_true", help="probe turned round (image u reversed)"
+    )
+    parser.add_argument(
+        "--phantom-registration-error-mm",
+        type=_non_negative,
+        default=0.0,
+        metavar="MM",
+        help="RMS error of the PhantomToReference written to config.xml over the wires "
+        "(default 0: the truth)",
+    )
+    parser.add_argument(
+        "--chain-from",
+        type=Path,
+        metavar="TRUTH_JSON",
+        help="reuse ImageToProbe, PhantomToReference and ReferenceToTracker of an earlier "
+        "truth.json (an independent capture of the same setup; --spacing is then ignored)",
+    )
+    parser.add_argument(
+        "--dropout-probability",
+        type=_non_negative,
+        default=0.02,
+        metavar="P",
+        help="probability of a dark frame or dark side per frame (default 0.02)",
+    )
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="simulate tracked captures with known truth",
+        description="Simulate tracked ultrasound captures whose every transform is known.",
+    )
+    kinds = parser.add_subparsers(dest="kind", metavar="KIND")
+    nwire = kinds.add_parser(
+        "nwire",
+        help="a freehand N-wire phantom capture: capture.igs.mha, config.xml, truth.json",
+        description=(
+            "Simulate a freehand sweep over an N-wire phantom: a truth chain (ImageToProbe "
+            "with sx != sy, PhantomToReference, ReferenceToTracker, lag), a smooth motion "
+            "with reversals, tilt and rotation, B-mode frames (wire echoes, reverberation, "
+            "speckle, near-field band, clutter, dropouts) and optical-tracker noise. Writes "
+            "DIR/capture.igs.mha, DIR/config.xml (PLUS device set) and DIR/truth.json "
+            "(schema uscal.truth/1)."
+        ),
+    )
+    nwire.add_argument("-o", "--output", type=Path, required=True, metavar="DIR")
+    add_phantom_option(nwire)
+    add_simulation_options(nwire)
+    nwire.set_defaults(run=run)
+    parser.set_defaults(run=_usage(parser))
+
+
+def _usage(parser: argparse.ArgumentParser):
+    def run_usage(args: argparse.Namespace) -> int:
+        parser.print_usage(sys.stderr)
+        print("uscal simulate: error: choose what to simulate (nwire)", file=sys.stderr)
+        return 2
+
+    return run_usage
+
+
+def _chain_from(path: Path) -> dict[str, Any]:
+    """ImageToProbe, PhantomToReference and ReferenceToTracker of a truth.json."""
+    import json
+
+    from uscal._errors import InputError
+    from uscal.calib.validation import read_truth_json
+
+    truth = read_truth_json(path)
+    data = json.loads(path.read_text(encoding="utf-8"))
+    if "ReferenceToTracker" not in data:
+        raise InputError(f"{path}: no ReferenceToTracker (not written by uscal simulate)")
+    return {
+        "image_to_probe": truth.image_to_probe,
+        "phantom_to_reference": truth.phantom_to_reference,
+        "reference_to_tracker": data["ReferenceToTracker"],
+    }
+
+
+def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any]:
+    """Simulate and write a capture from the parsed options; return (capture, files)."""
+    import numpy as np
+
+    from uscal._errors import InputError
+    from uscal.phantoms.simulate import (
+        BModeParameters,
+        perturbed_phantom_to_reference,
+        simulate_nwire_capture,
+        write_simulated_capture,
+    )
+
+    noise = args.tracker_noise_mm
+    if len(noise) > 2:
+        raise InputError(f"--tracker-noise-mm takes one or two values, got {len(noise)}")
+    if args.frames < 2:
+        raise InputError(f"--frames must be at least 2, got {args.frames}")
+    phantom = load_phantom(args.phantom)
+    chain: dict[str, Any] = {}
+    if args.chain_from is not None:
+        chain = _chain_from(args.chain_from)
+    capture = simulate_nwire_capture(
+        phantom,
+        seed=args.seed,
+        bmode=BModeParameters(dropout_probability=min(args.dropout_probability, 1.0)),
+        n_frames=args.frames,
+        image_size_px=tuple(args.image_size),
+        spacing_mm_per_px=tuple(args.spacing),
+        frame_rate_hz=args.frame_rate,
+        tracker_lag_s=args.lag_s,
+        tracker_noise_mm=tuple(noise) if len(noise) == 2 else noise[0],
+        tracker_noise_correlation_s=args.noise_correlation_s,
+        timestamp_jitter_s=args.timestamp_jitter_s,
+        max_tilt_deg=args.max_tilt_deg,
+        max_yaw_deg=args.max_yaw_deg,
+        max_roll_deg=args.max_roll_deg,
+        lose_wires_fraction=args.lose_wires,
+        flip_probe=args.flip_probe,
+        **chain,
+    )
+    stated = None
+    if args.phantom_registration_error_mm > 0.0:
+        stated = perturbed_phantom_to_reference(
+            capture.geometry,
+            error_mm=args.phantom_registration_error_mm,
+            seed=np.random.default_rng([args.seed, 7]),
+        )
+    files = write_simulated_capture(capture, output, phantom_to_reference=stated)
+    return capture, files
+
+
+def run(args: argparse.Namespace) -> int:
+    capture, files = simulate_from_args(args, args.output)
+    g = capture.geometry
+    w, h = g.image_size_px
+    dropouts = sum(1 for d in capture.dropout if d)
+    print(
+        f"simulated {g.n_frames} frames of {w}x{h} px, spacing {g.spacing_mm_per_px[0]:g} x "
+        f"{g.spacing_mm_per_px[1]:g} mm/px; every wire visible in {int(g.all_visible.sum())}, "
+        f"{dropouts} dropout(s); tracker lag {g.tracker_lag_s * 1000:g} ms"
+    )
+    for path in (files.capture, files.config, files.truth):
+        print(f"wrote {path}")
+    return 0

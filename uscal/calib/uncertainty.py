@@ -1,0 +1,1274 @@
+"""How uncertain a calibration is, and how that reaches a reconstructed point.
+
+Three sources, combined to first order (all covariances are of small
+perturbations about the estimate):
+
+1. **What the capture itself shows.** The covariance of the calibration
+   parameters from the Jacobian ``J`` at the optimum and the residuals ``r``,
+   clustered by frame (the dots of one frame share its pose error):
+
+       Cov = B^-1 M B^-1,  B = J^T J,
+       M = sum_g s_g s_g^T + sum_{l=1..L} w_l sum_g (s_g s_{g+l}^T + s_{g+l} s_g^T),
+
+   with ``s_g = J_g^T r_g`` the score of frame g (frames in time order),
+   Bartlett weights ``w_l = 1 - l / (L + 1)`` so that errors shared by
+   neighbouring frames (a slowly drifting tracker, a probe held still) are
+   counted (Newey & West 1987; ``L = 0`` is the plain cluster-robust
+   sandwich), and the small-sample factor ``G/(G-1) (R-1)/(R-P)`` (CR1).
+   It is checked by a moving-block bootstrap over time (:func:`block_bootstrap`;
+   an independent-frame bootstrap is too optimistic when frames share errors).
+
+2. **Stated inputs no resampling of one capture can see**, propagated through
+   the linearised solution ``dtheta = -B^-1 J^T (dr/dx) dx``
+   (:func:`first_order_sensitivity`):
+
+   - the phantom registration: a 6x6 covariance of a PhantomToReference
+     perturbation ``X <- exp([phi]x) X + rho`` (Phantom frame), or PLUS's scalar
+     ``Error`` of PhantomToReference -- the *mean* landmark residual of the
+     landmark registration -- turned into that covariance with the phantom's
+     landmark geometry (:func:`marker_pose_covariance`);
+   - the tracker's pose error. A tracker's per-tool RMS (NDI's "RMS error"; the
+     seed thesis, section 4.6, quotes 0.0767, 0.3245 and 0.4134 mm) is the RMS
+     residual of the rigid fit of the tool's marker layout to the measured
+     markers, **not** a pose covariance. The pose covariance is built from it
+     with the marker geometry: with ``M`` markers and isotropic marker noise
+     of sd ``sigma`` per axis, ``E[RMS^2] = 3 sigma^2 (1 - 2/M)`` and the fitted
+     pose's covariance is ``sigma^2 (sum_i H_i^T H_i)^-1``, ``H_i = [-[x_i]x, I]``
+     (Fitzpatrick, West & Maurer 1998); the error it causes at a point grows
+     with the lever arm from the markers to that point
+     (:func:`pose_point_jacobian`). The error is taken as common to the frames
+     within its correlation time (``correlation_s``; infinite = one error for
+     the whole capture, the part of a tracker's error that no resampling of the
+     capture can see; the fast part is already in the residuals).
+
+3. **Propagation to an image point** ``p = R diag(sx, sy, 1) (u, v, 0) + t``:
+   ``Cov_probe = G Cov G^T`` with ``G = [-[R S x]x, I, R e_1 u, R e_2 v, 0...]``
+   (rotation as a left perturbation ``exp([e]x) R``, as the solver's Jacobian),
+   and into Reference through ``ProbeToReference`` plus the tracker's pose error
+   at that point (lever arm) (:func:`reference_point_covariance`). The **95%
+   radius** is the radius of the sphere about the estimate that holds 95% of
+   the error distribution (2.80 sigma when isotropic; :func:`radius95`).
+
+References
+----------
+W. K. Newey, K. D. West, "A simple, positive semi-definite, heteroskedasticity
+and autocorrelation consistent covariance matrix", Econometrica 55(3), 703-708,
+1987. doi:10.2307/1913610
+
+A. C. Cameron, D. L. Miller, "A practitioner's guide to cluster-robust
+inference", J. Human Resources 50(2), 317-372, 2015. doi:10.3368/jhr.50.2.317
+
+J. M. Fitzpatrick, J. B. West, C. R. Maurer, "Predicting error in rigid-body
+point-based registration", IEEE TMI 17(5), 694-702, 1998. doi:10.1109/42.736021
+
+H. R. Künsch, "The jackknife and the bootstrap for general stationary
+observations", Ann. Statist. 17(3), 1217-1241, 1989. doi:10.1214/aos/1176347265
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uscal._errors import DegenerateDataError, InputError, UscalError
+from uscal.calib._resampling import default_block_length, moving_block_indices
+
+logger = logging.getLogger(__name__)
+
+RADIUS95_ISOTROPIC = 2.7954834829151074
+"""sqrt(chi2_3.ppf(0.95)): the 95% radius of an isotropic 3D Gaussian, in sigmas."""
+
+MEAN_TO_RMS_3D = math.sqrt(3.0 * math.pi / 8.0)
+"""RMS / mean of the length of an isotropic 3D Gaussian vector (Maxwell distribution)."""
+
+
+# ----------------------------------------------------------------------------- covariance
+
+
+def sandwich_covariance(
+    jacobian: ArrayLike,
+    residuals: ArrayLike,
+    clusters: ArrayLike,
+    *,
+    bandwidth: int = 0,
+) -> NDArray[np.float64]:
+    """Cluster-robust (sandwich) covariance of least-squares parameters.
+
+    Parameters
+    ----------
+    jacobian : (R, P) array_like of float
+        d(residuals)/d(parameters) at the optimum.
+    residuals : (R,) array_like of float
+        Residuals at the optimum.
+    clusters : (R,) array_like of int
+        Cluster (frame) of each residual; cluster ids in time order.
+    bandwidth : int
+        Neighbouring clusters whose scores are taken as correlated (Bartlett
+        weights ``1 - l/(L+1)``, lag ``l`` counted in clusters); 0 = independent frames.
+
+    Returns
+    -------
+    (P, P) ndarray of float
+        ``B^-1 M B^-1`` with the CR1 small-sample factor (see the module notes).
+
+    Raises
+    ------
+    DegenerateDataError
+        ``J^T J`` is singular, or there are no more clusters than parameters.
+    """
+    j = np.asarray(jacobian, dtype=np.float64)
+    r = np.asarray(residuals, dtype=np.float64)
+    c = np.asarray(clusters)
+    if j.ndim != 2 or r.shape != (j.shape[0],) or c.shape != r.shape:
+        raise InputError(
+            f"jacobian (R, P), residuals (R,) and clusters (R,) must agree, got "
+            f"{j.shape}, {r.shape}, {c.shape}"
+        )
+    if bandwidth < 0:
+        raise InputError(f"bandwidth must be >= 0, got {bandwidth}")
+    n_res, n_par = j.shape
+    ids, inverse = np.unique(c, return_inverse=True)
+    g = len(ids)
+    if g <= n_par or n_res <= n_par:
+        raise DegenerateDataError(
+            f"a clustered covariance of {n_par} parameters needs more than {n_par} frames "
+            f"and residuals, got {g} frames and {n_res} residuals"
+        )
+    bread = j.T @ j
+    cond = np.linalg.cond(bread)
+    if not np.isfinite(cond) or cond > 1e14:
+        raise DegenerateDataError(f"J^T J is singular (condition number {cond:.3g})")
+    scores = np.zeros((g, n_par))
+    np.add.at(scores, inverse, j * r[:, None])
+    meat = scores.T @ scores
+    for lag in range(1, min(bandwidth, g - 1) + 1):
+        w = 1.0 - lag / (bandwidth + 1.0)
+        cross = scores[:-lag].T @ scores[lag:]
+        meat += w * (cross + cross.T)
+    factor = g / (g - 1.0) * (n_res - 1.0) / (n_res - n_par)
+    half = np.linalg.solve(bread, meat)
+    cov = np.linalg.solve(bread, half.T).T * factor
+    return 0.5 * (cov + cov.T)
+
+
+def first_order_sensitivity(jacobian: ArrayLike, input_jacobian: ArrayLike) -> NDArray[np.float64]:
+    """``d theta / d x = -(J^T J)^-1 J^T (dr/dx)`` of a least-squares solution.
+
+    Parameters
+    ----------
+    jacobian : (R, P) array_like, d(residuals)/d(parameters).
+    input_jacobian : (R, Q) array_like, d(residuals)/d(inputs) at fixed parameters.
+
+    Returns
+    -------
+    (P, Q) ndarray of float
+    """
+    j = np.asarray(jacobian, dtype=np.float64)
+    d = np.asarray(input_jacobian, dtype=np.float64)
+    if d.ndim != 2 or d.shape[0] != j.shape[0]:
+        raise InputError(f"input_jacobian must have shape ({j.shape[0]}, Q), got {d.shape}")
+    return -np.linalg.solve(j.T @ j, j.T @ d)
+
+
+def correlated_input_covariance(
+    sensitivity_per_frame: ArrayLike,
+    input_covariance: ArrayLike,
+    times_s: ArrayLike,
+    *,
+    correlation_s: float,
+    seen_bandwidth: int | None = None,
+) -> NDArray[np.float64]:
+    """Parameter covariance from a per-frame input error correlated over time.
+
+    ``Cov = sum_f sum_g A_f Sigma A_g^T c_fg`` for the same input error
+    process (e.g. a tool's pose error, covariance ``Sigma``) in every frame,
+    with ``c_fg = exp(-|t_f - t_g| / tau)``. With ``seen_bandwidth = L`` the
+    part a sandwich of bandwidth L already estimates from the residuals is
+    left out: ``c_fg`` is multiplied by ``1 - max(0, 1 - |f - g| / (L + 1))``
+    (frames f, g counted in time order). White errors (``tau = 0``) then add
+    nothing, a constant error (``tau = inf``) nearly all of its effect.
+
+    Parameters
+    ----------
+    sensitivity_per_frame : (F, P, Q) array_like
+        ``A_f = d theta / d x_f``, the effect of frame f's input error.
+    input_covariance : (Q, Q) array_like
+    times_s : (F,) array_like of float, s
+    correlation_s : float, s; ``inf`` = one error shared by all frames, 0 = independent.
+    seen_bandwidth : int, optional
+        Bandwidth (frames) of the sandwich that accompanies this term; None = add everything.
+
+    Returns
+    -------
+    (P, P) ndarray of float
+    """
+    a = np.asarray(sensitivity_per_frame, dtype=np.float64)
+    sigma = np.asarray(input_covariance, dtype=np.float64)
+    t = np.asarray(times_s, dtype=np.float64)
+    if a.ndim != 3 or a.shape[0] != len(t) or sigma.shape != (a.shape[2], a.shape[2]):
+        raise InputError(
+            f"sensitivity (F, P, Q), covariance (Q, Q) and times (F,) must agree, got "
+            f"{a.shape}, {sigma.shape}, {t.shape}"
+        )
+    if not correlation_s >= 0:
+        raise InputError(f"correlation_s must be >= 0, got {correlation_s}")
+    n = len(t)
+    if math.isinf(correlation_s):
+        corr = np.ones((n, n))
+    elif correlation_s == 0.0:
+        corr = np.eye(n)
+    else:
+        corr = np.exp(-np.abs(t[:, None] - t[None, :]) / correlation_s)
+    if seen_bandwidth is not None:
+        lag = np.abs(np.arange(n)[:, None] - np.arange(n)[None, :])
+        corr = corr * (1.0 - np.clip(1.0 - lag / (seen_bandwidth + 1.0), 0.0, None))
+    mixed = np.einsum("fg,gsr->fsr", corr, a)  # sum_g c_fg A_g
+    cov = np.einsum("fpq,qr,fsr->ps", a, sigma, mixed)
+    cov = 0.5 * (cov + cov.T)
+    lam, vec = np.linalg.eigh(cov)
+    return (vec * np.clip(lam, 0.0, None)) @ vec.T
+
+
+def marker_pose_covariance(
+    markers_mm: ArrayLike,
+    *,
+    fit_rms_mm: float | None = None,
+    marker_sd_mm: float | None = None,
+) -> NDArray[np.float64]:
+    """Covariance of a rigid pose fitted to noisy points (a tracked tool, a landmark registration).
+
+    The fitted pose ``T_meas = T exp(xi)``, ``xi = (omega, delta)`` in the
+    tool's own frame about its origin (a point x of the tool moves by
+    ``omega x x + delta``), has covariance ``sigma^2 (sum_i H_i^T H_i)^-1`` with
+    ``H_i = [-[x_i]x, I]`` (the linearised least-squares fit; Fitzpatrick, West
+    & Maurer 1998, whose TRE formula is this covariance mapped to a point).
+
+    Parameters
+    ----------
+    markers_mm : (M, 3) array_like of float, tool frame, mm (M >= 3, not collinear).
+    fit_rms_mm : float, optional
+        RMS residual of the marker fit (the tracker's per-tool RMS), mm:
+        ``sigma^2 = fit_rms^2 / (3 (1 - 2/M))`` (the fit absorbs 6 of 3M degrees of freedom).
+    marker_sd_mm : float, optional
+        Or the marker noise sd per axis directly, mm.
+
+    Returns
+    -------
+    (6, 6) ndarray of float
+        Covariance of ``(omega_x, omega_y, omega_z)`` rad and ``(delta_x, delta_y,
+        delta_z)`` mm.
+
+    Raises
+    ------
+    InputError
+        Neither or both noise figures, fewer than 3 markers.
+    DegenerateDataError
+        Collinear markers (the rotation about their line is not determined).
+    """
+    x = np.asarray(markers_mm, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 3 or len(x) < 3:
+        raise InputError(f"markers_mm must have shape (M, 3) with M >= 3, got {x.shape}")
+    if (fit_rms_mm is None) == (marker_sd_mm is None):
+        raise InputError("give exactly one of fit_rms_mm and marker_sd_mm")
+    m = len(x)
+    if fit_rms_mm is not None:
+        if not fit_rms_mm >= 0:
+            raise InputError(f"fit_rms_mm must be >= 0, got {fit_rms_mm}")
+        var = fit_rms_mm**2 / (3.0 * (1.0 - 2.0 / m))
+    else:
+        assert marker_sd_mm is not None
+        if not marker_sd_mm >= 0:
+            raise InputError(f"marker_sd_mm must be >= 0, got {marker_sd_mm}")
+        var = float(marker_sd_mm) ** 2
+    h = pose_point_jacobian(x)  # (M, 3, 6)
+    info = np.einsum("mia,mib->ab", h, h)
+    cond = np.linalg.cond(info)
+    if not np.isfinite(cond) or cond > 1e12:
+        raise DegenerateDataError(
+            f"the {m} markers are collinear (condition number {cond:.3g}): "
+            "a rotation about their line is not determined"
+        )
+    cov = var * np.linalg.inv(info)
+    return 0.5 * (cov + cov.T)
+
+
+def pose_point_jacobian(points_mm: ArrayLike) -> NDArray[np.float64]:
+    """``d p / d xi`` of points ``p`` under a small pose perturbation ``exp(xi)``.
+
+    Parameters
+    ----------
+    points_mm : (K, 3) array_like of float, in the frame of the perturbation.
+
+    Returns
+    -------
+    (K, 3, 6) ndarray: ``[-[p]x, I]`` (rotation vector rad, translation mm).
+    """
+    p = np.asarray(points_mm, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"points_mm must have shape (K, 3), got {p.shape}")
+    out = np.zeros((len(p), 3, 6))
+    out[:, 0, 1], out[:, 0, 2] = p[:, 2], -p[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = -p[:, 2], p[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = p[:, 1], -p[:, 0]
+    out[:, :, 3:] = np.eye(3)
+    return out
+
+
+def image_point_jacobian(
+    image_to_probe: ArrayLike,
+    points_px: ArrayLike,
+    parameter_names: Sequence[str],
+) -> NDArray[np.float64]:
+    """``d p_probe / d theta`` of image points mapped by ImageToProbe.
+
+    ``p = R diag(sx, sy, 1) (u, v, 0) + t``; the rotation columns are with
+    respect to a left perturbation ``R <- exp([e]x) R`` (the solver's
+    convention), translation in mm, spacing in mm/px; any other parameter
+    (phantom correction, lag) does not move an image point (zero columns).
+
+    Parameters
+    ----------
+    image_to_probe : (4, 4) array_like, px -> mm.
+    points_px : (K, 2) array_like of float, (u, v) px.
+    parameter_names : names of theta, e.g. ``NonlinearSolution.parameter_names``.
+
+    Returns
+    -------
+    (K, 3, P) ndarray of float, mm per unit of each parameter.
+    """
+    m = np.asarray(image_to_probe, dtype=np.float64)
+    uv = np.asarray(points_px, dtype=np.float64)
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise InputError(f"points_px must have shape (K, 2), got {uv.shape}")
+    names = list(parameter_names)
+    spacing = np.linalg.norm(m[:3, :2], axis=0)
+    axes = m[:3, :2] / spacing
+    y = uv[:, :1] * m[:3, 0] + uv[:, 1:2] * m[:3, 1]  # R S x, Probe frame
+    out = np.zeros((len(uv), 3, len(names)))
+    rot = pose_point_jacobian(y)[:, :, :3]  # d(exp([e]x) y)/de = -[y]x
+    for k, name in enumerate(names):
+        if name in ("rot_x_rad", "rot_y_rad", "rot_z_rad"):
+            out[:, :, k] = rot[:, :, "xyz".index(name[4])]
+        elif name in ("tx_mm", "ty_mm", "tz_mm"):
+            out[:, "xyz".index(name[1]), k] = 1.0
+        elif name == "sx_mm_per_px":
+            out[:, :, k] = uv[:, :1] * axes[:, 0]
+        elif name == "sy_mm_per_px":
+            out[:, :, k] = uv[:, 1:2] * axes[:, 1]
+        elif name == "s_mm_per_px":
+            out[:, :, k] = uv[:, :1] * axes[:, 0] + uv[:, 1:2] * axes[:, 1]
+    return out
+
+
+def point_covariance(jacobian: ArrayLike, covariance: ArrayLike) -> NDArray[np.float64]:
+    """``G Cov G^T`` for a stack of (K, 3, P) Jacobians: (K, 3, 3)."""
+    g = np.asarray(jacobian, dtype=np.float64)
+    c = np.asarray(covariance, dtype=np.float64)
+    out = np.einsum("kip,pq,kjq->kij", g, c, g)
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
+
+
+@dataclass(frozen=True, slots=True)
+class ToolError:
+    """The stated pose error of one tracked tool.
+
+    Attributes
+    ----------
+    frame : str
+        ``"Probe"`` (the probe's marker tool: its error moves the image plane
+        in the Probe frame) or ``"Reference"`` (the reference tool: its error
+        moves everything measured in Reference).
+    markers_mm : (M, 3) ndarray of float
+        Marker positions in the tool's frame, mm.
+    fit_rms_mm : float
+        The tracker's per-tool RMS (marker-fit residual), mm.
+    correlation_s : float
+        Correlation time of the tool's error, s (inf = constant over the capture).
+    """
+
+    frame: str
+    markers_mm: NDArray[np.float64]
+    fit_rms_mm: float
+    correlation_s: float = math.inf
+
+    def __post_init__(self) -> None:
+        if self.frame not in ("Probe", "Reference"):
+            raise InputError(f"ToolError.frame must be Probe or Reference, got {self.frame!r}")
+
+    @property
+    def pose_covariance(self) -> NDArray[np.float64]:
+        """(6, 6) covariance of the tool's pose error (see :func:`marker_pose_covariance`)."""
+        return marker_pose_covariance(self.markers_mm, fit_rms_mm=self.fit_rms_mm)
+
+
+def reference_point_covariance(
+    probe_covariance: ArrayLike,
+    points_probe_mm: ArrayLike,
+    probe_to_reference: ArrayLike,
+    *,
+    tools: Sequence[ToolError] = (),
+) -> NDArray[np.float64]:
+    """Covariance in Reference of points known in Probe with covariance ``probe_covariance``.
+
+    ``p_ref = ProbeToReference p_probe``; the probe tool's pose error
+    ``exp(xi_p)`` (Probe frame) adds ``G(p_probe) Sigma_p G(p_probe)^T`` before the
+    rotation, the reference tool's (Reference frame) ``G(p_ref) Sigma_r G(p_ref)^T``
+    after it, with ``G(x) = [-[x]x, I]``: the lever arm from each tool's
+    origin to the point scales the rotational part.
+
+    Parameters
+    ----------
+    probe_covariance : (K, 3, 3) array_like, mm^2 (e.g. from the calibration).
+    points_probe_mm : (K, 3) array_like, Probe frame, mm.
+    probe_to_reference : (4, 4) array_like.
+    tools : the tools' stated errors.
+
+    Returns
+    -------
+    (K, 3, 3) ndarray of float, mm^2, Reference frame.
+    """
+    cov = np.array(probe_covariance, dtype=np.float64)
+    p = np.asarray(points_probe_mm, dtype=np.float64)
+    t = np.asarray(probe_to_reference, dtype=np.float64)
+    rot = t[:3, :3]
+    for tool in tools:
+        if tool.frame == "Probe":
+            cov = cov + point_covariance(pose_point_jacobian(p), tool.pose_covariance)
+    out = np.einsum("ij,kjl,ml->kim", rot, cov, rot)
+    p_ref = p @ rot.T + t[:3, 3]
+    for tool in tools:
+        if tool.frame == "Reference":
+            out = out + point_covariance(pose_point_jacobian(p_ref), tool.pose_covariance)
+    return out
+
+
+# ----------------------------------------------------------------------------- radius95
+
+
+def _chi2_3_cdf(y: NDArray[np.float64]) -> NDArray[np.float64]:
+    """CDF of the chi-square distribution with 3 degrees of freedom."""
+    from scipy.special import erf
+
+    y = np.maximum(y, 0.0)
+    return erf(np.sqrt(0.5 * y)) - np.sqrt(2.0 * y / np.pi) * np.exp(-0.5 * y)
+
+
+def _sphere_points(n: int) -> NDArray[np.float64]:
+    """``n`` nearly uniform unit vectors (Fibonacci lattice), (n, 3)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = np.pi * (3.0 - math.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def radius95(covariance: ArrayLike, *, level: float = 0.95) -> NDArray[np.float64]:
+    """Radius of the sphere about the mean that holds ``level`` of a 3D Gaussian error.
+
+    For ``e ~ N(0, C)``, ``|e|^2 = sum_i lambda_i z_i^2`` (eigenvalues of C).
+    Writing ``z = rho w`` (``rho^2 ~ chi2_3``, ``w`` uniform on the sphere),
+    ``P(|e| <= r) = E_w[F_chi2_3(r^2 / q(w))]`` with ``q(w) = sum lambda_i w_i^2``;
+    the expectation is a smooth integral over the sphere, taken on a
+    512-point Fibonacci lattice (relative error below 1e-4), and r is found by bisection.
+    Isotropic ``C = s^2 I`` gives ``2.7955 s``; a single axis ``1.960 s``.
+
+    Parameters
+    ----------
+    covariance : (..., 3, 3) array_like, symmetric positive semi-definite, mm^2.
+    level : probability held, in (0, 1).
+
+    Returns
+    -------
+    (...) ndarray of float, mm.
+    """
+    from scipy.special import chdtri
+
+    c = np.asarray(covariance, dtype=np.float64)
+    if c.shape[-2:] != (3, 3):
+        raise InputError(f"covariance must have shape (..., 3, 3), got {c.shape}")
+    if not 0.0 < level < 1.0:
+        raise InputError(f"level must be in (0, 1), got {level}")
+    shape = c.shape[:-2]
+    lam = np.clip(np.linalg.eigvalsh(c.reshape(-1, 3, 3)), 0.0, None)  # (K, 3)
+    lmax = lam.max(axis=1)
+    out = np.zeros(len(lam))
+    ok = lmax > 0
+    if np.any(ok):
+        w2 = _sphere_points(512) ** 2
+        q = lam[ok] @ w2.T  # (K, n)
+        # P(|e|^2 <= x) lies between F_chi2_3(x / lmax) and F_chi2_1(x / lmax)
+        lo = np.full(int(ok.sum()), chdtri(1.0, 1.0 - level)) * lmax[ok]
+        hi = np.full(int(ok.sum()), chdtri(3.0, 1.0 - level)) * lmax[ok]
+        inv_q = 1.0 / np.maximum(q, 1e-300 * lmax[ok][:, None])
+        for _ in range(26):  # bracket ratio 2.03: 26 halvings = 3e-8 relative
+            mid = 0.5 * (lo + hi)
+            arg = np.minimum(mid[:, None] * inv_q, 1e3)  # F_chi2_3(1e3) = 1 in double precision
+            below = _chi2_3_cdf(arg).mean(axis=1) < level
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+        out[ok] = np.sqrt(0.5 * (lo + hi))
+    return out.reshape(shape)
+
+
+def image_grid_px(image_size: tuple[int, int], n: int = 9) -> NDArray[np.float64]:
+    """``n x n`` pixel centres spanning 0..w-1, 0..h-1, (n*n, 2) (DESIGN.md step 6)."""
+    w, h = image_size
+    uu, vv = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    return np.column_stack([uu.ravel(), vv.ravel()])
+
+
+def image_landmarks_px(image_size: tuple[int, int]) -> NDArray[np.float64]:
+    """Image centre and the four corners, (5, 2) px: centre, (0,0), (w-1,0), (0,h-1), (w-1,h-1)."""
+    w, h = image_size
+    return np.array(
+        [[0.5 * (w - 1), 0.5 * (h - 1)], [0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]],
+        dtype=np.float64,
+    )
+
+
+# ----------------------------------------------------------------------------- bootstrap
+
+
+@dataclass(frozen=True, slots=True)
+class BootstrapResult:
+    """Parameters re-estimated on moving-block resamples of the frames.
+
+    Attributes
+    ----------
+    samples : (B, P) ndarray of float
+        One row per successful resample.
+    block_length : int
+        Frames per block.
+    failures : int
+        Resamples the re-fit refused (degenerate resample).
+    """
+
+    samples: NDArray[np.float64]
+    block_length: int
+    failures: int
+
+    @property
+    def covariance(self) -> NDArray[np.float64]:
+        """(P, P) sample covariance of the resampled parameters."""
+        return np.atleast_2d(np.cov(self.samples, rowvar=False))
+
+
+def block_bootstrap(
+    refit: Callable[[NDArray[np.intp]], NDArray[np.float64]],
+    n_frames: int,
+    *,
+    n_resamples: int = 100,
+    block_length: int | None = None,
+    frames_per_second: float | None = None,
+    seed: int | np.random.Generator | None = 0,
+) -> BootstrapResult:
+    """Moving-block bootstrap over time of a calibration.
+
+    Parameters
+    ----------
+    refit : callable
+        ``refit(frame_indices) -> theta`` re-estimates the parameters on the
+        frames ``frame_indices`` (indices into the time-ordered frames, with
+        repeats) and returns them as deviations in the same parameterisation as
+        the analytic covariance; it may raise a :class:`~uscal.UscalError` for a
+        degenerate resample (counted, skipped).
+    n_frames : number of frames, in time order.
+    n_resamples : resamples B (>= 10).
+    block_length : frames per block; default :func:`default_block_length`.
+    frames_per_second : frame rate, for the default block length.
+    seed : seed or generator.
+
+    Returns
+    -------
+    BootstrapResult
+
+    Raises
+    ------
+    DegenerateDataError
+        Fewer than half the resamples could be re-fitted.
+    """
+    if n_resamples < 10:
+        raise InputError(f"n_resamples must be at least 10, got {n_resamples}")
+    rng = np.random.default_rng(seed)
+    blk = block_length or default_block_length(n_frames, samples_per_second=frames_per_second)
+    rows, failures = [], 0
+    from uscal._progress import progress
+
+    for _ in progress(range(n_resamples), total=n_resamples, desc="bootstrap"):
+        idx = np.sort(moving_block_indices(n_frames, block_length=blk, rng=rng))
+        try:
+            rows.append(np.asarray(refit(idx), dtype=np.float64))
+        except UscalError as exc:
+            failures += 1
+            logger.debug("bootstrap resample refused: %s", exc)
+    if len(rows) < max(2, n_resamples // 2):
+        raise DegenerateDataError(
+            f"block bootstrap: {failures} of {n_resamples} resamples could not be re-fitted"
+        )
+    return BootstrapResult(samples=np.vstack(rows), block_length=int(blk), failures=failures)
+
+
+def calibration_reproducibility(points_probe_mm: ArrayLike) -> NDArray[np.float64]:
+    """Calibration reproducibility (CR): mean distance of resampled mapped points to their mean.
+
+    Parameters
+    ----------
+    points_probe_mm : (B, K, 3) array_like
+        K image points (centre, corners) mapped to Probe by each of B
+        calibrations (resamples).
+
+    Returns
+    -------
+    (K,) ndarray of float, mm: ``mean_b |p_bk - mean_b p_bk|``.
+
+    References
+    ----------
+    L. Mercier, T. Langø, F. Lindseth, D. L. Collins, "A review of calibration
+    techniques for freehand 3-D ultrasound systems", Ultrasound Med. Biol.
+    31(4), 449-471, 2005. doi:10.1016/j.ultrasmedbio.2004.11.015
+    """
+    p = np.asarray(points_probe_mm, dtype=np.float64)
+    if p.ndim != 3 or p.shape[2] != 3:
+        raise InputError(f"points_probe_mm must have shape (B, K, 3), got {p.shape}")
+    return np.linalg.norm(p - p.mean(axis=0), axis=2).mean(axis=0)
+
+
+# ----------------------------------------------------------------------------- figure
+
+
+def write_error_map(
+    radius_mm: ArrayLike,
+    image_size: tuple[int, int],
+    path: str | Path,
+    *,
+    title: str = "95% error radius of mapped image points (Probe frame)",
+) -> Path:
+    """PNG map of the 95% radius over the image (``radius_mm`` on a regular (ny, nx) grid)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uscal._files import atomic_path
+
+    r = np.asarray(radius_mm, dtype=np.float64)
+    w, h = image_size
+    fig, ax = plt.subplots(figsize=(6, 4.8 * h / max(w, 1) + 0.8))
+    im = ax.imshow(
+        r, extent=(-0.5, w - 0.5, h - 0.5, -0.5), origin="upper", cmap="viridis",
+        interpolation="bilinear", aspect="equal",
+    )
+    levels = np.linspace(float(r.min()), float(r.max()), 6)
+    if levels[-1] > levels[0]:
+        ny, nx = r.shape
+        cs = ax.contour(np.linspace(0, w - 1, nx), np.linspace(0, h - 1, ny), r,
+                        levels=levels[1:-1], colors="w", linewidths=0.6)
+        ax.clabel(cs, fmt="%.2f", fontsize=7)
+    fig.colorbar(im, ax=ax, label="radius95 (mm)")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return target
+
+
+def summarize_radius(radius_landmarks_mm: ArrayLike, radius_grid_mm: ArrayLike) -> dict[str, Any]:
+    """``{"centre", "corners": [4], "max"}`` of the 95% radius (mm) for the JSON."""
+    lm = np.asarray(radius_landmarks_mm, dtype=np.float64)
+    grid = np.asarray(radius_grid_mm, dtype=np.float64)
+    return {
+        "centre": float(lm[0]),
+        "corners": [float(x) for x in lm[1:5]],
+        "max": float(max(float(grid.max()), float(lm.max()))),
+    }
+
+
+
+# ----------------------------------------------------------------------------- N-wire workflow
+
+
+def _small_pose(xi: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``exp(xi)`` as a 4x4 (rotation vector rad, translation mm)."""
+    from scipy.spatial.transform import Rotation
+
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
+    out[:3, 3] = xi[3:]
+    return out
+
+
+_STEPS = np.array([1e-5, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3])
+"""Central-difference steps of pose perturbations (rad, mm)."""
+
+
+@dataclass(frozen=True, slots=True)
+class NWireUncertainty:
+    """Uncertainty of an N-wire calibration (see the module notes).
+
+    Attributes
+    ----------
+    parameter_names : tuple of str
+        The solver's parameters (rotation as a left perturbation, rad).
+    parameters : (P,) ndarray
+        Their values.
+    covariance : (P, P) ndarray
+        Total: capture (sandwich) + phantom registration + tracker tools.
+    capture_covariance, phantom_covariance, tracker_covariance : (P, P) ndarray
+        The three parts.
+    bandwidth_frames : int
+        Neighbouring frames whose errors the sandwich takes as correlated.
+    n_frames : int
+        Frames (clusters) used.
+    image_size : (int, int)
+    radius95_landmarks_mm : (5,) ndarray
+        95% radius in Probe at the image centre and the four corners.
+    radius95_grid_mm : (ny, nx) ndarray
+        95% radius on a regular grid of pixel centres over the image.
+    grid_px : (ny*nx, 2) ndarray
+    phantom_error_mm : float or None
+        The stated PhantomToReference Error (mean landmark residual).
+    tools : tuple of ToolError
+    bootstrap : BootstrapResult or None
+    bootstrap_covariance : (P, P) ndarray or None
+    cr_mm : (5,) ndarray or None
+        Calibration reproducibility at the centre and corners (block resamples).
+    """
+
+    parameter_names: tuple[str, ...]
+    parameters: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+    capture_covariance: NDArray[np.float64]
+    phantom_covariance: NDArray[np.float64]
+    tracker_covariance: NDArray[np.float64]
+    bandwidth_frames: int
+    n_frames: int
+    image_size: tuple[int, int]
+    radius95_landmarks_mm: NDArray[np.float64]
+    radius95_grid_mm: NDArray[np.float64]
+    grid_px: NDArray[np.float64]
+    image_to_probe: NDArray[np.float64]
+    phantom_error_mm: float | None
+    tools: tuple[ToolError, ...]
+    bootstrap: BootstrapResult | None
+    bootstrap_covariance: NDArray[np.float64] | None
+    cr_mm: NDArray[np.float64] | None
+
+    @property
+    def sd(self) -> NDArray[np.float64]:
+        """(P,) standard deviations of the parameters (total)."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    def probe_covariance(self, points_px: ArrayLike) -> NDArray[np.float64]:
+        """(K, 3, 3) covariance in Probe of image points (K, 2) px mapped by ImageToProbe."""
+        g = image_point_jacobian(self.image_to_probe, points_px, self.parameter_names)
+        return point_covariance(g, self.covariance)
+
+    def reference_covariance(
+        self, points_px: ArrayLike, probe_to_reference: ArrayLike
+    ) -> NDArray[np.float64]:
+        """(K, 3, 3) covariance in Reference of image points at one probe pose.
+
+        The calibration's covariance mapped through ProbeToReference, plus the
+        tools' pose errors at each point (their lever arms).
+        """
+        uv = np.asarray(points_px, dtype=np.float64)
+        m = self.image_to_probe
+        p_probe = uv[:, :1] * m[:3, 0] + uv[:, 1:2] * m[:3, 1] + m[:3, 3]
+        return reference_point_covariance(
+            self.probe_covariance(uv), p_probe, probe_to_reference, tools=self.tools
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``uncertainty`` block of the ``uscal.nwire/1`` JSON."""
+        def sd_of(c: NDArray[np.float64]) -> list[float]:
+            return [float(x) for x in np.sqrt(np.clip(np.diag(c), 0.0, None))]
+
+        out: dict[str, Any] = {
+            "parameters": list(self.parameter_names),
+            "values": [float(x) for x in self.parameters],
+            "covariance": [[float(x) for x in row] for row in self.covariance],
+            "sd": sd_of(self.covariance),
+            "radius95_mm": summarize_radius(self.radius95_landmarks_mm, self.radius95_grid_mm),
+            "components": {
+                "capture": {"sd": sd_of(self.capture_covariance),
+                            "clustered_by": "frame",
+                            "bandwidth_frames": int(self.bandwidth_frames),
+                            "frames": int(self.n_frames)},
+                "phantom_registration": {"sd": sd_of(self.phantom_covariance),
+                                         "error_mm": self.phantom_error_mm},
+                "tracker": {"sd": sd_of(self.tracker_covariance),
+                            "tools": [{"frame": t.frame, "fit_rms_mm": float(t.fit_rms_mm),
+                                       "markers": len(t.markers_mm),
+                                       "correlation_s": (None if math.isinf(t.correlation_s)
+                                                         else float(t.correlation_s))}
+                                      for t in self.tools]},
+            },
+            "radius95_capture_only_mm": summarize_radius(
+                radius95(self._landmark_cov(self.capture_covariance)),
+                np.zeros(1),
+            ),
+            "bootstrap": None,
+            "cr_mm": None,
+        }
+        if self.bootstrap is not None and self.bootstrap_covariance is not None:
+            sd_b = np.sqrt(np.clip(np.diag(self.bootstrap_covariance), 0.0, None))
+            sd_c = np.sqrt(np.clip(np.diag(self.capture_covariance), 0.0, None))
+            out["bootstrap"] = {
+                "resamples": len(self.bootstrap.samples),
+                "failures": int(self.bootstrap.failures),
+                "block_length": int(self.bootstrap.block_length),
+                "sd": [float(x) for x in sd_b],
+                "sd_ratio_to_capture": [float(b / c) if c > 0 else None
+                                        for b, c in zip(sd_b, sd_c)],
+            }
+        if self.cr_mm is not None:
+            out["cr_mm"] = {"centre": float(self.cr_mm[0]),
+                            "corners": [float(x) for x in self.cr_mm[1:5]],
+                            "mean": float(np.mean(self.cr_mm))}
+        return out
+
+    def _landmark_cov(self, cov: NDArray[np.float64]) -> NDArray[np.float64]:
+        g = image_point_jacobian(
+            self.image_to_probe, image_landmarks_px(self.image_size), self.parameter_names
+        )
+        return point_covariance(g, cov)
+
+
+def _predicted_px(
+    image_to_probe: NDArray[np.float64],
+    probe_to_reference: NDArray[np.float64],
+    phantom_to_reference: NDArray[np.float64],
+    origins: NDArray[np.float64],
+    directions: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    from uscal.calib.middle_wire import wire_image_points
+    from uscal.trackers.se3 import invert
+
+    return wire_image_points(
+        image_to_probe, invert(probe_to_reference) @ phantom_to_reference, origins, directions
+    )
+
+
+def nwire_residual_model(result: Any) -> dict[str, Any]:
+    """The pieces of a nonlinear N-wire solution needed for propagation.
+
+    Returns a dict with the solver frames (capture indices), their poses and
+    points, the phantom lines, and a function ``residuals(p2r, ph2r)`` giving
+    the solver's residual vector (mm, x/y alternating, the solver's order) for
+    perturbed poses.
+    """
+    from uscal.calib.middle_wire import wire_lines
+
+    sol = result.solution
+    frames_capture = np.flatnonzero(result.segmented)
+    obs_frame = sol.residual_frame[::2]
+    obs_wire = sol.residual_wire[::2]
+    origins, directions = wire_lines(result.phantom)
+    m = result.fitted_image_to_probe
+    spacing = np.linalg.norm(m[:3, :2], axis=0)
+    pts = result.points_px[frames_capture]
+    p2r = result.probe_to_reference[frames_capture]
+    ph2r = result.phantom_to_reference
+
+    def residuals(p2r_f: NDArray[np.float64], ph2r_x: NDArray[np.float64]) -> NDArray[np.float64]:
+        pred = _predicted_px(m, p2r_f, ph2r_x, origins, directions)
+        d = pred[obs_frame, obs_wire] - pts[obs_frame, obs_wire]
+        return (d * spacing).reshape(-1)
+
+    return {
+        "frames_capture": frames_capture, "obs_frame": obs_frame, "p2r": p2r, "ph2r": ph2r,
+        "residuals": residuals,
+    }
+
+
+def _phantom_input_jacobian(model: dict[str, Any]) -> NDArray[np.float64]:
+    """d r / d xi of a PhantomToReference perturbation ``ph2r @ exp(xi)`` (Phantom frame)."""
+    cols = []
+    for k in range(6):
+        xi = np.zeros(6)
+        xi[k] = _STEPS[k]
+        plus = model["residuals"](model["p2r"], model["ph2r"] @ _small_pose(xi))
+        minus = model["residuals"](model["p2r"], model["ph2r"] @ _small_pose(-xi))
+        cols.append((plus - minus) / (2.0 * _STEPS[k]))
+    return np.column_stack(cols)
+
+
+def _tool_input_jacobian(model: dict[str, Any], frame: str) -> NDArray[np.float64]:
+    """Per-residual d r / d xi of its own frame's tool error, (R, 6).
+
+    Probe tool: ``ProbeToReference @ exp(xi)`` (Probe frame); reference tool:
+    ``exp(-xi) @ ProbeToReference`` (``ReferenceToTracker @ exp(xi)``, Reference frame).
+    The same perturbation is applied to every frame at once: each residual
+    depends only on its own frame's pose, so each row is its own frame's derivative.
+    """
+    cols = []
+    for k in range(6):
+        xi = np.zeros(6)
+        xi[k] = _STEPS[k]
+        if frame == "Probe":
+            plus_p = model["p2r"] @ _small_pose(xi)
+            minus_p = model["p2r"] @ _small_pose(-xi)
+        else:
+            plus_p = _small_pose(-xi) @ model["p2r"]
+            minus_p = _small_pose(xi) @ model["p2r"]
+        plus = model["residuals"](plus_p, model["ph2r"])
+        minus = model["residuals"](minus_p, model["ph2r"])
+        cols.append((plus - minus) / (2.0 * _STEPS[k]))
+    return np.column_stack(cols)
+
+
+def phantom_registration_covariance(
+    phantom: Any, error_mm: float
+) -> NDArray[np.float64]:
+    """6x6 covariance of a PhantomToReference perturbation (Phantom frame) from PLUS's Error.
+
+    PLUS's ``Error`` of PhantomToReference is the mean landmark residual
+    (FRE) of the landmark registration; for isotropic Gaussian residuals the
+    RMS is ``sqrt(3 pi / 8)`` times the mean. The pose covariance follows from
+    the landmark geometry (:func:`marker_pose_covariance`); a phantom without
+    landmarks uses the eight corners of its wires' bounding box instead.
+    """
+    if not error_mm >= 0:
+        raise InputError(f"the PhantomToReference error must be >= 0 mm, got {error_mm}")
+    landmarks = np.array([lm.position_mm for lm in getattr(phantom, "landmarks", ())])
+    if len(landmarks) < 3:
+        ends = np.array([w.front_mm for w in phantom.wires] + [w.back_mm for w in phantom.wires])
+        lo, hi = ends.min(axis=0), ends.max(axis=0)
+        landmarks = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
+    return marker_pose_covariance(landmarks, fit_rms_mm=float(error_mm) * MEAN_TO_RMS_3D)
+
+
+def nwire_uncertainty(
+    result: Any,
+    *,
+    phantom_to_reference_error_mm: float | None = None,
+    phantom_covariance: ArrayLike | None = None,
+    tools: Sequence[ToolError] = (),
+    bandwidth_frames: int | None = None,
+    n_bootstrap: int = 0,
+    block_length: int | None = None,
+    grid: tuple[int, int] = (21, 16),
+    pose_track: tuple[ArrayLike, ArrayLike, ArrayLike] | None = None,
+    seed: int | np.random.Generator | None = 0,
+) -> NWireUncertainty:
+    """Uncertainty of an N-wire calibration (:class:`~uscal.calib.nwire.NWireCalibration`).
+
+    Parameters
+    ----------
+    result : NWireCalibration
+        A ``method="nonlinear"`` result (it carries the solver's Jacobian,
+        residuals and frame of each residual at the optimum).
+    phantom_to_reference_error_mm : float, optional
+        PLUS's ``Error`` of PhantomToReference (mean landmark residual, mm).
+    phantom_covariance : (6, 6) array_like, optional
+        Or the covariance of a PhantomToReference perturbation directly
+        (rotation vector rad, translation mm; Phantom frame).
+    tools : ToolError sequence
+        Stated pose errors of the probe and reference tools.
+    bandwidth_frames : int, optional
+        Neighbouring frames taken as correlated in the sandwich; default the
+        frames in one second (:func:`default_block_length` - 1, at least 1).
+    n_bootstrap : int
+        Moving-block bootstrap resamples to check the sandwich and give the
+        calibration reproducibility (0 = none; each resample is a re-fit).
+    block_length : int, optional
+        Frames per bootstrap block (default: one second of frames).
+    grid : (nx, ny)
+        Size of the radius95 map over the image.
+    pose_track : (times_s, ProbeToReference, valid), optional
+        The tracker poses the lag was estimated on (for the bootstrap of a
+        ``--estimate-lag`` result: each resample re-estimates the lag).
+    seed : seed or generator of the bootstrap.
+
+    Returns
+    -------
+    NWireUncertainty
+
+    Raises
+    ------
+    InputError
+        Not a nonlinear result, or both phantom error forms given.
+    DegenerateDataError
+        Too few frames for a clustered covariance.
+    """
+    sol = getattr(result, "solution", None)
+    if sol is None:
+        raise InputError(
+            f"uncertainty needs the nonlinear calibration (the {result.method} method has "
+            "no Jacobian at an optimum)"
+        )
+    if phantom_to_reference_error_mm is not None and phantom_covariance is not None:
+        raise InputError("give the PhantomToReference error or its covariance, not both")
+    names = tuple(sol.parameter_names)
+    jac = sol.jacobian
+    model = nwire_residual_model(result)
+    frames_solver = sol.residual_frame
+    times = result.timestamps_s[model["frames_capture"]]
+    n_clusters = len(np.unique(frames_solver))
+    used_times = result.timestamps_s[result.used]
+    rate = (1.0 / float(np.median(np.diff(used_times)))) if len(used_times) > 2 else None
+    if bandwidth_frames is None:
+        bandwidth_frames = max(1, default_block_length(max(n_clusters, 2),
+                                                       samples_per_second=rate) - 1)
+    cov_capture = sandwich_covariance(
+        jac, sol.residuals_mm, frames_solver, bandwidth=bandwidth_frames
+    )
+    n_par = len(names)
+    cov_phantom = np.zeros((n_par, n_par))
+    sigma_phantom = None
+    if phantom_covariance is not None:
+        sigma_phantom = np.asarray(phantom_covariance, dtype=np.float64)
+        if sigma_phantom.shape != (6, 6):
+            raise InputError(f"phantom_covariance must be (6, 6), got {sigma_phantom.shape}")
+    elif phantom_to_reference_error_mm is not None:
+        sigma_phantom = phantom_registration_covariance(
+            result.phantom, phantom_to_reference_error_mm
+        )
+    if sigma_phantom is not None:
+        a_ph = first_order_sensitivity(jac, _phantom_input_jacobian(model))
+        cov_phantom = a_ph @ sigma_phantom @ a_ph.T
+    cov_tracker = np.zeros((n_par, n_par))
+    if tools:
+        bread = jac.T @ jac
+        for tool in tools:
+            d = _tool_input_jacobian(model, tool.frame)
+            per_res = jac[:, :, None] * d[:, None, :]  # (R, P, 6)
+            per_frame = np.zeros((len(times), n_par, 6))
+            np.add.at(per_frame, frames_solver, per_res)
+            a_f = -np.linalg.solve(bread[None], per_frame)  # (F, P, 6)
+            cov_tracker += correlated_input_covariance(
+                a_f, tool.pose_covariance, times, correlation_s=tool.correlation_s,
+                seen_bandwidth=bandwidth_frames,
+            )
+    total = cov_capture + cov_phantom + cov_tracker
+    total = 0.5 * (total + total.T)
+
+    size = tuple(result.image_size) if result.image_size is not None else None
+    if size is None:
+        pts = result.points_px[np.isfinite(result.points_px).all(axis=2)]
+        size = (int(np.ceil(pts[:, 0].max())) + 1, int(np.ceil(pts[:, 1].max())) + 1)
+    m = result.fitted_image_to_probe
+    nx, ny = grid
+    w, h = size
+    uu, vv = np.meshgrid(np.linspace(0, w - 1, nx), np.linspace(0, h - 1, ny))
+    grid_px = np.column_stack([uu.ravel(), vv.ravel()])
+    cov_grid = point_covariance(image_point_jacobian(m, grid_px, names), total)
+    r_grid = radius95(cov_grid).reshape(ny, nx)
+    cov_lm = point_covariance(image_point_jacobian(m, image_landmarks_px(size), names), total)
+    r_lm = radius95(cov_lm)
+
+    boot = boot_cov = cr = None
+    if n_bootstrap > 0:
+        boot, samples_m = _nwire_bootstrap(
+            result, n_bootstrap=n_bootstrap, block_length=block_length, seed=seed,
+            frames_per_second=rate, pose_track=pose_track,
+        )
+        boot_cov = boot.covariance
+        lm = image_landmarks_px(size)
+        mapped = (lm[None, :, :1] * samples_m[:, None, :3, 0] + lm[None, :, 1:2]
+                  * samples_m[:, None, :3, 1] + samples_m[:, None, :3, 3])
+        cr = calibration_reproducibility(mapped)
+    logger.info(
+        "uncertainty: radius95 centre %.3f mm, max %.3f mm", float(r_lm[0]), float(r_grid.max())
+    )
+    return NWireUncertainty(
+        parameter_names=names,
+        parameters=np.asarray(sol.parameters, dtype=np.float64),
+        covariance=total,
+        capture_covariance=cov_capture,
+        phantom_covariance=cov_phantom,
+        tracker_covariance=cov_tracker,
+        bandwidth_frames=int(bandwidth_frames),
+        n_frames=int(n_clusters),
+        image_size=(int(size[0]), int(size[1])),
+        radius95_landmarks_mm=r_lm,
+        radius95_grid_mm=r_grid,
+        grid_px=grid_px,
+        image_to_probe=m,
+        phantom_error_mm=(None if phantom_to_reference_error_mm is None
+                          else float(phantom_to_reference_error_mm)),
+        tools=tuple(tools),
+        bootstrap=boot,
+        bootstrap_covariance=boot_cov,
+        cr_mm=cr,
+    )
+
+
+def _nwire_bootstrap(
+    result: Any,
+    *,
+    n_bootstrap: int,
+    block_length: int | None,
+    seed: int | np.random.Generator | None,
+    frames_per_second: float | None,
+    pose_track: tuple[ArrayLike, ArrayLike, ArrayLike] | None,
+) -> tuple[BootstrapResult, NDArray[np.float64]]:
+    """Block bootstrap of a nonlinear N-wire calibration over its used frames.
+
+    Each resample re-fits from the optimum on the resampled frames (no new
+    outlier exclusion) and returns the parameter deviations in the solver's
+    parameterisation (rotation as ``log(R_b R^T)``); the re-fitted
+    ImageToProbe matrices are returned too, for the reproducibility.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from uscal.calib.middle_wire import wire_lines
+    from uscal.calib.nonlinear import refine_nonlinear
+
+    sol = result.solution
+    names = tuple(sol.parameter_names)
+    isotropic = "s_mm_per_px" in names
+    refine_phantom = "phantom_tx_mm" in names
+    estimate_lag = "tracker_lag_s" in names
+    if estimate_lag and pose_track is None:
+        raise InputError("the bootstrap of a lag estimate needs the pose track (pose_track=)")
+    track = None if pose_track is None else tuple(np.asarray(x) for x in pose_track)
+    used = np.flatnonzero(result.used)
+    origins, directions = wire_lines(result.phantom)
+    m0 = result.fitted_image_to_probe
+    r0 = m0[:3, :3] / np.linalg.norm(m0[:3, :3], axis=0)
+    ph2r_input = result.phantom_to_reference @ np.linalg.inv(sol.phantom_correction)
+    matrices: list[NDArray[np.float64]] = []
+
+    def refit(idx: NDArray[np.intp]) -> NDArray[np.float64]:
+        frames = used[idx]
+        kwargs: dict[str, Any] = {}
+        p2r = result.probe_to_reference[frames]
+        if estimate_lag:
+            assert track is not None
+            kwargs = {"estimate_lag": True, "timestamps_s": result.timestamps_s[frames],
+                      "pose_track": track, "tracker_lag_s": float(result.tracker_lag_s)}
+            p2r = track[1][frames]
+        s = refine_nonlinear(
+            result.points_px[frames], p2r, ph2r_input, origins, directions, m0,
+            isotropic=isotropic, refine_phantom=refine_phantom, n_sigma=np.inf, max_rounds=1,
+            method_name="bootstrap", **kwargs,
+        )
+        mb = s.image_to_probe
+        rb = mb[:3, :3] / np.linalg.norm(mb[:3, :3], axis=0)
+        dev = np.asarray(s.parameters, dtype=np.float64) - np.asarray(sol.parameters)
+        dev[:3] = Rotation.from_matrix(rb @ r0.T).as_rotvec()
+        matrices.append(mb)
+        return dev
+
+    boot = block_bootstrap(
+        refit, len(used), n_resamples=n_bootstrap, block_length=block_length,
+        frames_per_second=frames_per_second, seed=seed,
+    )
+    return boot, np.stack(matrices)
+
+
+def write_uncertainty_report(unc: NWireUncertainty, directory: str | Path) -> list[Path]:
+    """Write ``error_map.png`` (the 95% radius over the image) into ``directory``."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    target = write_error_map(unc.radius95_grid_mm, unc.image_size, out / "error_map.png")
+    return [target]
+
+
+def add_uncertainty(
+    result: Any,
+    *,
+    phantom_to_reference_error_mm: float | None = None,
+    tools: Sequence[ToolError] = (),
+    n_bootstrap: int = 0,
+    seed: int | np.random.Generator | None = 0,
+) -> Any:
+    """The N-wire result with its ``uncertainty`` block filled (nonlinear method only).
+
+    A linear or Besl result (no Jacobian at an optimum) is returned unchanged.
+    See :func:`nwire_uncertainty` for the options.
+    """
+    import dataclasses
+
+    if getattr(result, "solution", None) is None:
+        return result
+    unc = nwire_uncertainty(
+        result, phantom_to_reference_error_mm=phantom_to_reference_error_mm, tools=tools,
+        n_bootstrap=n_bootstrap, seed=seed,
+    )
+    return dataclasses.replace(result, uncertainty=unc.to_dict())
+
+
+def default_tools(probe_rms_mm: float, reference_rms_mm: float) -> list[ToolError]:
+    """Stated errors of a probe and a reference tool with a common 4-marker passive layout.
+
+    The layout is :data:`uscal.phantoms.simulate.MARKER_LAYOUT_MM` (an NDI
+    passive tool, markers spread over ~90 mm, origin at the first marker); the
+    error is taken as constant over the capture.
+    """
+    from uscal.phantoms.simulate import MARKER_LAYOUT_MM
+
+    return [ToolError("Probe", MARKER_LAYOUT_MM, float(probe_rms_mm)),
+            ToolError("Reference", MARKER_LAYOUT_MM, float(reference_rms_mm))]
+
+
+def radius95_map_of(result: Any, *, grid: tuple[int, int] = (41, 31)) -> NDArray[np.float64]:
+    """The 95% radius (mm, Probe frame) over the image of a result whose ``uncertainty`` is set.
+
+    Recomputed from the JSON-level block (``parameters``, ``covariance``) and
+    the fitted ImageToProbe, so it needs nothing but the result; (ny, nx) grid
+    of pixel centres spanning the image.
+    """
+    block = result.uncertainty
+    if not block:
+        raise InputError("the result has no uncertainty block")
+    names = tuple(block["parameters"])
+    cov = np.asarray(block["covariance"], dtype=np.float64)
+    w, h = result.image_size
+    nx, ny = grid
+    uu, vv = np.meshgrid(np.linspace(0, w - 1, nx), np.linspace(0, h - 1, ny))
+    uv = np.column_stack([uu.ravel(), vv.ravel()])
+    g = image_point_jacobian(result.fitted_image_to_probe, uv, names)
+    return radius95(point_covariance(g, cov)).reshape(ny, nx)
+
+
+def write_error_map_of(result: Any, path: str | Path) -> Path | None:
+    """Write the error-map PNG of an N-wire result (None when it has no uncertainty block)."""
+    if not getattr(result, "uncertainty", None) or result.image_size is None:
+        return None
+    return write_error_map(radius95_map_of(result), tuple(result.image_size), path)
+
+__all__ = [
+    "MEAN_TO_RMS_3D",
+    "RADIUS95_ISOTROPIC",
+    "BootstrapResult",
+    "NWireUncertainty",
+    "ToolError",
+    "add_uncertainty",
+    "block_bootstrap",
+    "calibration_reproducibility",
+    "correlated_input_covariance",
+    "default_tools",
+    "first_order_sensitivity",
+    "image_grid_px",
+    "image_landmarks_px",
+    "image_point_jacobian",
+    "marker_pose_covariance",
+    "nwire_residual_model",
+    "nwire_uncertainty",
+    "phantom_registration_covariance",
+    "point_covariance",
+    "pose_point_jacobian",
+    "radius95",
+    "radius95_map_of",
+    "reference_point_covariance",
+    "sandwich_covariance",
+    "summarize_radius",
+    "write_error_map",
+    "write_error_map_of",
+    "write_uncertainty_report",
+]

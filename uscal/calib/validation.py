@@ -1,0 +1,553 @@
+"""Checking a calibration against ground truth, an independent capture or known points.
+
+Three ways to judge an ``ImageToProbe`` (DESIGN.md step 6):
+
+- **against a simulated truth** (``uscal.truth/1``): the error of mapped image
+  points over the 9 x 9 grid of pixel centres spanning ``0..w-1``, ``0..h-1``
+  (mean, 95th percentile, max, mm) — the only true accuracy — plus the
+  rotation (deg), translation (mm) and spacing (%) errors of the matrix;
+- **on an independent capture** of the phantom: PRE3D (PLUS-compatible) and
+  the 2D in-plane reprojection of every wire, with the dots detected as for a
+  calibration (:mod:`uscal.calib.metrics`, :mod:`uscal.calib.detection`);
+- **point reconstruction accuracy** (PRA): image points ``(u, v)`` of a target
+  whose position in the Reference frame is known independently (a stylus tip,
+  a CMM point), each with its tracked ProbeToReference;
+  ``|ProbeToReference @ ImageToProbe @ (u, v, 0, 1) - x_Reference|``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uscal._errors import InputError
+from uscal._validation import ROTATION_TOLERANCE, rotation_defect
+from uscal.calib.metrics import SetMetrics, evaluate_set, mapped_point_errors
+from uscal.phantoms.model import PhantomDefinition
+
+__all__ = [
+    "TRUTH_SCHEMA",
+    "CaptureValidation",
+    "GroundTruth",
+    "PointsValidation",
+    "TruthValidation",
+    "read_truth_json",
+    "read_validation_points",
+    "validate_against_truth",
+    "validate_on_capture",
+    "validate_on_sequence",
+    "validate_points",
+]
+
+TRUTH_SCHEMA = "uscal.truth/1"
+"""Schema tag of a simulator's ground-truth file."""
+
+GRID_POINTS = 9
+"""Points per axis of the grid of pixel centres for the mapped-point error."""
+
+
+def _rotation_of(image_to_probe: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The rotation nearest the (possibly sheared) 3x3 part, spacing removed (polar factor)."""
+    c0, c1 = image_to_probe[:3, 0], image_to_probe[:3, 1]
+    c0 = c0 / np.linalg.norm(c0)
+    c1 = c1 / np.linalg.norm(c1)
+    normal = np.cross(c0, c1)
+    u, _, vt = np.linalg.svd(np.column_stack([c0, c1, normal / np.linalg.norm(normal)]))
+    rot = u @ vt
+    if np.linalg.det(rot) < 0:
+        u[:, -1] *= -1
+        rot = u @ vt
+    return rot
+
+
+@dataclass(frozen=True, slots=True)
+class GroundTruth:
+    """The content of a ``uscal.truth/1`` file that validation uses.
+
+    Attributes
+    ----------
+    image_to_probe : (4, 4) ndarray of float
+        True ImageToProbe (px -> Probe mm).
+    spacing_mm_per_px : (float, float)
+    image_size : (int, int)
+        ``(w, h)`` px.
+    phantom_to_reference : (4, 4) ndarray of float
+    tracker_lag_s : float
+    wires : tuple of str
+        PLUS wire names in pattern order.
+    points_px : (N, W, 2) ndarray of float
+        True dots per frame (NaN where not visible).
+    source : str
+    """
+
+    image_to_probe: NDArray[np.float64]
+    spacing_mm_per_px: tuple[float, float]
+    image_size: tuple[int, int]
+    phantom_to_reference: NDArray[np.float64]
+    tracker_lag_s: float
+    wires: tuple[str, ...]
+    points_px: NDArray[np.float64]
+    source: str = ""
+
+
+def _matrix(data: dict[str, Any], key: str, name: str) -> NDArray[np.float64]:
+    if key not in data:
+        raise InputError(f"{name}: no {key}")
+    try:
+        matrix = np.asarray(data[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: {key} must be a 4x4 array of numbers") from None
+    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+        raise InputError(f"{name}: {key} must be a finite 4x4 matrix, got shape {matrix.shape}")
+    if not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise InputError(f"{name}: {key} must have last row 0 0 0 1")
+    return matrix
+
+
+def read_truth_json(path: str | os.PathLike[str]) -> GroundTruth:
+    """Read a simulator's ground truth (``uscal.truth/1``, DESIGN.md).
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, not JSON, wrong schema, or a key missing
+        or malformed; the message starts with the file name.
+    """
+    name = str(path)
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{name}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{name}: cannot read ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{name}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{name}: expected a JSON object, got {type(data).__name__}")
+    if data.get("schema") != TRUTH_SCHEMA:
+        raise InputError(f"{name}: schema must be {TRUTH_SCHEMA!r}, got {data.get('schema')!r}")
+    image_to_probe = _matrix(data, "ImageToProbe", name)
+    phantom_to_reference = _matrix(data, "PhantomToReference", name)
+    size = data.get("image_size")
+    if (
+        not isinstance(size, list)
+        or len(size) != 2
+        or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)
+    ):
+        raise InputError(f"{name}: image_size must be [width, height] in px, got {size!r}")
+    lag = data.get("tracker_lag_s", 0.0)
+    if not isinstance(lag, int | float) or isinstance(lag, bool) or not math.isfinite(lag):
+        raise InputError(f"{name}: tracker_lag_s must be a number of seconds, got {lag!r}")
+    wires = data.get("wires", [])
+    if not isinstance(wires, list) or not all(isinstance(w, str) for w in wires):
+        raise InputError(f"{name}: wires must be a list of wire names")
+    frames = data.get("points", [])
+    if not isinstance(frames, list):
+        raise InputError(f"{name}: points must be a list of frames")
+    points = np.full((len(frames), len(wires), 2), np.nan)
+    for i, frame in enumerate(frames):
+        if not isinstance(frame, list) or len(frame) != len(wires):
+            raise InputError(f"{name}: points[{i}] must hold one [u, v] or null per wire")
+        for k, uv in enumerate(frame):
+            if uv is None:
+                continue
+            if not isinstance(uv, list) or len(uv) != 2:
+                raise InputError(f"{name}: points[{i}][{k}] must be [u, v] or null")
+            points[i, k] = uv
+    spacing = np.linalg.norm(image_to_probe[:3, :2], axis=0)
+    return GroundTruth(
+        image_to_probe=image_to_probe,
+        spacing_mm_per_px=(float(spacing[0]), float(spacing[1])),
+        image_size=(int(size[0]), int(size[1])),
+        phantom_to_reference=phantom_to_reference,
+        tracker_lag_s=float(lag),
+        wires=tuple(wires),
+        points_px=points,
+        source=name,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class TruthValidation:
+    """Errors of a calibration against the true ImageToProbe.
+
+    Attributes
+    ----------
+    mapped_mean_mm, mapped_p95_mm, mapped_max_mm : float
+        Distance in the Probe frame between estimated and true images of the
+        9 x 9 grid of pixel centres, mm.
+    rotation_error_deg : float
+        Angle of ``R_est R_true^T`` (rotations with the spacing and any shear
+        removed), degrees.
+    translation_error_mm : float
+        ``|t_est - t_true|`` (the image origin, pixel (0, 0)), mm.
+    spacing_error_percent : (float, float)
+        ``100 (s_est - s_true) / s_true`` along u and v.
+    tracker_lag_error_s : float or None
+        Estimated minus true lag, when the result states a lag.
+    image_size : (int, int)
+    """
+
+    mapped_mean_mm: float
+    mapped_p95_mm: float
+    mapped_max_mm: float
+    rotation_error_deg: float
+    translation_error_mm: float
+    spacing_error_percent: tuple[float, float]
+    tracker_lag_error_s: float | None
+    image_size: tuple[int, int]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Primitives for JSON."""
+        return {
+            "mapped_points_mm": {
+                "mean": self.mapped_mean_mm,
+                "p95": self.mapped_p95_mm,
+                "max": self.mapped_max_mm,
+                "grid": [GRID_POINTS, GRID_POINTS],
+            },
+            "rotation_error_deg": self.rotation_error_deg,
+            "translation_error_mm": self.translation_error_mm,
+            "spacing_error_percent": list(self.spacing_error_percent),
+            "tracker_lag_error_s": self.tracker_lag_error_s,
+            "image_size": list(self.image_size),
+        }
+
+
+def validate_against_truth(
+    image_to_probe: ArrayLike,
+    true_image_to_probe: ArrayLike,
+    image_size: tuple[int, int],
+    *,
+    tracker_lag_s: float | None = None,
+    true_tracker_lag_s: float = 0.0,
+) -> TruthValidation:
+    """Compare an ImageToProbe with the true one.
+
+    Parameters
+    ----------
+    image_to_probe, true_image_to_probe : (4, 4) array_like of float
+        Estimated and true ImageToProbe (px -> Probe mm).
+    image_size : (int, int)
+        ``(w, h)`` px of the images.
+    tracker_lag_s, true_tracker_lag_s : float
+        Estimated (None: not stated) and true lag, s.
+
+    Returns
+    -------
+    TruthValidation
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> true = np.diag([0.1, 0.1, 1.0, 1.0])
+    >>> est = true.copy(); est[0, 3] = 0.05
+    >>> r = validate_against_truth(est, true, (640, 480))
+    >>> round(r.mapped_mean_mm, 6), round(r.translation_error_mm, 6)
+    (0.05, 0.05)
+    """
+    est = np.asarray(image_to_probe, dtype=np.float64)
+    true = np.asarray(true_image_to_probe, dtype=np.float64)
+    for label, m in (("image_to_probe", est), ("true_image_to_probe", true)):
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+            raise InputError(f"{label} must be a finite (4, 4) matrix, got shape {m.shape}")
+    width, height = (int(s) for s in image_size)
+    if width < 1 or height < 1:
+        raise InputError(f"image_size must be positive, got {image_size}")
+    mapped = mapped_point_errors(est, true, (width, height), grid=GRID_POINTS)
+    r_rel = _rotation_of(est) @ _rotation_of(true).T
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(r_rel) - 1.0) / 2.0, -1.0, 1.0))))
+    s_est = np.linalg.norm(est[:3, :2], axis=0)
+    s_true = np.linalg.norm(true[:3, :2], axis=0)
+    spacing = 100.0 * (s_est - s_true) / s_true
+    return TruthValidation(
+        mapped_mean_mm=mapped["mean_mm"],
+        mapped_p95_mm=mapped["p95_mm"],
+        mapped_max_mm=mapped["max_mm"],
+        rotation_error_deg=angle,
+        translation_error_mm=float(np.linalg.norm(est[:3, 3] - true[:3, 3])),
+        spacing_error_percent=(float(spacing[0]), float(spacing[1])),
+        tracker_lag_error_s=None if tracker_lag_s is None else tracker_lag_s - true_tracker_lag_s,
+        image_size=(width, height),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureValidation:
+    """PRE3D and 2D reprojection of a calibration on an independent capture.
+
+    ``metrics`` covers every segmented frame (``used`` = segmented): there is
+    no solver to reject outliers on a validation set.
+    """
+
+    metrics: SetMetrics
+    status: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``validation`` block of ``uscal.nwire/1`` (without ``used_frames``)."""
+        out = self.metrics.to_dict()
+        out.pop("used_frames", None)
+        out.pop("used", None)
+        failures: dict[str, int] = {}
+        for s in self.status:
+            if s != "ok":
+                failures[s] = failures.get(s, 0) + 1
+        out["failures"] = failures
+        return out
+
+
+def validate_on_capture(
+    image_to_probe: ArrayLike,
+    probe_to_reference: ArrayLike,
+    pose_valid: ArrayLike,
+    points_px: ArrayLike,
+    segmented: ArrayLike,
+    phantom: PhantomDefinition,
+    phantom_to_reference: ArrayLike,
+    *,
+    status: tuple[str, ...] | None = None,
+) -> CaptureValidation:
+    """PRE3D and 2D reprojection of ``image_to_probe`` on a capture's detected dots.
+
+    Parameters
+    ----------
+    image_to_probe : (4, 4) array_like of float
+    probe_to_reference : (N, 4, 4) array_like of float
+        Per-frame ProbeToReference (at image time + the calibration's lag).
+    pose_valid : (N,) array_like of bool
+    points_px : (N, 3K, 2) array_like of float
+        Detected dots in ``phantom.wire_names`` order, NaN where missing.
+    segmented : (N,) array_like of bool
+        Frames whose every dot was found.
+    phantom : PhantomDefinition
+    phantom_to_reference : (4, 4) array_like of float
+    status : per-frame detection statuses, for the failure counts.
+
+    Returns
+    -------
+    CaptureValidation
+    """
+    from uscal.trackers.se3 import invert
+
+    p2r = np.asarray(probe_to_reference, dtype=np.float64)
+    ok = np.asarray(pose_valid, dtype=bool)
+    seg = np.asarray(segmented, dtype=bool) & ok
+    p2r = np.where(ok[:, None, None], p2r, np.eye(4))
+    phantom_to_probe = invert(p2r) @ np.asarray(phantom_to_reference, dtype=np.float64)
+    metrics = evaluate_set(image_to_probe, phantom_to_probe, points_px, phantom, segmented=seg)
+    if status is None:
+        status = tuple("ok" if s else "not segmented" for s in seg)
+    return CaptureValidation(metrics=metrics, status=tuple(status))
+
+
+@dataclass(frozen=True, slots=True)
+class PointsValidation:
+    """Point reconstruction accuracy: distances of reconstructed to known points (mm)."""
+
+    distances_mm: NDArray[np.float64]
+    errors_mm: NDArray[np.float64]
+
+    @property
+    def n(self) -> int:
+        """Number of points."""
+        return len(self.distances_mm)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Primitives for JSON: mean, population sd, median, max, RMS, mean error vector."""
+        d = self.distances_mm
+        return {
+            "n": self.n,
+            "pra_mm": {
+                "mean": float(d.mean()),
+                "sd": float(d.std()),
+                "median": float(np.median(d)),
+                "max": float(d.max()),
+                "rms": float(np.sqrt(np.mean(d**2))),
+            },
+            "mean_error_mm": [float(x) for x in self.errors_mm.mean(axis=0)],
+            "distances_mm": [float(x) for x in d],
+        }
+
+
+def validate_points(
+    image_to_probe: ArrayLike,
+    points_px: ArrayLike,
+    probe_to_reference: ArrayLike,
+    reference_mm: ArrayLike,
+) -> PointsValidation:
+    """Point reconstruction accuracy (PRA) of a calibration.
+
+    Parameters
+    ----------
+    image_to_probe : (4, 4) array_like of float
+    points_px : (N, 2) array_like of float
+        Image points ``(u, v)`` of the target, px.
+    probe_to_reference : (N, 4, 4) array_like of float
+        Tracked ProbeToReference of each image.
+    reference_mm : (N, 3) array_like of float
+        Known target positions in the Reference frame, mm.
+
+    Returns
+    -------
+    PointsValidation
+        Distances ``|ProbeToReference @ ImageToProbe @ (u, v, 0, 1) - x|`` and
+        the error vectors (reconstructed minus known), Reference frame, mm.
+    """
+    m = np.asarray(image_to_probe, dtype=np.float64)
+    uv = np.asarray(points_px, dtype=np.float64)
+    p2r = np.asarray(probe_to_reference, dtype=np.float64)
+    x = np.asarray(reference_mm, dtype=np.float64)
+    n = len(uv)
+    if uv.shape != (n, 2) or p2r.shape != (n, 4, 4) or x.shape != (n, 3) or n == 0:
+        raise InputError(
+            "points_px (N, 2), probe_to_reference (N, 4, 4) and reference_mm (N, 3) must "
+            f"describe the same N >= 1 points, got {uv.shape}, {p2r.shape}, {x.shape}"
+        )
+    image = np.column_stack([uv, np.zeros(n), np.ones(n)])
+    in_probe = image @ m.T
+    reconstructed = np.einsum("nij,nj->ni", p2r, in_probe)[:, :3]
+    errors = reconstructed - x
+    return PointsValidation(distances_mm=np.linalg.norm(errors, axis=1), errors_mm=errors)
+
+
+_POSE_MATRIX = tuple(f"m{r}{c}" for r in range(3) for c in range(4))
+_POSE_QUATERNION = ("tx_mm", "ty_mm", "tz_mm", "qw", "qx", "qy", "qz")
+
+
+def read_validation_points(
+    path: str | os.PathLike[str],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Read PRA points from a CSV file.
+
+    Columns (header row, any order, extra columns ignored): ``u_px, v_px``
+    (image point), ``x_mm, y_mm, z_mm`` (known position in Reference) and the
+    image's ProbeToReference either as ``m00 .. m23`` (the first three rows,
+    row-major) or as ``tx_mm, ty_mm, tz_mm, qw, qx, qy, qz`` (quaternion wxyz).
+
+    Returns
+    -------
+    points_px (N, 2), probe_to_reference (N, 4, 4), reference_mm (N, 3)
+
+    Raises
+    ------
+    InputError
+        Missing file or columns, non-numeric or empty values, no rows, or a
+        rotation that is not proper (orthonormal, det +1, within 1e-4); the
+        message starts with the file name.
+    """
+    import pandas as pd
+
+    name = str(path)
+    try:
+        table = pd.read_csv(path, skipinitialspace=True)
+    except FileNotFoundError:
+        raise InputError(f"{name}: no such file") from None
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise InputError(f"{name}: cannot read as CSV ({' '.join(str(exc).split())})") from None
+    table.columns = [str(c).strip() for c in table.columns]
+    base = ("u_px", "v_px", "x_mm", "y_mm", "z_mm")
+    if all(c in table.columns for c in _POSE_MATRIX):
+        pose_columns = _POSE_MATRIX
+    elif all(c in table.columns for c in _POSE_QUATERNION):
+        pose_columns = _POSE_QUATERNION
+    else:
+        raise InputError(
+            f"{name}: needs columns u_px, v_px, x_mm, y_mm, z_mm and a pose as m00..m23 or "
+            f"tx_mm, ty_mm, tz_mm, qw, qx, qy, qz; has {', '.join(table.columns)}"
+        )
+    missing = [c for c in base if c not in table.columns]
+    if missing:
+        raise InputError(f"{name}: missing column(s) {', '.join(missing)}")
+    if len(table) == 0:
+        raise InputError(f"{name}: no rows")
+    try:
+        values = table[list(base) + list(pose_columns)].astype(np.float64).to_numpy()
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: the point and pose columns must be numbers") from None
+    if not np.all(np.isfinite(values)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(values), axis=1))[0])
+        raise InputError(f"{name}: row {row + 2} has an empty or non-finite value")
+    n = len(values)
+    pose = values[:, 5:]
+    if pose_columns is _POSE_MATRIX:
+        p2r = np.zeros((n, 4, 4))
+        p2r[:, :3, :] = pose.reshape(n, 3, 4)
+        p2r[:, 3, 3] = 1.0
+    else:
+        from uscal.trackers.se3 import pose_from_quaternion
+
+        try:
+            p2r = pose_from_quaternion(pose[:, 3:], pose[:, :3], order="wxyz")
+        except InputError as exc:
+            raise InputError(f"{name}: {exc}") from None
+    for i in range(n):
+        ortho, det = rotation_defect(p2r[i, :3, :3])
+        if max(ortho, det) > ROTATION_TOLERANCE:
+            raise InputError(
+                f"{name}: row {i + 2}: the ProbeToReference rotation is not proper "
+                f"(orthonormality {ortho:.1e}, det {det:.1e}; tolerance {ROTATION_TOLERANCE:g})"
+            )
+    return values[:, :2], p2r, values[:, 2:5]
+
+
+def validate_on_sequence(
+    image_to_probe: ArrayLike,
+    sequence: Any,
+    phantom: PhantomDefinition,
+    phantom_to_reference: ArrayLike,
+    *,
+    segmentation: Any = None,
+    tracker_lag_s: float = 0.0,
+) -> CaptureValidation:
+    """Detect the dots of an independent capture and evaluate ``image_to_probe`` on it.
+
+    Parameters
+    ----------
+    image_to_probe : (4, 4) array_like of float
+    sequence : TrackedSequence
+        Images and ProbeToReference (or ProbeToTracker + ReferenceToTracker).
+    phantom : PhantomDefinition
+    phantom_to_reference : (4, 4) array_like of float
+    segmentation : SegmentationParameters, optional
+        Detection parameters (default: PLUS's).
+    tracker_lag_s : float
+        The calibration's lag: poses are interpolated at image time + lag.
+
+    Returns
+    -------
+    CaptureValidation
+
+    Raises
+    ------
+    InputError
+        No images, or no chain from Probe to Reference in the capture.
+    """
+    from uscal.calib.detection import detect_sequence
+    from uscal.calib.nwire import probe_to_reference_of
+
+    if not sequence.has_images:
+        raise InputError(f"{sequence.source or 'capture'}: has no images to detect the dots in")
+    p2r, valid = probe_to_reference_of(sequence)
+    if tracker_lag_s != 0.0:
+        from uscal.trackers.interpolate import interpolate_poses
+
+        p2r, valid = interpolate_poses(
+            sequence.timestamps_s, p2r, valid, sequence.timestamps_s, lag_s=tracker_lag_s
+        )
+    fiducials = detect_sequence(sequence.images, phantom, segmentation)
+    points = np.array([f.points_px for f in fiducials], dtype=np.float64)
+    ok = np.array([bool(f.ok) for f in fiducials]) & np.asarray(sequence.image_valid, dtype=bool)
+    status = tuple(
+        "ProbeToReference invalid" if f.ok and not v else str(f.status)
+        for f, v in zip(fiducials, valid, strict=True)
+    )
+    return validate_on_capture(
+        image_to_probe, p2r, valid, points, ok, phantom, phantom_to_reference, status=status
+    )

@@ -1,0 +1,434 @@
+"""CAD solids of N-wire phantoms (cadquery), STL and STEP export.
+
+cadquery is imported inside the functions only, so ``import uscal.phantoms``
+and the calibration never load it.
+
+What is cut, in the Phantom frame (mm):
+
+- a through-hole along the wall normal at every hole of every grid
+  (diameter ``hole_diameter_mm``, default 1.0 mm, at least
+  :data:`MIN_HOLE_DIAMETER_MM`): a wire leaves its end point on the inner
+  face straight along the normal, whatever its angle in the cavity
+  (diagonal wires share holes with side wires and bend at the hole's inner
+  edge);
+- a conical divot (90 degree cone) whose tip is each landmark, cut into the
+  outer face the landmark lies under;
+- the column letters (above the first row) and row numbers (after the last
+  column) engraved :data:`LABEL_DEPTH_MM` deep into each wall's outer face,
+  readable from outside (upper case on the front wall, lower case on the back);
+- for ``fcal-3.1`` also the published model's parts (:mod:`uscal.phantoms._fcal31`):
+  triangular wire channels, V grooves, pin holes, pegs and end blocks.
+
+All holes, divots and labels of a part are cut in one boolean operation
+(``Solid.cut(*tools)``), which OCCT does in one pass; cutting them one by one
+would rebuild the part hundreds of times.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uscal._errors import InputError
+from uscal._files import atomic_path
+from uscal.phantoms import _fcal31 as F
+from uscal.phantoms.geometry import HoleGrid, PhantomGeometry, Wall
+
+if TYPE_CHECKING:  # pragma: no cover
+    import cadquery as cq
+
+__all__ = [
+    "DEFAULT_HOLE_DIAMETER_MM",
+    "MIN_HOLE_DIAMETER_MM",
+    "PhantomSolids",
+    "build_solids",
+    "export_step",
+    "export_stl",
+]
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_HOLE_DIAMETER_MM = 1.0
+"""Wire hole diameter of the published fCal models, mm."""
+
+MIN_HOLE_DIAMETER_MM = 0.6
+"""Smallest printable wire hole: an FDM 0.4 mm nozzle closes narrower holes, mm."""
+
+MAX_HOLE_DIAMETER_MM = 3.0
+"""Largest wire hole: wider holes no longer locate a 0.2-0.3 mm wire, mm."""
+
+LABEL_DEPTH_MM = 0.4
+"""Depth of the engraved column and row labels, mm."""
+
+DIVOT_HALF_ANGLE_RAD = math.radians(45.0)
+"""Half opening angle of the landmark divots (a 90 degree cone)."""
+
+DIVOT_TIP_RADIUS_MM = 0.01
+"""The divot's tip is a flat disc this wide around the landmark (a sharp cone tip
+tessellates into a non-manifold fan), far below what a printer resolves, mm."""
+
+_EXTRA_MM = 0.5  # tools stick out of the faces they cut by this much (no coplanar faces)
+
+
+@dataclass(frozen=True, slots=True)
+class PhantomSolids:
+    """The solids of a phantom, in the Phantom frame.
+
+    ``parts`` maps a part name (``"body"``, ``"front-plate"``, ...) to its
+    cadquery solid; the assembled phantom is their compound
+    (:meth:`assembled`). ``build_s`` is the time the boolean work took.
+    """
+
+    name: str
+    parts: dict[str, Any]
+    hole_diameter_mm: float
+    build_s: float = 0.0
+    log: tuple[str, ...] = field(default_factory=tuple)
+
+    def assembled(self) -> Any:
+        """One cadquery Compound with every part in place."""
+        import cadquery as cq
+
+        return cq.Compound.makeCompound(list(self.parts.values()))
+
+
+def _vector(point: NDArray[np.float64] | Sequence[float]) -> cq.Vector:
+    import cadquery as cq
+
+    return cq.Vector(float(point[0]), float(point[1]), float(point[2]))
+
+
+def check_hole_diameter(hole_diameter_mm: float) -> float:
+    """Return ``hole_diameter_mm`` or raise InputError outside the printable range."""
+    value = float(hole_diameter_mm)
+    if not (MIN_HOLE_DIAMETER_MM <= value <= MAX_HOLE_DIAMETER_MM):
+        raise InputError(
+            f"hole diameter must be within {MIN_HOLE_DIAMETER_MM:g}..{MAX_HOLE_DIAMETER_MM:g} mm "
+            f"(printable, and narrow enough to locate the wire), got {value:g} mm"
+        )
+    return value
+
+
+def _hole_tools(wall: Wall, diameter_mm: float) -> list[Any]:
+    """Cylinders along the wall normal through every hole of the wall."""
+    import cadquery as cq
+
+    tools = []
+    for point in wall.holes().values():
+        start = point - _EXTRA_MM * wall.normal
+        tools.append(
+            cq.Solid.makeCylinder(
+                diameter_mm / 2.0,
+                wall.thickness_mm + 2 * _EXTRA_MM,
+                _vector(start),
+                _vector(wall.normal),
+            )
+        )
+    return tools
+
+
+def _divot_tools(geometry: PhantomGeometry, keep: Any = None) -> list[Any]:
+    """90 degree cones with their tips at the landmarks, opening out of the face."""
+    import cadquery as cq
+
+    tools = []
+    for lm, (normal, depth) in zip(geometry.landmarks, geometry.landmark_faces()):
+        if keep is not None and not keep(lm.position_mm):
+            continue
+        height = depth + _EXTRA_MM
+        tools.append(
+            cq.Solid.makeCone(
+                DIVOT_TIP_RADIUS_MM,
+                DIVOT_TIP_RADIUS_MM + height * math.tan(DIVOT_HALF_ANGLE_RAD),
+                height,
+                _vector(lm.position_mm),
+                _vector(normal),
+            )
+        )
+    return tools
+
+
+def _label_tools(wall: Wall, size_limit: tuple[NDArray[np.float64], NDArray[np.float64]]) -> list[Any]:
+    """Engraved column letters above the first row and row numbers after the last column."""
+    import cadquery as cq
+
+    lo, hi = size_limit
+    up = -wall.row_axis
+    x_dir = np.cross(-wall.normal, up)
+    tools = []
+    for grid in wall.grids:
+        for text, point, size in _label_positions(wall, grid):
+            outer = point + wall.thickness_mm * wall.normal
+            half = np.abs(x_dir) * size * 0.5 * len(text) + np.abs(up) * size * 0.6
+            if np.any(outer - half < lo) or np.any(outer + half > hi):
+                logger.warning("label %s of the %s wall does not fit on the face; left out",
+                               text, wall.name)
+                continue
+            plane = cq.Plane(
+                origin=_vector(outer + 0.1 * wall.normal),
+                xDir=_vector(x_dir),
+                normal=_vector(wall.normal),
+            )
+            solid = (
+                cq.Workplane(plane)
+                .text(text, size, -(LABEL_DEPTH_MM + 0.1), combine=False,
+                      halign="center", valign="center")
+                .val()
+            )
+            tools.append(solid)
+    return tools
+
+
+def _label_positions(wall: Wall, grid: HoleGrid) -> list[tuple[str, NDArray[np.float64], float]]:
+    size = min(0.5 * min(grid.column_pitch_mm, grid.row_pitch_mm), 4.0)
+    out = []
+    for i, column in enumerate(grid.columns):
+        letter = column if wall.name == "front" else column.lower()
+        point = (grid.origin_mm + i * grid.column_pitch_mm * wall.column_axis
+                 - 0.9 * grid.row_pitch_mm * wall.row_axis)
+        out.append((letter, point, size))
+    last = len(grid.columns) - 1 + 0.9 * max(1.0, grid.row_pitch_mm / grid.column_pitch_mm)
+    for j, row in enumerate(grid.rows):
+        point = (grid.origin_mm + last * grid.column_pitch_mm * wall.column_axis
+                 + j * grid.row_pitch_mm * wall.row_axis)
+        out.append((str(row), point, size))
+    return out
+
+
+def _frame_body(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
+    import cadquery as cq
+
+    body = geometry.body
+    lo, hi = body.outer_min_mm, body.outer_max_mm
+    solid = cq.Solid.makeBox(*(hi - lo).tolist(), pnt=_vector(lo))
+    clo = body.cavity_min_mm.copy()
+    chi = body.cavity_max_mm.copy()
+    clo[2] -= 1.0
+    chi[2] += 1.0
+    tools = [cq.Solid.makeBox(*(chi - clo).tolist(), pnt=_vector(clo))]
+    for wall in geometry.walls:
+        tools += _hole_tools(wall, diameter_mm)
+        if labels:
+            tools += _label_tools(wall, (lo, hi))
+    tools += _divot_tools(geometry)
+    return {"body": solid.cut(*tools).clean()}
+
+
+def _prism(section: Sequence[Sequence[float]], vector: Sequence[float]) -> Any:
+    """A prism: the closed polygon ``section`` (3D points) swept along ``vector``."""
+    import cadquery as cq
+
+    wire = cq.Wire.makePolygon([cq.Vector(*map(float, p)) for p in section], close=True)
+    face = cq.Face.makeFromWires(wire)
+    return cq.Solid.extrudeLinear(face, cq.Vector(*map(float, vector)))
+
+
+def _channel_tools(wall: Wall) -> list[Any]:
+    """The published fCal 3.1 triangular wire channels, slanted 20 degrees towards -x."""
+    tools = []
+    slant = math.tan(F.CHANNEL_SLANT_RAD)
+    length = wall.thickness_mm + 2 * _EXTRA_MM
+    for point in wall.holes().values():
+        start = point - _EXTRA_MM * wall.normal + np.array([_EXTRA_MM * slant, 0.0, 0.0])
+        section = [
+            start,
+            start + [F.CHANNEL_BASE, 0.0, 0.0],
+            start + [F.CHANNEL_BASE / 2.0, 0.0, F.CHANNEL_HEIGHT],
+        ]
+        vector = length * wall.normal + np.array([-length * slant, 0.0, 0.0])
+        tools.append(_prism(section, vector))
+    return tools
+
+
+def _tongue_section(axis: str, position: float, y_face: float, outward: float,
+                    grow: float) -> list[list[float]]:
+    """Triangle of a V tongue/groove in the plane normal to its axis (base on y = y_face)."""
+    half = F.TONGUE_BASE / 2.0 + grow
+    height = F.TONGUE_HEIGHT + grow
+    back = _EXTRA_MM  # base pushed behind the face so the tool overlaps it
+    scale = 1.0 + back / height
+    if axis == "x":  # section in the y-z plane at x = 0 (swept along x later)
+        return [
+            [0.0, y_face - outward * back, position - half * scale],
+            [0.0, y_face - outward * back, position + half * scale],
+            [0.0, y_face + outward * height, position],
+        ]
+    return [
+        [position - half * scale, y_face - outward * back, 0.0],
+        [position + half * scale, y_face - outward * back, 0.0],
+        [position, y_face + outward * height, 0.0],
+    ]
+
+
+def _tongue(axis: str, position: float, y_face: float, outward: float, grow: float,
+            start: float, stop: float) -> Any:
+    section = _tongue_section(axis, position, y_face, outward, grow)
+    for p in section:
+        p[0 if axis == "x" else 2] = start
+    vector = [stop - start, 0.0, 0.0] if axis == "x" else [0.0, 0.0, stop - start]
+    return _prism(section, vector)
+
+
+def _peg(x: float, z: float, y_face: float, outward: float, spec: tuple[Any, ...]) -> Any:
+    import cadquery as cq
+
+    _, stem_d, head_d, stem_len, head_len, fillet = spec
+    direction = cq.Vector(0.0, outward, 0.0)
+    stem = cq.Solid.makeCylinder(stem_d / 2, stem_len + _EXTRA_MM,
+                                 cq.Vector(x, y_face - outward * _EXTRA_MM, z), direction)
+    head = cq.Solid.makeCylinder(head_d / 2, head_len,
+                                 cq.Vector(x, y_face + outward * stem_len, z), direction)
+    far_y = y_face + outward * (stem_len + head_len)
+    edges = [e for e in head.Edges() if abs(e.Center().y - far_y) < 1e-6]
+    if fillet > 0 and edges:
+        head = head.fillet(fillet, edges)
+    return stem.fuse(head)
+
+
+def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
+    import cadquery as cq
+
+    parts: dict[str, Any] = {}
+    for wall in geometry.walls:
+        outward = float(wall.normal[1])  # -1 front, +1 back
+        y_inner = wall.inner_offset_mm * outward
+        y_outer = y_inner + outward * wall.thickness_mm
+        y0 = min(y_inner, y_outer)
+        plate = cq.Solid.makeBox(F.X_MAX - F.X_MIN, wall.thickness_mm, F.Z_MAX - F.Z_MIN,
+                                 pnt=cq.Vector(F.X_MIN, y0, F.Z_MIN))
+        edge = [e for e in plate.Edges()
+                if abs(e.Center().y - y_inner) < 1e-6 and abs(e.Center().z - F.Z_MIN) < 1e-6]
+        plate = plate.fillet(F.INNER_BOTTOM_FILLET, edge)
+        pegs = F.FRONT_PEGS if wall.name == "front" else F.BACK_PEGS
+        plate = plate.fuse(*[_peg(x, z, y_outer, outward, pegs) for x, z in pegs[0]]).clean()
+        tools = _channel_tools(wall) + _hole_tools(wall, diameter_mm)
+        for x0, x1, z0, z1, axis, positions, (px, pz) in F.BLOCKS.values():
+            for position in positions:
+                if axis == "x":
+                    start, stop = (x0 - 1.0, x1) if x0 <= F.X_MIN else (x0, x1 + 1.0)
+                else:
+                    start, stop = z0, z1 + 1.0
+                tools.append(_tongue(axis, position, y_inner, outward, F.GROOVE_CLEARANCE,
+                                     start, stop))
+            tools.append(cq.Solid.makeCylinder(
+                (F.PIN_DIAMETER + F.PIN_CLEARANCE) / 2, wall.thickness_mm + 2 * _EXTRA_MM,
+                cq.Vector(px, y_inner - outward * _EXTRA_MM, pz), cq.Vector(0.0, outward, 0.0)))
+        if wall.name == "back":
+            hx, hz, hd = F.BACK_EXTRA_HOLE
+            tools.append(cq.Solid.makeCylinder(
+                hd / 2, wall.thickness_mm + 2 * _EXTRA_MM,
+                cq.Vector(hx, y_inner - outward * _EXTRA_MM, hz), cq.Vector(0.0, outward, 0.0)))
+        y_lo, y_hi = sorted((y_inner, y_outer))
+        tools += _divot_tools(geometry, keep=lambda p, a=y_lo, b=y_hi: a < p[1] < b)
+        if labels:
+            lo = np.array([F.X_MIN, y_lo, F.Z_MIN])
+            hi = np.array([F.X_MAX, y_hi, F.Z_MAX])
+            tools += _label_tools(wall, (lo - 1.0, hi + 1.0))
+        parts[f"{wall.name}-plate"] = plate.cut(*tools).clean()
+    y_front = -geometry.front.inner_offset_mm
+    y_back = geometry.back.inner_offset_mm
+    for name, (x0, x1, z0, z1, axis, positions, (px, pz)) in F.BLOCKS.items():
+        block = cq.Solid.makeBox(x1 - x0, y_back - y_front, z1 - z0,
+                                 pnt=cq.Vector(x0, y_front, z0))
+        tongues = []
+        for position in positions:
+            start, stop = (x0, x1) if axis == "x" else (z0, z1)
+            tongues.append(_tongue(axis, position, y_front, -1.0, 0.0, start, stop))
+            tongues.append(_tongue(axis, position, y_back, 1.0, 0.0, start, stop))
+        block = block.fuse(*tongues).clean()
+        tools = [cq.Solid.makeCylinder(F.PIN_DIAMETER / 2, y_back - y_front + 2 * F.TONGUE_HEIGHT,
+                                       cq.Vector(px, y_front - F.TONGUE_HEIGHT - 0.5, pz),
+                                       cq.Vector(0.0, 1.0, 0.0))]
+        if name == "block-marked-upper":
+            for hx, hy, hd in F.UPPER_BLOCK_ROUND_HOLES:
+                tools.append(cq.Solid.makeCylinder(hd / 2, z1 - z0 + 2.0,
+                                                   cq.Vector(hx, hy, z0 - 1.0),
+                                                   cq.Vector(0.0, 0.0, 1.0)))
+            for sx0, sx1, sy0, sy1 in F.UPPER_BLOCK_SQUARE_HOLES:
+                tools.append(cq.Solid.makeBox(sx1 - sx0, sy1 - sy0, z1 - z0 + 2.0,
+                                              pnt=cq.Vector(sx0, sy0, z0 - 1.0)))
+        parts[name] = block.cut(*tools).clean()
+    return parts
+
+
+def build_solids(
+    geometry: PhantomGeometry,
+    *,
+    hole_diameter_mm: float = DEFAULT_HOLE_DIAMETER_MM,
+    labels: bool = True,
+) -> PhantomSolids:
+    """Build the phantom's solids in the Phantom frame.
+
+    Parameters
+    ----------
+    geometry : the phantom (:func:`uscal.phantoms.builtin.builtin_phantom`, a spec).
+    hole_diameter_mm : wire hole diameter, mm
+        (:data:`MIN_HOLE_DIAMETER_MM` .. :data:`MAX_HOLE_DIAMETER_MM`).
+    labels : engrave the column and row labels.
+
+    Returns
+    -------
+    PhantomSolids
+        One part ``"body"`` for a frame phantom; for ``fcal-3.1`` the eight
+        printable parts of the published model (two plates, six end blocks).
+
+    Raises
+    ------
+    InputError
+        Hole diameter out of range.
+    """
+    diameter = check_hole_diameter(hole_diameter_mm)
+    start = time.perf_counter()
+    if geometry.style == "fcal-3.1":
+        parts = _fcal31_parts(geometry, diameter, labels)
+    else:
+        parts = _frame_body(geometry, diameter, labels)
+    elapsed = time.perf_counter() - start
+    for name, solid in parts.items():
+        if not solid.isValid():
+            raise RuntimeError(f"cadquery produced an invalid solid for part {name}")
+    logger.info("built %s (%d parts) in %.1f s", geometry.name, len(parts), elapsed)
+    return PhantomSolids(name=geometry.name, parts=parts, hole_diameter_mm=diameter,
+                         build_s=elapsed)
+
+
+def export_stl(
+    shape: Any,
+    path: str | os.PathLike[str],
+    *,
+    tolerance_mm: float = 0.05,
+    angular_tolerance_rad: float = 0.2,
+) -> Path:
+    """Tessellate ``shape`` and write a binary STL atomically (Phantom frame, mm).
+
+    ``tolerance_mm`` is the largest distance between the triangles and the
+    true surface; ``angular_tolerance_rad`` the largest angle between
+    neighbouring triangles of a curved face.
+    """
+    if not (tolerance_mm > 0 and angular_tolerance_rad > 0):
+        raise InputError("STL tolerances must be > 0")
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        ok = shape.exportStl(str(tmp), tolerance_mm, angular_tolerance_rad)
+        if ok is False or not tmp.exists() or tmp.stat().st_size == 0:
+            raise RuntimeError(f"cadquery could not write {target}")
+    return target
+
+
+def export_step(shape: Any, path: str | os.PathLike[str]) -> Path:
+    """Write ``shape`` as a STEP file atomically (Phantom frame, mm)."""
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        status = shape.exportStep(str(tmp))
+        if not tmp.exists() or tmp.stat().st_size == 0:
+            raise RuntimeError(f"cadquery could not write {target} (status {status})")
+    return target
