@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import os
 import sys
 import time
@@ -130,10 +131,10 @@ def main() -> int:
     scores = np.array([f.labelling_score_mm for f in found if f.ok])
     margins = np.array([f.labelling_runner_up_mm / f.labelling_score_mm for f in found if f.ok])
     print(f"1. real capture {CAPTURE} ({n} frames, {width}x{height}), config {CONFIG}")
-    print(f"   {'case':<38} {'segmented':>10} {'max dev px':>11} {'median px':>10}")
-    print(f"   {'as recorded (PLUS: 184)':<38} {ok.sum():>6}/{n:<3}")
-    print(f"   {'  without the smaller-disk retry':<38} {sum(f.ok for f in no_retry):>6}/{n:<3}")
-    print(f"   {'  labels = PLUS image-position rule':<38} {same.sum():>6}/{ok.sum():<3}")
+    print(f"   {'case':<42} {'segmented':>10} {'max dev px':>11} {'median px':>10}")
+    print(f"   {'as recorded (PLUS: 184)':<42} {ok.sum():>6}/{n:<3}")
+    print(f"   {'  without the smaller-disk retry':<42} {sum(f.ok for f in no_retry):>6}/{n:<3}")
+    print(f"   {'  labels = PLUS image-position rule':<42} {same.sum():>6}/{ok.sum():<3}")
     full = dataclasses.replace(params, clip_rectangle_origin_px=(0, 0), clip_rectangle_size_px=None)
     flips = {
         "mirrored left-right (probe turned round)": (images[:, :, ::-1], (True, False)),
@@ -150,13 +151,13 @@ def main() -> int:
         count, worst, median = _compare(
             detect_sequence(np.ascontiguousarray(flipped), phantom, full), expected
         )
-        print(f"   {name:<38} {count:>6}/{n:<3} {worst:>11.3f} {median:>10.3f}")
+        print(f"   {name:<42} {count:>6}/{n:<3} {worst:>11.3f} {median:>10.3f}")
     crop = np.ascontiguousarray(images[:, 40:600, 100:760])
     expected = points - [100, 40]
     expected[~ok] = np.nan
     count, worst, median = _compare(detect_sequence(crop, phantom, full), expected)
     label = "cropped to 660x560, whole-image ROI"
-    print(f"   {label:<38} {count:>6}/{n:<3} {worst:>11.3f} {median:>10.3f}")
+    print(f"   {label:<42} {count:>6}/{n:<3} {worst:>11.3f} {median:>10.3f}")
     for scale in (0.6, 0.75, 1.5):
         interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
         resized = np.array(
@@ -167,7 +168,7 @@ def main() -> int:
         expected[~ok] = np.nan
         count, worst, median = _compare(detect_sequence(resized, phantom, scaled), expected, scale)
         label = f"resized x{scale} ({resized.shape[2]}x{resized.shape[1]})"
-        print(f"   {label:<38} {count:>6}/{n:<3} {worst:>11.3f} {median:>10.3f}")
+        print(f"   {label:<42} {count:>6}/{n:<3} {worst:>11.3f} {median:>10.3f}")
     print(
         f"   labelling fit: RMS dot-to-wire {np.median(scores):.3f} mm median, "
         f"{scores.max():.3f} mm max; second-best labelling >= {margins.min():.1f}x worse"
@@ -224,6 +225,7 @@ def main() -> int:
     mirrored = dataclasses.replace(
         sequence, images=np.ascontiguousarray(sequence.images[:, :, ::-1])
     )
+    logging.getLogger("uscal").setLevel(logging.ERROR)  # the solver's warnings would cut the table
     print("\n3. calibration (default method) from these dots: calibration-set figures")
     header = f"{'segmented':>10} {'used':>5} {'2D RMS mm':>10} {'PRE3D mm':>9}"
     print(f"   {'capture, labels':<44} {header}")

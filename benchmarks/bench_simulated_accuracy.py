@@ -97,6 +97,7 @@ def main() -> None:
     print(f"({args.seeds} seeds per row, 640x480 px images, {time.perf_counter() - start:.0f} s)")
 
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -121,6 +122,7 @@ def main() -> None:
         ax.set_ylabel("mapped-point error vs truth, mm")
         ax.grid(alpha=0.3)
     axes[1].set_xscale("log")
+    axes[1].xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
     axes[1].set_xticks(FRAMES, [str(f) for f in FRAMES])
     axes[0].legend()
     fig.suptitle(f"uscal nwire on simulated {args.phantom} captures ({args.seeds} seeds)")

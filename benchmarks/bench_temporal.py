@@ -15,7 +15,7 @@ Each cell is the largest |error| over the seeds. Both go through the library
 functions that the commands wrap (:func:`uscal.calib.temporal.temporal_calibration`,
 :func:`uscal.calib.nwire.calibrate_nwire`).
 
-Usage: python benchmarks/bench_temporal.py [--seeds 3] [--nwire-seeds 2] [--out DIR]
+Usage: python benchmarks/bench_temporal.py [--seeds 3] [--nwire-seeds 2]
 """
 
 from __future__ import annotations
@@ -24,13 +24,13 @@ import argparse
 import logging
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.temporal import temporal_calibration
 from uscal.calib.temporal_sim import simulate_line_recording
+from uscal.calib.uncertainty import nwire_uncertainty
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.phantoms.simulate import simulate_nwire_geometry
 from uscal.trackers.sequence import TrackedSequence
@@ -60,9 +60,10 @@ def tank_errors(n_seeds: int) -> dict[tuple[str, float], list[float]]:
     return out
 
 
-def nwire_errors(n_seeds: int) -> dict[tuple[str, float], list[float]]:
+def nwire_errors(n_seeds: int) -> tuple[dict[tuple[str, float], list[float]], list[float]]:
     phantom = builtin_phantom("fcal-2.0").definition
     out: dict[tuple[str, float], list[float]] = {}
+    z_scores: list[float] = []
     for level, (marker_noise, jitter) in NWIRE_NOISE.items():
         for lag in LAGS_S:
             errs = []
@@ -85,9 +86,12 @@ def nwire_errors(n_seeds: int) -> dict[tuple[str, float], list[float]]:
                 res = calibrate_nwire(
                     seq, phantom, sim.phantom_to_reference, fiducials=pts, estimate_lag=True
                 )
+                unc = nwire_uncertainty(res, grid=(3, 3))
+                sd = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])
                 errs.append(1e3 * (res.tracker_lag_s - lag))
+                z_scores.append((res.tracker_lag_s - lag) / sd)
             out[(level, lag)] = errs
-    return out
+    return out, z_scores
 
 
 def _table(title: str, errs: dict[tuple[str, float], list[float]], levels, target_ms: float):
@@ -111,7 +115,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3, help="water-tank seeds per cell")
     parser.add_argument("--nwire-seeds", type=int, default=2, help="N-wire seeds per cell")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     args = parser.parse_args(argv)
     logging.getLogger("uscal").setLevel(logging.ERROR)
     t0 = time.time()
@@ -123,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{k} {v[0]:g}/{v[1]:g}/{1e3 * v[2]:g}" for k, v in TANK_NOISE.items()),
         tank, TANK_NOISE, 2.0,
     )
-    nw = nwire_errors(args.nwire_seeds)
+    nw, z = nwire_errors(args.nwire_seeds)
     t2 = time.time()
     w_nw = _table(
         f"uscal nwire --estimate-lag (fCal 2.0 sweep, 200 frames), max |lag error| in ms over "
@@ -131,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{k} {v[0]:g}/{1e3 * v[1]:g}" for k, v in NWIRE_NOISE.items()),
         nw, NWIRE_NOISE, 5.0,
     )
+    print(f"--estimate-lag: RMS of error / predicted sd (uncertainty block) = "
+          f"{np.sqrt(np.mean(np.square(z))):.2f} over {len(z)} runs (1 = sd well calibrated)")
     ok = w_tank <= 2.0 and w_nw <= 5.0
     print("PASS" if ok else "FAIL")
     return 0 if ok else 1

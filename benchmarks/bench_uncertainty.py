@@ -16,7 +16,7 @@ B. Monte Carlo at one fixed geometry (noise, dots and phantom perturbation
    over the repetitions against the first-order prediction (mean over the
    repetitions). Must agree within 20%.
 
-Usage: python benchmarks/bench_uncertainty.py [--sims 100] [--reps 100] [--frames 120] [--out DIR]
+Usage: python benchmarks/bench_uncertainty.py [--sims 100] [--reps 100] [--frames 120]
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ import argparse
 import logging
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -195,7 +194,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sims", type=int, default=100)
     parser.add_argument("--reps", type=int, default=100)
     parser.add_argument("--frames", type=int, default=120)
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     args = parser.parse_args(argv)
     logging.getLogger("uscal").setLevel(logging.ERROR)  # per-capture warnings of the closed form
     t0 = time.time()

@@ -566,3 +566,16 @@ def test_orthogonal_fit_meets_constraint(rng):
         c1 = c1 - (np.einsum("hi,hi->h", c0, c1) / np.einsum("hi,hi->h", c0, c0))[:, None] * c0
         y[:, 1:6:2] = c1
         assert np.all(np.sum((np.einsum("hri,hi->hr", a, y) - b) ** 2, axis=1) >= cost - 1e-9)
+
+
+def test_orthogonal_fit_hard_case():
+    # |x - 1|^2 subject to c0 . c1 = 0: the data have no part along the extreme
+    # eigenvector (c0 = c1), so the multiplier sits on a pole. The minimum is 3:
+    # c0 . c1 = |u|^2 - |w|^2 with u = (c0 + c1)/2, w = (c1 - c0)/2, and the
+    # nearest point of |u| = |w| to u = (1, 1, 1), w = 0 is |u| = |w| = sqrt(3)/2
+    x = _labelling.fit_orthogonal_affine(np.eye(9)[None], np.ones((1, 9)))
+    lin = x[0, :6].reshape(3, 2)
+    assert abs(lin[:, 0] @ lin[:, 1]) < 1e-12
+    assert np.sum((x[0] - 1.0) ** 2) == pytest.approx(3.0, abs=1e-9)
+    # a singular system gives no fit (NaN, scored as no labelling) rather than an error
+    assert np.isnan(_labelling.fit_orthogonal_affine(np.zeros((1, 9, 9)), np.ones((1, 9)))).all()

@@ -101,9 +101,11 @@ def test_methods_recover_the_truth(sim, phantom, method):
         rot = res.image_to_probe[:3, :3] / np.r_[res.spacing_mm_per_px, 1.0]
         np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-9)
     assert (res.solution is not None) == (method == "nonlinear")
-    if res.solution is not None:  # residuals are indexed by the capture's frames
-        assert set(np.unique(res.solution.residual_frame)) == set(np.flatnonzero(res.used))
-        assert res.solution.used.shape == (sim.n_frames,)
+    if res.solution is not None:  # the solver's frames are the segmented ones
+        seg = np.flatnonzero(res.segmented)
+        assert res.solution.used.shape == seg.shape
+        assert set(np.unique(res.residual_capture_frame)) == set(np.flatnonzero(res.used))
+        np.testing.assert_array_equal(seg[res.solution.residual_frame], res.residual_capture_frame)
 
 
 def test_result_json_follows_the_schema(sim, phantom):
@@ -235,3 +237,37 @@ def test_real_capture_linear_matches_plus(real):
     assert res.calibration.pre3d.std_mm == pytest.approx(0.227, abs=0.03)
     assert res.calibration.reprojection.rms_px == pytest.approx(6.3, abs=0.4)
     np.testing.assert_allclose(res.spacing_mm_per_px, [0.0803, 0.0745], atol=0.0005)
+
+
+def test_read_calibration_config(plus_dir):
+    config = read_calibration_config(plus_dir / CONFIG)
+    assert len(config.phantom.wire_names) == 9 and config.phantom.wire_names[0] == "7:G1_g1"
+    assert config.phantom_to_reference[0, 3] == pytest.approx(15.6642)
+    assert config.phantom_to_reference[2, 1] == pytest.approx(0.999854)
+    assert config.phantom_to_reference_error_mm == pytest.approx(0.660751)
+    assert config.segmentation.approximate_spacing_mm_per_pixel == pytest.approx(0.078)
+    assert "ImageToTransducerOriginPixel" in {r.name for r in config.coordinate_definitions}
+
+
+def test_plus_export_takes_the_validation_error(sim, phantom, tmp_path, plus_dir):
+    import xml.etree.ElementTree as ET
+
+    from uscal.calib.plus_export import plus_image_to_probe, write_plus_config
+
+    other = simulate_nwire_geometry(
+        phantom, n_frames=40, seed=35, image_to_probe=sim.image_to_probe,
+        phantom_to_reference=sim.phantom_to_reference, image_size_px=(720, 540),
+    )
+    res = calibrate_nwire(
+        sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=noisy_points(sim, 1.0),
+        validation=sequence_of(other), validation_fiducials=noisy_points(other, 1.0, seed=2),
+    )
+    config = read_calibration_config(plus_dir / CONFIG)
+    out = tmp_path / "plus.xml"
+    write_plus_config(res, config, out)
+    item = [t for t in ET.parse(out).getroot().iter("Transform")
+            if (t.get("From"), t.get("To")) == ("Image", "Probe")]
+    assert len(item) == 1
+    assert float(item[0].get("Error")) == pytest.approx(res.validation.pre3d.mean_mm, rel=1e-5)
+    m = np.array(item[0].get("Matrix").split(), dtype=float).reshape(4, 4)
+    np.testing.assert_allclose(m, plus_image_to_probe(res.image_to_probe), rtol=1e-9, atol=1e-12)

@@ -143,7 +143,12 @@ def test_real_capture_writes_json_plus_config_and_report(
 
     assert read_calibration_config(xml).phantom.wire_names == tuple(
         d["calibration"]["per_wire"])
-    for name in ("index.html", "frames.png", "residuals.png", "histograms.png", "planes3d.png"):
+    # the uncertainty block: the config's PhantomToReference Error is a stated input
+    unc = d["uncertainty"]
+    assert unc["components"]["phantom_registration"]["error_mm"] == pytest.approx(0.660751)
+    assert 0.0 < unc["radius95_mm"]["centre"] <= unc["radius95_mm"]["max"]
+    for name in ("index.html", "frames.png", "residuals.png", "histograms.png", "planes3d.png",
+                 "error_map.png"):
         assert (report / name).stat().st_size > 1000
     assert "PRE3D" in (report / "index.html").read_text()
 

@@ -442,3 +442,57 @@ def test_cli_wrong_phantom(files, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "match no part of the phantom's landmark geometry" in err
     assert not out.exists()
+
+
+def test_noise_free_recording_is_exact(fcal20):
+    # the simulator's frames and the whole chain agree exactly without noise
+    rec = simulate_landmark_recording(
+        fcal20,
+        order=[2, 0, 6, 5, 1],
+        dwell_s=2.0,
+        position_noise_mm=0.0,
+        divot_error_mm=0.0,
+        seed=8,
+    )
+    n = rec.sequence.n_frames
+    res = register_phantom(
+        rec.stylus_to_reference,
+        np.ones(n, bool),
+        rec.sequence.timestamps_s,
+        fcal20,
+        tip_mm=rec.tip_mm,
+    )
+    np.testing.assert_allclose(res.phantom_to_reference, rec.phantom_to_reference, atol=1e-6)
+    np.testing.assert_allclose(res.tip_mm, rec.tip_mm, atol=1e-6)
+    assert res.registration.fre_max_mm < 1e-6
+    assert res.touch_landmarks == rec.touch_names
+
+
+def test_cli_uses_the_configs_stylus_and_keeps_its_axes(plus_dir, fcal20, tmp_path):
+    # a stylus like the one of PLUS's landmark config (tip along the marker's x axis, 2009)
+    import xml.etree.ElementTree as ET
+
+    from uscal.trackers.repository import read_coordinate_definitions
+
+    source = plus_dir / LANDMARK_CONFIG
+    plus_tip, _ = read_coordinate_definitions(source).get_transform("StylusTipToStylus")
+    rec = simulate_landmark_recording(
+        fcal20, tip_mm=plus_tip[:3, 3], dwell_s=3.0, swing_deg=40.0, position_noise_mm=0.1, seed=12
+    )
+    path = tmp_path / "touches.igs.mha"
+    write_sequence(rec.sequence, path)
+    out, xml = tmp_path / "phantom.json", tmp_path / "config.xml"
+    argv = ["register-phantom", str(path), "--config", str(source), "-o", str(out),
+            "--plus-xml", str(xml)]  # fmt: skip
+    assert main(argv) == 0
+    data = json.loads(out.read_text())
+    assert data["stylus"]["calibration_file"] == str(source)
+    assert data["stylus"]["StylusTipToStylus_source"] in ("given", "refined")
+    err, ang = _volume_error(fcal20, np.array(data["PhantomToReference"]), rec.phantom_to_reference)
+    assert err < 0.3 and ang < 0.3
+    written = ET.parse(xml).getroot().find("CoordinateDefinitions")
+    tips = [t for t in written.findall("Transform") if t.get("From") == "StylusTip"]
+    assert len(tips) == 1
+    matrix = np.array([float(v) for v in tips[0].get("Matrix").split()]).reshape(4, 4)
+    np.testing.assert_allclose(matrix[:3, :3], plus_tip[:3, :3])  # the config's axes kept
+    np.testing.assert_allclose(matrix[:3, 3], data["stylus"]["tip_mm"])

@@ -31,7 +31,7 @@ def test_reads_the_chain(tmp_path):
                                                      "ImageToProbe": MATRIX}, "min.json"))
     assert minimal.image_size is None and minimal.tracker_lag_s == 0.0
     minimal.check_image_size((1, 1))  # no size recorded: anything goes
-    with pytest.raises(InputError, match="min.json|image_size is 640x480 px but the sweep"):
+    with pytest.raises(InputError, match=r"image_size is 640x480 px but the sweep"):
         chain.check_image_size((320, 240), what="the sweep")
 
 
@@ -43,7 +43,7 @@ def test_reads_the_chain(tmp_path):
         ({"schema": "uscal.truth/1", "ImageToProbe": MATRIX}, "schema must be 'uscal.nwire/1'"),
         ({"schema": "uscal.nwire/1"}, "no ImageToProbe"),
         ({"schema": "uscal.nwire/1", "ImageToProbe": "eye"}, "must be a 4x4 array|shape"),
-        ({"schema": "uscal.nwire/1", "ImageToProbe": MATRIX[:3] + [[0, 0, 1, 1]]}, "last row"),
+        ({"schema": "uscal.nwire/1", "ImageToProbe": [*MATRIX[:3], [0, 0, 1, 1]]}, "last row"),
         ({"schema": "uscal.nwire/1", "ImageToProbe": [[1, 0, 0, 0], [2, 0, 0, 0],
                                                        [3, 0, 0, 0], [0, 0, 0, 1]]}, "singular"),
         ({"schema": "uscal.nwire/1", "ImageToProbe": MATRIX, "image_size": [640]}, "image_size"),
@@ -57,3 +57,16 @@ def test_refuses_bad_files(tmp_path, data, message):
         read_calibration_json(path)
     with pytest.raises(InputError, match="no such file"):
         read_calibration_json(tmp_path / "missing.json")
+
+
+def test_uncertainty_block(tmp_path):
+    base = {"schema": "uscal.nwire/1", "ImageToProbe": MATRIX}
+    chain = read_calibration_json(write(tmp_path, {**base, "uncertainty": {
+        "parameters": ["tx_mm", "ty_mm"], "covariance": [[0.1, 0], [0, 0.2]]}}))
+    assert chain.parameter_names == ("tx_mm", "ty_mm")
+    np.testing.assert_allclose(chain.parameter_covariance, [[0.1, 0], [0, 0.2]])
+    empty = read_calibration_json(write(tmp_path, {**base, "uncertainty": {}}))
+    assert empty.parameter_names is None
+    bad = write(tmp_path, {**base, "uncertainty": {"parameters": ["a"], "covariance": [[1, 2]]}})
+    with pytest.raises(InputError, match=r"uncertainty.covariance must be a finite 1x1 matrix"):
+        read_calibration_json(bad)

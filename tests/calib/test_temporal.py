@@ -295,3 +295,14 @@ def test_cli_nwire_signal_needs_config(
     argv = ["temporal", str(files / "video.igs.mha"), "--signal", "nwire", "-o", str(out)]
     assert main(argv) == 2
     assert "needs --config" in capsys.readouterr().err
+
+
+def test_cli_tracker_table_must_be_converted(
+    files: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    table = tmp_path / "tracker.csv"
+    table.write_text("timestamp,x,y,z\n0.0,1,2,3\n")
+    out = tmp_path / "lag.json"
+    assert main(["temporal", str(files / "video.igs.mha"), str(table), "-o", str(out)]) == 2
+    assert "uscal convert" in capsys.readouterr().err
+    assert not out.exists()

@@ -45,7 +45,7 @@ def test_sandwich_matches_ols_for_independent_errors(rng: np.random.Generator) -
 
 
 def test_clustering_sees_errors_shared_by_a_frame(rng: np.random.Generator) -> None:
-    """Errors shared within frames: per-residual clustering is too optimistic, per-frame is right."""
+    """Errors shared within frames: per-residual clustering is optimistic, per-frame is right."""
     n_frames, per = 300, 10
     frames = np.repeat(np.arange(n_frames), per)
     x = np.column_stack([np.ones(n_frames * per), rng.normal(size=n_frames * per)])
@@ -338,3 +338,20 @@ def test_nwire_uncertainty_needs_the_nonlinear_method(nwire_result) -> None:
     _, res = nwire_result
     with pytest.raises(InputError, match="needs the nonlinear calibration"):
         nwire_uncertainty(dataclasses.replace(res, solution=None, method="linear"))
+
+
+def test_add_uncertainty_fills_the_result_block(nwire_result, tmp_path: Path) -> None:
+    from uscal.calib.uncertainty import add_uncertainty, default_tools, write_error_map_of
+
+    _, res = nwire_result
+    assert res.uncertainty == {}
+    assert write_error_map_of(res, tmp_path / "none.png") is None
+    filled = add_uncertainty(res, phantom_to_reference_error_mm=0.66,
+                             tools=default_tools(0.0767, 0.4134))
+    d = json.loads(json.dumps(filled.to_dict()))["uncertainty"]
+    assert d["parameters"] == list(res.solution.parameter_names)
+    assert d["components"]["tracker"]["tools"][1]["fit_rms_mm"] == pytest.approx(0.4134)
+    # larger stated inputs, larger radius than the capture alone
+    assert d["radius95_mm"]["centre"] > d["radius95_capture_only_mm"]["centre"]
+    path = write_error_map_of(filled, tmp_path / "error_map.png")
+    assert path is not None and path.read_bytes()[:4] == b"\x89PNG"

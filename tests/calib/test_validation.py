@@ -441,3 +441,28 @@ def test_simulated_lag_is_recovered_with_its_sign() -> None:
     )
     assert abs(v.tracker_lag_error_s) < 0.005
     assert v.mapped_mean_mm < 0.15
+
+
+def test_capture_mode_on_the_real_plus_capture(
+    real_capture_path: Path, fcal20_config_path: Path
+) -> None:
+    """On the calibration capture itself, validation reproduces the calibration-set figures."""
+    sequence = read_sequence(real_capture_path)
+    config = read_calibration_config(fcal20_config_path)
+    result = calibrate_nwire(
+        sequence, config.phantom, config.phantom_to_reference, segmentation=config.segmentation
+    )
+    check = validate_on_sequence(
+        result.image_to_probe,
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        segmentation=config.segmentation,
+        tracker_lag_s=result.tracker_lag_s,
+    )
+    cal = result.calibration
+    assert check.metrics.segmented == cal.segmented >= 180
+    assert check.metrics.pre3d.mean_mm == pytest.approx(cal.pre3d.mean_mm, rel=1e-9)
+    assert check.metrics.reprojection.rms_mm == pytest.approx(cal.reprojection.rms_mm, rel=1e-9)
+    # PLUS's own linear calibration reports 0.479 +- 0.227 mm on this capture
+    assert 0.2 < check.metrics.pre3d.mean_mm < 0.8

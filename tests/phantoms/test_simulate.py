@@ -103,6 +103,8 @@ def test_recorded_poses_follow_the_lag_convention(fcal20: PhantomDefinition) -> 
         frame_rate_hz=30.0,
         **SMALL,
     )
+    from uscal.trackers.interpolate import interpolate_poses
+
     t = sim.timestamps_s
     inner = (t + lag_s) < t[-1]
     query = t[inner] + lag_s
@@ -114,6 +116,12 @@ def test_recorded_poses_follow_the_lag_convention(fcal20: PhantomDefinition) -> 
     # linear interpolation over 1/30 s of a smooth motion: errors of tens of micrometres
     assert np.abs(translation - true[:, :3, 3]).max() < 0.1
     assert (rotation * Rotation.from_matrix(true[:, :3, :3]).inv()).magnitude().max() < 1e-3
+    # the same through the interpolation contract of uscal.trackers (pose at t + lag_s)
+    poses, valid = interpolate_poses(
+        t, sim.probe_to_tracker, np.ones(len(t), bool), t[inner], lag_s=lag_s
+    )
+    assert valid.all()
+    assert np.abs(poses[:, :3, 3] - true[:, :3, 3]).max() < 0.1
     # without compensation the error is the motion over 40 ms: much larger
     assert np.abs(sim.probe_to_tracker[inner, :3, 3] - true[:, :3, 3]).max() > 0.5
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from shape_helpers import small_sweep
 
 from uscal._files import write_json

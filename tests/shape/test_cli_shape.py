@@ -8,15 +8,19 @@ import numpy as np
 import pytest
 
 from uscal.cli import main
+from uscal.shape.cmm import thesis_cmm_points
 from uscal.shape.reconstruct import read_centreline_csv
 
 
 def test_shape_command(sweep_files, sweep, tmp_path, capsys):
     out = tmp_path / "centreline.csv"
     report = tmp_path / "report"
+    cmm = tmp_path / "cmm.csv"  # the points the simulated catheter's spline goes through
+    cmm.write_text("x,y,z\n" + "\n".join(",".join(map(str, p)) for p in
+                                         thesis_cmm_points("curvy")[:6]))
     code = main(["shape", str(sweep_files["sweep"]), "--calibration",
                  str(sweep_files["calibration"]), "--method", "akf", "--smooth", "-o", str(out),
-                 "--cmm", "thesis:curvy", "--report", str(report), "--diameter-mm", "3"])
+                 "--cmm", str(cmm), "--report", str(report), "--diameter-mm", "3"])
     assert code == 0
     stdout = capsys.readouterr().out
     assert "60 frames, 60 measured, 0 bridged, 0 lost (akf+rts)" in stdout
@@ -51,6 +55,17 @@ def test_bad_calibration(sweep_files, tmp_path, capsys, change, message):
     assert err.startswith("uscal: error: ") and err.count("\n") == 1
     assert message.split(" but")[0].split(r"\(")[0] in err
     assert not out.exists()
+
+
+def test_thesis_cmm_points_by_name(sweep_files, tmp_path, capsys):
+    out = tmp_path / "c.csv"
+    code = main(["shape", str(sweep_files["sweep"]), "--calibration",
+                 str(sweep_files["calibration"]), "-o", str(out), "--cmm", "thesis:curvy"])
+    assert code == 0 and "Hausdorff to the raw points" in capsys.readouterr().out
+    code = main(["shape", str(sweep_files["sweep"]), "--calibration",
+                 str(sweep_files["calibration"]), "-o", str(tmp_path / "d.csv"),
+                 "--cmm", "thesis:spiral"])
+    assert code == 2 and "the thesis's catheters are" in capsys.readouterr().err
 
 
 def test_bad_cmm_file_leaves_no_output(sweep_files, tmp_path, capsys):

@@ -29,7 +29,8 @@ def test_thesis_defaults_and_the_regularised_measurement_noise():
     assert np.all(np.linalg.eigvalsh(kf.measurement_noise) > 0)
     np.testing.assert_allclose(kf.initial_process_noise, 0.01 * np.eye(4))
     np.testing.assert_allclose(kf.transition, transition_matrix(0.04))
-    np.testing.assert_allclose(regularize_covariance([[2, 2], [2, 2]], 0.5), [[2.25, 1.75], [1.75, 2.25]])
+    lifted = regularize_covariance([[2, 2], [2, 2]], 0.5)
+    np.testing.assert_allclose(lifted, [[2.25, 1.75], [1.75, 2.25]])
 
 
 def test_kf_reduces_noise_on_a_straight_path(rng):

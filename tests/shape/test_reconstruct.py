@@ -98,3 +98,16 @@ def test_csv_round_trip(tmp_path, sweep):
     assert (back["status"] == c.status).all()
     lost_row = path.read_text().splitlines()[1 + 35]
     assert lost_row.endswith(",,,,,lost")
+
+
+def test_calibration_covariance_is_propagated(sweep):
+    names = ("rot_x_rad", "rot_y_rad", "rot_z_rad", "tx_mm", "ty_mm", "tz_mm")
+    sd = np.array([1e-3, 1e-3, 1e-3, 0.2, 0.2, 0.2])
+    cal = dataclasses.replace(chain(sweep.truth), parameter_names=names,
+                              parameter_covariance=np.diag(sd**2))
+    with_cal = reconstruct(sweep.sequence, cal, "akf")
+    without = reconstruct(sweep.sequence, chain(sweep.truth), "akf")
+    extra = with_cal.covariances_mm2[20] - without.covariances_mm2[20]
+    # translation sd 0.2 mm per axis: at least 0.04 mm^2 in every direction
+    assert np.all(np.linalg.eigvalsh(extra) > 0.04 - 1e-9)
+    assert any("parameter covariance" in n for n in with_cal.notes)

@@ -47,7 +47,8 @@ def test_no_measurement_when_nothing_plausible():
     img[10, 10] = 255  # one bright speck: removed by the opening
     assert measure_cross_section(img) is None
     far = disc((100, 100), (80, 80), 6)
-    assert measure_cross_section(far, SegmentationOptions(gate_px=10), prediction_px=(20, 20)) is None
+    gated = SegmentationOptions(gate_px=10)
+    assert measure_cross_section(far, gated, prediction_px=(20, 20)) is None
     small = SegmentationOptions(max_area_px=50.0)
     assert measure_cross_section(disc((60, 60), (30, 30), 8), small) is None
 

@@ -89,6 +89,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--scanner-speed-of-sound", type=_speed, default=1540.0, metavar="M_PER_S",
         help="speed of sound the scanner assumes (default 1540)",
     )
+    parser.add_argument(
+        "--tracker-rms", type=float, nargs=2, metavar=("PROBE_MM", "REFERENCE_MM"),
+        help="the tracker's per-tool marker-fit RMS, added to the uncertainty as a pose "
+        "error of each tool (4-marker passive layout, constant over the capture)",
+    )
     parser.set_defaults(run=run)
 
 
@@ -152,6 +157,12 @@ def run(args: argparse.Namespace) -> int:
         scanner_speed_of_sound_m_per_s=args.scanner_speed_of_sound,
         validation=validation,
         cross_validate=args.cross_validate,
+    )
+    from uscal.calib.uncertainty import add_uncertainty, default_tools
+
+    result = add_uncertainty(
+        result, phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
+        tools=default_tools(*args.tracker_rms) if args.tracker_rms else (),
     )
     if args.report is not None:
         from uscal.calib.report import write_report

@@ -26,8 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("video", type=Path, metavar="VIDEO",
                    help="video sequence (.igs.mha/.mhd/.igs.nrrd), or one combined capture")
     p.add_argument("tracker", type=Path, nargs="?", metavar="TRACKER",
-                   help="tracker-only sequence (.igs.mha/.mhd/.igs.nrrd or a tracker CSV); "
-                        "omit for a combined capture")
+                   help="tracker-only sequence (.igs.mha/.mhd/.igs.nrrd; a tracker CSV "
+                        "converted by uscal convert); omit for a combined capture")
     p.add_argument("--probe-transform", default="ProbeToReference", metavar="NAME",
                    help="pose of the probe, derived through the transform repository "
                         "(default: ProbeToReference)")
@@ -80,11 +80,12 @@ def run(args: argparse.Namespace) -> int:
     tracker = None
     if args.tracker is not None:
         if args.tracker.suffix.lower() in _TRACKER_TABLES:
-            from uscal.trackers.tracker_csv import read_tracker_csv
-
-            tracker = read_tracker_csv(args.tracker)
-        else:
-            tracker = read_sequence(args.tracker)
+            raise InputError(
+                f"{args.tracker}: a tracker table needs its columns named; convert it first "
+                f"(uscal convert {args.tracker.name} tracker.igs.mha --quaternion-columns ... "
+                "--quaternion-order ...) and give the .igs.mha"
+            )
+        tracker = read_sequence(args.tracker)
     result = temporal_calibration(
         video,
         tracker,
@@ -102,8 +103,10 @@ def run(args: argparse.Namespace) -> int:
         for path in write_temporal_report(result, args.report):
             log.info("wrote %s", path)
     write_json(args.output, result.to_dict())
-    log.info(
-        "tracker lag %.1f ms (sd %.2f ms), residual %.3f mm -> %s",
-        1e3 * result.tracker_lag_s, 1e3 * result.sd_s, result.residual_rms_mm, args.output,
+    print(
+        f"tracker lag {1e3 * result.tracker_lag_s:.2f} ms (sd {1e3 * result.sd_s:.2f} ms), "
+        f"polarity {result.polarity:+d}, {result.metric}, r = {result.correlation:.4f}, "
+        f"residual {result.residual_rms_mm:.3f} mm RMS over {result.n_samples} frames"
     )
+    print(f"wrote {args.output}")
     return 0

@@ -20,6 +20,10 @@ _LAZY = {
     "detect_sequence": "uscal.calib.detection",
     "FrameFiducials": "uscal.calib.detection",
     "SegmentationParameters": "uscal.calib.detection",
+    "temporal_calibration": "uscal.calib.temporal",
+    "TemporalCalibration": "uscal.calib.temporal",
+    "nwire_uncertainty": "uscal.calib.uncertainty",
+    "NWireUncertainty": "uscal.calib.uncertainty",
 }
 
 __all__: list[str] = sorted(_LAZY)

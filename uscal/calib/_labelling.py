@@ -231,25 +231,52 @@ def fit_orthogonal_affine(m: NDArray[np.float64], c: NDArray[np.float64]) -> NDA
     w_pos = np.where(d > 0, weights, 0.0)  # f = P - N, P and N > 0
     w_neg = np.where(d < 0, -weights, 0.0)
     lam = np.zeros_like(lo)  # the unconstrained solution; the bracket holds 0
-    for _ in range(ROOT_STEPS):
-        den = 1.0 + lam[:, None] * d
-        p = np.sum(w_pos / den**2, axis=1)
-        n = np.sum(w_neg / den**2, axis=1)
-        if np.all(np.abs(p - n) <= ROOT_TOLERANCE * (p + n)):
-            break
-        lo = np.where(p > n, lam, lo)
-        hi = np.where(p > n, hi, lam)
-        # Newton on phi = P^-1/2 - N^-1/2: increasing, nearly linear near either pole
-        dp = np.sum(-2.0 * w_pos * d / den**3, axis=1)
-        dn = np.sum(-2.0 * w_neg * d / den**3, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # at a pole: the hard case below
+        for _ in range(ROOT_STEPS):
+            den = 1.0 + lam[:, None] * d
+            p = np.sum(w_pos / den**2, axis=1)
+            n = np.sum(w_neg / den**2, axis=1)
+            if np.all(np.abs(p - n) <= ROOT_TOLERANCE * (p + n)):
+                break
+            lo = np.where(p > n, lam, lo)
+            hi = np.where(p > n, hi, lam)
+            # Newton on phi = P^-1/2 - N^-1/2: increasing, nearly linear near either pole
+            dp = np.sum(-2.0 * w_pos * d / den**3, axis=1)
+            dn = np.sum(-2.0 * w_neg * d / den**3, axis=1)
             phi = 1.0 / np.sqrt(p) - 1.0 / np.sqrt(n)
             slope = -0.5 * dp / (p * np.sqrt(p)) + 0.5 * dn / (n * np.sqrt(n))
             step = lam - phi / slope
-        inside = np.isfinite(step) & (step > lo) & (step < hi)
-        lam = np.where(inside, step, 0.5 * (lo + hi))
-    y = g / (1.0 + lam[:, None] * d)
+            inside = np.isfinite(step) & (step > lo) & (step < hi)
+            lam = np.where(inside, step, 0.5 * (lo + hi))
+        y = g / (1.0 + lam[:, None] * d)
+    for h in np.flatnonzero(~np.all(np.isfinite(y), axis=1)):
+        y[h] = _hard_case(d[h], g[h])
     return (np.swapaxes(chol_inv, 1, 2) @ (v @ y[..., None]))[..., 0]
+
+
+def _hard_case(d: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Whitened solution when the root sits on a pole (``g`` has no part along its eigenvector).
+
+    Then ``lam = -1/d_max`` or ``-1/d_min``, the singular components are free
+    and take the length that meets the constraint; of the two ends the one with
+    the lower cost ``|y|^2 - 2 g . y`` is kept (Gander et al. 1989, the "hard case").
+    """
+    best = np.full_like(g, np.nan)
+    best_cost = np.inf
+    for extreme in (d[0], d[-1]):
+        lam = -1.0 / extreme
+        den = 1.0 + lam * d
+        singular = np.abs(den) <= 1e-12 * (1.0 + np.abs(lam * d))
+        y = np.where(singular, 0.0, g / np.where(singular, 1.0, den))
+        rest = float(np.sum(d * y * y))
+        length2 = -rest / extreme
+        if length2 < 0 or not np.any(singular):
+            continue
+        y[np.flatnonzero(singular)[0]] = np.sqrt(length2)
+        cost = float(y @ y - 2.0 * g @ y)
+        if cost < best_cost:
+            best, best_cost = y, cost
+    return best
 
 
 def label_lines(

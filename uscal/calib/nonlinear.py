@@ -721,6 +721,12 @@ def refine_nonlinear(
     if not estimate_lag:
         lag = fixed_lag
     elif max_lag_s > NARROW_LAG_S:
+        if abs(lag - fixed_lag) > 0.98 * max_lag_s:
+            raise DegenerateDataError(
+                f"--estimate-lag: the estimate ({lag * 1000:.0f} ms) is at the limit of the "
+                f"search range ({fixed_lag * 1000:.0f} +- {max_lag_s * 1000:.0f} ms): the "
+                f"motion does not determine the lag"
+            )
         # frames near the ends were left out for the whole +-max_lag_s search range;
         # solve again around the estimate so that they come back
         seed = complete_image_to_probe(rot[:, 0] * sx, rot[:, 1] * sy, t)

@@ -119,9 +119,10 @@ class NWireCalibration:
         Filled by :mod:`uscal.calib.uncertainty` when asked (empty otherwise).
     solution : NonlinearSolution or None
         Jacobian, residuals and frame index per residual at the optimum
-        (method ``nonlinear``), for the frame-clustered covariance; its
-        ``residual_frame``, ``used`` and ``frame_rms_mm`` index the capture's
-        frames (0..N-1).
+        (method ``nonlinear``), for the frame-clustered covariance. The solver
+        saw the segmented frames only: its ``residual_frame``, ``used`` and
+        ``frame_rms_mm`` index ``np.flatnonzero(segmented)``
+        (:attr:`residual_capture_frame` gives the capture's frame numbers).
     affine : AffineFit or None
         The PLUS-style affine fit (when there were enough frames for it).
     besl : BeslFit or None
@@ -166,6 +167,13 @@ class NWireCalibration:
     fiducials: tuple[Any, ...] | None = field(default=None, repr=False)
     uncertainty: dict[str, Any] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+
+    @property
+    def residual_capture_frame(self) -> NDArray[np.int64] | None:
+        """Capture frame (0..N-1) of each residual of :attr:`solution` (None without one)."""
+        if self.solution is None:
+            return None
+        return np.flatnonzero(self.segmented)[self.solution.residual_frame]
 
     def _frames(self) -> list[dict[str, Any]]:
         names = self.phantom.wire_names
@@ -432,16 +440,6 @@ def _solve(
         )
         image_to_probe = solution.image_to_probe
         used_local = solution.used
-        # index the solution by the capture's frames (not by the segmented subset)
-        n_all = len(capture.segmented)
-        used_all = np.zeros(n_all, dtype=bool)
-        used_all[idx[used_local]] = True
-        rms_all = np.full(n_all, np.nan)
-        rms_all[idx] = solution.frame_rms_mm
-        solution = dataclasses.replace(
-            solution, residual_frame=idx[solution.residual_frame], used=used_all,
-            frame_rms_mm=rms_all,
-        )
         lag = solution.tracker_lag_s if estimate_lag else lag
         ph2r = solution.phantom_to_reference
     used = np.zeros(len(capture.segmented), dtype=bool)

@@ -554,6 +554,10 @@ def _dwell_segments(
                 segments.append(frames)
                 i = j + 1
                 continue
+            # a still tip without enough swing: no later start inside it gains swing
+            # before window j, so resume near its end (keeps a long rest linear)
+            i = max(i + 1, j - n_needed + 1)
+            continue
         i += 1
     return segments
 

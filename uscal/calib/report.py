@@ -249,6 +249,9 @@ def write_report(
     _histograms_figure(plt, result, p2p, res_mm, out / "histograms.png")
     _timeline_figure(plt, result, res_mm, out / "timeline.png")
     _planes_figure(plt, result, out / "planes3d.png")
+    from uscal.calib.uncertainty import write_error_map_of
+
+    write_error_map_of(result, out / "error_map.png")
 
     d = result.to_dict()
     rows = [_metrics_rows("calibration (all segmented)", d["calibration"])]
@@ -272,6 +275,7 @@ def write_report(
             ("frames.png", "Sample frames"), ("residuals.png", "2D residuals per wire"),
             ("histograms.png", "Error histograms"), ("timeline.png", "Residual over time"),
             ("planes3d.png", "Image planes in the phantom"),
+            ("error_map.png", "95% error radius over the image (Probe frame)"),
         )
         if (out / name).exists()
     )

@@ -2,8 +2,10 @@
 
 ``uscal shape`` and ``uscal validate`` need only the calibrated chain from a
 result file: ``schema`` and ``ImageToProbe``, and ``image_size`` and
-``tracker_lag_s`` when present (DESIGN.md, "Interfaces"). Everything else in
-the file is ignored, so a hand-written file with just these keys works too.
+``tracker_lag_s`` when present (DESIGN.md, "Interfaces"); the ``uncertainty``
+block's parameter covariance is kept when there is one (for per-point
+covariances). Everything else in the file is ignored, so a hand-written file
+with just these keys works too.
 """
 
 from __future__ import annotations
@@ -37,12 +39,19 @@ class CalibrationChain:
         Tracker-to-video lag, s (``> 0``: tracker timestamps are late); 0 when absent.
     source : str or None
         The file it was read from, for messages.
+    parameter_names : tuple of str, or None
+        The calibration's parameters (``uncertainty.parameters``) when the file has
+        an uncertainty block; None otherwise.
+    parameter_covariance : (P, P) ndarray of float, or None
+        Their covariance (``uncertainty.covariance``).
     """
 
     image_to_probe: NDArray[np.float64]
     image_size: tuple[int, int] | None = None
     tracker_lag_s: float = 0.0
     source: str | None = None
+    parameter_names: tuple[str, ...] | None = None
+    parameter_covariance: NDArray[np.float64] | None = None
 
     @property
     def spacing_mm_per_px(self) -> tuple[float, float]:
@@ -83,7 +92,9 @@ def read_calibration_json(path: str | os.PathLike[str]) -> CalibrationChain:
         The file is missing or not JSON, its ``schema`` is not ``uscal.nwire/1``,
         ``ImageToProbe`` is missing or not a finite 4x4 affine matrix of rank 3
         with last row 0 0 0 1, ``image_size`` is not two positive integers, or
-        ``tracker_lag_s`` is not a finite number. The message starts with the file name.
+        ``tracker_lag_s`` is not a finite number, an ``uncertainty`` block without a
+        matching ``parameters`` list and ``covariance`` matrix. The message starts with
+        the file name.
     """
     name = str(path)
     try:
@@ -130,6 +141,35 @@ def read_calibration_json(path: str | os.PathLike[str]) -> CalibrationChain:
         lag = 0.0
     if not isinstance(lag, int | float) or isinstance(lag, bool) or not math.isfinite(lag):
         raise InputError(f"{name}: tracker_lag_s must be a number of seconds, got {lag!r}")
+    names, covariance = _uncertainty(data.get("uncertainty"), name)
     return CalibrationChain(
-        image_to_probe=matrix, image_size=image_size, tracker_lag_s=float(lag), source=name
+        image_to_probe=matrix,
+        image_size=image_size,
+        tracker_lag_s=float(lag),
+        source=name,
+        parameter_names=names,
+        parameter_covariance=covariance,
     )
+
+
+def _uncertainty(
+    block: object, name: str
+) -> tuple[tuple[str, ...] | None, NDArray[np.float64] | None]:
+    """``parameters`` and ``covariance`` of an uncertainty block (None when absent/empty)."""
+    if not block:
+        return None, None
+    if not isinstance(block, dict) or "parameters" not in block or "covariance" not in block:
+        raise InputError(f"{name}: uncertainty must have parameters and covariance")
+    names = block["parameters"]
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise InputError(f"{name}: uncertainty.parameters must be a list of names")
+    try:
+        cov = np.asarray(block["covariance"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: uncertainty.covariance must be a matrix of numbers") from None
+    p = len(names)
+    if cov.shape != (p, p) or not np.all(np.isfinite(cov)):
+        raise InputError(
+            f"{name}: uncertainty.covariance must be a finite {p}x{p} matrix, got {cov.shape}"
+        )
+    return tuple(names), cov

@@ -212,6 +212,26 @@ def _replace_transforms(defs: ET.Element, frames: tuple[str, str], element: ET.E
     defs.append(element)
 
 
+def _existing_rotation(defs: ET.Element, tip: str, stylus: str) -> NDArray[np.float64] | None:
+    """Rotation of an existing ``tip`` -> ``stylus`` Transform (as stylus <- tip), or None."""
+    for item in defs.findall("Transform"):
+        pair = (item.get("From"), item.get("To"))
+        if pair not in ((tip, stylus), (stylus, tip)):
+            continue
+        try:
+            values = np.array([float(v) for v in (item.get("Matrix") or "").split()])
+        except ValueError:
+            return None
+        if values.shape != (16,):
+            return None
+        matrix = values.reshape(4, 4)
+        rotation = matrix[:3, :3] if pair == (tip, stylus) else matrix[:3, :3].T
+        if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-4):
+            return None
+        return rotation
+    return None
+
+
 def write_registration_plus_xml(
     path: str | os.PathLike[str],
     phantom_to_reference: NDArray[np.float64],
@@ -238,7 +258,10 @@ def write_registration_plus_xml(
     phantom : PhantomDefinition, optional
         Without ``config``: the phantom definition to write into a new config.
     stylus_tip_to_stylus : (4, 4) ndarray, optional
-        Also write (replace) the stylus tip transform used.
+        Also write the stylus tip used. When the copied config already has a
+        tip transform, only its translation is replaced: its axes are kept
+        (older PLUS configs put the shaft along X, and their stylus models
+        are drawn in that frame).
     stylus_error_mm : float, optional
         Its Error.
 
@@ -275,10 +298,14 @@ def write_registration_plus_xml(
         _transform_element("Phantom", reference, phantom_to_reference, error_mm),
     )
     if stylus_tip_to_stylus is not None:
+        matrix = np.array(stylus_tip_to_stylus, dtype=np.float64)
+        old = _existing_rotation(defs, f"{stylus}Tip", stylus)
+        if old is not None:
+            matrix[:3, :3] = old  # keep the config's tip-frame axes (its stylus model uses them)
         _replace_transforms(
             defs,
             (f"{stylus}Tip", stylus),
-            _transform_element(f"{stylus}Tip", stylus, stylus_tip_to_stylus, stylus_error_mm),
+            _transform_element(f"{stylus}Tip", stylus, matrix, stylus_error_mm),
         )
     for item in root.iter():  # keep ElementTree's indentation clean on a copied file
         if item.text is not None and not item.text.strip():

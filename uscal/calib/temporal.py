@@ -684,6 +684,7 @@ def estimate_lag(
     min_video_swing_px: float = MIN_VIDEO_SWING_PX,
     min_reversals: int = MIN_REVERSALS,
     ambiguity: float = 0.1,
+    min_correlation: float = 0.7,
     n_bootstrap: int = 200,
     block_length: int | None = None,
     seed: int | np.random.Generator | None = 0,
@@ -708,6 +709,7 @@ def estimate_lag(
     min_reversals : fewest accepted reversals of the tracker motion.
     ambiguity : a second local minimum whose cost is within ``ambiguity`` of
         the way from the best cost to the uncorrelated cost makes the lag ambiguous.
+    min_correlation : smallest accepted correlation of the aligned signals.
     n_bootstrap : moving-block bootstrap resamples for ``sd_s`` (>= 20).
     block_length : samples per block; default :func:`default_block_length`
         (at least one second of video).
@@ -723,7 +725,8 @@ def estimate_lag(
     DegenerateDataError
         The streams do not overlap, the swings are too small, the motion
         reverses fewer than ``min_reversals`` times, the cost is lowest at the
-        edge of the search range, or a second minimum is as deep as the best.
+        edge of the search range, a second minimum is as deep as the best, or
+        the aligned signals correlate less than ``min_correlation``.
     """
     check_choice(metric, METRICS, "metric")
     if not max_lag_s > 0:
@@ -845,6 +848,13 @@ def estimate_lag(
     d = za - polarity * zb
     residual_rms_mm = float(b_star.std() * math.sqrt(float(np.mean(d * d))))
     corr = float(np.mean(za * zb) * polarity)
+    if corr < min_correlation:
+        raise DegenerateDataError(
+            f"{video_source}: the video signal does not follow the probe's motion (best "
+            f"correlation {corr:.2f} < {min_correlation:g} at {1e3 * lag:+.1f} ms): the motion "
+            "along the tracker's principal axis must move the feature in the image (move the "
+            "probe up and down, towards and away from the reflector or phantom)"
+        )
 
     # sd by moving-block bootstrap of the video samples
     m = len(a_f)

@@ -800,6 +800,8 @@ class NWireUncertainty:
             "covariance": [[float(x) for x in row] for row in self.covariance],
             "sd": sd_of(self.covariance),
             "radius95_mm": summarize_radius(self.radius95_landmarks_mm, self.radius95_grid_mm),
+            "frame": "Probe",
+            "image_size": [int(self.image_size[0]), int(self.image_size[1])],
             "components": {
                 "capture": {"sd": sd_of(self.capture_covariance),
                             "clustered_by": "frame",
@@ -1015,6 +1017,15 @@ def nwire_uncertainty(
     names = tuple(sol.parameter_names)
     jac = sol.jacobian
     model = nwire_residual_model(result)
+    if phantom_to_reference_error_mm is not None or phantom_covariance is not None or tools:
+        mismatch = float(np.max(np.abs(
+            model["residuals"](model["p2r"], model["ph2r"]) - sol.residuals_mm
+        ), initial=0.0))
+        if mismatch > 1e-6:
+            logger.warning(
+                "uncertainty: the poses of the result reproduce the solver's residuals only to "
+                "%.3g mm; the stated-input terms are linearised at these poses", mismatch,
+            )
     frames_solver = sol.residual_frame
     times = result.timestamps_s[model["frames_capture"]]
     n_clusters = len(np.unique(frames_solver))
@@ -1151,7 +1162,6 @@ def _nwire_bootstrap(
             assert track is not None
             kwargs = {"estimate_lag": True, "timestamps_s": result.timestamps_s[frames],
                       "pose_track": track, "tracker_lag_s": float(result.tracker_lag_s)}
-            p2r = track[1][frames]
         s = refine_nonlinear(
             result.points_px[frames], p2r, ph2r_input, origins, directions, m0,
             isotropic=isotropic, refine_phantom=refine_phantom, n_sigma=np.inf, max_rounds=1,
@@ -1228,7 +1238,7 @@ def radius95_map_of(result: Any, *, grid: tuple[int, int] = (41, 31)) -> NDArray
         raise InputError("the result has no uncertainty block")
     names = tuple(block["parameters"])
     cov = np.asarray(block["covariance"], dtype=np.float64)
-    w, h = result.image_size
+    w, h = block.get("image_size") or result.image_size
     nx, ny = grid
     uu, vv = np.meshgrid(np.linspace(0, w - 1, nx), np.linspace(0, h - 1, ny))
     uv = np.column_stack([uu.ravel(), vv.ravel()])
@@ -1238,9 +1248,11 @@ def radius95_map_of(result: Any, *, grid: tuple[int, int] = (41, 31)) -> NDArray
 
 def write_error_map_of(result: Any, path: str | Path) -> Path | None:
     """Write the error-map PNG of an N-wire result (None when it has no uncertainty block)."""
-    if not getattr(result, "uncertainty", None) or result.image_size is None:
+    block = getattr(result, "uncertainty", None)
+    if not block:
         return None
-    return write_error_map(radius95_map_of(result), tuple(result.image_size), path)
+    size = block.get("image_size") or result.image_size
+    return write_error_map(radius95_map_of(result), (int(size[0]), int(size[1])), path)
 
 __all__ = [
     "MEAN_TO_RMS_3D",

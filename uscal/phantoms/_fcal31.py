@@ -53,12 +53,33 @@ PIN_CLEARANCE = 0.2
 # (x_min, x_max, z_min, z_max, tongue axis, tongue positions, pin (x, z))
 # tongue axis "x": tongues run along x at the listed z; "z": along z at the listed x.
 BLOCKS = {
-    "block-marked-upper": (X_MIN, -18.92643, 5.5, 30.5, "z", (-49.92643, -27.92643),
-                           (-38.92643, 20.5)),
-    "block-marked-middle": (X_MIN, -53.92643, -54.5, -14.5, "x", (-45.5, -23.5),
-                            (-63.92643, -34.5)),
-    "block-marked-lower": (X_MIN, -53.92643, -104.5, -64.5, "x", (-95.5, -73.5),
-                           (-63.92643, -84.5)),
+    "block-marked-upper": (
+        X_MIN,
+        -18.92643,
+        5.5,
+        30.5,
+        "z",
+        (-49.92643, -27.92643),
+        (-38.92643, 20.5),
+    ),
+    "block-marked-middle": (
+        X_MIN,
+        -53.92643,
+        -54.5,
+        -14.5,
+        "x",
+        (-45.5, -23.5),
+        (-63.92643, -34.5),
+    ),
+    "block-marked-lower": (
+        X_MIN,
+        -53.92643,
+        -104.5,
+        -64.5,
+        "x",
+        (-95.5, -73.5),
+        (-63.92643, -84.5),
+    ),
     "block-upper": (106.07357, X_MAX, 10.5, 30.5, "z", (115.07357, 137.07357), (126.07357, 20.5)),
     "block-middle": (126.07357, X_MAX, -54.5, -14.5, "x", (-45.5, -23.5), (136.07357, -34.5)),
     "block-lower": (126.07357, X_MAX, -104.5, -64.5, "x", (-95.5, -73.5), (136.07357, -84.5)),
@@ -72,8 +93,14 @@ UPPER_BLOCK_SQUARE_HOLES = ((-64.0, -54.0, 12.0, 22.0), (-30.4, -25.4, 30.5, 35.
 # Mushroom pegs on the plates' outer faces: (x, z), stem diameter, head diameter,
 # stem length, head length, head edge fillet.
 FRONT_PEGS = (((-28.92643, -2.5), (-53.92643, -109.5)), 6.0, 10.0, 5.0, 3.0, 1.0)
-BACK_PEGS = (((-18.92643, -2.0), (96.07357, -2.0), (-53.92643, -110.0), (126.07357, -110.0)),
-             8.0, 12.0, 5.0, 3.0, 1.0)
+BACK_PEGS = (
+    ((-18.92643, -2.0), (96.07357, -2.0), (-53.92643, -110.0), (126.07357, -110.0)),
+    8.0,
+    12.0,
+    5.0,
+    3.0,
+    1.0,
+)
 
 BACK_EXTRA_HOLE = (-64.0, 23.5, 5.0)
 """A 5 mm hole through the back plate only: (x, z, diameter)."""

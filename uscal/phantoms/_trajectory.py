@@ -97,7 +97,7 @@ class PlaneTrajectory:
     sweep: _Sinusoids
     sweep_cycles: float
     sweep_phase_rad: float
-    wire_margin: float
+    wire_range: tuple[float, float]  # allowed line parameter of every crossing (0 = front)
     offset_u: _Sinusoids
     offset_v: _Sinusoids
     field_mm: tuple[float, float]  # image extent (w-1) sx, (h-1) sy
@@ -132,7 +132,7 @@ class PlaneTrajectory:
         denom = normals @ direction.T  # (N, W)
         a = ((self.centre_mm - self.wire_front_mm) @ normals.T).T / denom
         b = (normals @ self.along_wires)[:, None] / denom
-        lo_s, hi_s = self.wire_margin, 1.0 - self.wire_margin
+        lo_s, hi_s = self.wire_range
         d1 = (lo_s - a) / b
         d2 = (hi_s - a) / b
         d_lo = np.max(np.minimum(d1, d2), axis=1)
@@ -229,6 +229,38 @@ def nominal_image_axes(phantom: PhantomDefinition) -> tuple[NDArray, NDArray, ND
     return u_axis, v_axis, normal
 
 
+def _wire_range(
+    phantom: PhantomDefinition, margin: float, min_separation_mm: float
+) -> tuple[float, float]:
+    """Line-parameter range where every wire is crossed and a pattern's dots stay apart.
+
+    Where a diagonal meets a side wire at a face (fCal 3.1), the two dots merge
+    into one echo near that face; a freehand user keeps away from it, and so
+    does the simulated sweep: within the range, the points at the same
+    parameter of a pattern's diagonal and side wires are at least
+    ``min_separation_mm`` apart.
+    """
+    s = np.linspace(0.0, 1.0, 401)
+    ok = np.ones_like(s, dtype=bool)
+    for pattern in phantom.patterns:
+        pts = [w.front_mm + s[:, None] * (w.back_mm - w.front_mm) for w in pattern.wires]
+        ok &= np.linalg.norm(pts[1] - pts[0], axis=1) >= min_separation_mm
+        ok &= np.linalg.norm(pts[2] - pts[1], axis=1) >= min_separation_mm
+    lo, hi = margin, 1.0 - margin
+    bad_low = s[(s < 0.5) & ~ok]
+    bad_high = s[(s >= 0.5) & ~ok]
+    if bad_low.size:
+        lo = max(lo, float(bad_low.max()) + 0.01)
+    if bad_high.size:
+        hi = min(hi, float(bad_high.min()) - 0.01)
+    if hi - lo < 0.2:
+        raise InputError(
+            f"the phantom's wires are closer than {min_separation_mm:g} mm over most of "
+            "their length"
+        )
+    return lo, hi
+
+
 def make_trajectory(
     phantom: PhantomDefinition,
     rng: np.random.Generator,
@@ -243,6 +275,7 @@ def make_trajectory(
     lose_wires_fraction: float,
     border_mm: float,
     wire_margin: float = 0.04,
+    min_separation_mm: float = 3.0,
 ) -> PlaneTrajectory:
     """Draw a random freehand-like trajectory (see the module docstring).
 
@@ -295,7 +328,7 @@ def make_trajectory(
         sweep=sinus(3, 1.0, 4.0),
         sweep_cycles=float(rng.uniform(2.0, 3.5)),
         sweep_phase_rad=float(rng.uniform(0.0, 2.0 * np.pi)),
-        wire_margin=wire_margin,
+        wire_range=_wire_range(phantom, wire_margin, min_separation_mm),
         offset_u=sinus(3, 0.5, 2.0),
         offset_v=sinus(3, 0.5, 2.0),
         field_mm=field_mm,

@@ -157,7 +157,9 @@ def _divot_tools(geometry: PhantomGeometry, keep: Any = None) -> list[Any]:
     return tools
 
 
-def _label_tools(wall: Wall, size_limit: tuple[NDArray[np.float64], NDArray[np.float64]]) -> list[Any]:
+def _label_tools(
+    wall: Wall, size_limit: tuple[NDArray[np.float64], NDArray[np.float64]]
+) -> list[Any]:
     """Engraved column letters above the first row and row numbers after the last column."""
     import cadquery as cq
 
@@ -170,8 +172,9 @@ def _label_tools(wall: Wall, size_limit: tuple[NDArray[np.float64], NDArray[np.f
             outer = point + wall.thickness_mm * wall.normal
             half = np.abs(x_dir) * size * 0.5 * len(text) + np.abs(up) * size * 0.6
             if np.any(outer - half < lo) or np.any(outer + half > hi):
-                logger.warning("label %s of the %s wall does not fit on the face; left out",
-                               text, wall.name)
+                logger.warning(
+                    "label %s of the %s wall does not fit on the face; left out", text, wall.name
+                )
                 continue
             plane = cq.Plane(
                 origin=_vector(outer + 0.1 * wall.normal),
@@ -180,8 +183,14 @@ def _label_tools(wall: Wall, size_limit: tuple[NDArray[np.float64], NDArray[np.f
             )
             solid = (
                 cq.Workplane(plane)
-                .text(text, size, -(LABEL_DEPTH_MM + 0.1), combine=False,
-                      halign="center", valign="center")
+                .text(
+                    text,
+                    size,
+                    -(LABEL_DEPTH_MM + 0.1),
+                    combine=False,
+                    halign="center",
+                    valign="center",
+                )
                 .val()
             )
             tools.append(solid)
@@ -193,13 +202,19 @@ def _label_positions(wall: Wall, grid: HoleGrid) -> list[tuple[str, NDArray[np.f
     out = []
     for i, column in enumerate(grid.columns):
         letter = column if wall.name == "front" else column.lower()
-        point = (grid.origin_mm + i * grid.column_pitch_mm * wall.column_axis
-                 - 0.9 * grid.row_pitch_mm * wall.row_axis)
+        point = (
+            grid.origin_mm
+            + i * grid.column_pitch_mm * wall.column_axis
+            - 0.9 * grid.row_pitch_mm * wall.row_axis
+        )
         out.append((letter, point, size))
     last = len(grid.columns) - 1 + 0.9 * max(1.0, grid.row_pitch_mm / grid.column_pitch_mm)
     for j, row in enumerate(grid.rows):
-        point = (grid.origin_mm + last * grid.column_pitch_mm * wall.column_axis
-                 + j * grid.row_pitch_mm * wall.row_axis)
+        point = (
+            grid.origin_mm
+            + last * grid.column_pitch_mm * wall.column_axis
+            + j * grid.row_pitch_mm * wall.row_axis
+        )
         out.append((str(row), point, size))
     return out
 
@@ -241,16 +256,17 @@ def _channel_tools(wall: Wall) -> list[Any]:
         start = point - _EXTRA_MM * wall.normal + np.array([_EXTRA_MM * slant, 0.0, 0.0])
         section = [
             start,
-            start + [F.CHANNEL_BASE, 0.0, 0.0],
-            start + [F.CHANNEL_BASE / 2.0, 0.0, F.CHANNEL_HEIGHT],
+            start + np.array([F.CHANNEL_BASE, 0.0, 0.0]),
+            start + np.array([F.CHANNEL_BASE / 2.0, 0.0, F.CHANNEL_HEIGHT]),
         ]
         vector = length * wall.normal + np.array([-length * slant, 0.0, 0.0])
         tools.append(_prism(section, vector))
     return tools
 
 
-def _tongue_section(axis: str, position: float, y_face: float, outward: float,
-                    grow: float) -> list[list[float]]:
+def _tongue_section(
+    axis: str, position: float, y_face: float, outward: float, grow: float
+) -> list[list[float]]:
     """Triangle of a V tongue/groove in the plane normal to its axis (base on y = y_face)."""
     half = F.TONGUE_BASE / 2.0 + grow
     height = F.TONGUE_HEIGHT + grow
@@ -269,8 +285,15 @@ def _tongue_section(axis: str, position: float, y_face: float, outward: float,
     ]
 
 
-def _tongue(axis: str, position: float, y_face: float, outward: float, grow: float,
-            start: float, stop: float) -> Any:
+def _tongue(
+    axis: str,
+    position: float,
+    y_face: float,
+    outward: float,
+    grow: float,
+    start: float,
+    stop: float,
+) -> Any:
     section = _tongue_section(axis, position, y_face, outward, grow)
     for p in section:
         p[0 if axis == "x" else 2] = start
@@ -283,10 +306,12 @@ def _peg(x: float, z: float, y_face: float, outward: float, spec: tuple[Any, ...
 
     _, stem_d, head_d, stem_len, head_len, fillet = spec
     direction = cq.Vector(0.0, outward, 0.0)
-    stem = cq.Solid.makeCylinder(stem_d / 2, stem_len + _EXTRA_MM,
-                                 cq.Vector(x, y_face - outward * _EXTRA_MM, z), direction)
-    head = cq.Solid.makeCylinder(head_d / 2, head_len,
-                                 cq.Vector(x, y_face + outward * stem_len, z), direction)
+    stem = cq.Solid.makeCylinder(
+        stem_d / 2, stem_len + _EXTRA_MM, cq.Vector(x, y_face - outward * _EXTRA_MM, z), direction
+    )
+    head = cq.Solid.makeCylinder(
+        head_d / 2, head_len, cq.Vector(x, y_face + outward * stem_len, z), direction
+    )
     far_y = y_face + outward * (stem_len + head_len)
     edges = [e for e in head.Edges() if abs(e.Center().y - far_y) < 1e-6]
     if fillet > 0 and edges:
@@ -303,10 +328,17 @@ def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -
         y_inner = wall.inner_offset_mm * outward
         y_outer = y_inner + outward * wall.thickness_mm
         y0 = min(y_inner, y_outer)
-        plate = cq.Solid.makeBox(F.X_MAX - F.X_MIN, wall.thickness_mm, F.Z_MAX - F.Z_MIN,
-                                 pnt=cq.Vector(F.X_MIN, y0, F.Z_MIN))
-        edge = [e for e in plate.Edges()
-                if abs(e.Center().y - y_inner) < 1e-6 and abs(e.Center().z - F.Z_MIN) < 1e-6]
+        plate = cq.Solid.makeBox(
+            F.X_MAX - F.X_MIN,
+            wall.thickness_mm,
+            F.Z_MAX - F.Z_MIN,
+            pnt=cq.Vector(F.X_MIN, y0, F.Z_MIN),
+        )
+        edge = [
+            e
+            for e in plate.Edges()
+            if abs(e.Center().y - y_inner) < 1e-6 and abs(e.Center().z - F.Z_MIN) < 1e-6
+        ]
         plate = plate.fillet(F.INNER_BOTTOM_FILLET, edge)
         pegs = F.FRONT_PEGS if wall.name == "front" else F.BACK_PEGS
         plate = plate.fuse(*[_peg(x, z, y_outer, outward, pegs) for x, z in pegs[0]]).clean()
@@ -317,16 +349,27 @@ def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -
                     start, stop = (x0 - 1.0, x1) if x0 <= F.X_MIN else (x0, x1 + 1.0)
                 else:
                     start, stop = z0, z1 + 1.0
-                tools.append(_tongue(axis, position, y_inner, outward, F.GROOVE_CLEARANCE,
-                                     start, stop))
-            tools.append(cq.Solid.makeCylinder(
-                (F.PIN_DIAMETER + F.PIN_CLEARANCE) / 2, wall.thickness_mm + 2 * _EXTRA_MM,
-                cq.Vector(px, y_inner - outward * _EXTRA_MM, pz), cq.Vector(0.0, outward, 0.0)))
+                tools.append(
+                    _tongue(axis, position, y_inner, outward, F.GROOVE_CLEARANCE, start, stop)
+                )
+            tools.append(
+                cq.Solid.makeCylinder(
+                    (F.PIN_DIAMETER + F.PIN_CLEARANCE) / 2,
+                    wall.thickness_mm + 2 * _EXTRA_MM,
+                    cq.Vector(px, y_inner - outward * _EXTRA_MM, pz),
+                    cq.Vector(0.0, outward, 0.0),
+                )
+            )
         if wall.name == "back":
             hx, hz, hd = F.BACK_EXTRA_HOLE
-            tools.append(cq.Solid.makeCylinder(
-                hd / 2, wall.thickness_mm + 2 * _EXTRA_MM,
-                cq.Vector(hx, y_inner - outward * _EXTRA_MM, hz), cq.Vector(0.0, outward, 0.0)))
+            tools.append(
+                cq.Solid.makeCylinder(
+                    hd / 2,
+                    wall.thickness_mm + 2 * _EXTRA_MM,
+                    cq.Vector(hx, y_inner - outward * _EXTRA_MM, hz),
+                    cq.Vector(0.0, outward, 0.0),
+                )
+            )
         y_lo, y_hi = sorted((y_inner, y_outer))
         tools += _divot_tools(geometry, keep=lambda p, a=y_lo, b=y_hi: a < p[1] < b)
         if labels:
@@ -337,25 +380,34 @@ def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -
     y_front = -geometry.front.inner_offset_mm
     y_back = geometry.back.inner_offset_mm
     for name, (x0, x1, z0, z1, axis, positions, (px, pz)) in F.BLOCKS.items():
-        block = cq.Solid.makeBox(x1 - x0, y_back - y_front, z1 - z0,
-                                 pnt=cq.Vector(x0, y_front, z0))
+        block = cq.Solid.makeBox(x1 - x0, y_back - y_front, z1 - z0, pnt=cq.Vector(x0, y_front, z0))
         tongues = []
         for position in positions:
             start, stop = (x0, x1) if axis == "x" else (z0, z1)
             tongues.append(_tongue(axis, position, y_front, -1.0, 0.0, start, stop))
             tongues.append(_tongue(axis, position, y_back, 1.0, 0.0, start, stop))
         block = block.fuse(*tongues).clean()
-        tools = [cq.Solid.makeCylinder(F.PIN_DIAMETER / 2, y_back - y_front + 2 * F.TONGUE_HEIGHT,
-                                       cq.Vector(px, y_front - F.TONGUE_HEIGHT - 0.5, pz),
-                                       cq.Vector(0.0, 1.0, 0.0))]
+        tools = [
+            cq.Solid.makeCylinder(
+                F.PIN_DIAMETER / 2,
+                y_back - y_front + 2 * F.TONGUE_HEIGHT,
+                cq.Vector(px, y_front - F.TONGUE_HEIGHT - 0.5, pz),
+                cq.Vector(0.0, 1.0, 0.0),
+            )
+        ]
         if name == "block-marked-upper":
             for hx, hy, hd in F.UPPER_BLOCK_ROUND_HOLES:
-                tools.append(cq.Solid.makeCylinder(hd / 2, z1 - z0 + 2.0,
-                                                   cq.Vector(hx, hy, z0 - 1.0),
-                                                   cq.Vector(0.0, 0.0, 1.0)))
+                tools.append(
+                    cq.Solid.makeCylinder(
+                        hd / 2, z1 - z0 + 2.0, cq.Vector(hx, hy, z0 - 1.0), cq.Vector(0.0, 0.0, 1.0)
+                    )
+                )
             for sx0, sx1, sy0, sy1 in F.UPPER_BLOCK_SQUARE_HOLES:
-                tools.append(cq.Solid.makeBox(sx1 - sx0, sy1 - sy0, z1 - z0 + 2.0,
-                                              pnt=cq.Vector(sx0, sy0, z0 - 1.0)))
+                tools.append(
+                    cq.Solid.makeBox(
+                        sx1 - sx0, sy1 - sy0, z1 - z0 + 2.0, pnt=cq.Vector(sx0, sy0, z0 - 1.0)
+                    )
+                )
         parts[name] = block.cut(*tools).clean()
     return parts
 
@@ -397,8 +449,9 @@ def build_solids(
         if not solid.isValid():
             raise RuntimeError(f"cadquery produced an invalid solid for part {name}")
     logger.info("built %s (%d parts) in %.1f s", geometry.name, len(parts), elapsed)
-    return PhantomSolids(name=geometry.name, parts=parts, hole_diameter_mm=diameter,
-                         build_s=elapsed)
+    return PhantomSolids(
+        name=geometry.name, parts=parts, hole_diameter_mm=diameter, build_s=elapsed
+    )
 
 
 def export_stl(

@@ -534,6 +534,15 @@ class PhantomGeometry:
                             f"(cavity {body.cavity_min_mm[axis]:g}..{body.cavity_max_mm[axis]:g} "
                             f"less {MIN_WALL_MARGIN_MM:g} mm)"
                         )
+        for wall in self.walls:
+            for hole, point in wall.holes().items():
+                for axis in (0, 2):
+                    if not (lo[axis] <= point[axis] <= hi[axis]):
+                        raise PhantomGeometryError(
+                            f"{wall.name} hole {hole} at "
+                            f"({', '.join(f'{c:g}' for c in point)}) is outside the body: "
+                            f"{'xyz'[axis]} must be within {lo[axis]:g}..{hi[axis]:g} mm"
+                        )
         names = set()
         for lm, (_, depth) in zip(self.landmarks, self.landmark_faces()):
             if lm.name in names:

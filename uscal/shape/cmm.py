@@ -167,7 +167,9 @@ class _Polylines:
         cum = [np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(r, axis=0), axis=1))] for r in runs]
         self.arclength = np.concatenate(cum)
 
-    def distance(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def distance(
+        self, points: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Distance of each point to the polylines and the arc length of its foot point."""
         d, i = self.tree.query(points)
         best_d = d.copy()

@@ -338,7 +338,7 @@ class KalmanFilter:
             self._adapt(prev_mean, prev_cov, mean, cov)
         return state
 
-    def _adapt(self, prev_mean, prev_cov, mean, cov) -> None:  # noqa: ANN001
+    def _adapt(self, prev_mean, prev_cov, mean, cov) -> None:
         """Hook for the AKF: called after every update that used a measurement."""
 
     def step(self, measurement: Any) -> FilterState:
@@ -357,7 +357,7 @@ class KalmanFilter:
         return _stack(states, noises, self.transition, self.method)
 
 
-def _stack(states: list[FilterState], noises: list, transition, method: str) -> Track:  # noqa: ANN001
+def _stack(states: list[FilterState], noises: list, transition, method: str) -> Track:
     n = len(states)
     if n == 0:
         e4, e44 = np.empty((0, 4)), np.empty((0, 4, 4))
@@ -384,11 +384,14 @@ class AdaptiveKalmanFilter(KalmanFilter):
 
         Sigma_p = 1/(N-1) sum_j [ (q_j - qbar)(q_j - qbar)^T - (N-1)/N Delta_j ]
 
-    (Myers & Tapley 1976, eq. 3.10's intent), projected onto the positive
-    semi-definite cone with the eigenvalue floor ``process_noise_floor``. It is
-    used from the next prediction on; before, the constructor's Sigma_p.
+    (Myers & Tapley 1976, the estimator eq. 3.10 transcribes), projected onto the
+    positive semi-definite cone with an eigenvalue floor, and the sample mean
+    ``qbar`` becomes the process noise's mean mu_p of eq. 3.1 (Myers & Tapley
+    estimate both). Both are used from the next prediction on,
+    ``mu+ = mu_p + Psi mu_{k-1}``, ``Sigma+ = Psi Sigma Psi^T + Sigma_p``.
 
-    Deviations from the thesis (eqs. 3.10-3.15 and appendix B.3), all as DESIGN.md fixes them:
+    Deviations from the thesis (eqs. 3.10-3.15 and appendix B.3); 1-5 as DESIGN.md
+    fixes them:
 
     1. The sample is ``q_k = mu_k - Psi mu_{k-1}``; eq. 3.12 prints "+" and the
        appendix code computes both and mixes them (``q_i`` with "-" for the mean,
@@ -399,10 +402,18 @@ class AdaptiveKalmanFilter(KalmanFilter):
        ``P_stack`` of predictions and eq. 3.10's text "notated as Sigma+" disagree).
     4. Estimation starts only after N real samples; the thesis seeds ``q_1 = mu_0``
        and ``Delta_1 = -Sigma_0 = -100 I``, which drags the first estimates far off.
-       Frames without a measurement add no sample (their q would be 0 by construction).
+       Frames without a measurement add no sample (their q would be 0 by
+       construction), nor does the frame whose measurement started the filter.
     5. The estimate is projected to positive semi-definite with a floor; eq. 3.11 can
        return an indefinite matrix (the Delta term), which breaks the next prediction.
-    6. The window sums are recomputed from the stored N samples instead of the
+       The floor (``process_noise_floor``, default 4 px^2) applies in frame units —
+       px for the position, px/frame for the rate, where the two are comparable —
+       and also to the starting Sigma_p (the thesis's 0.01 I becomes the floor).
+    6. ``qbar`` is used as mu_p (the thesis sets mu_p = 0 and uses qbar only inside
+       the covariance): on a curve the posterior corrections all point the same way,
+       the mean-free covariance cannot see that, and without mu_p the filter keeps
+       lagging (``estimate_mean=False`` gives the thesis's mu_p = 0).
+    7. The window sums are recomputed from the stored N samples instead of the
        recursive update of eqs. 3.11 and 3.13: the same in exact arithmetic,
        without the rounding drift of adding and removing terms for a whole sweep.
 
@@ -411,9 +422,15 @@ class AdaptiveKalmanFilter(KalmanFilter):
     window : int
         N, number of samples in the estimator (thesis: 5).
     process_noise_floor : float
-        Smallest eigenvalue of the estimated Sigma_p.
+        Smallest eigenvalue of Sigma_p in frame units (px^2, (px/frame)^2).
+    estimate_mean : bool
+        Use the window's mean sample qbar as mu_p.
     **kwargs
         As :class:`KalmanFilter`.
+
+    References
+    ----------
+    Myers & Tapley 1976, doi:10.1109/TAC.1976.1101260; seed thesis eqs. 3.10-3.15, B.3.
     """
 
     method = "akf"
@@ -453,7 +470,7 @@ class AdaptiveKalmanFilter(KalmanFilter):
         self._delta: collections.deque = collections.deque(maxlen=self.window)
         self.process_mean = np.zeros(4)
 
-    def _adapt(self, prev_mean, prev_cov, mean, cov) -> None:  # noqa: ANN001
+    def _adapt(self, prev_mean, prev_cov, mean, cov) -> None:
         psi = self.transition
         self._q.append(mean - psi @ prev_mean)  # q_k = mu_k - Psi mu_{k-1}
         self._delta.append(psi @ prev_cov @ psi.T - cov)  # Delta_k
@@ -484,8 +501,10 @@ class ParticleFilter:
        centroid is Kalman-corrected towards the contour point at its own angle,
        and a direct least-squares ellipse (Fitzgibbon; OpenCV ``fitEllipseDirect``)
        is fitted to them: its centre is the estimate;
-    4. the particles are resampled systematically by weight and moved by the same
-       Kalman correction (the thesis "breeds" new particles around the corrected ones);
+    4. three quarters of the particles are resampled systematically by weight and moved
+       by the same Kalman correction, a quarter is bred anew on contour points drawn
+       uniformly (the thesis "breeds" new particles around the corrected ones), so that
+       the particles keep covering the whole contour;
     5. the ellipse centres feed a constant-velocity :class:`AdaptiveKalmanFilter`
        (measurement noise 0.25 px^2) whose prediction is the PF's prediction (gating)
        and its estimate in frames without a measurement (bridging); the particles take
@@ -549,7 +568,7 @@ class ParticleFilter:
         if not weight_sigma_px > 0 or not initial_spread_px > 0:
             raise InputError("weight_sigma_px and initial_spread_px must be > 0")
         self.n_particles = int(n_particles)
-        self.n_best = int(round(np.sqrt(self.n_particles)))
+        self.n_best = round(np.sqrt(self.n_particles))
         self.dt_s = float(dt_s)
         self.transition = transition_matrix(self.dt_s)
         q = np.diag([9.0, 9.0, 900.0, 900.0]) if process_noise is None else process_noise
@@ -642,9 +661,15 @@ class ParticleFilter:
             self._start(centroid)
             self.predict()
             self._predicted = False
-        return self._correct(contour, centroid)
+        axes = getattr(measurement, "axes_px", None)
+        return self._correct(contour, centroid, None if axes is None else np.asarray(axes, float))
 
-    def _correct(self, contour: NDArray[np.float64], centroid: NDArray[np.float64]) -> FilterState:
+    def _correct(
+        self,
+        contour: NDArray[np.float64],
+        centroid: NDArray[np.float64],
+        blob_axes_px: NDArray[np.float64] | None,
+    ) -> FilterState:
         x = self._particles
         j = self.n_particles
         # -- weights from the distance to the contour -------------------------------------
@@ -671,19 +696,28 @@ class ParticleFilter:
 
         # -- best particle per angular sector -> corrected -> ellipse ----------------------
         ang = np.arctan2(x[:, 1] - centroid[1], x[:, 0] - centroid[0])
-        sector = np.minimum(((ang + np.pi) / (2 * np.pi) * self.n_best).astype(int), self.n_best - 1)
+        sector = ((ang + np.pi) / (2 * np.pi) * self.n_best).astype(int)
+        sector = np.minimum(sector, self.n_best - 1)
         best_of = np.full(self.n_best, -1)
         key = np.lexsort((w, sector))  # by sector, then weight ascending
         last = np.r_[sector[key][1:] != sector[key][:-1], True]
         best_of[sector[key][last]] = key[last]
         best = best_of[best_of >= 0]
         corrected = x[best] + (targets(x[best]) - x[best, :2]) @ gain.T
-        centre_px, centre_var = _ellipse_centre(corrected[:, :2], centroid)
-        # -- systematic resampling, same correction for everyone ---------------------------
-        positions = (self._rng.random() + np.arange(j)) / j
+        centre_px, centre_var = _ellipse_centre(corrected[:, :2], centroid, blob_axes_px)
+        # -- systematic resampling, same correction for everyone; a quarter is bred anew ----
+        # on contour points drawn uniformly, so the particles keep covering the whole contour
+        # (resampling alone gathers them on the part of the contour they reached first)
+        n_bred = j // 4
+        n_kept = j - n_bred
+        positions = (self._rng.random() + np.arange(n_kept)) / n_kept
         idx = np.minimum(np.searchsorted(np.cumsum(w), positions), j - 1)
-        x = x[idx]
-        x = x + (targets(x) - x[:, :2]) @ gain.T
+        kept = x[idx]
+        kept = kept + (targets(kept) - kept[:, :2]) @ gain.T
+        bred = np.empty((n_bred, 4))
+        bred[:, :2] = contour[self._rng.integers(0, len(contour), n_bred)]
+        bred[:, 2:] = kept[:, 2:].mean(axis=0)
+        x = np.vstack([kept, bred])
         self._particles = x
         ikh = np.eye(4)
         ikh[:, :2] -= gain
@@ -715,24 +749,30 @@ class ParticleFilter:
 
 
 def _ellipse_centre(
-    points: NDArray[np.float64], fallback: NDArray[np.float64]
+    points: NDArray[np.float64],
+    fallback: NDArray[np.float64],
+    blob_axes_px: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], float]:
     """Centre of the direct least-squares ellipse through ``points`` and its variance, px^2.
 
     The variance is that of a circle fit's centre, ``2 s^2 / n`` for ``n`` points
     spread round the circle with radial residual sd ``s`` (floored at 0.01 px^2).
-    Fewer than 6 points or a degenerate fit: the blob's centroid with 1 px^2.
+    Fewer than 6 points, or a fit that is not plausible (centre farther from the
+    blob's centroid than its larger radius, or axes outside 0.5-2 times the blob's
+    equivalent ellipse): the blob's centroid with 1 px^2.
     """
     if len(points) >= 6:
         (cu, cv), (da, db), _ = cv2.fitEllipseDirect(points.astype(np.float32))
         centre = np.array([cu, cv], dtype=np.float64)
-        if (
-            np.all(np.isfinite(centre))
-            and np.isfinite(da)
-            and np.isfinite(db)
-            and min(da, db) > 0
-            and np.linalg.norm(centre - fallback) < max(da, db)
-        ):
+        axes = np.sort([da, db])[::-1]
+        ok = bool(np.all(np.isfinite(centre)) and np.all(np.isfinite(axes)) and axes[1] > 0)
+        if ok and blob_axes_px is not None and np.all(blob_axes_px > 0):
+            ratio = axes / np.sort(blob_axes_px)[::-1]
+            ok = bool(np.all((ratio > 0.5) & (ratio < 2.0)))
+            ok = ok and float(np.linalg.norm(centre - fallback)) < 0.5 * float(blob_axes_px.max())
+        elif ok:
+            ok = float(np.linalg.norm(centre - fallback)) < 0.5 * float(axes[0])
+        if ok:
             radius = 0.25 * (da + db)
             resid = np.linalg.norm(points - centre, axis=1) - radius
             return centre, max(2.0 * float(np.mean(resid**2)) / len(points), 0.01)

@@ -46,10 +46,14 @@ class Centreline:
     points_mm : (N, 3) ndarray of float, mm
         The centre in Reference; NaN where lost or without a valid pose.
     covariances_mm2 : (N, 3, 3) ndarray of float, mm^2
-        Covariance of ``points_mm`` from the tracker's posterior covariance of
-        ``(u, v)`` through the chain (``J Sigma_uv J^T`` with ``J`` the first two
-        columns of ImageToReference): in-plane only, it does not include the
-        calibration's or the tracker's own errors. NaN where lost.
+        Covariance of ``points_mm``: the tracker's posterior covariance of ``(u, v)``
+        through the chain (``J Sigma_uv J^T`` with ``J`` the first two columns of
+        ImageToReference, in-plane), plus — when the calibration file carries an
+        uncertainty block — the calibration's parameter covariance mapped to the
+        point (``uscal.calib.uncertainty.image_point_jacobian``) and rotated into
+        Reference. The calibration's share is the same error in every frame
+        (systematic), so it does not average out along the centreline. The
+        tracker's own pose error is not included. NaN where lost.
     status : (N,) ndarray of str
         "measured", "bridged" or "lost".
     image_to_reference : (N, 4, 4) ndarray of float
@@ -232,6 +236,15 @@ def reconstruct(
     jac = image_to_reference[:, :3, :2]
     covs = np.full((n, 3, 3), np.nan)
     covs[ok] = np.einsum("nij,njk,nlk->nil", jac[ok], track.covariances_px2[ok], jac[ok])
+    if calibration.parameter_covariance is not None and np.any(ok):
+        from uscal.calib.uncertainty import image_point_jacobian, point_covariance
+
+        g = image_point_jacobian(image_to_probe, track.positions_px[ok],
+                                 calibration.parameter_names)
+        probe_cov = point_covariance(g, calibration.parameter_covariance)
+        rot = probe_to_reference[ok, :3, :3]
+        covs[ok] += np.einsum("nij,njk,nlk->nil", rot, probe_cov, rot)
+        notes.append("point covariances include the calibration's parameter covariance")
     points_px = track.positions_px.copy()
     points_px[track.status == "lost"] = np.nan
     return Centreline(

@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
 from uscal.trackers.sequence import TrackedSequence
@@ -229,18 +229,22 @@ def default_image_to_probe(
     return t
 
 
-def _smooth_noise(rng: np.random.Generator, n_terms: int = 3) -> tuple[NDArray, NDArray, NDArray]:
-    """Random smooth functions of tau in [0, 1]: sums of sines (amplitudes, freqs, phases)."""
-    amp = rng.normal(0.0, 1.0, n_terms) / np.arange(1, n_terms + 1)
-    freq = rng.uniform(0.5, 2.5, n_terms) * np.arange(1, n_terms + 1)
+def _smooth_noise(
+    rng: np.random.Generator, n_terms: int = 3, base_hz: float = 0.15
+) -> tuple[NDArray, NDArray, NDArray]:
+    """A random smooth function of time: a sum of sines (amplitudes, frequencies in Hz,
+    phases), the k-th term at about ``k * base_hz`` with amplitude ``1 / k``."""
+    k = np.arange(1, n_terms + 1)
+    amp = rng.normal(0.0, 1.0, n_terms) / k
+    freq = rng.uniform(0.6, 1.4, n_terms) * base_hz * k
     phase = rng.uniform(0, 2 * np.pi, n_terms)
     return amp, freq, phase
 
 
-def _eval_noise(params: tuple[NDArray, NDArray, NDArray], tau: NDArray) -> NDArray:
+def _eval_noise(params: tuple[NDArray, NDArray, NDArray], time_s: NDArray) -> NDArray:
     amp, freq, phase = params
-    return np.sum(amp[:, None] * np.sin(2 * np.pi * freq[:, None] * tau[None, :] + phase[:, None]),
-                  axis=0)
+    arg = 2 * np.pi * freq[:, None] * time_s[None, :] + phase[:, None]
+    return np.sum(amp[:, None] * np.sin(arg), axis=0)
 
 
 def simulate_tracked_sweep(
@@ -320,19 +324,20 @@ def simulate_tracked_sweep(
     tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
 
     speed_f, speed_phase = float(rng.uniform(1.0, 2.5)), float(rng.uniform(0, 2 * np.pi))
-    tilt_a, tilt_b, roll = (_smooth_noise(rng) for _ in range(3))
-    drift_u, drift_v = _smooth_noise(rng), _smooth_noise(rng)
+    tilt_a, tilt_b, roll = (_smooth_noise(rng, base_hz=0.3) for _ in range(3))
+    drift_u, drift_v = _smooth_noise(rng, base_hz=0.15), _smooth_noise(rng, base_hz=0.15)
     duration = (n_frames - 1) / frame_rate_hz
     t0 = 100.0 + float(rng.uniform(0, 10))
 
     def pose(times: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """ImageToReference (M, 4, 4), curve point (M, 3), image position (M, 2) at times."""
-        tau = np.clip((times - t0) / duration, 0.0, 1.0)
+        tau = (times - t0) / duration  # not clipped: the tracker stream starts before t0
+        ts = tau * duration  # s since the start
         # monotonic progress with a varying speed (0.47..1.53 of the mean)
         om = 2 * np.pi * speed_f
         frac = tau + 0.4 * (np.sin(om * tau + speed_phase) - np.sin(speed_phase)
                             - tau * (np.sin(om + speed_phase) - np.sin(speed_phase))) / om
-        s = margin + (total - 2 * margin) * np.clip(frac, 0.0, 1.0)
+        s = np.clip(margin + (total - 2 * margin) * frac, 0.0, total)
         c = np.stack([np.interp(s, arclength, curve[:, i]) for i in range(3)], axis=1)
         tg = np.stack([np.interp(s, arclength, tangents[:, i]) for i in range(3)], axis=1)
         tg /= np.linalg.norm(tg, axis=1, keepdims=True)
@@ -343,14 +348,14 @@ def simulate_tracked_sweep(
         base = np.stack([lat, a, tg], axis=2)  # columns: u axis, v axis, normal
         k = np.deg2rad(tilt_deg) / 1.8
         rotvec = (
-            k * _eval_noise(tilt_a, tau)[:, None] * lat
-            + k * _eval_noise(tilt_b, tau)[:, None] * a
-            + 0.5 * k * _eval_noise(roll, tau)[:, None] * tg
+            k * _eval_noise(tilt_a, ts)[:, None] * lat
+            + k * _eval_noise(tilt_b, ts)[:, None] * a
+            + 0.5 * k * _eval_noise(roll, ts)[:, None] * tg
         )
         rot = Rotation.from_rotvec(rotvec).as_matrix() @ base
         uv = np.stack(
-            [w / 2.0 + 0.18 * w * np.tanh(_eval_noise(drift_u, tau) / 2),
-             0.42 * h + 0.12 * h * np.tanh(_eval_noise(drift_v, tau) / 2)], axis=1
+            [w / 2.0 + 0.18 * w * np.tanh(_eval_noise(drift_u, ts) / 2),
+             0.42 * h + 0.12 * h * np.tanh(_eval_noise(drift_v, ts) / 2)], axis=1
         )
         m = np.tile(np.eye(4), (len(times), 1, 1))
         m[:, :3, 0] = rot[:, :, 0] * sp
@@ -373,7 +378,8 @@ def simulate_tracked_sweep(
     recorded, _, _ = pose(times - tracker_lag_s)
     p2r = probe_to_reference(recorded)
     ref_to_tracker = np.eye(4)
-    ref_to_tracker[:3, :3] = Rotation.from_euler("zyx", [30.0, -20.0, 10.0], degrees=True).as_matrix()
+    rot = Rotation.from_euler("zyx", [30.0, -20.0, 10.0], degrees=True)
+    ref_to_tracker[:3, :3] = rot.as_matrix()
     ref_to_tracker[:3, 3] = [150.0, -80.0, -1200.0]
     probe_to_tracker = ref_to_tracker @ p2r
 
@@ -396,11 +402,14 @@ def simulate_tracked_sweep(
             near = int(np.argmin(np.linalg.norm(curve - points[k], axis=1)))
             span = int(np.ceil(4.0 * radius_mm / 0.05)) + 2
             local = _Polylines([curve[max(near - span, 0) : near + span + 1]])
-            _draw_section(img, image_to_reference[k], centres[k], local, radius_mm, sp, rng, speckle)
+            _draw_section(
+                img, image_to_reference[k], centres[k], local, radius_mm, sp, rng, speckle
+            )
         if k in distractor_at:
             du, dv, size = distractor_at[k]
             blob = np.clip(size - np.hypot(uu - du, (vv - dv) * 0.8) + 0.5, 0.0, 1.0)
-            img = np.maximum(img, 215.0 * blob * (rng.uniform(0.85, 1.0, img.shape) if speckle else 1))
+            grain = rng.uniform(0.85, 1.0, img.shape) if speckle else 1.0
+            img = np.maximum(img, 215.0 * blob * grain)
         images[k] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
     sequence = TrackedSequence(
@@ -439,7 +448,7 @@ def _events(rng: np.random.Generator, n: int, rate: float, shortest: int, longes
     mask = np.zeros(n, bool)
     if rate <= 0:
         return mask
-    target = int(round(rate * n))
+    target = round(rate * n)
     for _ in range(10 * n):
         if mask.sum() >= target:
             break
@@ -472,7 +481,7 @@ def _draw_section(
     """Draw the tube's cross-section (anti-aliased) and its comet tail into ``img``."""
     h, w = img.shape
     half = int(np.ceil(2.0 * radius_mm / sp)) + 4
-    u0, v0 = int(round(centre_px[0])), int(round(centre_px[1]))
+    u0, v0 = round(float(centre_px[0])), round(float(centre_px[1]))
     ua, ub = max(u0 - half, 0), min(u0 + half + 1, w)
     va, vb = max(v0 - half, 0), min(v0 + half + 1, h)
     if ua >= ub or va >= vb:
@@ -493,7 +502,8 @@ def _draw_section(
     bottom = va + np.array([np.flatnonzero(cover[:, c] > 0.5).max() for c in cols])
     depth_px = int(np.ceil(6.0 / sp))
     dz = np.arange(1, depth_px + 1)
-    profile = 115.0 * np.exp(-dz * sp / 2.5) * (0.55 + 0.45 * np.cos(2 * np.pi * dz * sp / 0.9)) ** 2
+    bands = (0.55 + 0.45 * np.cos(2 * np.pi * dz * sp / 0.9)) ** 2  # reverberations, 0.9 mm
+    profile = 115.0 * np.exp(-dz * sp / 2.5) * bands
     lateral = np.sin(np.pi * (np.arange(cols.size) + 0.5) / cols.size) * width
     for j, c in enumerate(cols):
         rows = bottom[j] + dz
