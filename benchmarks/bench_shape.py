@@ -23,6 +23,8 @@ A PNG of the four reconstructed catheters goes to OUT_DIR (default benchmarks/ou
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -116,18 +118,23 @@ def end_to_end(folder: Path) -> None:
     write_json(cal, sim.truth.calibration_dict())
     print(f"capture {capture.stat().st_size / 1e6:.1f} MB (zlib)")
     exe = Path(sys.executable).with_name("uscal")
-    print(f"{'method':<10}{'wall (s)':>10}{'  (best of 3)'}")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+          "(wall time includes waiting for the CPU; CPU time = user + sys of the process)")
+    print(f"{'method':<10}{'wall (s)':>10}{'CPU (s)':>10}   (best of 3)")
     for extra in (["--method", "kf"], ["--method", "akf"], ["--method", "akf", "--smooth"],
                   ["--method", "pf"]):
-        walls = []
+        walls, cpus = [], []
         for _ in range(3):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
             t = time.perf_counter()
             command = [str(exe), "shape", str(capture), "--calibration", str(cal), "-o",
                        str(folder / "c.csv"), *extra]
             subprocess.run(command, check=True, capture_output=True)
             walls.append(time.perf_counter() - t)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
         name = extra[1] + ("+rts" if "--smooth" in extra else "")
-        print(f"{name:<10}{min(walls):>10.2f}")
+        print(f"{name:<10}{min(walls):>10.2f}{min(cpus):>10.2f}")
 
 
 def sweeps(seeds: int) -> None:

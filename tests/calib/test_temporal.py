@@ -113,14 +113,19 @@ def test_short_tracker_stream_is_cropped_not_clamped() -> None:
     assert res.n_samples < 0.55 * rec.video.n_frames  # only the covered part is compared
 
 
-def test_roi_excludes_a_brighter_artefact() -> None:
+def test_static_bright_band_roi_or_median_background() -> None:
+    """A static band brighter than the line (ring-down, a fixed reverberation)."""
     rec = _record(0.05, seed=9)
     images = rec.video.images.copy()
-    images[:, 70:73, :] = 255  # a static bright band near the bottom edge of the image
+    images[:, 2:5, :] = 255  # near the transducer, where ring-down is
     video = dataclasses.replace(rec.video, images=images)
-    with pytest.raises(DegenerateDataError, match=r"moves .* px"):
-        temporal_calibration(video, rec.tracker, n_bootstrap=N_BOOT)
-    res = temporal_calibration(video, rec.tracker, roi_px=(0, 0, 95, 68), n_bootstrap=N_BOOT)
+    with pytest.raises(DegenerateDataError, match=r"moves .* px"):  # PLUS's raw signal
+        temporal_calibration(video, rec.tracker, background="none", n_bootstrap=N_BOOT)
+    res = temporal_calibration(video, rec.tracker, roi_px=(0, 8, 95, 79), background="none",
+                               n_bootstrap=N_BOOT)
+    assert abs(res.tracker_lag_s - 0.05) < LAG_TOL_S
+    # without an ROI, the default removes each pixel's median over time first
+    res = temporal_calibration(video, rec.tracker, n_bootstrap=N_BOOT)
     assert abs(res.tracker_lag_s - 0.05) < LAG_TOL_S
 
 
@@ -306,3 +311,58 @@ def test_cli_tracker_table_must_be_converted(
     assert main(["temporal", str(files / "video.igs.mha"), str(table), "-o", str(out)]) == 2
     assert "uscal convert" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_nwire_dots_signal_recovers_the_lag(recording: LineRecording) -> None:
+    """Dots that move with the probe's height (as when it moves up and down over the wires)."""
+    from uscal.calib.temporal import video_points_signal
+
+    offsets = np.array([[u, dv] for u in (20.0, 48.0, 76.0) for dv in (-6.0, 0.0, 6.0)])
+    pts = offsets[None, :, :] + np.stack(
+        [np.zeros_like(recording.line_v_px), recording.line_v_px], axis=1
+    )[:, None, :]
+    pts = pts + np.random.default_rng(4).normal(0.0, 0.2, pts.shape)
+    pts[::17, 3] = np.nan  # a lost dot: that frame is left out, not averaged without it
+    sig = video_points_signal(pts, recording.video.timestamps_s)
+    assert sig.kind == "nwire" and len(sig.values_px) == recording.video.n_frames - 11
+    poses, valid = frame_transforms(recording.tracker, "ProbeToReference")
+    trk = tracker_position_signal(recording.tracker.timestamps_s, poses, valid)
+    res = estimate_lag(sig, trk, n_bootstrap=N_BOOT)
+    assert abs(res.tracker_lag_s - recording.tracker_lag_s) < LAG_TOL_S
+
+
+def test_refuses_signals_that_do_not_match() -> None:
+    """An N-wire sweep along the wires barely moves the mean dot position."""
+    from uscal.calib.temporal import video_points_signal
+    from uscal.phantoms.builtin import builtin_phantom
+    from uscal.phantoms.simulate import simulate_nwire_geometry
+    from uscal.trackers.se3 import invert
+
+    sim = simulate_nwire_geometry(builtin_phantom("fcal-2.0").definition, n_frames=200, seed=3,
+                                  tracker_lag_s=0.1, tracker_noise_mm=0.1)
+    sig = video_points_signal(sim.points_px, sim.timestamps_s)
+    p2r = invert(sim.reference_to_tracker_measured) @ sim.probe_to_tracker
+    trk = tracker_position_signal(sim.timestamps_s, p2r, np.ones(sim.n_frames, dtype=bool))
+    with pytest.raises(DegenerateDataError, match=r"does not follow the probe's motion"):
+        estimate_lag(sig, trk, n_bootstrap=N_BOOT)
+
+
+def test_tracker_without_reference_tool_uses_the_tracker_frame(
+    recording: LineRecording, caplog: pytest.LogCaptureFixture
+) -> None:
+    trk = recording.tracker
+    probe_only = dataclasses.replace(
+        trk,
+        transforms={"ProbeToTracker": trk.transforms["ProbeToTracker"]},
+        transform_valid={"ProbeToTracker": trk.transform_valid["ProbeToTracker"]},
+    )
+    res = temporal_calibration(recording.video, probe_only, n_bootstrap=N_BOOT)
+    assert abs(res.tracker_lag_s - recording.tracker_lag_s) < LAG_TOL_S
+    assert "using ProbeToTracker" in caplog.text
+
+
+def test_fast_irregular_motion_is_not_ambiguous() -> None:
+    """Up and down every 0.8 s, but irregular: false minima exist, yet none can win."""
+    rec = _record(0.1, seed=2, period_s=0.8)
+    res = temporal_calibration(rec.video, rec.tracker, n_bootstrap=N_BOOT)
+    assert abs(res.tracker_lag_s - 0.1) < LAG_TOL_S

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import DegenerateDataError, InputError
@@ -355,3 +357,20 @@ def test_add_uncertainty_fills_the_result_block(nwire_result, tmp_path: Path) ->
     assert d["radius95_mm"]["centre"] > d["radius95_capture_only_mm"]["centre"]
     path = write_error_map_of(filled, tmp_path / "error_map.png")
     assert path is not None and path.read_bytes()[:4] == b"\x89PNG"
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.lists(st.floats(0.01, 10.0), min_size=3, max_size=3),
+    st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
+    st.floats(0.1, 10.0),
+)
+def test_radius95_invariants(eigenvalues: list[float], rotvec: list[float], k: float) -> None:
+    """radius95 depends on the eigenvalues only, scales with the sd, lies between 1.96 and 2.80."""
+    rot = Rotation.from_rotvec(rotvec).as_matrix()
+    cov = rot @ np.diag(eigenvalues) @ rot.T
+    r = float(radius95(cov))
+    assert float(radius95(np.diag(eigenvalues))) == pytest.approx(r, rel=1e-6)
+    assert float(radius95(k**2 * cov)) == pytest.approx(k * r, rel=1e-6)
+    sd_max = math.sqrt(max(eigenvalues))
+    assert 1.959 * sd_max <= r <= RADIUS95_ISOTROPIC * sd_max * (1 + 1e-9)

@@ -147,8 +147,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Reconstruct the centreline and write the CSV (and the report)."""
-    import logging
-
     import numpy as np
 
     from uscal._errors import InputError
@@ -158,7 +156,6 @@ def run(args: argparse.Namespace) -> int:
     from uscal.shape.segmentation import SegmentationOptions
     from uscal.trackers.io import read_sequence
 
-    log = logging.getLogger("uscal.shape")
     if args.smooth and args.method == "pf":
         raise InputError("--smooth works with --method kf or akf, not pf")
     if args.max_gap_frames < 0:
@@ -213,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
         f"{counts['bridged']} bridged, {counts['lost']} lost ({centreline.method})"
     )
     for note in centreline.notes:
-        log.info("%s", note)
+        print(f"note: {note}")
     if comparison is not None:
         c = comparison
         print(

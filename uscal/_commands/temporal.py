@@ -40,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(needs --config)")
     p.add_argument("--roi", type=int, nargs=4, metavar=("U_MIN", "V_MIN", "U_MAX", "V_MAX"),
                    help="region of interest of the line, px, inclusive (default: whole image)")
+    p.add_argument("--background", choices=("auto", "none", "median"), default="auto",
+                   help="line signal: remove each pixel's median over time first (median), "
+                        "never (none, as PLUS), or when the raw line hardly moves (auto)")
     p.add_argument("--config", type=Path, metavar="PLUSCONFIG.xml",
                    help="PLUS device set with the phantom and Segmentation (for --signal nwire)")
     p.add_argument("--bootstrap", type=int, default=200, metavar="B",
@@ -92,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         probe_transform=args.probe_transform,
         signal=args.signal,
         roi_px=tuple(args.roi) if args.roi is not None else None,
+        background=args.background,
         phantom=phantom,
         segmentation=segmentation,
         max_lag_s=args.max_lag,

@@ -70,8 +70,11 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "MAX_CONDITION",
+    "NOISE_MODELS",
+    "FrameNoise",
     "NonlinearSolution",
     "count_motion_reversals",
+    "frame_noise_components",
     "refine_nonlinear",
     "smooth_pose_track",
     "split_image_to_probe",
@@ -272,6 +275,8 @@ class NonlinearSolution:
         Solve / outlier-exclusion rounds.
     cost : float
         Final value of the robust cost.
+    noise : FrameNoise or None
+        The estimated frame variance components (``noise_model="frame"``).
     """
 
     image_to_probe: NDArray[np.float64]
@@ -290,6 +295,7 @@ class NonlinearSolution:
     condition_number: float
     rounds: int
     cost: float
+    noise: FrameNoise | None = None
 
 
 class _Model:
@@ -506,6 +512,182 @@ def _frame_rms(res: NDArray[np.float64], frames: NDArray[np.int64], n: int) -> N
         return np.sqrt(total / count)
 
 
+NOISE_MODELS = ("independent", "frame", "pose")
+"""Residual models: independent residuals; a per-frame common in-plane shift plus the
+rest; a per-frame random 3D translation of the wires (pose error) plus the rest."""
+
+
+@dataclass(frozen=True, slots=True)
+class FrameNoise:
+    """Variance components of the in-plane residuals, per image axis (mm^2).
+
+    The residuals of one frame's wires share a common shift (pose or
+    registration error): per axis, the covariance of a frame's n residuals is
+    ``common_var * 1 1^T + rest_var * I`` (a one-way random-effect model).
+    """
+
+    common_var_mm2: NDArray[np.float64]  # (2,) x, y
+    rest_var_mm2: NDArray[np.float64]  # (2,) x, y
+    pose_cov_mm2: NDArray[np.float64] | None = None  # (3, 3) Probe frame ("pose" model)
+
+
+def pose_noise_components(
+    residuals_mm: NDArray[np.float64],
+    translation_jacobian: NDArray[np.float64],
+    frames: NDArray[np.int64],
+) -> FrameNoise:
+    """Moment estimate of a per-frame random 3D translation plus independent dot noise.
+
+    Model: the residuals of frame f are ``r_f = A_f delta_f + e``, ``A_f`` the
+    derivative of the residuals with respect to a translation of the frame's
+    wires (minus the Jacobian's translation columns: a wire moved by delta
+    crosses the plane at ``Pi delta``, which for an oblique wire includes its
+    elevation), ``delta_f ~ N(0, Sigma)`` and ``e ~ N(0, s^2 I)``. With the
+    per-frame least-squares ``delta_f`` and residual sum of squares,
+    ``s^2 = sum RSS_f / sum (2 n_f - 3)`` and
+    ``Sigma = mean_f(delta_f delta_f^T) - s^2 mean_f((A_f^T A_f)^-1)``
+    (projected on the positive semi-definite cone).
+    """
+    r = residuals_mm.reshape(-1, 2)
+    a = -translation_jacobian.reshape(len(r), 2, 3)
+    rss = dof = 0.0
+    outer, spread, k = np.zeros((3, 3)), np.zeros((3, 3)), 0
+    starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]])
+    for lo, hi in zip(starts, np.r_[starts[1:], len(frames)], strict=True):
+        if hi - lo < 2:
+            continue
+        af, rf = a[lo:hi].reshape(-1, 3), r[lo:hi].reshape(-1)
+        ata = af.T @ af
+        delta = np.linalg.solve(ata, af.T @ rf)
+        rss += float(np.sum((rf - af @ delta) ** 2))
+        dof += 2 * (hi - lo) - 3
+        outer += np.outer(delta, delta)
+        spread += np.linalg.inv(ata)
+        k += 1
+    s2 = rss / dof if dof > 0 else float(np.mean(r**2))
+    cov = (outer - s2 * spread) / max(k, 1)
+    eig, vec = np.linalg.eigh(0.5 * (cov + cov.T))
+    cov = (vec * np.maximum(eig, 0.0)) @ vec.T
+    return FrameNoise(
+        common_var_mm2=np.full(2, np.nan), rest_var_mm2=np.full(2, s2), pose_cov_mm2=cov
+    )
+
+
+def _pose_whitener(
+    translation_jacobian: NDArray[np.float64], frames: NDArray[np.int64], noise: FrameNoise
+) -> Callable[..., tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
+    """``(res, jac) -> (W res, W jac)``: ``W = s C^(-1/2)`` per frame, ``C = A Sigma A^T + s^2 I``.
+
+    ``A`` is minus the translation columns of the Jacobian (at the round's start).
+    """
+    from scipy.sparse import block_diag
+
+    a = -translation_jacobian.reshape(-1, 2, 3)
+    s2 = float(noise.rest_var_mm2[0])
+    cov = noise.pose_cov_mm2
+    blocks = []
+    starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]])
+    for lo, hi in zip(starts, np.r_[starts[1:], len(frames)], strict=True):
+        af = a[lo:hi].reshape(-1, 3)
+        c = af @ cov @ af.T + s2 * np.eye(len(af))
+        eig, vec = np.linalg.eigh(c)
+        blocks.append((vec / np.sqrt(eig)) @ vec.T * np.sqrt(s2))
+    w = block_diag(blocks, format="csr")
+
+    def apply(res, jac=None):
+        return w @ res, None if jac is None else np.asarray(w @ jac)
+
+    return apply
+
+
+def frame_noise_components(
+    residuals_mm: NDArray[np.float64], frames: NDArray[np.int64], n_frames: int
+) -> FrameNoise:
+    """Method-of-moments (one-way ANOVA) estimate of the frame random-effect variances.
+
+    Parameters
+    ----------
+    residuals_mm : (2M,) ndarray of float, mm
+        In-plane residuals (x, y alternating) of M dots.
+    frames : (M,) ndarray of int
+        Frame of each dot.
+    n_frames : int
+
+    Returns
+    -------
+    FrameNoise
+        ``rest_var`` = pooled within-frame variance (``sum (r - mean_f)^2 /
+        sum (n_f - 1)``), ``common_var`` = ``mean_f(mean_f^2) - rest_var
+        mean_f(1 / n_f)`` (floored at 0).
+
+    References
+    ----------
+    Searle S. R., Casella G., McCulloch C. E., "Variance Components", Wiley
+    1992, sect. 3.5 (ANOVA estimators of the one-way random model).
+    """
+    r = residuals_mm.reshape(-1, 2)
+    count = np.bincount(frames, minlength=n_frames).astype(np.float64)
+    has = count > 0
+    common, rest = np.zeros(2), np.zeros(2)
+    for axis in range(2):
+        mean = np.bincount(frames, weights=r[:, axis], minlength=n_frames)[has] / count[has]
+        full = np.zeros(n_frames)
+        full[has] = mean
+        dof = float(np.sum(count[has] - 1.0))
+        within = float(np.sum((r[:, axis] - full[frames]) ** 2))
+        rest[axis] = within / dof if dof > 0 else float(np.mean(r[:, axis] ** 2))
+        spread = rest[axis] * float(np.mean(1.0 / count[has]))
+        common[axis] = max(float(np.mean(mean**2)) - spread, 0.0)
+    return FrameNoise(common_var_mm2=common, rest_var_mm2=rest)
+
+
+def _whiten(
+    res: NDArray[np.float64],
+    jac: NDArray[np.float64] | None,
+    frames: NDArray[np.int64],
+    n_frames: int,
+    noise: FrameNoise,
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Residuals (and Jacobian) premultiplied by the inverse square root of the frame covariance.
+
+    Per frame and axis, ``C = s_c^2 1 1^T + s_i^2 I`` (n dots) has
+    ``C^(-1/2) = (I - (k / n) 1 1^T) / s_i`` with ``k = 1 - s_i / sqrt(s_i^2 + n s_c^2)``:
+    a fraction k of the frame's mean residual is removed. The result is scaled
+    by the mean ``s_i`` of the two axes, so it stays in mm (the Huber scale and
+    the frame-outlier rule keep their meaning).
+    """
+    r = res.reshape(-1, 2)
+    count = np.bincount(frames, minlength=n_frames).astype(np.float64)
+    n = np.maximum(count, 1.0)
+    s_i = np.sqrt(np.maximum(noise.rest_var_mm2, 1e-12))
+    out_r = np.empty_like(r)
+    out_j = None if jac is None else np.empty_like(jac.reshape(len(r), 2, -1))
+    j = None if jac is None else jac.reshape(len(r), 2, -1)
+    for axis in range(2):
+        k = 1.0 - s_i[axis] / np.sqrt(s_i[axis] ** 2 + n * noise.common_var_mm2[axis])
+        gain = float(s_i.mean() / s_i[axis])
+        coef = (k / n)[frames]
+        mean_r = np.bincount(frames, weights=r[:, axis], minlength=n_frames)
+        out_r[:, axis] = gain * (r[:, axis] - coef * mean_r[frames])
+        if j is not None:
+            for col in range(j.shape[2]):
+                sums = np.bincount(frames, weights=j[:, axis, col], minlength=n_frames)
+                out_j[:, axis, col] = gain * (j[:, axis, col] - coef * sums[frames])
+    return out_r.reshape(-1), None if out_j is None else out_j.reshape(len(res), -1)
+
+
+def _whitener(
+    model: _Model, x: NDArray[np.float64], r0: NDArray[np.float64], lag: float, noise: FrameNoise
+) -> Callable[..., tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
+    """The whitening of ``model``'s current frames under ``noise`` (fixed for one round)."""
+    frames = model.obs_frame.copy()
+    n_frames = len(model.points)
+    if noise.pose_cov_mm2 is None:
+        return lambda r, j=None: _whiten(r, j, frames, n_frames, noise)
+    _, jac = model.evaluate(x, r0, jacobian=True, fixed_lag=lag)
+    return _pose_whitener(jac[:, 3:6], frames, noise)
+
+
 def refine_nonlinear(
     points_px: ArrayLike,
     probe_to_reference: ArrayLike,
@@ -522,6 +704,7 @@ def refine_nonlinear(
     tracker_lag_s: float = 0.0,
     max_lag_s: float = 0.5,
     robust_scale_mm: float | None = None,
+    noise_model: str = "independent",
     n_sigma: float = 3.0,
     max_rounds: int = 6,
     max_condition: float = MAX_CONDITION,
@@ -560,6 +743,17 @@ def refine_nonlinear(
     robust_scale_mm : float, optional
         Huber scale of the residuals; default adaptive (2.5 robust sigmas of
         the previous round, 1 mm in the first).
+    noise_model : {"independent", "frame", "pose"}
+        ``"independent"``: every residual counts alike (ordinary robust least
+        squares). ``"frame"``: generalised least squares for residuals that
+        share a per-frame common shift: per axis the covariance of a frame's
+        residuals is ``s_c^2 1 1^T + s_i^2 I``, its components estimated from
+        the residuals (:func:`frame_noise_components`) and the fit repeated
+        until they settle (iterated feasible GLS; Huber loss and frame-outlier
+        rule on the whitened residuals). ``"pose"``: the same with a per-frame
+        random 3D translation of the wires instead of an in-plane shift
+        (:func:`pose_noise_components`), so that a frame's elevation error,
+        which moves only the crossings of oblique wires, is modelled too.
     n_sigma : float
         Frame-outlier threshold, in robust sigmas of the per-frame RMS.
     max_rounds : int
@@ -582,6 +776,10 @@ def refine_nonlinear(
         number and the weakest parameter), or a sweep whose velocity never
         reverses when estimating the lag.
     """
+    if noise_model not in NOISE_MODELS:
+        raise InputError(
+            f"noise_model must be one of {', '.join(NOISE_MODELS)}, got {noise_model!r}"
+        )
     pts = np.asarray(points_px, dtype=np.float64)
     p2r = np.asarray(probe_to_reference, dtype=np.float64)
     ph2r = np.asarray(phantom_to_reference, dtype=np.float64)
@@ -679,21 +877,42 @@ def refine_nonlinear(
         )
 
     scale = 1.0 if robust_scale_mm is None else float(robust_scale_mm)
+    noise: FrameNoise | None = None
+    sizes = np.zeros(0)
     rounds, result = 0, None
     while rounds < max_rounds:
         rounds += 1
         model.set_frames(used)
+        whitener = None if noise is None else _whitener(model, x, r0, fixed_lag, noise)
 
-        def fun_jac(z, _r0=r0):
-            return model.evaluate(z, _r0, jacobian=True, fixed_lag=fixed_lag)
+        def fun_jac(z, _r0=r0, _w=whitener):
+            res_z, jac_z = model.evaluate(z, _r0, jacobian=True, fixed_lag=fixed_lag)
+            return (res_z, jac_z) if _w is None else _w(res_z, jac_z)
 
         result = _huber_levenberg_marquardt(fun_jac, x, lower, upper, f_scale=scale)
         # re-centre the rotation so that w stays small (exact: R = exp([w]) R0)
         _, rot, *_ = model.unpack(result.x, r0)
         r0, x = rot, result.x.copy()
         x[:3] = 0.0
+        settled = True
+        if noise_model != "independent":
+            res_u, jac_u = model.evaluate(x, r0, jacobian=True, fixed_lag=fixed_lag)
+            if noise_model == "frame":
+                noise = frame_noise_components(res_u, model.obs_frame, n_frames)
+                new_sizes = np.concatenate([noise.common_var_mm2, noise.rest_var_mm2])
+            else:
+                noise = pose_noise_components(res_u, jac_u[:, 3:6], model.obs_frame)
+                assert noise.pose_cov_mm2 is not None
+                new_sizes = np.concatenate([noise.pose_cov_mm2.ravel(), noise.rest_var_mm2])
+            # iterated feasible GLS: stop once the variance components settle
+            settled = sizes.shape == new_sizes.shape and np.allclose(
+                np.sqrt(np.abs(new_sizes)), np.sqrt(np.abs(sizes)), rtol=0.01, atol=1e-4
+            )
+            sizes = new_sizes
         model.set_frames(candidate & enough)
         res_all = model.evaluate(x, r0, jacobian=False, fixed_lag=fixed_lag)
+        if noise is not None:
+            res_all = _whitener(model, x, r0, fixed_lag, noise)(res_all)[0]
         frame_rms = _frame_rms(res_all, model.obs_frame, n_frames)
         in_use = frame_rms[used]
         med = float(np.median(in_use))
@@ -703,10 +922,15 @@ def refine_nonlinear(
             scale = max(2.5 * 1.4826 * float(np.median(np.abs(res_used))), 1e-3)
         threshold = med + n_sigma * max(mad, 1e-6)
         new_used = candidate & enough & (frame_rms <= threshold)
-        if np.array_equal(new_used, used) or not new_used.any():
+        if (np.array_equal(new_used, used) and settled) or not new_used.any():
             break
         used = new_used
     assert result is not None
+    if noise is not None:  # report the plain in-plane RMS of every frame
+        model.set_frames(candidate & enough)
+        frame_rms = _frame_rms(
+            model.evaluate(x, r0, jacobian=False, fixed_lag=fixed_lag), model.obs_frame, n_frames
+        )
     model.set_frames(used)
     res, jac_opt = model.evaluate(x, r0, jacobian=True, fixed_lag=fixed_lag)
     _, rot, t, sx, sy, phi, rho, lag = model.unpack(x, r0)
@@ -734,8 +958,8 @@ def refine_nonlinear(
             pts, p2r, ph2r, a, d, seed, isotropic=isotropic, refine_phantom=refine_phantom,
             estimate_lag=True, timestamps_s=timestamps_s, pose_track=pose_track,
             tracker_lag_s=float(lag), max_lag_s=NARROW_LAG_S, robust_scale_mm=robust_scale_mm,
-            n_sigma=n_sigma, max_rounds=max_rounds, max_condition=max_condition,
-            method_name=method_name,
+            noise_model=noise_model, n_sigma=n_sigma, max_rounds=max_rounds,
+            max_condition=max_condition, method_name=method_name,
         )
         return dataclasses.replace(narrow, rounds=narrow.rounds + rounds)
     logger.info(
@@ -763,4 +987,5 @@ def refine_nonlinear(
         condition_number=_condition(jac_opt),
         rounds=rounds,
         cost=float(result.cost),
+        noise=noise,
     )

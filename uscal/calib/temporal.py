@@ -63,7 +63,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal._errors import DegenerateDataError, InputError, TimestampError
+from uscal._errors import DegenerateDataError, InputError, NoTransformPathError, TimestampError
 from uscal._validation import check_choice
 from uscal.calib._resampling import default_block_length, moving_block_indices
 from uscal.trackers.sequence import TrackedSequence
@@ -152,6 +152,7 @@ def scanline_points(
     roi_px: tuple[int, int, int, int] | None = None,
     n_scanlines: int = 40,
     threshold_fraction: float = 0.5,
+    subtract_median: bool = False,
 ) -> NDArray[np.float64]:
     """Intensity-weighted line points along vertical scanlines of every image.
 
@@ -170,6 +171,9 @@ def scanline_points(
     n_scanlines : number of columns sampled.
     threshold_fraction : fraction of (max - median) above the median that
         counts as part of a line.
+    subtract_median : subtract each scanline pixel's median over the frames
+        first (clipped at 0), so that static bright structures (transducer
+        ring-down, a fixed reverberation) vanish and only what moves remains.
 
     Returns
     -------
@@ -189,6 +193,8 @@ def scanline_points(
     s = len(cols)
     # profiles: (N*S, L) along v inside the ROI
     prof = images[:, v0 : v1 + 1, :][:, :, cols].astype(np.float64)
+    if subtract_median:
+        prof = np.clip(prof - np.median(prof, axis=0, keepdims=True), 0.0, None)
     prof = np.transpose(prof, (0, 2, 1)).reshape(n * s, -1)
     length = prof.shape[1]
     med = np.median(prof, axis=1, keepdims=True)
@@ -289,6 +295,7 @@ def video_line_signal(
     roi_px: tuple[int, int, int, int] | None = None,
     n_scanlines: int = 40,
     max_slope: float = 1.0,
+    background: Literal["none", "median", "auto"] = "auto",
     source: str = "video",
 ) -> VideoSignal:
     """The line signal of a water-tank (or any flat-reflector) recording.
@@ -301,6 +308,11 @@ def video_line_signal(
     roi_px : (u_min, v_min, u_max, v_max) region of interest, px, inclusive.
     n_scanlines : columns sampled across the ROI.
     max_slope : steepest accepted line, px per px (1 = 45 degrees).
+    background : ``"none"`` (raw intensities, as PLUS), ``"median"`` (each
+        pixel's median over the frames removed first: static bright structures
+        vanish) or ``"auto"`` (raw, and the median-removed images when the raw
+        line hardly moves or is rarely found -- e.g. when ring-down near the
+        transducer outshines the tank bottom and no ROI was given).
     source : name for messages (the file).
 
     Returns
@@ -319,14 +331,34 @@ def video_line_signal(
     if len(times) != len(images):
         raise InputError(f"{source}: {len(images)} images but {len(times)} timestamps")
     _check_increasing(times, source)
+    check_choice(background, ("none", "median", "auto"), "background")
     n, _, w = images.shape
-    pts = scanline_points(images, roi_px=roi_px, n_scanlines=n_scanlines)
-    a, b, _ = fit_lines_robust(pts)
     u_c = 0.5 * (w - 1) if roi_px is None else 0.5 * (roi_px[0] + roi_px[2])
-    value = a + b * u_c
-    keep = np.isfinite(value) & (np.abs(b) <= max_slope)
-    if image_valid is not None:
-        keep &= np.asarray(image_valid, dtype=bool)
+
+    def line_rows(subtract: bool) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        pts = scanline_points(
+            images, roi_px=roi_px, n_scanlines=n_scanlines, subtract_median=subtract
+        )
+        a, b, _ = fit_lines_robust(pts)
+        value = a + b * u_c
+        keep = np.isfinite(value) & (np.abs(b) <= max_slope)
+        if image_valid is not None:
+            keep &= np.asarray(image_valid, dtype=bool)
+        return value, keep
+
+    def swing_of(value: NDArray[np.float64], keep: NDArray[np.bool_]) -> float:
+        return _swing(value[keep]) if keep.sum() >= 10 else 0.0
+
+    value, keep = line_rows(background == "median")
+    if background == "auto" and (keep.sum() < 0.5 * n or swing_of(value, keep)
+                                 < MIN_VIDEO_SWING_PX):
+        value_m, keep_m = line_rows(True)
+        if keep_m.sum() >= 10 and swing_of(value_m, keep_m) > swing_of(value, keep):
+            logger.info(
+                "%s: static bright structures outshine the line; using the images minus "
+                "their median over time", source,
+            )
+            value, keep = value_m, keep_m
     if keep.sum() < 10:
         raise DegenerateDataError(
             f"{source}: a line was found in {int(keep.sum())} of {n} frames; "
@@ -683,7 +715,7 @@ def estimate_lag(
     min_tracker_swing_mm: float = MIN_TRACKER_SWING_MM,
     min_video_swing_px: float = MIN_VIDEO_SWING_PX,
     min_reversals: int = MIN_REVERSALS,
-    ambiguity: float = 0.1,
+    ambiguity: float = 0.02,
     min_correlation: float = 0.7,
     n_bootstrap: int = 200,
     block_length: int | None = None,
@@ -708,7 +740,9 @@ def estimate_lag(
     min_tracker_swing_mm, min_video_swing_px : smallest accepted swings.
     min_reversals : fewest accepted reversals of the tracker motion.
     ambiguity : a second local minimum whose cost is within ``ambiguity`` of
-        the way from the best cost to the uncorrelated cost makes the lag ambiguous.
+        the way from the best cost to the uncorrelated cost makes the lag
+        ambiguous; so does one that beats the best in more than 5% of
+        moving-block bootstrap resamples.
     min_correlation : smallest accepted correlation of the aligned signals.
     n_bootstrap : moving-block bootstrap resamples for ``sd_s`` (>= 20).
     block_length : samples per block; default :func:`default_block_length`
@@ -808,7 +842,16 @@ def estimate_lag(
     c1 = float(cost[pol_row, i_best])
     c_ref = 2.0 if metric == "ssd" else 1.0
     finite = np.flatnonzero(np.isfinite(cost[pol_row]))
-    _check_unique(cost, lags, pol_row, i_best, c1, c_ref, ambiguity, max_lag_s)
+    if 1.0 - c1 / c_ref < min_correlation:  # the cost is c_ref (1 - p r) for both metrics
+        _refuse_mismatch(video_source, 1.0 - c1 / c_ref, min_correlation, lags[i_best])
+    rate_video = 1.0 / period if period > 0 else None
+    blk_video = block_length if block_length is not None else default_block_length(
+        len(tv), samples_per_second=rate_video
+    )
+    _check_unique(
+        cost, lags, pol_row, i_best, c1, c_ref, ambiguity, max_lag_s,
+        y=y, b=b, used=used, metric=metric, block_length=blk_video, rng=rng,
+    )
     if i_best in (finite[0], finite[-1]):
         raise DegenerateDataError(
             f"the cost is lowest at the edge of the search range ({lags[i_best]:+.3f} s): "
@@ -849,12 +892,7 @@ def estimate_lag(
     residual_rms_mm = float(b_star.std() * math.sqrt(float(np.mean(d * d))))
     corr = float(np.mean(za * zb) * polarity)
     if corr < min_correlation:
-        raise DegenerateDataError(
-            f"{video_source}: the video signal does not follow the probe's motion (best "
-            f"correlation {corr:.2f} < {min_correlation:g} at {1e3 * lag:+.1f} ms): the motion "
-            "along the tracker's principal axis must move the feature in the image (move the "
-            "probe up and down, towards and away from the reflector or phantom)"
-        )
+        _refuse_mismatch(video_source, corr, min_correlation, lag)
 
     # sd by moving-block bootstrap of the video samples
     m = len(a_f)
@@ -917,6 +955,15 @@ def estimate_lag(
     )
 
 
+def _refuse_mismatch(source: str, corr: float, min_correlation: float, lag_s: float) -> None:
+    raise DegenerateDataError(
+        f"{source}: the video signal does not follow the probe's motion (best correlation "
+        f"{corr:.2f} < {min_correlation:g} at {1e3 * lag_s:+.1f} ms): the motion along the "
+        "tracker's principal axis must move the feature in the image (move the probe up and "
+        "down, towards and away from the reflector or phantom)"
+    )
+
+
 def _check_unique(
     cost: NDArray[np.float64],
     lags: NDArray[np.float64],
@@ -926,39 +973,76 @@ def _check_unique(
     c_ref: float,
     ambiguity: float,
     max_lag_s: float,
+    *,
+    y: NDArray[np.float64],
+    b: NDArray[np.float64],
+    used: NDArray[np.float64],
+    metric: str,
+    block_length: int,
+    rng: np.random.Generator,
+    n_resamples: int = 200,
+    max_flips: float = 0.05,
 ) -> None:
-    """Refuse when another distinct minimum is about as deep as the best one.
+    """Refuse when another distinct minimum could be the best one.
 
     Candidates are the local minima of both polarity curves that stand out by
     a real barrier (prominence), and the ends of the usable range where the
-    cost still falls towards the edge (a minimum beyond the range).
+    cost still falls towards the edge (a minimum beyond the range). A
+    candidate makes the lag ambiguous when its cost is within ``ambiguity``
+    of the way from the best cost to the uncorrelated one, or when it beats
+    the best in more than ``max_flips`` of moving-block bootstrap resamples of
+    the video samples (the noise could pick it).
     """
     from scipy.signal import find_peaks
 
     threshold = c1 + ambiguity * (c_ref - c1)
+    candidates: list[tuple[int, int]] = []
     for row in (0, 1):
         c = cost[row]
         fin = np.flatnonzero(np.isfinite(c))
         if len(fin) < 3:
             continue
         fill = np.where(np.isfinite(c), c, np.nanmax(c))
-        peaks, _ = find_peaks(-fill, prominence=0.5 * ambiguity * (c_ref - c1))
-        candidates = list(peaks)
+        peaks, _ = find_peaks(-fill, prominence=0.01 * (c_ref - c1))
+        found = [int(i) for i in peaks]
         if c[fin[0]] < c[fin[1]]:
-            candidates.append(int(fin[0]))
+            found.append(int(fin[0]))
         if c[fin[-1]] < c[fin[-2]]:
-            candidates.append(int(fin[-1]))
-        for i in candidates:
-            if row == pol_row and abs(int(i) - i_best) <= 1:
-                continue
-            if c[i] < threshold:
-                raise DegenerateDataError(
-                    "the lag is ambiguous: the cost has a second minimum at "
-                    f"{lags[i]:+.3f} s (polarity {'+1' if row == 0 else '-1'}, cost {c[i]:.3f}) "
-                    f"about as low as the best at {lags[i_best]:+.3f} s (cost {c1:.3f}); "
-                    "periodic motion repeats itself: vary the speed and amplitude of the "
-                    f"motion, or narrow --max-lag (now {max_lag_s:g} s)"
-                )
+            found.append(int(fin[-1]))
+        candidates += [(row, i) for i in found if not (row == pol_row and abs(i - i_best) <= 1)]
+
+    def refuse(row: int, i: int, why: str) -> None:
+        raise DegenerateDataError(
+            "the lag is ambiguous: the cost has a second minimum at "
+            f"{lags[i]:+.3f} s (polarity {'+1' if row == 0 else '-1'}, cost {cost[row, i]:.3f}) "
+            f"{why} the best at {lags[i_best]:+.3f} s (cost {c1:.3f}); periodic motion "
+            "repeats itself: vary the speed and amplitude of the motion, or narrow "
+            f"--max-lag (now {max_lag_s:g} s)"
+        )
+
+    near = [(row, i) for row, i in candidates if cost[row, i] < c1 + 0.5 * (c_ref - c1)]
+    for row, i in near:
+        if cost[row, i] < threshold:
+            refuse(row, i, "about as low as")
+    if not near:
+        return
+    m = len(y)
+    weights = np.empty((n_resamples, m))
+    for k in range(n_resamples):
+        weights[k] = np.bincount(
+            moving_block_indices(m, block_length=block_length, rng=rng), minlength=m
+        )
+    pol_best = 1 if pol_row == 0 else -1
+    rows_b = np.repeat(b[i_best][None], n_resamples, axis=0)
+    r_best, _ = _correlation_rows(y, rows_b, weights * used[i_best])
+    c_best = _cost_from_r(r_best, pol_best, metric)
+    for row, i in near:
+        rows_i = np.repeat(b[i][None], n_resamples, axis=0)
+        r_i, _ = _correlation_rows(y, rows_i, weights * used[i])
+        c_i = _cost_from_r(r_i, 1 if row == 0 else -1, metric)
+        flips = float(np.mean(c_i < c_best))
+        if flips > max_flips:
+            refuse(row, i, f"lower in {100 * flips:.0f}% of bootstrap resamples than")
 
 
 def temporal_calibration(
@@ -970,6 +1054,7 @@ def temporal_calibration(
     signal: Literal["line", "nwire"] = "line",
     roi_px: tuple[int, int, int, int] | None = None,
     n_scanlines: int = 40,
+    background: Literal["none", "median", "auto"] = "auto",
     phantom: Any = None,
     segmentation: Any = None,
     max_lag_s: float = 0.5,
@@ -989,12 +1074,16 @@ def temporal_calibration(
     probe_transform : name of the probe pose, ``"ProbeToReference"`` by
         default; derived through the transform repository
         (``uscal.trackers.repository.frame_transforms``) from e.g.
-        ``ProbeToTracker`` and ``ReferenceToTracker``.
+        ``ProbeToTracker`` and ``ReferenceToTracker``. When the default cannot
+        be derived (a tracker buffer without a reference tool) and
+        ``ProbeToTracker`` is there, the probe's motion in the Tracker frame
+        is used, with a warning.
     static : constant transforms for the repository (or None).
     signal : ``"line"`` (water-tank bottom) or ``"nwire"`` (detected wire dots;
         needs ``phantom`` and ``segmentation``).
     roi_px : (u_min, v_min, u_max, v_max) for the line, px, inclusive.
     n_scanlines : scanlines across the ROI.
+    background : see :func:`video_line_signal`.
     phantom, segmentation : PhantomDefinition and SegmentationParameters for
         ``signal="nwire"`` (see :mod:`uscal.calib.detection`).
     max_lag_s, metric, step_s, resolution_s, n_bootstrap, seed : see :func:`estimate_lag`.
@@ -1027,6 +1116,7 @@ def temporal_calibration(
             image_valid=video.image_valid,
             roi_px=roi_px,
             n_scanlines=n_scanlines,
+            background=background,
             source=vname,
         )
     else:
@@ -1040,7 +1130,17 @@ def temporal_calibration(
         ok = np.array([f.ok for f in found]) & np.asarray(video.image_valid, dtype=bool)
         pts[~ok] = np.nan
         vsig = video_points_signal(pts, video.timestamps_s, source=vname)
-    poses, valid = frame_transforms(trk, probe_transform, static=static)
+    try:
+        poses, valid = frame_transforms(trk, probe_transform, static=static)
+    except NoTransformPathError:
+        # a water tank needs no reference tool: the probe's motion in the Tracker frame
+        if probe_transform != "ProbeToReference" or "ProbeToTracker" not in trk.transforms:
+            raise
+        logger.warning(
+            "%s: no ProbeToReference (no reference tool?); using ProbeToTracker, the probe's "
+            "motion in the Tracker frame", tname,
+        )
+        poses, valid = frame_transforms(trk, "ProbeToTracker", static=static)
     tsig = tracker_position_signal(trk.timestamps_s, poses, valid, source=tname)
     return estimate_lag(
         vsig,

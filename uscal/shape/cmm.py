@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import make_interp_spline
 from scipy.spatial import cKDTree
 
 from uscal._errors import InputError
@@ -126,6 +125,8 @@ def cmm_curve(cmm_points_mm: ArrayLike, *, step_mm: float = CURVE_STEP_MM) -> ND
     -------
     (K, 3) ndarray of float, mm
     """
+    from scipy.interpolate import make_interp_spline  # slow to import: only when needed
+
     pts = as_points(cmm_points_mm, 3, "CMM points")
     keep = np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9]
     pts = pts[keep]

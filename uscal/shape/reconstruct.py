@@ -225,7 +225,7 @@ def reconstruct(
     no_pose = np.flatnonzero(~pose_valid & (status != "lost"))
     if len(no_pose):
         notes.append(f"no valid ProbeToReference in frames {describe_frames(no_pose)}: lost")
-        log.warning("%s: no valid ProbeToReference in frames %s", name, describe_frames(no_pose))
+        log.info("%s: no valid ProbeToReference in frames %s", name, describe_frames(no_pose))
         status[no_pose] = "lost"
     image_to_probe = calibration.image_to_probe
     image_to_reference = probe_to_reference @ image_to_probe

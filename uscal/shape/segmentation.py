@@ -157,6 +157,13 @@ def measure_cross_section(
     Seed thesis, section 5.1 and appendix B.6 (``iblobs``: largest blob, centroid,
     equivalent ellipse/rectangle).
 
+    Notes
+    -----
+    With a prediction and a gate, only a window of twice the gate around the
+    prediction is segmented (speed); a blob that reaches the window's edge is
+    measured again on the whole image, so the answer is the same. Otsu's level
+    is then the window's.
+
     Examples
     --------
     >>> import numpy as np
@@ -168,7 +175,50 @@ def measure_cross_section(
     [30.0, 20.0]
     """
     options = options or SegmentationOptions()
-    mask = binarize(image, options)
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise InputError(f"image must have shape (H, W), got {img.shape}")
+    pred = None
+    if prediction_px is not None and options.gate_px is not None:
+        pred = np.asarray(prediction_px, dtype=np.float64)
+        if not np.all(np.isfinite(pred)):
+            pred = None
+    if pred is not None:
+        # only a window around the prediction (twice the gate) is segmented; a blob that
+        # touches the window's edge inside the image is measured again on the whole image
+        half = int(np.ceil(2.0 * options.gate_px)) + options.open_radius_px + 1
+        h, w = img.shape
+        u0, v0 = max(int(pred[0]) - half, 0), max(int(pred[1]) - half, 0)
+        u1, v1 = min(int(pred[0]) + half + 1, w), min(int(pred[1]) + half + 1, h)
+        if u0 < u1 and v0 < v1 and (u1 - u0) * (v1 - v0) < img.size:
+            found = _measure(img[v0:v1, u0:u1], options, pred - (u0, v0))
+            if found is None:
+                return None
+            cs, touches = found
+            inner = (touches[0] and u0 > 0, touches[1] and v0 > 0,
+                     touches[2] and u1 < w, touches[3] and v1 < h)
+            if not any(inner):
+                return _shifted(cs, u0, v0)
+    found = _measure(img, options, pred)
+    return None if found is None else found[0]
+
+
+def _shifted(cs: CrossSection, du: int, dv: int) -> CrossSection:
+    return CrossSection(
+        centre_px=cs.centre_px + (du, dv),
+        area_px=cs.area_px,
+        axes_px=cs.axes_px,
+        rectangle_sides_px=cs.rectangle_sides_px,
+        angle_rad=cs.angle_rad,
+        contour_px=cs.contour_px + (du, dv),
+    )
+
+
+def _measure(
+    img: NDArray, options: SegmentationOptions, pred: NDArray[np.float64] | None
+) -> tuple[CrossSection, tuple[bool, bool, bool, bool]] | None:
+    """The cross-section in ``img`` and whether it touches the left/top/right/bottom edge."""
+    mask = binarize(img, options)
     n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return None
@@ -176,17 +226,17 @@ def measure_cross_section(
     ok = areas >= options.min_area_px
     if options.max_area_px is not None:
         ok &= areas <= options.max_area_px
-    if prediction_px is not None and options.gate_px is not None:
-        pred = np.asarray(prediction_px, dtype=np.float64)
-        if np.all(np.isfinite(pred)):
-            dist = np.hypot(centroids[1:, 0] - pred[0], centroids[1:, 1] - pred[1])
-            ok &= dist <= options.gate_px
+    if pred is not None:
+        dist = np.hypot(centroids[1:, 0] - pred[0], centroids[1:, 1] - pred[1])
+        ok &= dist <= options.gate_px
     if not np.any(ok):
         return None
     index = int(np.argmax(np.where(ok, areas, -1.0))) + 1
     x0, y0, w, h = (int(s) for s in stats[index, :4])
     blob = (labels[y0 : y0 + h, x0 : x0 + w] == index).astype(np.uint8)
-    return _describe(blob, x0, y0)
+    rows, cols = mask.shape
+    touches = (x0 == 0, y0 == 0, x0 + w == cols, y0 + h == rows)
+    return _describe(blob, x0, y0), touches
 
 
 def _describe(blob: NDArray[np.uint8], x0: int, y0: int) -> CrossSection:
