@@ -252,6 +252,62 @@ def print_table(rows: list[tuple[str, dict[str, float]]], blocks: int) -> None:
     )
 
 
+def paired_blocks(data: Data, blocks: int, labels: tuple[str, ...] = ("gls frame", "gls pose")
+                  ) -> None:
+    """Per held-out block, each alternative's 2D RMS and PRE3D minus the default's."""
+    options = dict(VARIANTS)
+
+    def per_block(opts: dict[str, Any]) -> np.ndarray:
+        out = []
+        for block in contiguous_blocks(len(data.segmented), blocks):
+            test = np.zeros(len(data.segmented), dtype=bool)
+            test[block] = True
+            test &= data.segmented
+            m, _ = fit(data, np.flatnonzero(data.segmented & ~test), **opts)
+            e, d, r = held_out(data, m, test)
+            out.append((reprojection_2d_statistics(r, m, data.phantom.wire_names).rms_mm,
+                        pre3d_statistics(e, d).mean_mm))
+        return np.array(out)
+
+    base = per_block(options["default"])
+    print(f"\nheld-out blocks, paired with the default ({blocks} blocks): alternative minus "
+          "default, mm")
+    for label in labels:
+        diff = per_block(options[label]) - base
+        print(f"{label:12s} 2D   {' '.join(f'{x:+.3f}' for x in diff[:, 0])}  "
+              f"(worse in {int(np.sum(diff[:, 0] > 0))} of {blocks})")
+        print(f"{'':12s} PRE3D {' '.join(f'{x:+.3f}' for x in diff[:, 1])}  "
+              f"(better in {int(np.sum(diff[:, 1] < 0))} of {blocks})")
+
+
+def residual_anatomy(data: Data) -> None:
+    """The default fit's 2D residuals split into common shift, per-wire offset and scatter."""
+    idx = np.flatnonzero(data.segmented)
+    m, used = fit(data, idx)
+    p2p = invert(data.probe_to_reference[used]) @ data.phantom_to_reference
+    origins, directions = wire_lines(data.phantom)
+    res_px = data.points_px[used] - wire_image_points(m, p2p, origins, directions)
+    spacing = np.linalg.norm(m[:3, :2], axis=0)
+    res = res_px * spacing  # mm along the image axes
+    shift = res.mean(axis=1, keepdims=True)
+    rest = res - shift
+    offset = rest.mean(axis=0)  # per wire, constant over the frames
+    scatter = rest - offset
+
+    def rms(x: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum(x**2, axis=-1))))
+
+    axes = np.sqrt(np.mean(scatter**2, axis=(0, 1)))
+    print(f"\nresiduals of the default fit over its {int(used.sum())} used frames (mm RMS): "
+          f"all {rms(res):.3f} = common shift {rms(shift):.3f} + rest {rms(rest):.3f}; rest = "
+          f"per-wire offset {rms(offset):.3f} + scatter {rms(scatter):.3f} (u {axes[0]:.3f} mm "
+          f"= {axes[0] / spacing[0]:.2f} px, v {axes[1]:.3f} mm = {axes[1] / spacing[1]:.2f} px)")
+    print("per-wire offsets (px, u / v): " + ", ".join(
+        f"{name.split(':')[-1]} {o[0] / spacing[0]:+.2f}/{o[1] / spacing[1]:+.2f}"
+        for name, o in zip(data.phantom.wire_names, offset, strict=True)
+    ))
+
+
 def _fit_fixed_tilt(
     data: Data, idx: np.ndarray, start: np.ndarray, tilt_v_deg: float
 ) -> np.ndarray:
@@ -315,6 +371,156 @@ def tilt_profile(data: Data, blocks: int, step_deg: float) -> None:
               f"{s['along']:6.3f} | {cv['cv_2d']:6.4f} {cv['cv_pre3d']:6.3f}")
 
 
+def compare_calibrations(data: Data, plus: Path) -> None:
+    """How far apart the alternatives map image points, and the plane tilt of each.
+
+    Mapped points: mean distance over a 9 x 9 grid of the image between the
+    8-parameter fits. The phantom-corrected fits (``--refine-phantom``, with
+    and without the lag), which explain the held-out frames best, are compared
+    by their rotation only: their translation trades with the phantom
+    correction's (a shift of ImageToProbe that the correction compensates).
+    """
+    from uscal.calib.metrics import mapped_point_errors
+    from uscal.calib.nwire import calibrate_nwire
+
+    idx = np.flatnonzero(data.segmented)
+    fits: dict[str, np.ndarray] = {"linear (PLUS affine)": affine_seed(data, idx)}
+    for label in ("default", "gls frame", "gls pose"):
+        fits[label] = fit(data, idx, **dict(VARIANTS)[label])[0]
+    corrected: dict[str, np.ndarray] = {}
+    for label, extra in (("--refine-phantom", {}),
+                         ("gls frame --refine-phantom", {"noise_model": "frame"})):
+        corrected[label] = fit(data, idx, refine_phantom=True, **extra)[0]
+    config = read_calibration_config(plus / CONFIG)
+    sequence = read_sequence(plus / CAPTURE)
+    pts = np.where(data.segmented[:, None, None], data.points_px, np.nan)
+    res = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
+                          fiducials=pts, estimate_lag=True, refine_phantom=True)
+    corrected["--refine-phantom --estimate-lag"] = res.image_to_probe
+    size = tuple(int(x) for x in sequence.images.shape[:0:-1])
+    labels = list(fits)
+    width = max(len(x) for x in [*labels, *corrected])
+    print(f"\nmapped points: mean distance (mm) between calibrations over a 9 x 9 grid of the "
+          f"{size[0]} x {size[1]} image; plane tilt from probe z about image u / v (deg); "
+          "rotation from the default and from --refine-phantom (deg)")
+    head = (f"{'':{width}s} {'tilt u':>6s} {'tilt v':>6s} {'rot-d':>5s} {'rot-p':>5s} | "
+            + " ".join(f"{k + 1:>5d}" for k in range(len(labels))))
+    print(head)
+    print("-" * len(head))
+    r_def = split_image_to_probe(fits["default"])[0]
+    r_ph = split_image_to_probe(corrected["--refine-phantom"])[0]
+
+    def angle(m: np.ndarray, r: np.ndarray) -> float:
+        rot = split_image_to_probe(m)[0]
+        return float(np.degrees(Rotation.from_matrix(r.T @ rot).magnitude()))
+
+    for i, name in enumerate([*labels, *corrected]):
+        m = fits.get(name, corrected.get(name))
+        tu, tv = tilt_deg(m)
+        row = ""
+        if name in fits:
+            row = " ".join(
+                f"{mapped_point_errors(m, fits[b], size)['mean_mm']:5.2f}" for b in labels
+            ) + f"   ({i + 1})"
+        print(f"{name:{width}s} {tu:6.2f} {tv:6.2f} {angle(m, r_def):5.2f} "
+              f"{angle(m, r_ph):5.2f} | {row}")
+
+
+SIMULATED = (  # (image size, spacing), as benchmarks/bench_nwire.py
+    ((820, 616), (0.08, 0.075)),
+    ((640, 480), (0.1, 0.093)),
+    ((1024, 768), (0.06, 0.055)),
+    ((512, 512), (0.12, 0.1)),
+)
+
+SIM_VARIANTS = ("default", "least squares", "gls frame", "gls pose", "middle wires only")
+
+
+def registration_error(phantom: Any, error_mm: float, rng: np.random.Generator) -> np.ndarray:
+    """A random rigid error (Phantom frame) whose RMS displacement of the wire ends is ``error_mm``.
+
+    Direction of the rotation vector and of the translation uniform, rotation
+    and translation contributing alike before scaling.
+    """
+    ends = np.concatenate([[w.front_mm, w.back_mm] for p in phantom.patterns for w in p.wires])
+    centre = ends.mean(axis=0)
+    radius = float(np.sqrt(np.mean(np.sum((ends - centre) ** 2, axis=1))))
+    rotvec = rng.normal(size=3)
+    shift = rng.normal(size=3)
+    rotvec *= 1.0 / (radius * np.linalg.norm(rotvec))
+    shift /= np.linalg.norm(shift)
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    out[:3, 3] = centre - out[:3, :3] @ centre + shift
+    moved = ends @ out[:3, :3].T + out[:3, 3]
+    rms = float(np.sqrt(np.mean(np.sum((moved - ends) ** 2, axis=1))))
+    # scale rotation angle and translation together to the stated RMS
+    out[:3, :3] = Rotation.from_rotvec(rotvec * error_mm / rms).as_matrix()
+    out[:3, 3] = centre - out[:3, :3] @ centre + shift * error_mm / rms
+    return out
+
+
+def simulated_truth(plus: Path, seeds: int) -> None:
+    """Mapped-point error against the truth of each alternative on rendered captures.
+
+    uscal's simulator (B-mode images, tracker noise 0.15 mm on both tools) and
+    uscal's detection; each capture is calibrated with the true PhantomToReference
+    and with one off by a random rigid error of the config's stated size.
+    """
+    import xml.etree.ElementTree as ET
+
+    from uscal.calib.detection import segmentation_parameters_from_element
+    from uscal.calib.metrics import mapped_point_errors
+    from uscal.phantoms.simulate import segmentation_attributes, simulate_nwire_capture
+
+    config = read_calibration_config(plus / CONFIG)
+    error_mm = float(config.phantom_to_reference_error_mm or 0.0)
+    phantom = config.phantom
+    options = dict(VARIANTS)
+    errors: dict[tuple[str, bool], list[float]] = {}
+    for size, spacing in SIMULATED:
+        for seed in range(seeds):
+            cap = simulate_nwire_capture(phantom, seed=100 + seed, n_frames=100,
+                                         image_size_px=size, spacing_mm_per_px=spacing,
+                                         tracker_noise_mm=0.15)
+            g = cap.geometry
+            params = segmentation_parameters_from_element(
+                ET.Element("Segmentation", segmentation_attributes(spacing, size))
+            )
+            seq = cap.to_sequence()
+            fid = detect_sequence(seq.images, phantom, params)
+            pts = np.array([f.points_px for f in fid], dtype=np.float64)
+            p2r, pose_ok = probe_to_reference_of(seq)
+            seg = np.array([f.ok for f in fid]) & np.all(np.isfinite(pts), axis=(1, 2)) & pose_ok
+            wrong = g.phantom_to_reference @ registration_error(
+                phantom, error_mm, np.random.default_rng(1000 + seed)
+            )
+            for off, ph2r in ((False, g.phantom_to_reference), (True, wrong)):
+                data = Data(phantom, ph2r, pts, seg, p2r)
+                for label in SIM_VARIANTS:
+                    m, _ = fit(data, np.flatnonzero(seg), **options[label])
+                    err = mapped_point_errors(m, g.image_to_probe, size)["mean_mm"]
+                    errors.setdefault((label, off), []).append(err)
+                    if not off:
+                        errors.setdefault((label, size), []).append(err)
+    print(f"\nsimulated truth ({len(SIMULATED)} image sizes / spacings x {seeds} seeds, 100 "
+          "rendered frames, tracker noise 0.15 mm, uscal detection): mean mapped-point error "
+          "over the 9 x 9 grid, mm")
+    sizes = " ".join(f"{f'{w}x{h}':>9s}" for (w, h), _ in SIMULATED)
+    head = (f"{'alternative':28s} | {sizes} | {'mean':>6s} {'worst':>6s} | {'reg. error':>10s} "
+            f"{'worst':>6s}")
+    print(head)
+    print("-" * len(head))
+    for label in SIM_VARIANTS:
+        a, b = errors[(label, False)], errors[(label, True)]
+        per = " ".join(f"{np.mean(errors[(label, size)]):9.3f}" for size, _ in SIMULATED)
+        print(f"{label:28s} | {per} | {np.mean(a):6.3f} {np.max(a):6.3f} | {np.mean(b):10.3f} "
+              f"{np.max(b):6.3f}")
+    print("columns: true PhantomToReference (mean per image size, over all, worst capture); "
+          f"one off by a random rigid error of the config's stated {error_mm:.2f} mm (RMS over "
+          "the wire ends). target: mean <= 0.1 mm")
+
+
 PLUS_DIR = Path(os.environ.get("USCAL_SHARED", REPO.parent / "shared")) / "data" / "plus"
 
 
@@ -325,14 +531,21 @@ def main() -> None:
     parser.add_argument("--profile-step-deg", type=float, default=1.0,
                         help="step of the tilt profile (deg)")
     parser.add_argument("--no-profile", action="store_true", help="skip the tilt profile")
+    parser.add_argument("--sim-seeds", type=int, default=2,
+                        help="seeds per simulated setting (0: skip the simulated truth)")
     args = parser.parse_args()
     plus = PLUS_DIR if args.shared is None else args.shared / "data" / "plus"
     data = load(plus)
     print(f"real capture {CAPTURE}: {len(data.segmented)} frames, "
           f"{int(data.segmented.sum())} segmented (uscal detection)\n")
     print_table(study(data, args.blocks), args.blocks)
+    paired_blocks(data, args.blocks)
+    residual_anatomy(data)
     if not args.no_profile:
         tilt_profile(data, args.blocks, args.profile_step_deg)
+    compare_calibrations(data, plus)
+    if args.sim_seeds > 0:
+        simulated_truth(plus, args.sim_seeds)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ B. Monte Carlo at one fixed geometry (noise, dots and phantom perturbation
    repetitions). Must agree within 20%.
 
 Usage: python benchmarks/bench_uncertainty.py [--sims 100] [--reps 100] [--frames 120]
+       [--geometry-seed 7]
 """
 
 from __future__ import annotations
@@ -139,10 +140,11 @@ def _noisy(poses: np.ndarray, noise: np.ndarray) -> np.ndarray:
     return out
 
 
-def monte_carlo(n_reps: int, n_frames: int) -> dict[str, object]:
+def monte_carlo(n_reps: int, n_frames: int, geometry_seed: int = 7) -> dict[str, object]:
     phantom = builtin_phantom("fcal-2.0").definition
     sigma_ph = phantom_registration_covariance(phantom, PHANTOM_ERROR_MM)
-    sim = simulate_nwire_geometry(phantom, n_frames=n_frames, seed=7, tracker_noise_mm=0.0)
+    sim = simulate_nwire_geometry(phantom, n_frames=n_frames, seed=geometry_seed,
+                                  tracker_noise_mm=0.0)
     m_true = sim.image_to_probe
     r_true = m_true[:3, :3] / np.linalg.norm(m_true[:3, :3], axis=0)
     s_true = np.linalg.norm(m_true[:3, :2], axis=0)
@@ -194,12 +196,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sims", type=int, default=100)
     parser.add_argument("--reps", type=int, default=100)
     parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--geometry-seed", type=int, default=7, help="geometry of part B")
     args = parser.parse_args(argv)
     logging.getLogger("uscal").setLevel(logging.ERROR)  # per-capture warnings of the closed form
     t0 = time.time()
     cov = coverage(args.sims, args.frames)
     t1 = time.time()
-    mc = monte_carlo(args.reps, args.frames)
+    mc = monte_carlo(args.reps, args.frames, args.geometry_seed)
     t2 = time.time()
     print(f"A. coverage over {cov['sims']} simulated captures ({args.frames} frames, marker noise "
           f"{MARKER_NOISE_MM} mm RMS correlated over {CORRELATION_S} s, dots {DOT_NOISE_PX} px, "
@@ -212,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
           f"about 0.55); mean |err|^2 / mean tr(Cov) at the centre = "
           f"{cov['mse_centre_over_predicted']:.3f}")
     print()
-    print(f"B. Monte Carlo at one geometry, {mc['reps']} repetitions, {t2 - t1:.0f} s")
+    print(f"B. Monte Carlo at one geometry (seed {args.geometry_seed}), {mc['reps']} "
+          f"repetitions, {t2 - t1:.0f} s")
     print("| parameter | sd MC / sd first order |")
     print("|---|---|")
     for name, ratio in zip(mc["names"], mc["sd_ratio_mc_over_first_order"]):

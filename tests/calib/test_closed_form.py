@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -11,17 +9,8 @@ from scipy.spatial.transform import Rotation
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.closed_form import affine_lsq, besl_fit
 from uscal.calib.middle_wire import middle_wire_points
-from uscal.phantoms.model import PhantomDefinition
-from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import simulate_nwire_geometry
 from uscal.trackers.se3 import invert
-
-CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
-
-
-def fcal20(plus_dir: Path) -> PhantomDefinition:
-    """The fCal 2.0 phantom of the shared PLUS config."""
-    return read_phantom_definition(plus_dir / CONFIG)
 
 
 def _image_to_probe(rng, sx=0.08, sy=0.075):
@@ -106,9 +95,9 @@ def test_besl_refuses_collinear_points_and_bad_spacing(rng):
         besl_fit(uv, xyz, spacing_mm_per_px=[0.08, -1.0])
 
 
-def test_closed_forms_on_a_simulated_capture(plus_dir):
+def test_closed_forms_on_a_simulated_capture(fcal20_definition):
     """Middle-wire points of an exact capture (no tracker noise, no jitter) give the truth."""
-    phantom = fcal20(plus_dir)
+    phantom = fcal20_definition
     sim = simulate_nwire_geometry(
         phantom, n_frames=40, seed=11, tracker_noise_mm=0.0, timestamp_jitter_s=0.0
     )

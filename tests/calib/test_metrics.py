@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -15,17 +13,8 @@ from uscal.calib.metrics import (
     pre3d_statistics,
     reprojection_2d_statistics,
 )
-from uscal.phantoms.model import PhantomDefinition
-from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import simulate_nwire_geometry
 from uscal.trackers.se3 import invert
-
-CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
-
-
-def fcal20(plus_dir: Path) -> PhantomDefinition:
-    """The fCal 2.0 phantom of the shared PLUS config."""
-    return read_phantom_definition(plus_dir / CONFIG)
 
 
 def test_pre3d_keeps_the_lowest_95_percent_with_cpp_rounding():
@@ -73,8 +62,8 @@ def test_reprojection_splits_the_common_shift(rng):
     assert stats.to_dict()["per_wire"]["w0"]["rms_mm"] > 0
 
 
-def test_evaluate_set_is_zero_on_exact_data_and_sees_a_shift(plus_dir):
-    phantom = fcal20(plus_dir)
+def test_evaluate_set_is_zero_on_exact_data_and_sees_a_shift(fcal20_definition):
+    phantom = fcal20_definition
     sim = simulate_nwire_geometry(phantom, n_frames=30, seed=3, tracker_noise_mm=0.0)
     seg = sim.all_visible
     p2p = invert(sim.probe_to_reference_true) @ sim.phantom_to_reference

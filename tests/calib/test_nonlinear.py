@@ -2,40 +2,34 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uscal._errors import DegenerateDataError
+from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.metrics import mapped_point_errors
 from uscal.calib.middle_wire import wire_image_points, wire_lines
 from uscal.calib.nonlinear import (
+    FrameNoise,
     _Model,
+    _pose_whitener,
+    _whiten,
     count_motion_reversals,
+    frame_noise_components,
+    pose_noise_components,
     refine_nonlinear,
     smooth_pose_track,
     split_image_to_probe,
 )
-from uscal.phantoms.model import PhantomDefinition
-from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import simulate_nwire_geometry
 from uscal.trackers.interpolate import interpolate_poses
 from uscal.trackers.se3 import invert
 
-CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
-
-
-def fcal20(plus_dir: Path) -> PhantomDefinition:
-    """The fCal 2.0 phantom of the shared PLUS config."""
-    return read_phantom_definition(plus_dir / CONFIG)
-
 
 @pytest.fixture(scope="module")
-def phantom(plus_dir):
-    return fcal20(plus_dir)
+def phantom(fcal20_definition):
+    return fcal20_definition
 
 
 @pytest.fixture(scope="module")
@@ -251,3 +245,100 @@ def test_moving_the_reference_frame_changes_nothing(exact, phantom, rotvec, shif
         change @ exact.phantom_to_reference, origins, directions, seed,
     )
     np.testing.assert_allclose(moved.image_to_probe, base.image_to_probe, atol=1e-7)
+
+
+# ---------------------------------------------------------------- frame-clustered noise models
+
+
+def _random_effect_residuals(rng, n_frames, n_wires, common_sd, rest_sd):
+    """Residuals (x, y alternating) with a per-frame common shift plus independent noise."""
+    frames = np.repeat(np.arange(n_frames), n_wires)
+    shift = rng.normal(0, common_sd, (n_frames, 2))
+    res = shift[frames] + rng.normal(0, rest_sd, (len(frames), 2))
+    return res.reshape(-1), frames
+
+
+def test_frame_noise_components_recover_the_variances():
+    rng = np.random.default_rng(3)
+    common, rest = np.array([0.3, 0.1]), np.array([0.15, 0.12])
+    res, frames = _random_effect_residuals(rng, 2000, 9, common, rest)
+    noise = frame_noise_components(res, frames, 2000)
+    # 2000 frames: the ANOVA estimates are within a few per cent (sd ~ 2-3 % here)
+    np.testing.assert_allclose(np.sqrt(noise.common_var_mm2), common, rtol=0.06)
+    np.testing.assert_allclose(np.sqrt(noise.rest_var_mm2), rest, rtol=0.03)
+
+
+def test_frame_whitening_makes_the_covariance_white():
+    noise = FrameNoise(common_var_mm2=np.array([0.09, 0.01]), rest_var_mm2=np.array([0.02, 0.03]))
+    n, frames = 7, np.zeros(7, dtype=np.int64)
+    for axis in range(2):
+        cov = noise.common_var_mm2[axis] * np.ones((n, n)) + noise.rest_var_mm2[axis] * np.eye(n)
+        w = np.empty((n, n))
+        for k in range(n):  # the whitening is linear: apply it to unit vectors
+            e = np.zeros((n, 2))
+            e[k, axis] = 1.0
+            w[:, k] = _whiten(e.reshape(-1), None, frames, 1, noise)[0].reshape(n, 2)[:, axis]
+        gain = np.sqrt(noise.rest_var_mm2).mean()
+        np.testing.assert_allclose(w @ cov @ w.T, gain**2 * np.eye(n), atol=1e-12)
+
+
+def test_pose_whitening_makes_the_covariance_white(rng):
+    a = rng.normal(size=(9, 2, 3))  # minus the translation Jacobian of 9 dots
+    frames = np.zeros(9, dtype=np.int64)
+    cov3 = np.array([[0.05, 0.01, 0.0], [0.01, 0.1, -0.05], [0.0, -0.05, 0.12]])
+    noise = FrameNoise(common_var_mm2=np.full(2, np.nan), rest_var_mm2=np.full(2, 0.02),
+                       pose_cov_mm2=cov3)
+    apply = _pose_whitener(-a.reshape(18, 3), frames, noise)
+    w, _ = apply(np.eye(18))
+    af = a.reshape(18, 3)
+    cov = af @ cov3 @ af.T + 0.02 * np.eye(18)
+    np.testing.assert_allclose(w @ cov @ w.T, 0.02 * np.eye(18), atol=1e-12)
+
+
+def test_pose_noise_components_recover_the_covariance():
+    rng = np.random.default_rng(5)
+    n_frames = 3000
+    a = rng.normal(size=(n_frames, 9, 2, 3))
+    cov3 = np.array([[0.05, 0.01, 0.0], [0.01, 0.1, -0.05], [0.0, -0.05, 0.12]])
+    delta = rng.multivariate_normal(np.zeros(3), cov3, n_frames)
+    res = np.einsum("fwij,fj->fwi", a, delta) + rng.normal(0, 0.1, (n_frames, 9, 2))
+    frames = np.repeat(np.arange(n_frames), 9)
+    noise = pose_noise_components(res.reshape(-1), -a.reshape(-1, 3), frames)
+    assert noise.rest_var_mm2[0] == pytest.approx(0.01, rel=0.03)
+    np.testing.assert_allclose(noise.pose_cov_mm2, cov3, atol=0.012)  # ~3 sd of the estimate
+
+
+@pytest.mark.parametrize("noise_model", ["frame", "pose"])
+def test_frame_clustered_noise_models_meet_the_accuracy_target(phantom, noise_model):
+    """Tracker noise is shared by a frame's wires: GLS handles it at least as well as OLS."""
+    sim = simulate_nwire_geometry(phantom, n_frames=120, seed=4, tracker_noise_mm=0.15)
+    origins, directions = wire_lines(phantom)
+    rng = np.random.default_rng(4)
+    pts = sim.points_px + rng.normal(0, 1.5, sim.points_px.shape)
+    p2r = invert(sim.reference_to_tracker_measured) @ sim.probe_to_tracker
+    seed = _perturbed(sim.image_to_probe, rng)
+    args = (pts, p2r, sim.phantom_to_reference, origins, directions, seed)
+    gls = refine_nonlinear(*args, noise_model=noise_model)
+    ols = refine_nonlinear(*args)
+    err = mapped_point_errors(gls.image_to_probe, sim.image_to_probe, sim.image_size_px)
+    ref = mapped_point_errors(ols.image_to_probe, sim.image_to_probe, sim.image_size_px)
+    assert err["mean_mm"] < 0.1
+    assert err["mean_mm"] < 1.1 * ref["mean_mm"]
+    assert gls.noise is not None and ols.noise is None
+    # tracker noise of 0.15 mm on both tools: a common shift well above zero
+    if noise_model == "frame":
+        assert np.all(np.sqrt(gls.noise.common_var_mm2) > 0.05)
+    else:
+        assert np.trace(gls.noise.pose_cov_mm2) > 0.05**2
+    rot = gls.image_to_probe[:3, :3] @ np.diag([1 / gls.spacing_mm_per_px[0],
+                                                1 / gls.spacing_mm_per_px[1], 1.0])
+    np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-12)
+
+
+def test_rejects_an_unknown_noise_model(exact, phantom):
+    origins, directions = wire_lines(phantom)
+    with pytest.raises(InputError, match="noise_model must be one of independent, frame, pose"):
+        refine_nonlinear(
+            exact.points_px[:5], exact.probe_to_reference_true[:5], exact.phantom_to_reference,
+            origins, directions, exact.image_to_probe, noise_model="clustered",
+        )

@@ -3,58 +3,19 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from calib_helpers import sequence_of
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.config import read_calibration_config
 from uscal.calib.metrics import mapped_point_errors
 from uscal.calib.nwire import calibrate_nwire
-from uscal.phantoms.model import PhantomDefinition
-from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import SimulatedNWire, simulate_nwire_geometry
 from uscal.trackers.io import read_sequence
-from uscal.trackers.sequence import TrackedSequence
 
 CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
-
-
-def fcal20(plus_dir: Path) -> PhantomDefinition:
-    """The fCal 2.0 phantom of the shared PLUS config."""
-    return read_phantom_definition(plus_dir / CONFIG)
-
-
-def sequence_of(
-    sim: SimulatedNWire,
-    *,
-    images: np.ndarray | None = None,
-    drop: tuple[str, ...] = (),
-    source: str = "sim.igs.mha",
-) -> TrackedSequence:
-    """The recorded part of a simulated capture as a TrackedSequence.
-
-    ``images`` defaults to a blank stack of the right size (tests that give
-    dots directly need no pixels), so that ``image_size`` is right.
-    """
-    n = sim.n_frames
-    transforms = {
-        "ProbeToTracker": sim.probe_to_tracker,
-        "ReferenceToTracker": sim.reference_to_tracker_measured,
-    }
-    for name in drop:
-        transforms.pop(name)
-    if images is None:
-        w, h = sim.image_size_px
-        images = np.zeros((n, h, w), dtype=np.uint8)
-    return TrackedSequence(
-        timestamps_s=sim.timestamps_s,
-        images=images,
-        transforms=transforms,
-        transform_valid={k: np.ones(n, dtype=bool) for k in transforms},
-        source=source,
-    )
 
 
 def noisy_points(sim: SimulatedNWire, sigma_px: float, seed: int = 0) -> np.ndarray:
@@ -64,8 +25,8 @@ def noisy_points(sim: SimulatedNWire, sigma_px: float, seed: int = 0) -> np.ndar
 
 
 @pytest.fixture(scope="module")
-def phantom(plus_dir):
-    return fcal20(plus_dir)
+def phantom(fcal20_definition):
+    return fcal20_definition
 
 
 @pytest.fixture(scope="module")

@@ -10,20 +10,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from calib_helpers import sequence_of
 
 from uscal.cli import main
-from uscal.phantoms.model import PhantomDefinition
-from uscal.phantoms.plus_xml import read_phantom_definition
-from uscal.phantoms.simulate import SimulatedNWire, simulate_nwire_geometry
+from uscal.phantoms.simulate import simulate_nwire_geometry
 from uscal.trackers.io import write_sequence
-from uscal.trackers.sequence import TrackedSequence
 
 CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
-
-
-def fcal20(plus_dir: Path) -> PhantomDefinition:
-    """The fCal 2.0 phantom of the shared PLUS config."""
-    return read_phantom_definition(plus_dir / CONFIG)
 
 
 def render_dots(points_px: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
@@ -36,37 +29,6 @@ def render_dots(points_px: np.ndarray, image_size: tuple[int, int]) -> np.ndarra
                 cv2.circle(img, (round(u * 16), round(v * 16)), 4 * 16, 255, -1, cv2.LINE_AA, 4)
         img[:] = cv2.GaussianBlur(img, (0, 0), 1.2)
     return out
-
-
-def sequence_of(
-    sim: SimulatedNWire,
-    *,
-    images: np.ndarray | None = None,
-    drop: tuple[str, ...] = (),
-    source: str = "sim.igs.mha",
-) -> TrackedSequence:
-    """The recorded part of a simulated capture as a TrackedSequence.
-
-    ``images`` defaults to a blank stack of the right size (tests that give
-    dots directly need no pixels), so that ``image_size`` is right.
-    """
-    n = sim.n_frames
-    transforms = {
-        "ProbeToTracker": sim.probe_to_tracker,
-        "ReferenceToTracker": sim.reference_to_tracker_measured,
-    }
-    for name in drop:
-        transforms.pop(name)
-    if images is None:
-        w, h = sim.image_size_px
-        images = np.zeros((n, h, w), dtype=np.uint8)
-    return TrackedSequence(
-        timestamps_s=sim.timestamps_s,
-        images=images,
-        transforms=transforms,
-        transform_valid={k: np.ones(n, dtype=bool) for k in transforms},
-        source=source,
-    )
 
 
 def _refused(capsys, argv: list[str], pattern: str, *outputs: Path) -> str:
@@ -82,9 +44,9 @@ def _refused(capsys, argv: list[str], pattern: str, *outputs: Path) -> str:
 
 
 @pytest.fixture(scope="module")
-def rendered(plus_dir, tmp_path_factory):
+def rendered(fcal20_definition, tmp_path_factory):
     """Small synthetic captures with rendered dots (820 x 616, the config's spacing)."""
-    phantom = fcal20(plus_dir)
+    phantom = fcal20_definition
     folder = tmp_path_factory.mktemp("nwire_cli")
     paths = {}
     common = dict(image_size_px=(820, 616), spacing_mm_per_px=(0.08, 0.075), tracker_noise_mm=0.0)

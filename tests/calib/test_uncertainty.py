@@ -374,3 +374,21 @@ def test_radius95_invariants(eigenvalues: list[float], rotvec: list[float], k: f
     assert float(radius95(k**2 * cov)) == pytest.approx(k * r, rel=1e-6)
     sd_max = math.sqrt(max(eigenvalues))
     assert 1.959 * sd_max <= r <= RADIUS95_ISOTROPIC * sd_max * (1 + 1e-9)
+
+
+def test_sandwich_expectation_sees_what_the_residuals_keep(rng: np.random.Generator) -> None:
+    from uscal.calib.uncertainty import sandwich_expectation
+
+    n = 300
+    j = np.column_stack([np.ones(n), rng.normal(size=n)])
+    d = np.ones((n, 1))  # the input error shifts every residual of its frame
+    frames = np.arange(n)
+    t = np.arange(n) * 0.1
+    sigma = np.array([[0.04]])
+    # an error shared by all frames is absorbed by the intercept: the residuals never see it
+    bias = sandwich_expectation(j, d, frames, sigma, t, correlation_s=math.inf, bandwidth=5)
+    np.testing.assert_allclose(bias, 0.0, atol=1e-12)
+    # independent errors: the sandwich sees them (= the least-squares covariance)
+    white = sandwich_expectation(j, d, frames, sigma, t, correlation_s=0.0, bandwidth=0,
+                                 n_draws=400)
+    np.testing.assert_allclose(np.diag(white), np.diag(0.04 * np.linalg.inv(j.T @ j)), rtol=0.1)

@@ -466,3 +466,37 @@ def test_capture_mode_on_the_real_plus_capture(
     assert check.metrics.reprojection.rms_mm == pytest.approx(cal.reprojection.rms_mm, rel=1e-9)
     # PLUS's own linear calibration reports 0.479 +- 0.227 mm on this capture
     assert 0.2 < check.metrics.pre3d.mean_mm < 0.8
+
+
+def test_speed_of_sound_correction_recovers_the_tissue_calibration() -> None:
+    """In water (1480 m/s) the images stretch by 1540/1480; --speed-of-sound undoes it."""
+    from uscal.calib.detection import segmentation_parameters_from_element
+    from uscal.phantoms.simulate import device_set_config
+
+    capture = simulate_nwire_capture(
+        builtin_phantom("fcal-2.0"),
+        seed=6,
+        n_frames=60,
+        tracker_noise_mm=0.0,
+        timestamp_jitter_s=0.0,
+        speed_of_sound_m_per_s=1480.0,
+        **SMALL,
+    )
+    g = capture.geometry
+    assert g.imaging_spacing_mm_per_px[1] == pytest.approx(0.15 * 1480 / 1540)
+    params = segmentation_parameters_from_element(device_set_config(capture).find("Segmentation"))
+    errors = {}
+    for speed in (1540.0, 1480.0):
+        result = calibrate_nwire(
+            capture.to_sequence(),
+            g.phantom,
+            g.phantom_to_reference,
+            segmentation=params,
+            speed_of_sound_m_per_s=speed,
+        )
+        errors[speed] = validate_against_truth(result.image_to_probe, g.image_to_probe, (400, 300))
+    assert errors[1540.0].spacing_error_percent[1] == pytest.approx(
+        100 * (1480 / 1540 - 1), abs=0.2
+    )
+    assert errors[1480.0].mapped_mean_mm <= 0.02
+    assert abs(errors[1480.0].spacing_error_percent[1]) < 0.2

@@ -11,8 +11,17 @@ from uscal._errors import ConfigError, PhantomGeometryError
 from uscal.phantoms.model import NWirePattern, PhantomDefinition, Wire
 from uscal.phantoms.plus_xml import read_phantom_definition, write_phantom_definition
 
-FCAL20_WIRES = ("7:G1_g1", "8:L1_h1", "9:M1_m1", "4:G3_g3", "5:H3_l3", "6:M3_m3",
-                "1:H5_h5", "2:L5_i5", "3:M5_m5")
+FCAL20_WIRES = (
+    "7:G1_g1",
+    "8:L1_h1",
+    "9:M1_m1",
+    "4:G3_g3",
+    "5:H3_l3",
+    "6:M3_m3",
+    "1:H5_h5",
+    "2:L5_i5",
+    "3:M5_m5",
+)
 
 
 def test_reads_fcal20_config(fcal20_config_path: Path) -> None:
@@ -37,8 +46,9 @@ def test_reads_fcal3_config(fcal3_config_path: Path) -> None:
 
 
 @pytest.mark.parametrize("which", ["fcal20_config_path", "fcal3_config_path"])
-def test_round_trip_of_shared_configs(which: str, request: pytest.FixtureRequest,
-                                      tmp_path: Path) -> None:
+def test_round_trip_of_shared_configs(
+    which: str, request: pytest.FixtureRequest, tmp_path: Path
+) -> None:
     original = read_phantom_definition(request.getfixturevalue(which))
     out = tmp_path / "definition.xml"
     write_phantom_definition(original, out, comments=["generated -- by a test"])
@@ -51,18 +61,23 @@ def test_round_trip_of_shared_configs(which: str, request: pytest.FixtureRequest
 
 
 def _bare(patterns_xml: str, landmarks_xml: str = "") -> str:
-    return (f"<PhantomDefinition><Geometry>{patterns_xml}"
-            f"{landmarks_xml}</Geometry></PhantomDefinition>")
+    return (
+        f"<PhantomDefinition><Geometry>{patterns_xml}{landmarks_xml}</Geometry></PhantomDefinition>"
+    )
 
 
 def _pattern(*wires: tuple[str, str, str]) -> str:
-    body = "".join(f'<Wire Name="{n}" EndPointFront="{f}" EndPointBack="{b}"/>'
-                   for n, f, b in wires)
+    body = "".join(
+        f'<Wire Name="{n}" EndPointFront="{f}" EndPointBack="{b}"/>' for n, f, b in wires
+    )
     return f'<Pattern Type="NWire">{body}</Pattern>'
 
 
-GOOD = (("1:A1_a1", "0 0 0", "0 40 0"), ("2:C1_a1", "20 0 0", "0 40 0"),
-        ("3:C1_c1", "20 0 0", "20 40 0"))
+GOOD = (
+    ("1:A1_a1", "0 0 0", "0 40 0"),
+    ("2:C1_a1", "20 0 0", "0 40 0"),
+    ("3:C1_c1", "20 0 0", "20 40 0"),
+)
 
 
 def test_reads_bare_definition(tmp_path: Path) -> None:
@@ -78,34 +93,61 @@ def test_reads_bare_definition(tmp_path: Path) -> None:
     [
         ("<PlusConfiguration/>", ConfigError, r"bad\.xml: no <PhantomDefinition> element"),
         ("<PhantomDefinition/>", ConfigError, r"bad\.xml: <PhantomDefinition> has no <Geometry>"),
-        ("<PhantomDefinition><Geometry/></PhantomDefinition>", ConfigError,
-         r"bad\.xml: <Geometry> has no <Pattern>"),
-        (_bare(_pattern(*GOOD[:2])), ConfigError,
-         r"bad\.xml: pattern 1: an N-wire pattern needs exactly 3 <Wire> elements .* got 2"),
+        (
+            "<PhantomDefinition><Geometry/></PhantomDefinition>",
+            ConfigError,
+            r"bad\.xml: <Geometry> has no <Pattern>",
+        ),
+        (
+            _bare(_pattern(*GOOD[:2])),
+            ConfigError,
+            r"bad\.xml: pattern 1: an N-wire pattern needs exactly 3 <Wire> elements .* got 2",
+        ),
         (_bare(_pattern(*GOOD, GOOD[0])), ConfigError, r"exactly 3 <Wire> elements .* got 4"),
-        (_bare(_pattern(GOOD[0], ("2:C1_a1", "20 zero 0", "0 40 0"), GOOD[2])), ConfigError,
-         r"bad\.xml: wire 2:C1_a1: EndPointFront is not numeric: '20 zero 0'"),
-        (_bare(_pattern(GOOD[0], ("2:C1_a1", "20 0", "0 40 0"), GOOD[2])), ConfigError,
-         r"bad\.xml: wire 2:C1_a1: EndPointFront must be 3 numbers"),
-        (_bare(_pattern(GOOD[0], GOOD[1], ("3:C1_c1", "20 0 0", "nan 40 0"))), ConfigError,
-         r"wire 3:C1_c1: EndPointBack is not finite"),
-        (_bare(_pattern(*GOOD), '<Landmarks><Landmark Name="#1" Position="1 2"/></Landmarks>'),
-         ConfigError, r"bad\.xml: landmark #1: Position must be 3 numbers"),
-        (_bare(_pattern(GOOD[0], GOOD[1], ("3:C1_c1", "20 0 0", "25 40 0"))),
-         PhantomGeometryError,
-         r"bad\.xml: pattern 1 .*: side wires 1:A1_a1 and 3:C1_c1 are not parallel"),
-        (_bare(_pattern(GOOD[0], ("2:C1_a1", "20 0 1", "0 40 0"), GOOD[2])),
-         PhantomGeometryError,
-         r"bad\.xml: pattern 1 .*: diagonal wire 2:C1_a1 does not meet the line of side wire"),
-        (_bare(_pattern(GOOD[0], ("2:C1_a1", "20 0 0", "20 40 0"), GOOD[2])),
-         PhantomGeometryError, r"diagonal wire 2:C1_a1 is parallel to side wire 1:A1_a1"),
-        (_bare('<Pattern Type="CoplanarParallelWires"/>'), ConfigError,
-         r"pattern 1: Type must be 'NWire'"),
+        (
+            _bare(_pattern(GOOD[0], ("2:C1_a1", "20 zero 0", "0 40 0"), GOOD[2])),
+            ConfigError,
+            r"bad\.xml: wire 2:C1_a1: EndPointFront is not numeric: '20 zero 0'",
+        ),
+        (
+            _bare(_pattern(GOOD[0], ("2:C1_a1", "20 0", "0 40 0"), GOOD[2])),
+            ConfigError,
+            r"bad\.xml: wire 2:C1_a1: EndPointFront must be 3 numbers",
+        ),
+        (
+            _bare(_pattern(GOOD[0], GOOD[1], ("3:C1_c1", "20 0 0", "nan 40 0"))),
+            ConfigError,
+            r"wire 3:C1_c1: EndPointBack is not finite",
+        ),
+        (
+            _bare(_pattern(*GOOD), '<Landmarks><Landmark Name="#1" Position="1 2"/></Landmarks>'),
+            ConfigError,
+            r"bad\.xml: landmark #1: Position must be 3 numbers",
+        ),
+        (
+            _bare(_pattern(GOOD[0], GOOD[1], ("3:C1_c1", "20 0 0", "25 40 0"))),
+            PhantomGeometryError,
+            r"bad\.xml: pattern 1 .*: side wires 1:A1_a1 and 3:C1_c1 are not parallel",
+        ),
+        (
+            _bare(_pattern(GOOD[0], ("2:C1_a1", "20 0 1", "0 40 0"), GOOD[2])),
+            PhantomGeometryError,
+            r"bad\.xml: pattern 1 .*: diagonal wire 2:C1_a1 does not meet the line of side wire",
+        ),
+        (
+            _bare(_pattern(GOOD[0], ("2:C1_a1", "20 0 0", "20 40 0"), GOOD[2])),
+            PhantomGeometryError,
+            r"diagonal wire 2:C1_a1 is parallel to side wire 1:A1_a1",
+        ),
+        (
+            _bare('<Pattern Type="CoplanarParallelWires"/>'),
+            ConfigError,
+            r"pattern 1: Type must be 'NWire'",
+        ),
         ("<PhantomDefinition>", ConfigError, r"bad\.xml: not a valid XML file"),
     ],
 )
-def test_errors_start_with_the_file_name(tmp_path: Path, xml: str, error: type,
-                                         match: str) -> None:
+def test_errors_start_with_the_file_name(tmp_path: Path, xml: str, error: type, match: str) -> None:
     path = tmp_path / "bad.xml"
     path.write_text(xml)
     with pytest.raises(error, match=match) as info:
@@ -118,11 +160,18 @@ def test_coplanarity_is_checked(tmp_path: Path) -> None:
     # the two side wires' front/back end points, so it meets both lines; the back end
     # point of wire 3 is 0.02 mm off the pattern's plane
     path = tmp_path / "tilted.xml"
-    path.write_text(_bare(_pattern(("1:A1_a1", "0 0 0", "0 40 0"),
-                                   ("2:C1_a1", "20 0 0", "0 40 0"),
-                                   ("3:C1_c1", "20 0 0", "20 40 0.02"))))
-    with pytest.raises(PhantomGeometryError,
-                       match=r"tilted\.xml: pattern 1 .*: wire 3:C1_c1 is not in the plane"):
+    path.write_text(
+        _bare(
+            _pattern(
+                ("1:A1_a1", "0 0 0", "0 40 0"),
+                ("2:C1_a1", "20 0 0", "0 40 0"),
+                ("3:C1_c1", "20 0 0", "20 40 0.02"),
+            )
+        )
+    )
+    with pytest.raises(
+        PhantomGeometryError, match=r"tilted\.xml: pattern 1 .*: wire 3:C1_c1 is not in the plane"
+    ):
         read_phantom_definition(path)
 
 

@@ -245,6 +245,9 @@ def test_truth_dict_schema(fcal20: PhantomDefinition) -> None:
         ({"lose_wires_fraction": 0.9}, "lose_wires_fraction must be within"),
         ({"max_tilt_deg": 60.0}, "max_tilt_deg must be within"),
         ({"image_to_probe": np.diag([0.1, 0.1, 0.5, 1.0])}, "rotation times diag"),
+        ({"spacing_mm_per_px": (0.16, -0.15)}, "spacing_mm_per_px must be > 0"),
+        ({"phantom_to_reference": np.diag([1.0, 1.0, -1.0, 1.0])}, "must be rigid"),
+        ({"speed_of_sound_m_per_s": 100.0}, "within 300..3000 m/s"),
     ],
 )
 def test_bad_options_raise(fcal20: PhantomDefinition, kwargs: dict, match: str) -> None:
@@ -503,3 +506,18 @@ def test_cli_simulate_output_is_a_file(tmp_path: Path, capsys: pytest.CaptureFix
     assert main(["simulate", "nwire", "-o", str(target), "--frames", "3", *_SMALL_ARGS]) == 2
     assert "exists and is not a folder" in capsys.readouterr().err
     assert target.read_text(encoding="utf-8") == "x"
+
+
+def test_cli_simulate_with_a_phantom_spec(tmp_path: Path, fcal20_spec: dict) -> None:
+    from uscal.cli import main
+    from uscal.phantoms.builtin import builtin_phantom
+
+    spec = tmp_path / "phantom.json"
+    spec.write_text(json.dumps(fcal20_spec), encoding="utf-8")
+    out = tmp_path / "s"
+    code = main(
+        ["simulate", "nwire", "-o", str(out), "--phantom", str(spec), "--frames", "3", *_SMALL_ARGS]
+    )
+    assert code == 0
+    truth = json.loads((out / "truth.json").read_text(encoding="utf-8"))
+    assert truth["wires"] == list(builtin_phantom("fcal-2.0").definition.wire_names)

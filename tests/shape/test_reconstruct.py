@@ -111,3 +111,17 @@ def test_calibration_covariance_is_propagated(sweep):
     # translation sd 0.2 mm per axis: at least 0.04 mm^2 in every direction
     assert np.all(np.linalg.eigvalsh(extra) > 0.04 - 1e-9)
     assert any("parameter covariance" in n for n in with_cal.notes)
+
+
+def test_initial_point_picks_the_catheter_next_to_a_larger_blob(sweep):
+    images = sweep.sequence.images.copy()
+    vv, uu = np.mgrid[: images.shape[1], : images.shape[2]]
+    u0, v0 = sweep.truth.centres_px[0]
+    far = (uu - (u0 + 70)) ** 2 + (vv - v0) ** 2 <= 15**2  # twice the catheter's radius
+    images[0][far] = 220
+    seq = dataclasses.replace(sweep.sequence, images=images)
+    lost = reconstruct(seq, chain(sweep.truth), "akf")  # the largest blob: the wrong one
+    assert np.linalg.norm(lost.points_px[0] - sweep.truth.centres_px[0]) > 20
+    found = reconstruct(seq, chain(sweep.truth), "akf", initial_px=(u0 + 2, v0 - 2))
+    err = np.linalg.norm(found.points_mm - sweep.truth.points_mm, axis=1)
+    assert np.nanmax(err) < 0.2

@@ -70,3 +70,29 @@ def test_bad_options():
         SegmentationOptions(gate_px=0)
     with pytest.raises(InputError, match=r"image must have shape \(H, W\)"):
         measure_cross_section(np.zeros((2, 3, 4)))
+
+
+def test_the_window_around_the_prediction_gives_the_whole_image_answer():
+    rng = np.random.default_rng(8)
+    img = np.clip(disc((300, 400), (210, 150), 12).astype(float) + rng.normal(30, 15, (300, 400)),
+                  0, 255).astype(np.uint8)
+    # a long bright band through the gate: it reaches beyond the window (2 x gate)
+    img[170:176, 20:380] = 220
+    whole = measure_cross_section(img, SegmentationOptions(gate_px=None))
+    window = measure_cross_section(img, SegmentationOptions(gate_px=30), prediction_px=(200, 150))
+    np.testing.assert_allclose(window.centre_px, whole.centre_px)
+    assert window.area_px == whole.area_px  # the band, measured on the whole image
+    small = measure_cross_section(img, SegmentationOptions(gate_px=30, max_area_px=1000),
+                                  prediction_px=(205, 155))
+    np.testing.assert_allclose(small.centre_px, [210, 150], atol=0.1)
+
+
+def test_a_larger_blob_at_the_edge_of_the_gate_does_not_win():
+    img = np.maximum(disc((200, 200), (100, 100), 8), disc((200, 200), (100, 135), 12))
+    opts = SegmentationOptions(gate_px=40)
+    # 2.25 times the area, 35 px away: weight exp(-0.5 (35 / 20)^2) = 0.22
+    cs = measure_cross_section(img, opts, prediction_px=(101, 99))
+    np.testing.assert_allclose(cs.centre_px, [100, 100])
+    # halfway between them, the larger one wins
+    cs = measure_cross_section(img, opts, prediction_px=(100, 118))
+    np.testing.assert_allclose(cs.centre_px, [100, 135])

@@ -72,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         config.phantom_to_reference,
         segmentation=config.segmentation,
         tracker_lag_s=0.0,
+        speed_of_sound_m_per_s=args.speed_of_sound,
     )
     result_path = out / "result.json"
     write_json(result_path, result.to_dict())

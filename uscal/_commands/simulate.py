@@ -47,8 +47,15 @@ def _number(text: str) -> float:
     return value
 
 
+def _speed(text: str) -> float:
+    value = _positive(text)
+    if not 300.0 <= value <= 3000.0:
+        raise argparse.ArgumentTypeError(f"speed of sound must be within 300..3000 m/s, got {text}")
+    return value
+
+
 def load_phantom(text: str) -> Any:
-    """A built-in phantom name (``fcal-2.0``, ``fcal-3.1``) or a PLUS XML file, as a definition."""
+    """A built-in name, a phantom spec (.json/.yaml) or a PLUS XML file, as a definition."""
     from uscal._errors import InputError
     from uscal.phantoms.builtin import BUILTIN_NAMES, builtin_phantom
     from uscal.phantoms.plus_xml import read_phantom_definition
@@ -57,9 +64,14 @@ def load_phantom(text: str) -> Any:
         return builtin_phantom(text).definition
     path = Path(text)
     if path.is_file():
+        if path.suffix.lower() in (".json", ".yaml", ".yml"):
+            from uscal.phantoms.spec import read_phantom_spec
+
+            return read_phantom_spec(path).definition
         return read_phantom_definition(path)
     raise InputError(
-        f"{text}: not a built-in phantom ({', '.join(BUILTIN_NAMES)}) nor a PLUS XML file"
+        f"{text}: not a built-in phantom ({', '.join(BUILTIN_NAMES)}), a phantom spec "
+        "(.json, .yaml) nor a PLUS XML file"
     )
 
 
@@ -68,7 +80,8 @@ def add_phantom_option(parser: argparse.ArgumentParser) -> None:
         "--phantom",
         default="fcal-2.0",
         metavar="NAME|XML",
-        help="fcal-2.0 (default), fcal-3.1, or a PLUS config / PhantomDefinition XML file",
+        help="fcal-2.0 (default), fcal-3.1, a phantom spec (.json/.yaml, as for uscal "
+        "phantom) or a PLUS config / PhantomDefinition XML file",
     )
 
 
@@ -177,6 +190,14 @@ def add_simulation_options(
         "(default 0: the truth)",
     )
     parser.add_argument(
+        "--speed-of-sound",
+        type=_speed,
+        default=1540.0,
+        metavar="M_PER_S",
+        help="speed of sound in the phantom's medium (the scanner assumes 1540; e.g. 1480 "
+        "for water at 20 C stretches the depths by 4 %%; default 1540)",
+    )
+    parser.add_argument(
         "--chain-from",
         type=Path,
         metavar="TRUTH_JSON",
@@ -283,6 +304,7 @@ def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any
         max_roll_deg=args.max_roll_deg,
         lose_wires_fraction=args.lose_wires,
         flip_probe=args.flip_probe,
+        speed_of_sound_m_per_s=args.speed_of_sound,
         **chain,
     )
     stated = None

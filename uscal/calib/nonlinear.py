@@ -33,6 +33,16 @@ the interpolated pose (the interpolant is piecewise smooth in time). These are
 the exact derivatives of the cost, used by a Levenberg-Marquardt solver of the
 Huber-reweighted normal equations (IRLS; bounds only on the lag).
 
+Noise model (option ``noise_model``). By default every residual counts alike.
+The residuals of one frame's wires share the frame's pose and registration
+error, so they are correlated; ``noise_model="frame"`` fits by generalised
+least squares with a per-frame random in-plane shift (covariance
+``s_c^2 1 1^T + s_i^2 I`` per image axis), ``"pose"`` with a per-frame random
+3D translation of the wires (covariance ``A Sigma A^T + s^2 I``, A the
+translation columns of the Jacobian). The variance components are estimated
+from the residuals by moments and the fit is repeated until they settle
+(iterated feasible GLS; Searle, Casella & McCulloch 1992).
+
 Outliers: after each solve, frames whose RMS residual exceeds
 ``median + n_sigma * 1.4826 * MAD`` (over the frames in use) are excluded and
 the problem is solved again, until no frame is excluded.
@@ -75,6 +85,7 @@ __all__ = [
     "NonlinearSolution",
     "count_motion_reversals",
     "frame_noise_components",
+    "pose_noise_components",
     "refine_nonlinear",
     "smooth_pose_track",
     "split_image_to_probe",
@@ -754,6 +765,10 @@ def refine_nonlinear(
         random 3D translation of the wires instead of an in-plane shift
         (:func:`pose_noise_components`), so that a frame's elevation error,
         which moves only the crossings of oblique wires, is modelled too.
+        The solution's ``residuals_mm``, ``jacobian`` and ``frame_rms_mm`` are
+        the plain (not whitened) ones. On the shared PLUS capture the GLS fits
+        gain held-out PRE3D and lose held-out 2D against the default
+        (``docs/nwire.md``, ``benchmarks/bench_nwire_study.py``).
     n_sigma : float
         Frame-outlier threshold, in robust sigmas of the per-frame RMS.
     max_rounds : int

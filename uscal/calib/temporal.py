@@ -11,11 +11,11 @@ phantom). Two 1D signals are built:
   on its principal axis (first PCA axis).
 
 For a candidate lag ``L`` the tracker signal is interpolated at
-``t_video + L`` by a cubic smoothing spline, a zero-phase low-pass with a 3 Hz
-cutoff (linear interpolation of noisy samples would ripple the cost with the
-tracker's sample period) (DESIGN.md: the pose of an image taken at ``t`` is the tracker
+``t_video + L`` (DESIGN.md: the pose of an image taken at ``t`` is the tracker
 pose at ``t + tracker_lag_s``; ``> 0`` means the tracker's timestamps are
-late). Only video samples whose ``t + L`` falls inside the tracker's recorded
+late) by a cubic smoothing spline, a zero-phase low-pass with a 3 Hz cutoff
+(linear interpolation of noisy samples would ripple the cost with the
+tracker's sample period). Only video samples whose ``t + L`` falls inside the tracker's recorded
 span (and not inside a tracking gap) are compared: the overlap is *cropped*,
 never padded with clamped values as PLUS does. Both signals are normalised to
 zero mean and unit sd over that overlap, and scored by
@@ -40,8 +40,12 @@ not divided by the number of samples).
 The motion must be able to determine a lag; otherwise the estimate refuses
 with :class:`~uscal._errors.DegenerateDataError`: swings below 8 mm (tracker)
 or 30 px (video), the PLUS minimums; fewer than three reversals of motion;
-or a second minimum of the cost as deep as the best one within the search
-range (periodic motion has false minima at multiples of its period).
+aligned signals that correlate less than 0.7 (the motion does not move the
+feature in the image); the cost lowest at the edge of the search range; or a
+second minimum of the cost that could be the best one -- as deep within 2% of
+the range, or lower than the best in more than 5% of moving-block bootstrap
+resamples (periodic motion has false minima at multiples of its period, and
+at half periods with the other polarity).
 
 References
 ----------
@@ -1100,6 +1104,14 @@ def temporal_calibration(
         ``probe_transform`` cannot be derived from the tracker's transforms.
     TimestampError, DegenerateDataError
         See :func:`video_line_signal`, :func:`tracker_position_signal`, :func:`estimate_lag`.
+
+    Examples
+    --------
+    >>> from uscal.calib.temporal_sim import simulate_line_recording
+    >>> rec = simulate_line_recording(tracker_lag_s=0.08, duration_s=12.0, seed=1)
+    >>> res = temporal_calibration(rec.video, rec.tracker, n_bootstrap=50)
+    >>> round(res.tracker_lag_s * 1e3), res.polarity
+    (80, 1)
     """
     from uscal.trackers.repository import frame_transforms
 

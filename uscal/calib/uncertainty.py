@@ -36,10 +36,13 @@ perturbations about the estimate):
      pose's covariance is ``sigma^2 (sum_i H_i^T H_i)^-1``, ``H_i = [-[x_i]x, I]``
      (Fitzpatrick, West & Maurer 1998); the error it causes at a point grows
      with the lever arm from the markers to that point
-     (:func:`pose_point_jacobian`). The error is taken as common to the frames
-     within its correlation time (``correlation_s``; infinite = one error for
-     the whole capture, the part of a tracker's error that no resampling of the
-     capture can see; the fast part is already in the residuals).
+     (:func:`pose_point_jacobian`). The error is correlated over time
+     (``correlation_s``; infinite = one error for the whole capture). Part of
+     it is already in the residuals, hence in the sandwich; what is added is
+     its full first-order effect minus what the sandwich reports of it on
+     average (:func:`sandwich_expectation`: the solution absorbs the slow part
+     of the error, which the residuals then do not show), so that nothing is
+     counted twice.
 
 3. **Propagation to an image point** ``p = R diag(sx, sy, 1) (u, v, 0) + t``:
    ``Cov_probe = G Cov G^T`` with ``G = [-[R S x]x, I, R e_1 u, R e_2 v, 0...]``
@@ -147,11 +150,101 @@ def sandwich_covariance(
         raise DegenerateDataError(f"J^T J is singular (condition number {cond:.3g})")
     scores = np.zeros((g, n_par))
     np.add.at(scores, inverse, j * r[:, None])
-    meat = scores.T @ scores
+    meat = _hac_meat(scores[None], bandwidth)
+    factor = g / (g - 1.0) * (n_res - 1.0) / (n_res - n_par)
+    half = np.linalg.solve(bread, meat)
+    cov = np.linalg.solve(bread, half.T).T * factor
+    return 0.5 * (cov + cov.T)
+
+
+def _hac_meat(scores: NDArray[np.float64], bandwidth: int) -> NDArray[np.float64]:
+    """Mean over the first axis of the Bartlett-weighted meat of (n, G, P) cluster scores."""
+    n, g, _ = scores.shape
+    meat = np.einsum("ngp,ngq->pq", scores, scores)
     for lag in range(1, min(bandwidth, g - 1) + 1):
         w = 1.0 - lag / (bandwidth + 1.0)
-        cross = scores[:-lag].T @ scores[lag:]
+        cross = np.einsum("ngp,ngq->pq", scores[:, :-lag], scores[:, lag:])
         meat += w * (cross + cross.T)
+    return meat / n
+
+
+def _sqrt_psd(c: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A square root ``S`` with ``S S^T = c`` of a symmetric PSD matrix (eigen-decomposition)."""
+    lam, vec = np.linalg.eigh(0.5 * (c + c.T))
+    return vec * np.sqrt(np.clip(lam, 0.0, None))
+
+
+def _correlation_matrix(times_s: NDArray[np.float64], correlation_s: float) -> NDArray[np.float64]:
+    n = len(times_s)
+    if math.isinf(correlation_s):
+        return np.ones((n, n))
+    if correlation_s == 0.0:
+        return np.eye(n)
+    return np.exp(-np.abs(times_s[:, None] - times_s[None, :]) / correlation_s)
+
+
+def sandwich_expectation(
+    jacobian: ArrayLike,
+    loading: ArrayLike,
+    clusters: ArrayLike,
+    input_covariance: ArrayLike,
+    times_s: ArrayLike,
+    *,
+    correlation_s: float,
+    bandwidth: int,
+    n_draws: int = 200,
+    seed: int | np.random.Generator | None = 0,
+) -> NDArray[np.float64]:
+    """What :func:`sandwich_covariance` would report, on average, of a modelled input error.
+
+    A per-frame input error ``x_f`` (covariance ``Sigma``, correlation
+    ``exp(-|t_f - t_g| / tau)`` between frames) enters residual i as
+    ``e_i = D_i x_{f(i)}``. The solution absorbs part of it, so the residuals
+    carry only ``(I - H) e`` (``H = J (J^T J)^-1 J^T``) and the sandwich sees
+    less of it than its true effect -- how much less depends on the geometry
+    and the correlation. This draws the error process ``n_draws`` times
+    (seeded), forms the residual part and averages the sandwich, so that the
+    stated-input term can add exactly what the sandwich misses:
+    ``Cov_true_model - E[Cov_sandwich_model]``.
+
+    Parameters
+    ----------
+    jacobian : (R, P) array_like
+    loading : (R, Q) array_like, ``D_i`` (each residual's derivative with respect
+        to its own frame's input error).
+    clusters : (R,) array_like of int, the frame of each residual (time order).
+    input_covariance : (Q, Q) array_like
+    times_s : (F,) array_like, s, time of frame f (``clusters`` index into it).
+    correlation_s : float, s (inf = one error for all frames).
+    bandwidth : int, the sandwich's bandwidth in frames.
+    n_draws : int, draws of the error process.
+    seed : seed or generator.
+
+    Returns
+    -------
+    (P, P) ndarray of float
+    """
+    j = np.asarray(jacobian, dtype=np.float64)
+    d = np.asarray(loading, dtype=np.float64)
+    c = np.asarray(clusters)
+    t = np.asarray(times_s, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    n_res, n_par = j.shape
+    ids, inverse = np.unique(c, return_inverse=True)
+    g = len(ids)
+    root_t = _sqrt_psd(_correlation_matrix(t, correlation_s))  # (F, F)
+    root_s = _sqrt_psd(np.asarray(input_covariance, dtype=np.float64))  # (Q, Q)
+    z = rng.standard_normal((n_draws, len(t), d.shape[1]))
+    x = np.einsum("fg,ngq,rq->nfr", root_t, z, root_s)  # (n, F, Q) draws of the process
+    e = np.einsum("iq,niq->ni", d, x[:, c, :])  # (n, R)
+    bread = j.T @ j
+    r = e - (j @ np.linalg.solve(bread, j.T @ e.T)).T
+    from scipy.sparse import csr_matrix
+
+    one_hot = csr_matrix((np.ones(n_res), (inverse, np.arange(n_res))), shape=(g, n_res))
+    per_res = (r[:, :, None] * j[None, :, :]).transpose(1, 0, 2).reshape(n_res, -1)
+    scores = (one_hot @ per_res).reshape(g, n_draws, n_par).transpose(1, 0, 2)
+    meat = _hac_meat(scores, bandwidth)
     factor = g / (g - 1.0) * (n_res - 1.0) / (n_res - n_par)
     half = np.linalg.solve(bread, meat)
     cov = np.linalg.solve(bread, half.T).T * factor
@@ -487,6 +580,11 @@ def radius95(covariance: ArrayLike, *, level: float = 0.95) -> NDArray[np.float6
     Returns
     -------
     (...) ndarray of float, mm.
+
+    Examples
+    --------
+    >>> round(float(radius95(np.eye(3) * 0.01)), 3)  # sd 0.1 mm per axis
+    0.28
     """
     from scipy.special import chdtri
 
@@ -1060,10 +1158,16 @@ def nwire_uncertainty(
             per_frame = np.zeros((len(times), n_par, 6))
             np.add.at(per_frame, frames_solver, per_res)
             a_f = -np.linalg.solve(bread[None], per_frame)  # (F, P, 6)
-            cov_tracker += correlated_input_covariance(
-                a_f, tool.pose_covariance, times, correlation_s=tool.correlation_s,
-                seen_bandwidth=bandwidth_frames,
+            full = correlated_input_covariance(
+                a_f, tool.pose_covariance, times, correlation_s=tool.correlation_s
             )
+            # the part of it the sandwich above already reports from the residuals
+            seen = sandwich_expectation(
+                jac, d, frames_solver, tool.pose_covariance, times,
+                correlation_s=tool.correlation_s, bandwidth=bandwidth_frames, seed=seed,
+            )
+            lam, vec = np.linalg.eigh(0.5 * ((full - seen) + (full - seen).T))
+            cov_tracker += (vec * np.clip(lam, 0.0, None)) @ vec.T
     total = cov_capture + cov_phantom + cov_tracker
     total = 0.5 * (total + total.T)
 
@@ -1279,6 +1383,7 @@ __all__ = [
     "radius95_map_of",
     "reference_point_covariance",
     "sandwich_covariance",
+    "sandwich_expectation",
     "summarize_radius",
     "write_error_map",
     "write_error_map_of",

@@ -21,12 +21,12 @@ log-compressed to 8 bits, as a scanner does:
   contact on one edge).
 
 Each echo is placed so that the intensity centroid of its displayed blob
-(pixels above 10 % of full scale, as a PLUS-style detector keeps them) lies at
-the wire-axis crossing. A real echo starts at the wire's front surface and
-rings down below it, which biases a centroid by a constant depth offset that
-a calibration absorbs in ImageToProbe's translation; the simulator removes it
-so that "error against the truth" measures the calibration, not that
-convention.
+(after a grey opening with PLUS's 0.27 mm disk, pixels above 10 % of full
+scale, as a PLUS-style detector keeps them) lies at the wire-axis crossing.
+A real echo starts at the wire's front surface and rings down below it,
+which biases a centroid by a constant depth offset that a calibration absorbs
+in ImageToProbe's translation; the simulator removes it so that "error
+against the truth" measures the calibration, not that convention.
 """
 
 from __future__ import annotations

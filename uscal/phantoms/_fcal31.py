@@ -41,6 +41,10 @@ CHANNEL_HEIGHT = 2.0
 CHANNEL_SLANT_RAD = math.radians(20.0)
 """Channels run towards -x by tan(20 deg) per mm of depth into the plate."""
 
+TILE_X = (-15.5, 34.5, 94.5)
+TILE_Z = (-55.0,)
+"""Where the plates' faces are split for meshing (between hole columns / rows), mm."""
+
 TONGUE_BASE = 6.0
 TONGUE_HEIGHT = 4.0
 GROOVE_CLEARANCE = 0.1

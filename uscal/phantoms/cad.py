@@ -26,6 +26,7 @@ would rebuild the part hundreds of times.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import os
@@ -207,6 +208,8 @@ def _polygonal_prisms(solid: Any, normal: NDArray[np.float64], depth_mm: float) 
     side faces make the boolean with the wall about twice as fast.
     """
     import cadquery as cq
+    from OCP.BRepTools import BRepTools_WireExplorer
+    from OCP.TopAbs import TopAbs_REVERSED
 
     n = _vector(normal)
     top = max(f.Center().dot(n) for f in solid.Faces())
@@ -217,16 +220,20 @@ def _polygonal_prisms(solid: Any, normal: NDArray[np.float64], depth_mm: float) 
         wires = []
         for wire in [face.outerWire(), *face.innerWires()]:
             points: list[Any] = []
-            for edge in wire.Edges():
+            explorer = BRepTools_WireExplorer(wire.wrapped, face.wrapped)
+            while explorer.More():
+                edge = cq.Edge(explorer.Current())
+                backwards = explorer.Current().Orientation() == TopAbs_REVERSED
                 if edge.geomType() == "LINE":
                     samples = [0.0]
                 else:
                     count = max(2, math.ceil(edge.Length() / _GLYPH_STEP_MM))
                     samples = list(np.linspace(0.0, 1.0, count, endpoint=False))
                 for t in samples:
-                    p = edge.positionAt(float(t))
+                    p = edge.positionAt(1.0 - float(t) if backwards else float(t))
                     if not points or (p - points[-1]).Length > 1e-6:
                         points.append(p)
+                explorer.Next()
             if len(points) > 1 and (points[0] - points[-1]).Length < 1e-6:
                 points.pop()
             wires.append(cq.Wire.makePolygon(points, close=True))
@@ -357,6 +364,67 @@ def _peg(x: float, z: float, y_face: float, outward: float, spec: tuple[Any, ...
     return stem.fuse(head)
 
 
+def _tiled_box(x0: float, x1: float, y0: float, y1: float, z0: float, z1: float) -> Any:
+    """A box whose large faces are split into tiles (glued boxes, one solid).
+
+    The tiles make OCCT's mesher much faster on plates with hundreds of holes
+    (each planar face holds fewer hole loops); the split faces are coplanar
+    and invisible in the STL.
+    """
+    import cadquery as cq
+    from OCP.BOPAlgo import BOPAlgo_GlueShift
+    from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse
+    from OCP.TopTools import TopTools_ListOfShape
+
+    xs = [x0, *[x for x in F.TILE_X if x0 < x < x1], x1]
+    zs = [z0, *[z for z in F.TILE_Z if z0 < z < z1], z1]
+    boxes = [
+        cq.Solid.makeBox(b - a, y1 - y0, d - c, pnt=cq.Vector(a, y0, c))
+        for a, b in itertools.pairwise(xs)
+        for c, d in itertools.pairwise(zs)
+    ]
+    if len(boxes) == 1:
+        return boxes[0]
+    op = BRepAlgoAPI_Fuse()
+    arguments, tools = TopTools_ListOfShape(), TopTools_ListOfShape()
+    arguments.Append(boxes[0].wrapped)
+    for box in boxes[1:]:
+        tools.Append(box.wrapped)
+    op.SetArguments(arguments)
+    op.SetTools(tools)
+    op.SetGlue(BOPAlgo_GlueShift)
+    op.SetRunParallel(False)
+    op.Build()
+    if not op.IsDone():
+        raise RuntimeError("OCCT could not glue the plate's tiles")
+    solids = cq.Shape.cast(op.Shape()).Solids()
+    if len(solids) != 1:
+        raise RuntimeError(f"gluing the plate's tiles gave {len(solids)} solids")
+    return solids[0]
+
+
+def _edge_round_tool(y_inner: float, outward: float, radius: float) -> Any:
+    """What rounding the plate's inner bottom edge (along x) with ``radius`` removes."""
+    import cadquery as cq
+
+    y_centre = y_inner + outward * radius
+    y_lo, y_hi = sorted((y_centre, y_inner - outward * _EXTRA_MM))
+    length = F.X_MAX - F.X_MIN + 2.0
+    corner = cq.Solid.makeBox(
+        length,
+        y_hi - y_lo,
+        radius + _EXTRA_MM,
+        pnt=cq.Vector(F.X_MIN - 1.0, y_lo, F.Z_MIN - _EXTRA_MM),
+    )
+    disc = cq.Solid.makeCylinder(
+        radius,
+        length + 2.0,
+        cq.Vector(F.X_MIN - 2.0, y_centre, F.Z_MIN + radius),
+        cq.Vector(1.0, 0.0, 0.0),
+    )
+    return corner.cut(disc)
+
+
 def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
     import cadquery as cq
 
@@ -366,21 +434,11 @@ def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -
         y_inner = wall.inner_offset_mm * outward
         y_outer = y_inner + outward * wall.thickness_mm
         y0 = min(y_inner, y_outer)
-        plate = cq.Solid.makeBox(
-            F.X_MAX - F.X_MIN,
-            wall.thickness_mm,
-            F.Z_MAX - F.Z_MIN,
-            pnt=cq.Vector(F.X_MIN, y0, F.Z_MIN),
-        )
-        edge = [
-            e
-            for e in plate.Edges()
-            if abs(e.Center().y - y_inner) < 1e-6 and abs(e.Center().z - F.Z_MIN) < 1e-6
-        ]
-        plate = plate.fillet(F.INNER_BOTTOM_FILLET, edge)
+        plate = _tiled_box(F.X_MIN, F.X_MAX, y0, y0 + wall.thickness_mm, F.Z_MIN, F.Z_MAX)
         pegs = F.FRONT_PEGS if wall.name == "front" else F.BACK_PEGS
         plate = plate.fuse(*[_peg(x, z, y_outer, outward, pegs) for x, z in pegs[0]]).clean()
         tools = _channel_tools(wall) + _hole_tools(wall, diameter_mm)
+        tools.append(_edge_round_tool(y_inner, outward, F.INNER_BOTTOM_FILLET))
         for x0, x1, z0, z1, axis, positions, (px, pz) in F.BLOCKS.values():
             for position in positions:
                 if axis == "x":
@@ -494,7 +552,7 @@ def export_stl(
     path: str | os.PathLike[str],
     *,
     tolerance_mm: float = 0.05,
-    angular_tolerance_rad: float = 0.2,
+    angular_tolerance_rad: float = 0.5,
 ) -> Path:
     """Tessellate ``shape`` and write a binary STL atomically (Phantom frame, mm).
 
@@ -506,7 +564,7 @@ def export_stl(
         raise InputError("STL tolerances must be > 0")
     target = Path(path)
     with atomic_path(target) as tmp:
-        ok = shape.exportStl(str(tmp), tolerance_mm, angular_tolerance_rad)
+        ok = shape.exportStl(str(tmp), tolerance_mm, angular_tolerance_rad, relative=False)
         if ok is False or not tmp.exists() or tmp.stat().st_size == 0:
             raise RuntimeError(f"cadquery could not write {target}")
     return target

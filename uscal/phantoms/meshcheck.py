@@ -176,13 +176,12 @@ def landmark_divots(
         u = np.cross(normal, helper)
         u /= np.linalg.norm(u)
         v = np.cross(normal, u)
-        angles = np.linspace(0.0, 2 * np.pi, rays, endpoint=False)
+        # start off any symmetry axis of the tessellated cone, so no ray runs along an edge
+        angles = 0.2345 + np.linspace(0.0, 2 * np.pi, rays, endpoint=False)
         offsets = probe_radius_mm * (np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v)
         origins = np.vstack([start, start + offsets])
         directions = np.repeat(-normal[None, :], len(origins), axis=0)
-        locations, index_ray, _ = m.ray.intersects_location(
-            origins, directions, multiple_hits=False
-        )
+        locations, index_ray, _ = m.ray.intersects_location(origins, directions, multiple_hits=True)
         first = np.full(len(origins), np.inf)
         for loc, k in zip(locations, index_ray):
             first[k] = min(first[k], float((loc - origins[k]) @ -normal))

@@ -48,7 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
 from uscal._files import atomic_output, write_json
-from uscal._validation import as_transform
+from uscal._validation import ROTATION_TOLERANCE, as_transform, rotation_defect
 from uscal.phantoms._bmode import BModeParameters, render_frames
 from uscal.phantoms._trajectory import (
     PlaneTrajectory,
@@ -98,7 +98,8 @@ class SimulatedNWire:
     spacing_mm_per_px : (float, float)
         True ``(sx, sy)``, mm/px.
     image_to_probe : (4, 4) ndarray of float
-        True ImageToProbe (pixels -> Probe mm; columns 0, 1 of lengths sx, sy).
+        True ImageToProbe (pixels -> Probe mm; columns 0, 1 of lengths sx, sy),
+        for the speed of sound the scanner assumes.
     phantom_to_reference : (4, 4) ndarray of float
         True PhantomToReference (rigid), mm.
     reference_to_tracker : (4, 4) ndarray of float
@@ -110,7 +111,8 @@ class SimulatedNWire:
     timestamps_s : (N,) ndarray of float
         Recorded image timestamps (acquisition time + jitter), strictly increasing, s.
     image_to_phantom : (N, 4, 4) ndarray of float
-        True ImageToPhantom at acquisition time (includes the spacing).
+        True ImageToPhantom of the recorded images at acquisition time
+        (columns 0, 1 of lengths ``imaging_spacing_mm_per_px``).
     probe_to_tracker_true : (N, 4, 4) ndarray of float
         Noise-free ProbeToTracker at acquisition time.
     probe_to_tracker : (N, 4, 4) ndarray of float
@@ -130,6 +132,10 @@ class SimulatedNWire:
         z = normal): how obliquely each wire meets the plane.
     parameters : dict
         The options the capture was made with (seed, noise, motion), primitives.
+    speed_of_sound_m_per_s : (float, float)
+        ``(medium, scanner)``: in a medium slower than the scanner assumes
+        (water at room temperature, 1480 m/s) the images are stretched in
+        depth by ``scanner / medium``.
     """
 
     phantom: PhantomDefinition
@@ -151,11 +157,30 @@ class SimulatedNWire:
     crossings_phantom_mm: NDArray[np.float64]
     wire_direction_image: NDArray[np.float64]
     parameters: dict[str, Any] = field(default_factory=dict)
+    speed_of_sound_m_per_s: tuple[float, float] = (1540.0, 1540.0)
 
     @property
     def n_frames(self) -> int:
         """Number of frames N."""
         return len(self.timestamps_s)
+
+    @property
+    def imaging_spacing_mm_per_px(self) -> tuple[float, float]:
+        """``(sx, sy)`` of the images as recorded in the medium, mm/px.
+
+        Equal to ``spacing_mm_per_px`` unless the medium's speed of sound
+        differs from the scanner's; then ``sy`` is scaled by medium / scanner.
+        """
+        medium, scanner = self.speed_of_sound_m_per_s
+        return self.spacing_mm_per_px[0], self.spacing_mm_per_px[1] * medium / scanner
+
+    @property
+    def image_to_probe_in_medium(self) -> NDArray[np.float64]:
+        """(4, 4) ImageToProbe of the recorded images (the v column scaled by medium / scanner)."""
+        medium, scanner = self.speed_of_sound_m_per_s
+        out = self.image_to_probe.copy()
+        out[:3, 1] *= medium / scanner
+        return out
 
     @property
     def probe_to_reference_true(self) -> NDArray[np.float64]:
@@ -189,6 +214,10 @@ class SimulatedNWire:
             "points": points,
             "timestamps_s": [float(t) for t in self.timestamps_s],
             "ReferenceToTracker": self.reference_to_tracker.tolist(),
+            "speed_of_sound_m_per_s": {
+                "medium": float(self.speed_of_sound_m_per_s[0]),
+                "scanner": float(self.speed_of_sound_m_per_s[1]),
+            },
             "parameters": dict(self.parameters),
         }
 
@@ -310,6 +339,8 @@ def simulate_nwire_geometry(
     lose_wires_fraction: float = 0.0,
     flip_probe: bool = False,
     border_mm: float = 3.0,
+    speed_of_sound_m_per_s: float = 1540.0,
+    scanner_speed_of_sound_m_per_s: float = 1540.0,
     image_to_probe: ArrayLike | None = None,
     phantom_to_reference: ArrayLike | None = None,
     reference_to_tracker: ArrayLike | None = None,
@@ -350,6 +381,9 @@ def simulate_nwire_geometry(
         Probe turned round (image ``u`` reversed relative to the PLUS layout).
     border_mm : float
         Least distance of the dots from the image edges outside lost blocks, mm.
+    speed_of_sound_m_per_s, scanner_speed_of_sound_m_per_s : float
+        Speed of sound in the phantom's medium and the one the scanner assumes,
+        m/s; depths in the images are scaled by scanner / medium.
     image_to_probe, phantom_to_reference, reference_to_tracker : (4, 4) array-like or None
         Truth chain; drawn at random (:func:`make_truth_chain`) when None. A
         given ImageToProbe fixes the spacing (the lengths of its first two columns).
@@ -406,10 +440,20 @@ def simulate_nwire_geometry(
     ):
         if not 0.0 <= value <= 45.0:
             raise InputError(f"{name} must be within 0..45 degrees, got {value}")
+    for name, value in (
+        ("speed_of_sound_m_per_s", speed_of_sound_m_per_s),
+        ("scanner_speed_of_sound_m_per_s", scanner_speed_of_sound_m_per_s),
+    ):
+        if not 300.0 <= value <= 3000.0:
+            raise InputError(f"{name} must be within 300..3000 m/s, got {value}")
     rng = np.random.default_rng(seed)
 
+    spacing = _pair(spacing_mm_per_px, "spacing_mm_per_px")
+    if min(spacing) <= 0.0:
+        raise InputError(f"spacing_mm_per_px must be > 0, got {spacing_mm_per_px!r}")
+
     # truth chain
-    drawn = make_truth_chain(rng, spacing_mm_per_px=_pair(spacing_mm_per_px, "spacing_mm_per_px"))
+    drawn = make_truth_chain(rng, spacing_mm_per_px=spacing)
     image_to_probe_t = (
         drawn[0] if image_to_probe is None else as_transform(image_to_probe, "image_to_probe")
     )
@@ -423,11 +467,19 @@ def simulate_nwire_geometry(
         if reference_to_tracker is None
         else as_transform(reference_to_tracker, "reference_to_tracker")
     )
+    for name, matrix in (
+        ("phantom_to_reference", phantom_to_reference_t),
+        ("reference_to_tracker", reference_to_tracker_t),
+    ):
+        if max(rotation_defect(matrix[:3, :3])) > ROTATION_TOLERANCE:
+            raise InputError(f"{name} must be rigid (a proper rotation and a translation)")
     sx, sy = (float(np.linalg.norm(image_to_probe_t[:3, k])) for k in (0, 1))
     if min(sx, sy) <= 0.0:
         raise InputError("image_to_probe must have non-zero first two columns")
     # ImageMm (image in mm, origin at the first pixel centre) -> Probe, rigid
     image_mm_to_probe = image_to_probe_t @ np.diag([1.0 / sx, 1.0 / sy, 1.0, 1.0])
+    # rows of the recorded images in the medium: sy scaled by medium / scanner
+    sy_img = sy * speed_of_sound_m_per_s / scanner_speed_of_sound_m_per_s
     rot = image_mm_to_probe[:3, :3]
     if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
         raise InputError(
@@ -457,7 +509,7 @@ def simulate_nwire_geometry(
         rng,
         t0_s=t0_s,
         duration_s=duration_s,
-        field_mm=((width - 1) * sx, (height - 1) * sy),
+        field_mm=((width - 1) * sx, (height - 1) * sy_img),
         max_tilt_rad=np.deg2rad(max_tilt_deg),
         max_yaw_rad=np.deg2rad(max_yaw_deg),
         max_roll_rad=np.deg2rad(max_roll_deg),
@@ -500,7 +552,7 @@ def simulate_nwire_geometry(
         np.einsum("nij,nwj->nwi", phantom_to_image_mm[:, :3, :3], crossings)
         + (phantom_to_image_mm[:, None, :3, 3])
     )
-    points = np.stack([local[..., 0] / sx, local[..., 1] / sy], axis=-1)
+    points = np.stack([local[..., 0] / sx, local[..., 1] / sy_img], axis=-1)
     visible = (
         (s >= 0.0)
         & (s <= 1.0)
@@ -512,7 +564,7 @@ def simulate_nwire_geometry(
     points = np.where(visible[..., None], points, np.nan)
     directions = (back - front) / np.linalg.norm(back - front, axis=1, keepdims=True)
     wire_dir_image = np.einsum("nij,wj->nwi", phantom_to_image_mm[:, :3, :3], directions)
-    image_to_phantom = image_mm_to_phantom @ np.diag([sx, sy, 1.0, 1.0])
+    image_to_phantom = image_mm_to_phantom @ np.diag([sx, sy_img, 1.0, 1.0])
 
     parameters = {
         "seed": seed if isinstance(seed, (int, np.integer)) else None,
@@ -549,6 +601,10 @@ def simulate_nwire_geometry(
         crossings_phantom_mm=crossings,
         wire_direction_image=wire_dir_image,
         parameters=parameters,
+        speed_of_sound_m_per_s=(
+            float(speed_of_sound_m_per_s),
+            float(scanner_speed_of_sound_m_per_s),
+        ),
     )
     logger.debug(
         "simulated %d frames, %d with every wire visible", n_frames, int(sim.all_visible.sum())
@@ -619,7 +675,7 @@ def _floor_lines(
     if normal @ v_axis < 0:
         normal = -normal
     point = np.mean([w.front_mm for w in last.wires], axis=0) + depth_below_mm * normal
-    sx, sy = geometry.spacing_mm_per_px
+    sx, sy = geometry.imaging_spacing_mm_per_px
     lines: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = []
     for pose in geometry.image_to_phantom:
         e_u, e_v = pose[:3, 0] / sx, pose[:3, 1] / sy
@@ -667,7 +723,7 @@ def simulate_nwire_capture(
         geometry.wire_direction_image,
         _floor_lines(geometry, params.floor_depth_mm),
         image_size_px=geometry.image_size_px,
-        spacing_mm_per_px=geometry.spacing_mm_per_px,
+        spacing_mm_per_px=geometry.imaging_spacing_mm_per_px,
         params=params,
         rng=rng,
     )
@@ -771,7 +827,9 @@ def device_set_config(
     repo = TransformRepository().set_transform("PhantomToReference", matrix)
     root.append(coordinate_definitions_element(repo))
     ET.SubElement(
-        root, "Segmentation", segmentation_attributes(g.spacing_mm_per_px, g.image_size_px)
+        root,
+        "Segmentation",
+        segmentation_attributes(g.imaging_spacing_mm_per_px, g.image_size_px),
     )
     root.append(phantom_definition_to_xml(g.phantom))
     ET.SubElement(

@@ -6,6 +6,7 @@ from uscal.shape.cmm import (
     CMMComparison,
     cmm_curve,
     compare,
+    hausdorff,
     read_cmm_csv,
     thesis_cmm_points,
 )
@@ -51,6 +52,7 @@ __all__ = [
     "Track",
     "cmm_curve",
     "compare",
+    "hausdorff",
     "map_to_reference",
     "measure_cross_section",
     "read_centreline_csv",

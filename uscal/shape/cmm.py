@@ -307,7 +307,10 @@ def compare(
     >>> est = np.c_[np.linspace(0, 20, 41), np.full(41, 0.1), np.zeros(41)]
     >>> r = compare(est, cmm)
     >>> round(r.directed_max_mm, 3), round(r.coverage_mm, 3), round(r.hausdorff_raw_mm, 3)
-    (0.1, 0.1, 0.1)
+    (0.1, 0.1, 5.001)
+
+    The estimate is 0.1 mm from the catheter everywhere; its Hausdorff distance to
+    the raw points is half their spacing.
     """
     est = getattr(centreline, "points_mm", centreline)
     est = np.asarray(est, dtype=np.float64)

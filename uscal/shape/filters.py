@@ -497,8 +497,8 @@ class ParticleFilter:
        share one Kalman covariance, propagated as in Algorithm 3.1;
     2. its weight is ``exp(-d^2 / (2 sigma_w^2))`` with ``d`` its distance to the
        segmented contour (nearest contour pixel, cKDTree);
-    3. the best particle of each of ``sqrt(J)`` angular sectors around the blob's
-       centroid is Kalman-corrected towards the contour point at its own angle,
+    3. the best particle of each of ``ellipse_points`` (40) angular sectors around the
+       blob's centroid is Kalman-corrected towards the contour point at its own angle,
        and a direct least-squares ellipse (Fitzgibbon; OpenCV ``fitEllipseDirect``)
        is fitted to them: its centre is the estimate;
     4. three quarters of the particles are resampled systematically by weight and moved
@@ -515,10 +515,12 @@ class ParticleFilter:
     contour (a Gaussian) instead of ``1/|median radius - particle radius|``, which
     is infinite on the contour; one best particle per sector (the thesis's best
     ``sqrt(J)`` overall can all sit on one side, and an ellipse through an arc is
-    ill-conditioned); correction towards the contour point at the same angle
-    (B.4 pairs the u and v of two different edge pixels); systematic instead of
-    uniform-box breeding; sampling noise and Kalman process noise are the same
-    Sigma_p, so the covariance means what the particles do.
+    ill-conditioned), 40 sectors instead of ``sqrt(J)`` = 20; correction towards the
+    contour point at the same angle (B.4 pairs the u and v of two different edge
+    pixels); systematic resampling and breeding on the contour instead of breeding in
+    a uniform +-30 px box; the particles take the section's rate from the centre
+    filter; sampling noise and Kalman process noise are the same Sigma_p, so the
+    covariance means what the particles do.
 
     Parameters
     ----------
@@ -543,6 +545,10 @@ class ParticleFilter:
         The insertion point; when None the first measurement's centroid.
     seed : int or numpy Generator
         Randomness (reproducible).
+    ellipse_points : int or None
+        Number of angular sectors whose best particle goes into the ellipse fit
+        (default 40 = 2 sqrt(J); None: sqrt(J) = 20, the thesis's number, which
+        leaves the centre about 1.4 times noisier).
     """
 
     method = "pf"
@@ -560,7 +566,11 @@ class ParticleFilter:
         initial_covariance: ArrayLike | None = None,
         initial_px: ArrayLike | None = None,
         seed: int | np.random.Generator | None = 0,
+        ellipse_points: int | None = 40,
     ) -> None:
+        if ellipse_points is not None and (int(ellipse_points) != ellipse_points
+                                           or ellipse_points < 6):
+            raise InputError(f"ellipse_points must be an integer >= 6, got {ellipse_points}")
         if int(n_particles) != n_particles or n_particles < 25:
             raise InputError(f"n_particles must be an integer >= 25, got {n_particles}")
         if not dt_s > 0:
@@ -568,7 +578,7 @@ class ParticleFilter:
         if not weight_sigma_px > 0 or not initial_spread_px > 0:
             raise InputError("weight_sigma_px and initial_spread_px must be > 0")
         self.n_particles = int(n_particles)
-        self.n_best = round(np.sqrt(self.n_particles))
+        self.n_best = int(ellipse_points) if ellipse_points else round(np.sqrt(self.n_particles))
         self.dt_s = float(dt_s)
         self.transition = transition_matrix(self.dt_s)
         q = np.diag([9.0, 9.0, 900.0, 900.0]) if process_noise is None else process_noise
@@ -698,7 +708,7 @@ class ParticleFilter:
         ang = np.arctan2(x[:, 1] - centroid[1], x[:, 0] - centroid[0])
         sector = ((ang + np.pi) / (2 * np.pi) * self.n_best).astype(int)
         sector = np.minimum(sector, self.n_best - 1)
-        best_of = np.full(self.n_best, -1)
+        best_of = np.full(self.n_best, -1)  # at most one per sector
         key = np.lexsort((w, sector))  # by sector, then weight ascending
         last = np.r_[sector[key][1:] != sector[key][:-1], True]
         best_of[sector[key][last]] = key[last]

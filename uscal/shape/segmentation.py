@@ -72,6 +72,11 @@ class SegmentationOptions:
     gate_px : float or None
         Largest distance from the tracker's prediction to a blob's centroid, px
         (used only when a prediction is given); None = anywhere in the image.
+    weighted : bool
+        Centre = centroid weighted by the intensity above the threshold (a fainter
+        comet tail that is still above the threshold pulls the centre less; the
+        anti-aliased rim counts by its brightness); False: the binary centroid, as
+        the thesis's ``iblobs``.
     """
 
     threshold: float | Literal["otsu"] = 128.0
@@ -79,6 +84,7 @@ class SegmentationOptions:
     min_area_px: float = 12.0
     max_area_px: float | None = None
     gate_px: float | None = 40.0
+    weighted: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.threshold, str):
@@ -101,6 +107,22 @@ def _kernel(radius: int) -> NDArray[np.uint8]:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
 
 
+def threshold_level(image: ArrayLike, options: SegmentationOptions) -> float:
+    """The intensity level ``options`` asks for in ``image`` (Otsu's computed here)."""
+    img = np.asarray(image)
+    if options.threshold != "otsu":
+        return float(options.threshold)
+    if img.dtype == np.uint8:
+        level, _ = cv2.threshold(img, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        return float(level)
+    lo, hi = float(np.min(img)), float(np.max(img))
+    if not hi > lo:
+        return hi
+    scaled = np.clip((img - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
+    level, _ = cv2.threshold(scaled, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    return lo + float(level) * (hi - lo) / 255.0
+
+
 def binarize(image: ArrayLike, options: SegmentationOptions) -> NDArray[np.uint8]:
     """Threshold and open ``image``: the binary mask (0/1, uint8) the blobs come from.
 
@@ -112,14 +134,7 @@ def binarize(image: ArrayLike, options: SegmentationOptions) -> NDArray[np.uint8
     img = np.asarray(image)
     if img.ndim != 2:
         raise InputError(f"image must have shape (H, W), got {img.shape}")
-    if options.threshold == "otsu":
-        if img.dtype != np.uint8:
-            lo, hi = float(np.min(img)), float(np.max(img))
-            scale = 255.0 / (hi - lo) if hi > lo else 0.0
-            img = np.clip((img - lo) * scale, 0, 255).astype(np.uint8)
-        _, mask = cv2.threshold(img, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    else:
-        mask = (img > options.threshold).astype(np.uint8)
+    mask = (img > threshold_level(img, options)).astype(np.uint8)
     if options.open_radius_px > 0:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _kernel(options.open_radius_px))
     return mask
@@ -134,9 +149,11 @@ def measure_cross_section(
     """Segment the catheter's cross-section in one image (thesis section 5.1).
 
     Threshold, morphological opening, connected components (8-connected); among
-    the blobs of plausible size — and, when ``prediction_px`` and
-    ``options.gate_px`` are given, whose centroid lies within the gate — the
-    largest one is the cross-section.
+    the blobs of plausible size the largest one is the cross-section. When
+    ``prediction_px`` and ``options.gate_px`` are given, only blobs whose centroid
+    lies within the gate compete, and their areas are discounted by
+    ``exp(-d^2 / (2 (gate/2)^2))`` of their distance d from the prediction, so that a
+    larger distractor at the edge of the gate does not win over the catheter.
 
     Parameters
     ----------
@@ -184,66 +201,95 @@ def measure_cross_section(
         if not np.all(np.isfinite(pred)):
             pred = None
     if pred is not None:
-        # only a window around the prediction (twice the gate) is segmented; a blob that
-        # touches the window's edge inside the image is measured again on the whole image
+        # only a window around the prediction (twice the gate) is segmented; when a blob
+        # that reaches into the gate is cut by the window's edge (inside the image), the
+        # whole image is segmented instead, so the answer is the same
         half = int(np.ceil(2.0 * options.gate_px)) + options.open_radius_px + 1
         h, w = img.shape
         u0, v0 = max(int(pred[0]) - half, 0), max(int(pred[1]) - half, 0)
         u1, v1 = min(int(pred[0]) + half + 1, w), min(int(pred[1]) + half + 1, h)
         if u0 < u1 and v0 < v1 and (u1 - u0) * (v1 - v0) < img.size:
-            found = _measure(img[v0:v1, u0:u1], options, pred - (u0, v0))
-            if found is None:
-                return None
-            cs, touches = found
-            inner = (touches[0] and u0 > 0, touches[1] and v0 > 0,
-                     touches[2] and u1 < w, touches[3] and v1 < h)
-            if not any(inner):
-                return _shifted(cs, u0, v0)
-    found = _measure(img, options, pred)
-    return None if found is None else found[0]
+            inner = (u0 > 0, v0 > 0, u1 < w, v1 < h)
+            cs, cut = _measure(img[v0:v1, u0:u1], options, pred - (u0, v0), inner)
+            if not cut:
+                return None if cs is None else _shifted(cs, u0, v0)
+    return _measure(img, options, pred, None)[0]
 
 
 def _shifted(cs: CrossSection, du: int, dv: int) -> CrossSection:
     return CrossSection(
-        centre_px=cs.centre_px + (du, dv),
+        centre_px=cs.centre_px + np.array([du, dv]),
         area_px=cs.area_px,
         axes_px=cs.axes_px,
         rectangle_sides_px=cs.rectangle_sides_px,
         angle_rad=cs.angle_rad,
-        contour_px=cs.contour_px + (du, dv),
+        contour_px=cs.contour_px + np.array([du, dv]),
     )
 
 
 def _measure(
-    img: NDArray, options: SegmentationOptions, pred: NDArray[np.float64] | None
-) -> tuple[CrossSection, tuple[bool, bool, bool, bool]] | None:
-    """The cross-section in ``img`` and whether it touches the left/top/right/bottom edge."""
-    mask = binarize(img, options)
+    img: NDArray,
+    options: SegmentationOptions,
+    pred: NDArray[np.float64] | None,
+    inner_edges: tuple[bool, bool, bool, bool] | None,
+) -> tuple[CrossSection | None, bool]:
+    """The cross-section in ``img``, and whether a blob that reaches into the gate is cut
+    by one of the ``inner_edges`` (left, top, right, bottom) of this window."""
+    level = threshold_level(img, options)
+    mask = (img > level).astype(np.uint8)
+    if options.open_radius_px > 0:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _kernel(options.open_radius_px))
     n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
-        return None
+        return None, False
     areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
     ok = areas >= options.min_area_px
+    if inner_edges is not None and pred is not None:
+        x, y, bw, bh = (stats[1:, i] for i in range(4))
+        rows, cols = mask.shape
+        cut = ((x == 0) & inner_edges[0]) | ((y == 0) & inner_edges[1]) | (
+            (x + bw == cols) & inner_edges[2]) | ((y + bh == rows) & inner_edges[3])
+        g = options.gate_px
+        near = ((x <= pred[0] + g) & (x + bw >= pred[0] - g)
+                & (y <= pred[1] + g) & (y + bh >= pred[1] - g))
+        if np.any(ok & cut & near):
+            return None, True
     if options.max_area_px is not None:
         ok &= areas <= options.max_area_px
+    score = areas
     if pred is not None:
         dist = np.hypot(centroids[1:, 0] - pred[0], centroids[1:, 1] - pred[1])
         ok &= dist <= options.gate_px
+        # the largest blob, discounted by its distance from the prediction: a blob at
+        # the gate's edge must be 7 times larger than one at the prediction to win
+        score = areas * np.exp(-0.5 * (dist / (0.5 * options.gate_px)) ** 2)
     if not np.any(ok):
-        return None
-    index = int(np.argmax(np.where(ok, areas, -1.0))) + 1
+        return None, False
+    index = int(np.argmax(np.where(ok, score, -1.0))) + 1
     x0, y0, w, h = (int(s) for s in stats[index, :4])
     blob = (labels[y0 : y0 + h, x0 : x0 + w] == index).astype(np.uint8)
-    rows, cols = mask.shape
-    touches = (x0 == 0, y0 == 0, x0 + w == cols, y0 + h == rows)
-    return _describe(blob, x0, y0), touches
+    weights = None
+    if options.weighted:
+        patch = img[y0 : y0 + h, x0 : x0 + w].astype(np.float64)
+        weights = np.where(blob > 0, np.clip(patch - level, 0.0, None), 0.0)
+    return _describe(blob, x0, y0, weights), False
 
 
-def _describe(blob: NDArray[np.uint8], x0: int, y0: int) -> CrossSection:
-    """Centroid, second moments and contour of a binary blob cropped at (x0, y0)."""
+def _describe(
+    blob: NDArray[np.uint8], x0: int, y0: int, weights: NDArray[np.float64] | None = None
+) -> CrossSection:
+    """Centroid, second moments and contour of a binary blob cropped at (x0, y0).
+
+    With ``weights`` (intensity above the threshold) the centre is the weighted
+    centroid; the equivalent ellipse stays the binary blob's.
+    """
     m = cv2.moments(blob, binaryImage=True)
     area = m["m00"]
     cu, cv = m["m10"] / area, m["m01"] / area
+    centre = (cu, cv)
+    if weights is not None and weights.sum() > 0:
+        mw = cv2.moments(weights.astype(np.float32), binaryImage=False)
+        centre = (mw["m10"] / mw["m00"], mw["m01"] / mw["m00"])
     # normalised central moments; + 1/12 is the second moment of a unit pixel (regionprops)
     mu20 = m["mu20"] / area + 1.0 / 12.0
     mu02 = m["mu02"] / area + 1.0 / 12.0
@@ -256,7 +302,7 @@ def _describe(blob: NDArray[np.uint8], x0: int, y0: int) -> CrossSection:
     contour = max(contours, key=len).reshape(-1, 2).astype(np.float64)
     contour += (x0, y0)
     return CrossSection(
-        centre_px=np.array([cu + x0, cv + y0]),
+        centre_px=np.array([centre[0] + x0, centre[1] + y0]),
         area_px=float(area),
         axes_px=4.0 * np.sqrt(lam),
         rectangle_sides_px=np.sqrt(12.0 * lam),

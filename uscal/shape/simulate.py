@@ -261,6 +261,8 @@ def simulate_tracked_sweep(
     dropout_rate: float = 0.0,
     distractor_rate: float = 0.0,
     speckle: bool = True,
+    section_intensity: float = 225.0,
+    tail_intensity: float = 115.0,
     seed: int | np.random.Generator | None = 0,
 ) -> SimulatedSweep:
     """Simulate a tracked transverse sweep along a 3D catheter, with known truth.
@@ -295,6 +297,9 @@ def simulate_tracked_sweep(
     tilt_deg : largest tilt of the image plane from transverse.
     dropout_rate, distractor_rate : fractions of frames affected.
     speckle : add speckle (False: clean images, for tests of the geometry).
+    section_intensity, tail_intensity : grey levels of the cross-section and of the
+        comet tail's first band (the tail fades over 6 mm; default 225 and 115: the
+        thesis's thresholds of 120-140 separate them).
     seed : randomness.
 
     Returns
@@ -403,7 +408,8 @@ def simulate_tracked_sweep(
             span = int(np.ceil(4.0 * radius_mm / 0.05)) + 2
             local = _Polylines([curve[max(near - span, 0) : near + span + 1]])
             _draw_section(
-                img, image_to_reference[k], centres[k], local, radius_mm, sp, rng, speckle
+                img, image_to_reference[k], centres[k], local, radius_mm, sp, rng, speckle,
+                (section_intensity, tail_intensity),
             )
         if k in distractor_at:
             du, dv, size = distractor_at[k]
@@ -477,6 +483,7 @@ def _draw_section(
     sp: float,
     rng: np.random.Generator,
     speckle: bool,
+    levels: tuple[float, float] = (225.0, 115.0),
 ) -> None:
     """Draw the tube's cross-section (anti-aliased) and its comet tail into ``img``."""
     h, w = img.shape
@@ -493,7 +500,7 @@ def _draw_section(
     cover = np.clip((radius_mm - d.reshape(uu.shape)) / sp + 0.5, 0.0, 1.0)
     grain = rng.uniform(0.9, 1.0, cover.shape) if speckle else 1.0
     patch = img[va:vb, ua:ub]
-    np.maximum(patch, 225.0 * cover * grain, out=patch)
+    np.maximum(patch, levels[0] * cover * grain, out=patch)
     # comet tail: below each column's lowest section pixel, fading with reverberation bands
     cols = np.flatnonzero(cover.max(axis=0) > 0.5)
     if cols.size == 0:
@@ -503,7 +510,7 @@ def _draw_section(
     depth_px = int(np.ceil(6.0 / sp))
     dz = np.arange(1, depth_px + 1)
     bands = (0.55 + 0.45 * np.cos(2 * np.pi * dz * sp / 0.9)) ** 2  # reverberations, 0.9 mm
-    profile = 115.0 * np.exp(-dz * sp / 2.5) * bands
+    profile = levels[1] * np.exp(-dz * sp / 2.5) * bands
     lateral = np.sin(np.pi * (np.arange(cols.size) + 0.5) / cols.size) * width
     for j, c in enumerate(cols):
         rows = bottom[j] + dz

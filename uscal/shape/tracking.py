@@ -12,6 +12,7 @@ are lost too (nothing on that side to bridge to).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -124,7 +125,9 @@ def track_images(
         once the tracker runs (None: the largest blob anywhere, as the thesis). The first frame of a
         run searches the whole image (largest plausible blob).
     initial_px : (2,) array_like, optional
-        Insertion point (u, v) for the first run; default: the first measurement.
+        Insertion point (u, v) for the first run: the tracker starts there and the
+        first cross-section is looked for within the gate around it; default: the
+        largest plausible blob of the first frame where there is one.
     max_gap_frames : int
         Longest gap bridged by the tracker's prediction; longer ones are lost.
     smooth : bool
@@ -159,8 +162,7 @@ def track_images(
         raise InputError(f"image_valid must have shape ({n},), got {valid.shape}")
     seg = segmentation or SegmentationOptions()
     gated = seg
-    search = SegmentationOptions(seg.threshold, seg.open_radius_px, seg.min_area_px,
-                                 seg.max_area_px, None)
+    search = dataclasses.replace(seg, gate_px=None)
     tracker = make_tracker(method, seed=seed, **(tracker_options or {}))
 
     measurements = np.full((n, 2), np.nan)
@@ -192,11 +194,17 @@ def track_images(
         start, states, noises = -1, [], []
 
     for k in progress(range(n), total=n, desc="tracking", enabled=show_progress):
-        if start < 0:  # not running: search the whole image
-            cs = measure_cross_section(imgs[k], search) if valid[k] else None
+        if start < 0:  # not running: search the whole image (or near the insertion point)
+            near = first_run and initial_px is not None
+            if not valid[k]:
+                cs = None
+            elif near:
+                cs = measure_cross_section(imgs[k], gated, prediction_px=initial_px)
+            else:
+                cs = measure_cross_section(imgs[k], search)
             if cs is None:
                 continue
-            tracker.reset(initial_px if (first_run and initial_px is not None) else cs.centre_px)
+            tracker.reset(initial_px if near else cs.centre_px)
             first_run = False
             start = k
             tracker.predict()
