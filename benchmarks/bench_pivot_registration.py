@@ -27,31 +27,12 @@ import logging
 import time
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from uscal.calib.pivot import calibrate_pivot
 from uscal.calib.registration import register_phantom
 from uscal.calib.stylus_sim import simulate_landmark_recording, simulate_pivot_recording
+from uscal.calib.validation import phantom_to_reference_error as volume_error
 from uscal.phantoms.builtin import builtin_phantom
-
-
-def volume_error(phantom, estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    pts = np.r_[
-        phantom.landmark_positions_mm,
-        [w.front_mm for w in phantom.wires],
-        [w.back_mm for w in phantom.wires],
-    ]
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    corners = np.array(
-        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-    )
-
-    def apply(t: np.ndarray) -> np.ndarray:
-        return corners @ t[:3, :3].T + t[:3, 3]
-
-    dist = np.linalg.norm(apply(estimate) - apply(truth), axis=1)
-    angle = np.degrees(Rotation.from_matrix(estimate[:3, :3] @ truth[:3, :3].T).magnitude())
-    return float(dist.max()), float(angle)
 
 
 def stats(values: list[float]) -> str:

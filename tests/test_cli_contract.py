@@ -37,8 +37,9 @@ def _commands() -> set[str]:
     return set(sub.choices)
 
 
-# Placeholders: {missing} {text_mha} {truncated} {truncated_header} {bad_xml} {bad_json}
-# {truncated_raw} {bad_csv} {config} {result} {out} (the output file or folder, inside {outdir}).
+# Placeholders: {missing} {text_mha} {truncated} {truncated_header} {truncated_raw}
+# {bad_xml} {bad_json} {bad_csv}, the valid {small} capture, {config} and {result}, and
+# {out}: the stem of the output file or folder, inside a folder that must stay empty.
 CASES: dict[str, list[Case]] = {
     "info": [
         Case("missing", ("info", "{missing}"), r"missing\.igs\.mha"),
@@ -55,6 +56,8 @@ CASES: dict[str, list[Case]] = {
         Case("truncated", ("convert", "{truncated}", "{out}.mhd"), r"truncated\.igs\.mha"),
         Case("truncated-raw", ("convert", "{truncated_raw}", "{out}.mha", "--frames", "0:2"),
              r"raw\.igs\.mha"),
+        Case("output-under-a-file", ("convert", "{small}", "{bad_json}/out.igs.mha"),
+             r"bad\.json: exists and is not a folder"),
         Case("csv", ("convert", "{bad_csv}", "{out}.igs.mha", "--quaternion-columns",
                      "a,b,c,d", "--quaternion-order", "wxyz"), r"bad\.csv"),
     ],
@@ -116,6 +119,8 @@ CASES: dict[str, list[Case]] = {
                              "--phantom", "{bad_xml}"), r"bad\.xml"),
         Case("bad-chain", ("simulate", "nwire", "-o", "{out}", "--frames", "3",
                            "--chain-from", "{bad_json}"), r"bad\.json"),
+        Case("output-under-a-file", ("simulate", "nwire", "-o", "{bad_json}/sim", "--frames",
+                                     "3"), r"bad\.json/sim: cannot create the folder"),
         Case("missing-chain", ("simulate", "nwire", "-o", "{out}", "--frames", "3",
                                "--chain-from", "{missing}.json"), r"missing\.igs\.mha\.json"),
     ],
@@ -165,9 +170,10 @@ def inputs(tmp_path_factory, real_capture_path, fcal20_config_path) -> dict[str,
     data = real_capture_path.read_bytes()
     truncated = folder / "truncated.igs.mha"
     truncated.write_bytes(data[: len(data) // 2])
+    small = folder / "small.igs.mha"  # valid: 3 frames of the real capture
+    write_sequence(read_sequence(real_capture_path).select_frames(slice(0, 3)), small)
     raw = folder / "raw.igs.mha"
-    write_sequence(read_sequence(real_capture_path).select_frames(slice(0, 3)), raw,
-                   compress=False)
+    write_sequence(read_sequence(small), raw, compress=False)
     raw_data = raw.read_bytes()
     raw.write_bytes(raw_data[: len(raw_data) - 1000])
     header = folder / "header.igs.mha"
@@ -190,6 +196,7 @@ def inputs(tmp_path_factory, real_capture_path, fcal20_config_path) -> dict[str,
         "truncated": truncated,
         "truncated_header": header,
         "truncated_raw": raw,
+        "small": small,
         "bad_xml": bad_xml,
         "bad_json": bad_json,
         "bad_csv": bad_csv,

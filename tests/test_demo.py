@@ -73,3 +73,21 @@ def test_demo_bad_input_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFix
     assert main(["demo", "-o", str(out), "--phantom", "no-such-phantom"]) == 2
     assert "not a built-in phantom" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_demo_refusal_after_the_simulation_removes_its_files(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import uscal.calib.report
+    from uscal._errors import DegenerateDataError
+
+    def refuse(*args, **kwargs):
+        raise DegenerateDataError("too few frames segmented")
+
+    monkeypatch.setattr(uscal.calib.report, "write_report", refuse)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("kept\n", encoding="utf-8")  # not written by the demo
+    assert main(["demo", "-o", str(out), "--frames", "12", *SMALL]) == 2
+    assert capsys.readouterr().err.strip() == "uscal: error: too few frames segmented"
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]

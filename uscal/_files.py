@@ -15,6 +15,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
+from uscal._errors import InputError
+
 
 def _publish(tmp: str, target: Path) -> None:
     """Give ``tmp`` the permissions of a normally created file, then rename it to ``target``.
@@ -25,6 +27,42 @@ def _publish(tmp: str, target: Path) -> None:
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
     os.replace(tmp, target)
+
+
+def output_folder(path: str | os.PathLike[str]) -> Path:
+    """Create the output folder ``path`` (and its parents) if missing; return it.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a file, or the folder cannot be created (a file in the way,
+        no permission); the message starts with the path.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: exists and is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot create the folder ({exc.strerror or exc})") from None
+    return folder
+
+
+def _temporary_next_to(target: Path, *, prefix: str, suffix: str) -> tuple[int, str]:
+    """Create the target's folder and a temporary file in it.
+
+    Raises
+    ------
+    InputError
+        The folder cannot be created or written to (a file in the way, no
+        permission): a bad output path, reported as ``<target>: cannot write ...``.
+    """
+    output_folder(target.parent)
+    try:
+        return tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=target.parent)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise InputError(f"{target}: cannot write here ({reason})") from None
 
 
 @contextmanager
@@ -39,8 +77,7 @@ def atomic_output(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[
     if mode not in ("w", "wb"):
         raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, tmp = _temporary_next_to(target, prefix=f".{target.name}.", suffix=".tmp")
     try:
         kwargs = {"encoding": "utf-8", "newline": ""} if mode == "w" else {}
         with os.fdopen(fd, mode, **kwargs) as handle:
@@ -60,9 +97,8 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     write to a name themselves). The suffix of ``path`` is kept.
     """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
     suffix = "".join(target.suffixes) or ".tmp"
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=suffix, dir=target.parent)
+    fd, tmp = _temporary_next_to(target, prefix=f".{target.stem}.", suffix=suffix)
     os.close(fd)
     try:
         yield Path(tmp)

@@ -18,9 +18,12 @@ from uscal.calib.detection import (
     SegmentationParameters,
     detect_fiducials,
     detect_sequence,
+    estimate_pixel_spacing,
     segmentation_parameters_from_config,
     segmentation_parameters_from_element,
 )
+from uscal.calib.nwire import calibrate_nwire
+from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.model import NWirePattern, PhantomDefinition, Wire
 from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import (
@@ -579,3 +582,112 @@ def test_orthogonal_fit_hard_case():
     assert np.sum((x[0] - 1.0) ** 2) == pytest.approx(3.0, abs=1e-9)
     # a singular system gives no fit (NaN, scored as no labelling) rather than an error
     assert np.isnan(_labelling.fit_orthogonal_affine(np.zeros((1, 9, 9)), np.ones((1, 9)))).all()
+
+
+# ----------------------------------------------------------------------------- non-square pixels
+
+
+def test_real_capture_spacing_estimate(real_images, fcal20, config_params, real_points, real_ok):
+    # the config says 0.078 mm/px on both axes; the calibrated spacing is 0.0803 x 0.0745
+    estimate = estimate_pixel_spacing(real_images, fcal20, config_params)
+    assert estimate.frames_used == estimate.frames_tried == 10
+    np.testing.assert_allclose(estimate.spacing_mm_per_px, (0.0803, 0.0745), rtol=0.03)
+    assert max(estimate.spread_percent) < 2.0
+    # PLUS's single spacing finds the very same dots: the default changes nothing here
+    plus_rule = detect_sequence(real_images, fcal20, config_params, estimate_spacing=False)
+    assert np.array_equal([f.ok for f in plus_rule], real_ok)
+    np.testing.assert_allclose(np.array([f.points_px for f in plus_rule]), real_points, atol=1e-9)
+
+
+@pytest.fixture(scope="module", params=[(1.3, 1.0), (1.0, 1.3)], ids=["sx=1.3sy", "sy=1.3sx"])
+def anisotropic_capture(request, fcal20):
+    fx, fy = request.param
+    return simulate_nwire_capture(
+        fcal20,
+        seed=5,
+        n_frames=30,
+        tracker_noise_mm=0.05,  # 30 frames: the truth target needs a quiet tracker
+        image_size_px=(400, 300),
+        spacing_mm_per_px=(0.16 * fx, 0.16 * fy),
+    )
+
+
+@pytest.mark.parametrize("config", ["mean", "sx"])
+def test_anisotropic_pixels_segment_and_calibrate(anisotropic_capture, fcal20, config):
+    # pixels 30 % longer on one axis, and the config's approximate spacing the mean of
+    # sx and sy or sx alone: the side-wire distance (along x) and the plane spacing
+    # (along y) are then off by 13-30 % in px, beyond the checks' ~10 % tolerance
+    geometry = anisotropic_capture.geometry
+    sx, sy = geometry.spacing_mm_per_px
+    attributes = segmentation_attributes((sx, sy), geometry.image_size_px)
+    params = segmentation_parameters_from_element(ET.Element("Segmentation", attributes))
+    if config == "sx":
+        params = dataclasses.replace(params, approximate_spacing_mm_per_pixel=sx)
+    plus_rule = detect_sequence(anisotropic_capture.images, fcal20, params, estimate_spacing=False)
+    assert sum(f.ok for f in plus_rule) <= 15
+    estimate = estimate_pixel_spacing(anisotropic_capture.images, fcal20, params)
+    np.testing.assert_allclose(estimate.spacing_mm_per_px, (sx, sy), rtol=0.01)
+    found = detect_sequence(anisotropic_capture.images, fcal20, params)
+    ok = np.array([f.ok for f in found])
+    assert ok.sum() >= 27  # 90 %
+    error = np.linalg.norm(np.array([f.points_px for f in found]) - geometry.points_px, axis=2)[ok]
+    assert np.median(error) <= 0.3
+    # every label right: a wrong label is at least a wire spacing (>= 5 mm) away
+    assert np.max(error) < 2.5 / max(sx, sy)
+    result = calibrate_nwire(
+        anisotropic_capture.to_sequence(), fcal20, geometry.phantom_to_reference, fiducials=found
+    )
+    truth = validate_against_truth(
+        result.image_to_probe, geometry.image_to_probe, geometry.image_size_px
+    )
+    assert truth.mapped_mean_mm <= 0.1
+    # and the detection costs next to nothing against the simulator's exact dots
+    exact = calibrate_nwire(
+        anisotropic_capture.to_sequence(),
+        fcal20,
+        geometry.phantom_to_reference,
+        fiducials=np.where(ok[:, None, None], geometry.points_px, np.nan),
+    )
+    exact_truth = validate_against_truth(
+        exact.image_to_probe, geometry.image_to_probe, geometry.image_size_px
+    )
+    assert abs(truth.mapped_mean_mm - exact_truth.mapped_mean_mm) <= 0.02
+
+
+def test_single_frame_spacing(anisotropic_capture, fcal20):
+    geometry = anisotropic_capture.geometry
+    sx, sy = geometry.spacing_mm_per_px
+    frame = int(np.flatnonzero(geometry.visible.all(axis=1))[1])
+    image = anisotropic_capture.images[frame]
+    attributes = segmentation_attributes((sx, sy), geometry.image_size_px)
+    params = segmentation_parameters_from_element(ET.Element("Segmentation", attributes))
+    assert not detect_fiducials(image, fcal20, params).ok  # one spacing for both axes
+    for found in (
+        detect_fiducials(image, fcal20, params, search_spacing=True),
+        detect_fiducials(image, fcal20, dataclasses.replace(params, spacing_mm_per_px=(sx, sy))),
+    ):
+        assert found.ok
+        np.testing.assert_allclose(found.points_px, geometry.points_px[frame], atol=1.0)
+        spacing = np.linalg.norm(found.image_to_phantom[:3, :2], axis=0)
+        np.testing.assert_allclose(spacing, (sx, sy), rtol=0.03)
+        # the line fits are in px: each line's dots lie on it
+        for k, (cu, cv, du, dv) in enumerate(found.line_fits):
+            offsets = (found.points_px[3 * k : 3 * k + 3] - (cu, cv)) @ (-dv, du)
+            assert np.max(np.abs(offsets)) < 1.0
+
+
+def test_spacing_estimate_without_dots(fcal20):
+    blank = np.zeros((4, 120, 160), np.uint8)
+    estimate = estimate_pixel_spacing(blank, fcal20, SegmentationParameters())
+    assert estimate.spacing_mm_per_px is None
+    assert (estimate.frames_used, estimate.frames_tried) == (0, 4)
+    found = detect_sequence(blank, fcal20, SegmentationParameters())  # falls back to PLUS's rule
+    assert [f.status for f in found] == ["0 candidate dots, need 9"] * 4
+    with pytest.raises(InputError, match="max_frames must be >= 1"):
+        estimate_pixel_spacing(blank, fcal20, max_frames=0)
+
+
+@pytest.mark.parametrize("spacing", [(0.1,), (0.1, 0.0), (0.1, float("nan"))])
+def test_bad_spacing_raises(spacing):
+    with pytest.raises(InputError, match=r"spacing_mm_per_px must be \(sx, sy\) > 0 or None"):
+        SegmentationParameters(spacing_mm_per_px=spacing)

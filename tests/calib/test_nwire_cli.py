@@ -180,3 +180,14 @@ def test_usage_errors(rendered, fcal20_config_path, tmp_path, capsys):
     assert exc.value.code == 2
     assert "at least 2 blocks" in capsys.readouterr().err
     _refused(capsys, [*base, "--method", "linear", "--estimate-lag"], "need the nonlinear", out)
+
+
+def test_a_refused_output_removes_what_the_run_wrote(rendered, fcal20_config_path, tmp_path,
+                                                     capsys):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    xml = tmp_path / "plus.xml"
+    argv = ["nwire", str(rendered["no_rotation"]), "--config", str(fcal20_config_path),
+            "--plus-xml", str(xml), "-o", str(blocker / "r.json")]
+    _refused(capsys, argv, r"file\.txt: exists and is not a folder", xml)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.registration import (
@@ -20,6 +19,7 @@ from uscal.calib.registration import (
 )
 from uscal.calib.rigid import register_rigid
 from uscal.calib.stylus_sim import simulate_landmark_recording
+from uscal.calib.validation import phantom_to_reference_error as volume_error
 from uscal.cli import main
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.phantoms.plus_xml import read_phantom_definition
@@ -30,22 +30,6 @@ LANDMARK_CONFIG = "PlusDeviceSet_fCal_Sim_RecordPhantomLandmarks.xml"
 
 def _apply(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ t[:3, :3].T + t[:3, 3]
-
-
-def _volume_error(phantom, estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    """Largest point error over the corners of the phantom's wires+landmarks box, and angle."""
-    pts = np.r_[
-        phantom.landmark_positions_mm,
-        [w.front_mm for w in phantom.wires],
-        [w.back_mm for w in phantom.wires],
-    ]
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    corners = np.array(
-        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-    )
-    dist = np.linalg.norm(_apply(estimate, corners) - _apply(truth, corners), axis=1)
-    angle = np.degrees(Rotation.from_matrix(estimate[:3, :3] @ truth[:3, :3].T).magnitude())
-    return float(dist.max()), float(angle)
 
 
 @pytest.fixture(scope="module")
@@ -102,11 +86,11 @@ def test_register_landmarks_flags_and_drops_wrong_divot(rng, random_rigid, fcal2
     assert reg.residuals_mm[2] == pytest.approx(5.0, abs=0.5)
     assert reg.fre_max_mm < 0.5  # over the landmarks used
     assert "landmark #3" in reg.warnings[0] and "wrong divot" in reg.warnings[0]
-    err, ang = _volume_error(fcal20, reg.phantom_to_reference, truth)
+    err, ang = volume_error(fcal20, reg.phantom_to_reference, truth)
     assert err < 0.3 and ang < 0.3
     kept = register_landmarks(lms, pts, names=names, reject_outliers=False)
     assert kept.flagged[2] and kept.used.all()
-    assert _volume_error(fcal20, kept.phantom_to_reference, truth)[0] > err
+    assert volume_error(fcal20, kept.phantom_to_reference, truth)[0] > err
 
 
 def test_register_landmarks_fle_and_tre(rng, random_rigid, fcal20):
@@ -220,7 +204,7 @@ def test_register_phantom_from_recording(recording, fcal20):
     assert reg.flagged.tolist() == [name == "#5" for name in reg.names]
     assert reg.used.sum() == 4
     # four landmarks left (#1 #2 #4 #7): the error over the volume is larger than with all 8
-    err, ang = _volume_error(fcal20, res.phantom_to_reference, rec.phantom_to_reference)
+    err, ang = volume_error(fcal20, res.phantom_to_reference, rec.phantom_to_reference)
     assert err < 1.0 and ang < 0.5
     assert any("landmarks not touched: #3, #6, #8" in w for w in res.warnings)
     data = res.to_dict()
@@ -253,7 +237,7 @@ def test_register_phantom_without_stylus_calibration(fcal20):
     assert res.tip_source == "estimated"
     assert np.linalg.norm(res.tip_mm - rec.tip_mm) < 0.4
     assert sorted(res.registration.names) == sorted(lm.name for lm in fcal20.landmarks)
-    err, ang = _volume_error(fcal20, res.phantom_to_reference, rec.phantom_to_reference)
+    err, ang = volume_error(fcal20, res.phantom_to_reference, rec.phantom_to_reference)
     assert err < 0.3 and ang < 0.3
 
 
@@ -332,7 +316,7 @@ def test_cli_register_phantom_builtin_then_nwire_config(files, recording, tmp_pa
     np.testing.assert_allclose(config.phantom_to_reference, data["PhantomToReference"], rtol=1e-12)
     assert config.phantom_to_reference_error_mm == pytest.approx(data["error_mm"])
     assert config.phantom == fcal20
-    err, _ = _volume_error(fcal20, config.phantom_to_reference, recording.phantom_to_reference)
+    err, _ = volume_error(fcal20, config.phantom_to_reference, recording.phantom_to_reference)
     assert err < 1.0  # four landmarks used, as above
 
 
@@ -488,7 +472,7 @@ def test_cli_uses_the_configs_stylus_and_keeps_its_axes(plus_dir, fcal20, tmp_pa
     data = json.loads(out.read_text())
     assert data["stylus"]["calibration_file"] == str(source)
     assert data["stylus"]["StylusTipToStylus_source"] in ("given", "refined")
-    err, ang = _volume_error(fcal20, np.array(data["PhantomToReference"]), rec.phantom_to_reference)
+    err, ang = volume_error(fcal20, np.array(data["PhantomToReference"]), rec.phantom_to_reference)
     assert err < 0.3 and ang < 0.3
     written = ET.parse(xml).getroot().find("CoordinateDefinitions")
     tips = [t for t in written.findall("Transform") if t.get("From") == "StylusTip"]

@@ -13,6 +13,7 @@ from uscal._errors import InputError
 from uscal.calib.config import read_calibration_config
 from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import (
+    phantom_to_reference_error,
     read_truth_json,
     read_validation_points,
     validate_against_truth,
@@ -500,3 +501,25 @@ def test_speed_of_sound_correction_recovers_the_tissue_calibration() -> None:
     )
     assert errors[1480.0].mapped_mean_mm <= 0.02
     assert abs(errors[1480.0].spacing_error_percent[1]) < 0.2
+
+
+def test_phantom_to_reference_error_over_the_phantom_volume(random_rigid):
+    phantom = builtin_phantom("fcal-2.0").definition
+    truth = random_rigid()
+    pts = np.r_[[w.front_mm for w in phantom.wires], [w.back_mm for w in phantom.wires],
+                phantom.landmark_positions_mm]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    # a 0.5 deg turn about the box's low corner, in the Phantom frame
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_rotvec([0.0, 0.0, np.radians(0.5)]).as_matrix()
+    turn[:3, 3] = lo - turn[:3, :3] @ lo
+    max_mm, angle_deg = phantom_to_reference_error(phantom, truth @ turn, truth)
+    reach = np.hypot(*(hi - lo)[:2])  # farthest corner from the z axis through lo
+    assert angle_deg == pytest.approx(0.5, rel=1e-9)
+    assert max_mm == pytest.approx(2 * reach * np.sin(np.radians(0.25)), rel=1e-9)
+    shift = truth.copy()
+    shift[:3, 3] += [0.3, -0.4, 0.0]
+    assert phantom_to_reference_error(phantom, shift, truth) == pytest.approx((0.5, 0.0))
+    with pytest.raises(InputError, match="estimate must have shape"):
+        phantom_to_reference_error(phantom, np.eye(3), truth)
+

@@ -142,3 +142,36 @@ def load_capture(path: Path, args: argparse.Namespace) -> Any:
     from uscal.trackers.io import read_sequence
 
     return read_sequence(path)
+
+
+def add_stylus_recording_arguments(parser: argparse.ArgumentParser) -> None:
+    """The RECORDING argument and ``--stylus``/``--reference``.
+
+    For the commands that read a tracked stylus (``pivot``, ``register-phantom``),
+    which add :func:`add_tracker_table_options` after their own options and set
+    ``transform_name="StylusToReference"`` as the parser default.
+    """
+    parser.add_argument(
+        "recording",
+        type=Path,
+        metavar="RECORDING",
+        help="tracker recording (.igs.mha / .mha / .igs.nrrd, or .csv/.tsv)",
+    )
+    parser.add_argument(
+        "--stylus", default="Stylus", metavar="FRAME", help="stylus marker frame (default: Stylus)"
+    )
+    parser.add_argument(
+        "--reference",
+        default="Reference",
+        metavar="FRAME",
+        help="reference frame (default: Reference)",
+    )
+
+
+def load_stylus_poses(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    """Read ``args.recording``; return (sequence, StylusToReference (N, 4, 4), valid (N,))."""
+    from uscal.calib.stylus_io import stylus_poses
+
+    sequence = load_capture(args.recording, args)
+    poses, valid = stylus_poses(sequence, stylus=args.stylus, reference=args.reference)
+    return sequence, poses, valid

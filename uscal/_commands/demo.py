@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import shutil
 import time
 from pathlib import Path
 
@@ -63,45 +64,59 @@ def run(args: argparse.Namespace) -> int:
     capture, files = simulate_from_args(args, out)
     g = capture.geometry
     t_sim = time.perf_counter() - start
-    # calibrate from the files, as a user would: uscal nwire capture.igs.mha --config config.xml
-    config = read_calibration_config(files.config)
-    sequence = read_sequence(files.capture)
-    result = calibrate_nwire(
-        sequence,
-        config.phantom,
-        config.phantom_to_reference,
-        segmentation=config.segmentation,
-        tracker_lag_s=0.0,
-        speed_of_sound_m_per_s=args.speed_of_sound,
-    )
-    result_path = out / "result.json"
-    write_json(result_path, result.to_dict())
-    t_cal = time.perf_counter() - start - t_sim
-    truth = read_truth_json(files.truth)
-    check = validate_against_truth(
-        result.image_to_probe,
-        truth.image_to_probe,
-        truth.image_size,
-        tracker_lag_s=result.tracker_lag_s,
-        true_tracker_lag_s=truth.tracker_lag_s,
-    )
-    validation_path = out / "validation.json"
-    write_json(
-        validation_path,
-        {
-            "schema": "uscal.validation/1",
-            "mode": "truth",
-            "result": str(result_path),
-            **check.to_dict(),
-        },
-    )
-    report_path = None
-    if not args.no_report:
-        from uscal.calib.report import write_report
-
-        report_path = write_report(
-            result, out / "report", images=sequence.images, title="uscal demo (simulated)"
+    # a refusal after the simulation leaves no files of this run behind
+    written = [files.capture, files.config, files.truth]
+    report_dir = out / "report"
+    new_report_dir = not report_dir.exists()
+    try:
+        # calibrate from the files, as a user would:
+        # uscal nwire capture.igs.mha --config config.xml
+        config = read_calibration_config(files.config)
+        sequence = read_sequence(files.capture)
+        result = calibrate_nwire(
+            sequence,
+            config.phantom,
+            config.phantom_to_reference,
+            segmentation=config.segmentation,
+            tracker_lag_s=0.0,
+            speed_of_sound_m_per_s=args.speed_of_sound,
         )
+        result_path = out / "result.json"
+        write_json(result_path, result.to_dict())
+        written.append(result_path)
+        t_cal = time.perf_counter() - start - t_sim
+        truth = read_truth_json(files.truth)
+        check = validate_against_truth(
+            result.image_to_probe,
+            truth.image_to_probe,
+            truth.image_size,
+            tracker_lag_s=result.tracker_lag_s,
+            true_tracker_lag_s=truth.tracker_lag_s,
+        )
+        validation_path = out / "validation.json"
+        write_json(
+            validation_path,
+            {
+                "schema": "uscal.validation/1",
+                "mode": "truth",
+                "result": str(result_path),
+                **check.to_dict(),
+            },
+        )
+        written.append(validation_path)
+        report_path = None
+        if not args.no_report:
+            from uscal.calib.report import write_report
+
+            report_path = write_report(
+                result, report_dir, images=sequence.images, title="uscal demo (simulated)"
+            )
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        if new_report_dir:
+            shutil.rmtree(report_dir, ignore_errors=True)
+        raise
     cal = result.calibration
     sx, sy = g.spacing_mm_per_px
     ex, ey = result.spacing_mm_per_px

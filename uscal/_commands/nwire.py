@@ -4,31 +4,14 @@ from __future__ import annotations
 
 import argparse
 import logging
+import shutil
 from pathlib import Path
+
+from uscal._commands._types import integer_at_least, speed_of_sound
 
 ORDER = 30
 
 logger = logging.getLogger(__name__)
-
-
-def _blocks(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of blocks, got {text!r}") from None
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"need at least 2 blocks, got {value}")
-    return value
-
-
-def _speed(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a speed in m/s, got {text!r}") from None
-    if not 300.0 <= value <= 3000.0:
-        raise argparse.ArgumentTypeError(f"speed of sound must be within 300..3000 m/s, got {text}")
-    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -65,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--validation", type=Path, metavar="CAPTURE2", help="independent capture to evaluate on"
     )
     parser.add_argument(
-        "--cross-validate", type=_blocks, metavar="K",
+        "--cross-validate", type=integer_at_least(2, "a number of blocks", "blocks"), metavar="K",
         help="K-fold cross-validation over contiguous time blocks",
     )
     parser.add_argument(
@@ -82,11 +65,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--isotropic", action="store_true", help="one pixel spacing for u and v")
     parser.add_argument(
-        "--speed-of-sound", type=_speed, default=1540.0, metavar="M_PER_S",
+        "--speed-of-sound", type=speed_of_sound, default=1540.0, metavar="M_PER_S",
         help="speed of sound in the phantom's medium (e.g. 1480 in water at 20 C; default 1540)",
     )
     parser.add_argument(
-        "--scanner-speed-of-sound", type=_speed, default=1540.0, metavar="M_PER_S",
+        "--scanner-speed-of-sound", type=speed_of_sound, default=1540.0, metavar="M_PER_S",
         help="speed of sound the scanner assumes (default 1540)",
     )
     parser.add_argument(
@@ -164,15 +147,26 @@ def run(args: argparse.Namespace) -> int:
         result, phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
         tools=default_tools(*args.tracker_rms) if args.tracker_rms else (),
     )
-    if args.report is not None:
-        from uscal.calib.report import write_report
+    # the result JSON comes last; a refusal on the way removes what this run wrote
+    written: list[Path] = []
+    new_report = args.report is not None and not args.report.exists()
+    try:
+        if args.report is not None:
+            from uscal.calib.report import write_report
 
-        write_report(result, args.report, images=sequence.images, title=args.capture.name)
-    if args.plus_xml is not None:
-        from uscal.calib.plus_export import write_plus_config
+            write_report(result, args.report, images=sequence.images, title=args.capture.name)
+        if args.plus_xml is not None:
+            from uscal.calib.plus_export import write_plus_config
 
-        write_plus_config(result, config, args.plus_xml)
-    write_json(args.output, result.to_dict())
+            write_plus_config(result, config, args.plus_xml)
+            written.append(args.plus_xml)
+        write_json(args.output, result.to_dict())
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        if new_report:
+            shutil.rmtree(args.report, ignore_errors=True)
+        raise
     for line in summary_lines(result):
         print(line)
     print(f"wrote {args.output}")

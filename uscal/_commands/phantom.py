@@ -85,6 +85,14 @@ def run(args: argparse.Namespace) -> int:
 
     check_hole_diameter(args.hole_diameter)
     geometry = load_phantom(args.phantom)
+    from uscal._errors import UscalError
+
+    try:
+        import cadquery  # noqa: F401  (the CAD kernel: an optional dependency)
+    except ImportError:
+        raise UscalError(
+            "uscal phantom needs cadquery for the CAD solids: pip install 'uscal[cad]'"
+        ) from None
     result = generate_phantom(
         geometry,
         args.output,

@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uscal._commands._types import non_negative, positive
+
 ORDER = 25
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``pivot`` subcommand."""
-    from uscal._commands._capture import add_tracker_table_options
+    from uscal._commands._capture import add_stylus_recording_arguments, add_tracker_table_options
 
     p = subparsers.add_parser(
         "pivot",
@@ -25,21 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "(e.g. StylusToReference, or StylusToTracker with --reference Tracker)."
         ),
     )
-    p.add_argument(
-        "recording",
-        type=Path,
-        metavar="RECORDING",
-        help="tracker recording (.igs.mha / .mha / .igs.nrrd, or .csv/.tsv)",
-    )
-    p.add_argument(
-        "--stylus", default="Stylus", metavar="FRAME", help="stylus marker frame (default: Stylus)"
-    )
-    p.add_argument(
-        "--reference",
-        default="Reference",
-        metavar="FRAME",
-        help="reference frame (default: Reference)",
-    )
+    add_stylus_recording_arguments(p)
     p.add_argument(
         "--method",
         choices=("algebraic", "sphere"),
@@ -48,14 +36,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--outlier-sigma",
-        type=float,
+        type=positive,
         default=3.0,
         metavar="K",
         help="reject poses with a residual beyond K robust sigmas (default 3)",
     )
     p.add_argument(
         "--min-swing-deg",
-        type=float,
+        type=non_negative,
         default=15.0,
         metavar="DEG",
         help="smallest angular range of the poses (default 15, as PLUS)",
@@ -84,19 +72,13 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from uscal._commands._capture import load_capture
-    from uscal._errors import InputError
+    from uscal._commands._capture import load_stylus_poses
     from uscal._files import write_json
     from uscal.calib.pivot import calibrate_pivot
-    from uscal.calib.stylus_io import stylus_poses, write_pivot_plus_xml
+    from uscal.calib.stylus_io import write_pivot_plus_xml
 
     log = logging.getLogger("uscal.pivot")
-    if not args.outlier_sigma > 0:
-        raise InputError(f"--outlier-sigma must be > 0, got {args.outlier_sigma}")
-    if not args.min_swing_deg >= 0:
-        raise InputError(f"--min-swing-deg must be >= 0, got {args.min_swing_deg}")
-    sequence = load_capture(args.recording, args)
-    poses, valid = stylus_poses(sequence, stylus=args.stylus, reference=args.reference)
+    sequence, poses, valid = load_stylus_poses(args)
     poses = poses[valid]
     result = calibrate_pivot(
         poses,

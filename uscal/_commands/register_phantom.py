@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uscal._commands._types import non_negative, positive
+
 ORDER = 26
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``register-phantom`` subcommand."""
-    from uscal._commands._capture import add_tracker_table_options
+    from uscal._commands._capture import add_stylus_recording_arguments, add_tracker_table_options
 
     p = subparsers.add_parser(
         "register-phantom",
@@ -28,12 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "touches' swings; it is refined from the touches unless --no-refine-tip."
         ),
     )
-    p.add_argument(
-        "recording",
-        type=Path,
-        metavar="RECORDING",
-        help="tracker recording (.igs.mha / .mha / .igs.nrrd, or .csv/.tsv)",
-    )
+    add_stylus_recording_arguments(p)
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument(
         "--config",
@@ -51,15 +48,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="stylus tip from uscal pivot (JSON) or a PLUS XML with StylusTipToStylus",
     )
     p.add_argument(
-        "--stylus", default="Stylus", metavar="FRAME", help="stylus marker frame (default: Stylus)"
-    )
-    p.add_argument(
-        "--reference",
-        default="Reference",
-        metavar="FRAME",
-        help="reference frame (default: Reference)",
-    )
-    p.add_argument(
         "--no-refine-tip",
         action="store_true",
         help="use the given stylus tip as it is (do not refine it from the touches)",
@@ -71,35 +59,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--fle-mm",
-        type=float,
+        type=non_negative,
         metavar="MM",
         help="known fiducial localisation error for the expected TRE "
         "(default: estimated from the residuals)",
     )
     p.add_argument(
         "--tip-box-mm",
-        type=float,
+        type=positive,
         default=1.5,
         metavar="MM",
         help="the resting tip stays within a box of this diagonal (default 1.5)",
     )
     p.add_argument(
         "--min-dwell-s",
-        type=float,
+        type=positive,
         default=1.0,
         metavar="S",
         help="shortest rest in a divot (default 1)",
     )
     p.add_argument(
         "--shaft-motion-mm",
-        type=float,
+        type=positive,
         default=30.0,
         metavar="MM",
         help="a point 10 cm up the shaft moves at least this much (default 30)",
     )
     p.add_argument(
         "--min-landmark-distance-mm",
-        type=float,
+        type=positive,
         default=15.0,
         metavar="MM",
         help="landmarks are at least this far apart (default 15)",
@@ -141,20 +129,14 @@ def run(args: argparse.Namespace) -> int:
     """Detect the touches, register, write the JSON (and the PLUS config)."""
     import logging
 
-    from uscal._commands._capture import load_capture
+    from uscal._commands._capture import load_stylus_poses
     from uscal._errors import InputError
     from uscal._files import write_json
     from uscal.calib.pivot import stylus_tip_to_stylus
     from uscal.calib.registration import DetectionParameters, register_phantom
-    from uscal.calib.stylus_io import (
-        read_stylus_calibration,
-        stylus_poses,
-        write_registration_plus_xml,
-    )
+    from uscal.calib.stylus_io import read_stylus_calibration, write_registration_plus_xml
 
     log = logging.getLogger("uscal.register_phantom")
-    if args.fle_mm is not None and not args.fle_mm >= 0:
-        raise InputError(f"--fle-mm must be >= 0, got {args.fle_mm}")
     params = DetectionParameters(
         detection_time_s=args.min_dwell_s,
         tip_box_mm=args.tip_box_mm,
@@ -179,8 +161,7 @@ def run(args: argparse.Namespace) -> int:
         calibration, tip_file = _tip_from_config(args.config, args.stylus)
     if calibration is None and args.no_refine_tip:
         raise InputError("--no-refine-tip needs a stylus calibration (--stylus-calibration)")
-    sequence = load_capture(args.recording, args)
-    poses, valid = stylus_poses(sequence, stylus=args.stylus, reference=args.reference)
+    sequence, poses, valid = load_stylus_poses(args)
     result = register_phantom(
         poses,
         valid,

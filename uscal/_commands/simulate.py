@@ -7,51 +7,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from uscal._commands._types import (
+    finite,
+    non_negative,
+    positive,
+    positive_int,
+    speed_of_sound,
+)
+
 ORDER = 70
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value >= 0.0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _non_negative(text)
-    if value == 0.0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if value != value or abs(value) == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
-    return value
-
-
-def _speed(text: str) -> float:
-    value = _positive(text)
-    if not 300.0 <= value <= 3000.0:
-        raise argparse.ArgumentTypeError(f"speed of sound must be within 300..3000 m/s, got {text}")
-    return value
 
 
 def load_phantom(text: str) -> Any:
@@ -92,14 +56,14 @@ def add_simulation_options(
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument(
         "--frames",
-        type=_positive_int,
+        type=positive_int,
         default=frames,
         metavar="N",
         help=f"frames (default {frames})",
     )
     parser.add_argument(
         "--image-size",
-        type=_positive_int,
+        type=positive_int,
         nargs=2,
         default=(640, 480),
         metavar=("W", "H"),
@@ -107,7 +71,7 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--spacing",
-        type=_positive,
+        type=positive,
         nargs=2,
         default=(0.1, 0.093),
         metavar=("SX", "SY"),
@@ -115,14 +79,14 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--frame-rate",
-        type=_positive,
+        type=positive,
         default=10.0,
         metavar="HZ",
         help="image rate (default 10)",
     )
     parser.add_argument(
         "--tracker-noise-mm",
-        type=_non_negative,
+        type=non_negative,
         nargs="+",
         default=[tracker_noise_mm],
         metavar="MM",
@@ -131,49 +95,49 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--noise-correlation-s",
-        type=_non_negative,
+        type=non_negative,
         default=0.0,
         metavar="S",
         help="correlation time of the tracker noise (default 0: white)",
     )
     parser.add_argument(
         "--timestamp-jitter-s",
-        type=_non_negative,
+        type=non_negative,
         default=0.0005,
         metavar="S",
         help="SD of the image timestamps about the acquisition times (default 0.0005)",
     )
     parser.add_argument(
         "--lag-s",
-        type=_number,
+        type=finite,
         default=0.0,
         metavar="S",
         help="tracker lag: tracker timestamps late by S seconds (default 0)",
     )
     parser.add_argument(
         "--lose-wires",
-        type=_non_negative,
+        type=non_negative,
         default=0.0,
         metavar="FRACTION",
         help="fraction of the sweep (0..0.6) spent sliding off the side or past the wire ends",
     )
     parser.add_argument(
         "--max-tilt-deg",
-        type=_non_negative,
+        type=non_negative,
         default=15.0,
         metavar="DEG",
         help="amplitude of the elevation tilt (default 15)",
     )
     parser.add_argument(
         "--max-yaw-deg",
-        type=_non_negative,
+        type=non_negative,
         default=15.0,
         metavar="DEG",
         help="amplitude of the yaw about the depth axis (default 15)",
     )
     parser.add_argument(
         "--max-roll-deg",
-        type=_non_negative,
+        type=non_negative,
         default=12.0,
         metavar="DEG",
         help="amplitude of the in-plane roll (default 12)",
@@ -183,7 +147,7 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--phantom-registration-error-mm",
-        type=_non_negative,
+        type=non_negative,
         default=0.0,
         metavar="MM",
         help="RMS error of the PhantomToReference written to config.xml over the wires "
@@ -191,7 +155,7 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--speed-of-sound",
-        type=_speed,
+        type=speed_of_sound,
         default=1540.0,
         metavar="M_PER_S",
         help="speed of sound in the phantom's medium (the scanner assumes 1540; e.g. 1480 "
@@ -206,7 +170,7 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--dropout-probability",
-        type=_non_negative,
+        type=non_negative,
         default=0.02,
         metavar="P",
         help="probability of a dark frame or dark side per frame (default 0.02)",

@@ -8,19 +8,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from uscal._commands._types import positive
+
 ORDER = 40
 
 SCHEMA = "uscal.validation/1"
-
-
-def _tolerance(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a distance in mm, got {text!r}") from None
-    if not value > 0.0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"tolerance must be a finite number > 0, got {text}")
-    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -57,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", action="store_true", help=f"print JSON (schema {SCHEMA})")
     parser.add_argument(
         "--tolerance-mm",
-        type=_tolerance,
+        type=positive,
         metavar="T",
         help="PASS if the checked statistic is <= T mm (exit 0), else FAIL (exit 1)",
     )

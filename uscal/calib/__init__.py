@@ -5,7 +5,11 @@ The main entry points are re-exported lazily (importing :mod:`uscal.calib`
 stays cheap): :func:`calibrate_nwire` / :class:`NWireCalibration`
 (:mod:`uscal.calib.nwire`), :func:`read_calibration_config`
 (:mod:`uscal.calib.config`), :func:`detect_fiducials` / :class:`FrameFiducials`
-(:mod:`uscal.calib.detection`).
+(:mod:`uscal.calib.detection`), :func:`register_rigid` (:mod:`uscal.calib.rigid`),
+:func:`calibrate_pivot` (:mod:`uscal.calib.pivot`), :func:`register_landmarks` /
+:func:`register_phantom` (:mod:`uscal.calib.registration`),
+:func:`validate_against_truth` and the other checks (:mod:`uscal.calib.validation`),
+:func:`read_calibration_json` (:mod:`uscal.calib.result_io`).
 """
 
 from importlib import import_module
@@ -24,6 +28,33 @@ _LAZY = {
     "TemporalCalibration": "uscal.calib.temporal",
     "nwire_uncertainty": "uscal.calib.uncertainty",
     "NWireUncertainty": "uscal.calib.uncertainty",
+    "register_rigid": "uscal.calib.rigid",
+    "RigidRegistration": "uscal.calib.rigid",
+    "calibrate_pivot": "uscal.calib.pivot",
+    "calibrate_pivots": "uscal.calib.pivot",
+    "PivotCalibration": "uscal.calib.pivot",
+    "MultiPivotCalibration": "uscal.calib.pivot",
+    "stylus_tip_to_stylus": "uscal.calib.pivot",
+    "register_landmarks": "uscal.calib.registration",
+    "register_phantom": "uscal.calib.registration",
+    "detect_touches": "uscal.calib.registration",
+    "DetectionParameters": "uscal.calib.registration",
+    "LandmarkRegistration": "uscal.calib.registration",
+    "PhantomRegistration": "uscal.calib.registration",
+    "read_stylus_calibration": "uscal.calib.stylus_io",
+    "validate_against_truth": "uscal.calib.validation",
+    "validate_on_capture": "uscal.calib.validation",
+    "validate_on_sequence": "uscal.calib.validation",
+    "validate_points": "uscal.calib.validation",
+    "phantom_to_reference_error": "uscal.calib.validation",
+    "read_truth_json": "uscal.calib.validation",
+    "TruthValidation": "uscal.calib.validation",
+    "CaptureValidation": "uscal.calib.validation",
+    "PointsValidation": "uscal.calib.validation",
+    "read_calibration_json": "uscal.calib.result_io",
+    "CalibrationChain": "uscal.calib.result_io",
+    "write_plus_config": "uscal.calib.plus_export",
+    "write_report": "uscal.calib.report",
 }
 
 __all__: list[str] = sorted(_LAZY)
@@ -31,5 +62,11 @@ __all__: list[str] = sorted(_LAZY)
 
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
-        return getattr(import_module(_LAZY[name]), name)
+        value = getattr(import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'uscal.calib' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -283,7 +283,9 @@ def label_lines(
     line_points_px: NDArray[np.float64],
     geometry: WireGeometry,
     hypotheses: Hypotheses,
-    spacing_mm_per_px: float,
+    spacing_mm_per_px: float | NDArray[np.float64],
+    *,
+    max_spacing_factor: float = MAX_SPACING_FACTOR,
 ) -> Labelling:
     """Score every hypothesis for one line set and return the best.
 
@@ -296,9 +298,12 @@ def label_lines(
         The phantom's wires.
     hypotheses : Hypotheses
         The hypotheses to test.
-    spacing_mm_per_px : float
-        Approximate pixel spacing: conditions the fit, and a hypothesis whose
-        fitted spacing is off by more than a factor of 2 is rejected.
+    spacing_mm_per_px : float or (2,) ndarray of float
+        Approximate pixel spacing, one value or ``(sx, sy)``: conditions the
+        fit, and a hypothesis whose fitted spacing on either axis is off by
+        more than ``max_spacing_factor`` is rejected.
+    max_spacing_factor : float
+        > 1; 2 when the spacing is only approximate, less when it is known.
 
     Returns
     -------
@@ -338,10 +343,10 @@ def label_lines(
         norm0 = np.linalg.norm(lin[:, :, 0], axis=1)
         norm1 = np.linalg.norm(lin[:, :, 1], axis=1)
         plausible = (
-            (norm0 > 1 / MAX_SPACING_FACTOR)
-            & (norm0 < MAX_SPACING_FACTOR)
-            & (norm1 > 1 / MAX_SPACING_FACTOR)
-            & (norm1 < MAX_SPACING_FACTOR)
+            (norm0 > 1 / max_spacing_factor)
+            & (norm0 < max_spacing_factor)
+            & (norm1 > 1 / max_spacing_factor)
+            & (norm1 < max_spacing_factor)
         )
         rms = np.sqrt(np.sum(r * r, axis=1) / (3 * k))
         score[chunk] = np.where(np.isfinite(rms) & plausible, rms, np.inf)

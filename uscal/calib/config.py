@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,7 +21,10 @@ from numpy.typing import NDArray
 from uscal._errors import ConfigError, NoTransformPathError
 from uscal.phantoms.model import PhantomDefinition
 
-__all__ = ["CalibrationConfig", "read_calibration_config"]
+if TYPE_CHECKING:
+    from uscal.trackers.repository import TransformRepository
+
+__all__ = ["CalibrationConfig", "read_calibration_config", "stored_transform"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +53,47 @@ class CalibrationConfig:
     segmentation: Any
     coordinate_definitions: Any = field(repr=False)
     source: str = ""
+
+
+def stored_transform(
+    repo: TransformRepository, from_frame: str, to_frame: str, source: object, *, hint: str = ""
+) -> tuple[NDArray[np.float64], float | None]:
+    """``<from>To<to>`` of a config's ``<CoordinateDefinitions>`` and its ``Error`` attribute.
+
+    Parameters
+    ----------
+    repo : the config's transforms (:func:`read_coordinate_definitions`).
+    from_frame, to_frame : PLUS frame names; the transform may be stored either way round.
+    source : the config file, for the message.
+    hint : appended to the message when the transform is missing.
+
+    Returns
+    -------
+    matrix : (4, 4) ndarray of float, ``p_to = matrix @ p_from``
+    error : the stored transform's ``Error`` (mm), or None
+
+    Raises
+    ------
+    ConfigError
+        No chain of stored transforms connects the two frames (the message lists
+        the transforms the config has).
+    """
+    try:
+        matrix, _ = repo.get_transform(f"{from_frame}To{to_frame}")
+    except NoTransformPathError:
+        have = ", ".join(rec.name for rec in repo) or "none"
+        raise ConfigError(
+            f"{source}: <CoordinateDefinitions> has no {from_frame} -> {to_frame} transform "
+            f"(it has: {have}){hint}"
+        ) from None
+    error = None
+    for name in (f"{from_frame}To{to_frame}", f"{to_frame}To{from_frame}"):
+        try:
+            error = repo.record(name).error
+            break
+        except NoTransformPathError:
+            continue
+    return np.asarray(matrix, dtype=np.float64), error
 
 
 def read_calibration_config(path: str | os.PathLike[str]) -> CalibrationConfig:
@@ -90,25 +134,13 @@ def read_calibration_config(path: str | os.PathLike[str]) -> CalibrationConfig:
                 f"(register the phantom first, e.g. uscal register-phantom)"
             ) from None
         raise
-    try:
-        matrix, _ = repo.get_transform("PhantomToReference")
-    except NoTransformPathError:
-        have = ", ".join(rec.name for rec in repo) or "none"
-        raise ConfigError(
-            f"{source}: <CoordinateDefinitions> has no Phantom -> Reference transform "
-            f"(it has: {have}); register the phantom first"
-        ) from None
-    error = None
-    for name in ("PhantomToReference", "ReferenceToPhantom"):
-        try:
-            error = repo.record(name).error
-            break
-        except NoTransformPathError:
-            continue
+    matrix, error = stored_transform(
+        repo, "Phantom", "Reference", source, hint="; register the phantom first"
+    )
     segmentation = segmentation_parameters_from_config(source)
     return CalibrationConfig(
         phantom=phantom,
-        phantom_to_reference=np.asarray(matrix, dtype=np.float64),
+        phantom_to_reference=matrix,
         phantom_to_reference_error_mm=error,
         segmentation=segmentation,
         coordinate_definitions=repo,

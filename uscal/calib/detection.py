@@ -25,13 +25,18 @@ A frame whose dots do not give a line set is tried again with a smaller disk
 ``"ok"`` or the reason it failed ("7 candidate dots, need 9", "no pair of
 lines 9-22 mm apart", ...).
 
-All tolerances are in mm and converted to pixels with the approximate
-spacing, as in PLUS; :func:`segmentation_parameters_from_config` reads them from
-a PLUS device-set config's ``<Segmentation>`` element.
+All tolerances are in mm; :func:`segmentation_parameters_from_config` reads
+them from a PLUS device-set config's ``<Segmentation>`` element. PLUS converts
+them to pixels with one approximate spacing, which fails when the pixels are
+not square (``sx != sy`` by more than about 15 %); here the geometric checks
+are done on dot coordinates scaled per axis, ``(x sx, y sy)``, at the spacing
+``SegmentationParameters.spacing_mm_per_px``, which :func:`detect_sequence`
+estimates from the capture itself (:func:`estimate_pixel_spacing`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import math
@@ -52,8 +57,10 @@ from uscal.phantoms.model import PhantomDefinition
 __all__ = [
     "FrameFiducials",
     "SegmentationParameters",
+    "SpacingEstimate",
     "detect_fiducials",
     "detect_sequence",
+    "estimate_pixel_spacing",
     "segmentation_parameters_from_config",
     "segmentation_parameters_from_element",
 ]
@@ -73,6 +80,30 @@ MAX_LINE_SETS = 16
 """At most this many valid line sets (strongest first) are labelled; the best fit is kept."""
 
 LABELLINGS = ("geometry", "image-position")
+
+SPACING_SEARCH_FACTORS = (1.0, 1.2, 1 / 1.2, 1.44, 1 / 1.44)
+"""Factors on the approximate spacing, per axis, tried when the pixel spacing is unknown.
+
+The geometric checks accept a scale error of about +-10 % (the plane-spacing
+slack; the side-wire distance allows +-4 mm of 21-34 mm), so steps of 1.2
+cover sx, sy within 0.63..1.6 times the approximate spacing without a gap."""
+
+MAX_SEARCH_ASPECT = 1.8
+"""Spacing hypotheses with sx / sy beyond this (or below its inverse) are not tried."""
+
+SPACING_SAMPLE_FRAMES = 30
+"""At most this many frames, spread over the sequence, are used to estimate the spacing."""
+
+SPACING_ENOUGH_FRAMES = 10
+"""The spacing estimate stops once this many sample frames are labelled."""
+
+MIN_SPACING_FRAMES = 3
+"""Fewer labelled sample frames than this give no spacing estimate."""
+
+KNOWN_SPACING_FACTOR = 1.15
+"""With ``spacing_mm_per_px`` given, a labelling whose fitted spacing is off it by more
+than this factor on either axis is rejected (a wrong labelling can fit the wires with
+a wrong spacing); with the approximate spacing only, the factor is 2."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +166,16 @@ class SegmentationParameters:
         lines, the frame is tried again with the disk radius times this factor
         (the disk can erase a small wire echo); 1 disables the retry. The status
         of a frame that fails both times is that of the first try.
+    spacing_mm_per_px : (float, float) or None
+        uscal: the pixel spacing ``(sx, sy)`` along x (columns) and y (rows),
+        mm/px, with which the geometric checks (line lengths, distances,
+        collinearity, plane spacing) are done in mm: a distance ``(du, dv)`` px
+        is ``sqrt((sx du)^2 + (sy dv)^2)`` mm. None (the default) = the
+        approximate spacing on both axes, as PLUS; :func:`detect_sequence`
+        then estimates it from the images (:func:`estimate_pixel_spacing`).
+        When it is given, a labelling whose fitted spacing is off it by more
+        than 15 % is rejected. The morphology always uses the approximate
+        spacing (PLUS's kernel sizes).
     """
 
     approximate_spacing_mm_per_pixel: float = 0.078
@@ -156,6 +197,7 @@ class SegmentationParameters:
     max_labelling_score_mm: float = 1.0
     min_labelling_margin_ratio: float = 2.0
     retry_circle_radius_factor: float = 0.5
+    spacing_mm_per_px: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         problem = self._problem()
@@ -209,6 +251,11 @@ class SegmentationParameters:
                 "retry_circle_radius_factor must be in [0, 1], got "
                 f"{self.retry_circle_radius_factor!r}"
             )
+        spacing = self.spacing_mm_per_px
+        if spacing is not None and (
+            len(spacing) != 2 or not all(math.isfinite(v) and v > 0 for v in spacing)
+        ):
+            return f"spacing_mm_per_px must be (sx, sy) > 0 or None, got {spacing!r}"
         if not self.min_labelling_margin_ratio >= 1:
             return (
                 f"min_labelling_margin_ratio must be >= 1, got {self.min_labelling_margin_ratio!r}"
@@ -450,6 +497,16 @@ class _Detector:
     retry_disk_radius_px: int
     end_span_mm: tuple[float, float]
     pair_distance_mm: tuple[float, float]
+    spacing_mm_per_px: NDArray[np.float64]
+    max_spacing_factor: float
+
+    def with_spacing(self, spacing_mm_per_px: tuple[float, float]) -> _Detector:
+        """The same detector with the geometric checks done at a hypothetical pixel spacing."""
+        return dataclasses.replace(
+            self,
+            spacing_mm_per_px=np.array(spacing_mm_per_px, dtype=np.float64),
+            max_spacing_factor=_labelling.MAX_SPACING_FACTOR,
+        )
 
     @classmethod
     def prepare(cls, phantom: PhantomDefinition, params: SegmentationParameters) -> _Detector:
@@ -478,19 +535,20 @@ class _Detector:
         p = params.max_line_pair_distance_error_percent / 100.0
         pair_mm = (min(distances) * (1 - p), max(distances) * (1 + p)) if distances else (0.0, 0.0)
         limits = _lines.LineLimits(
-            end_distance_px=np.array(end_mm) / spacing,
-            end_tolerance_px=END_DISTANCE_TOLERANCE_MM / spacing,
-            middle_distance_px=np.array(mid_mm) / spacing,
-            middle_tolerance_px=MIDDLE_DISTANCE_TOLERANCE_MM / spacing,
-            collinear_px=params.collinear_points_max_distance_from_line_mm / spacing,
+            end_distance_mm=np.array(end_mm),
+            end_tolerance_mm=END_DISTANCE_TOLERANCE_MM,
+            middle_distance_mm=np.array(mid_mm),
+            middle_tolerance_mm=MIDDLE_DISTANCE_TOLERANCE_MM,
+            collinear_mm=params.collinear_points_max_distance_from_line_mm,
             theta_range_rad=(
                 math.radians(params.min_theta_degrees),
                 math.radians(params.max_theta_degrees),
             ),
             parallel_tolerance_rad=math.radians(params.angle_tolerance_degrees),
-            pair_distance_px=(pair_mm[0] / spacing, pair_mm[1] / spacing),
-            max_shift_px=params.max_line_shift_mm / spacing,
+            pair_distance_mm=pair_mm,
+            max_shift_mm=params.max_line_shift_mm,
         )
+        axes = params.spacing_mm_per_px or (spacing, spacing)
         return cls(
             params=params,
             n_patterns=k,
@@ -510,17 +568,23 @@ class _Detector:
                 max(end_mm) + END_DISTANCE_TOLERANCE_MM,
             ),
             pair_distance_mm=pair_mm,
+            spacing_mm_per_px=np.array(axes, dtype=np.float64),
+            max_spacing_factor=(
+                _labelling.MAX_SPACING_FACTOR
+                if params.spacing_mm_per_px is None
+                else KNOWN_SPACING_FACTOR
+            ),
         )
 
     def detect(self, image: NDArray[np.uint8]) -> FrameFiducials:
         roi = _dots.roi_bounds(
             image.shape, self.params.clip_rectangle_origin_px, self.params.clip_rectangle_size_px
         )
-        result, labelled = self._attempt(image, roi, self.disk_radius_px)
+        result, labelled = self._attempt(self._dots(image, roi, self.disk_radius_px))
         if result.ok or labelled or self.retry_disk_radius_px == self.disk_radius_px:
             return result
         # the disk may have erased a small wire echo: try again with a smaller one
-        retry, _ = self._attempt(image, roi, self.retry_disk_radius_px)
+        retry, _ = self._attempt(self._dots(image, roi, self.retry_disk_radius_px))
         if retry.ok:
             log.debug(
                 "found the dots with a %g px disk after: %s",
@@ -530,13 +594,36 @@ class _Detector:
             return retry
         return result
 
-    def _attempt(
+    def detect_any_spacing(
+        self, image: NDArray[np.uint8], variants: list[_Detector]
+    ) -> FrameFiducials:
+        """:meth:`detect` trying the geometric checks at each spacing of ``variants`` in turn.
+
+        The dots are found once per disk (the morphology does not depend on
+        the spacing variants); the first variant whose dots give a labelled
+        line set wins. The status of a frame that fails them all is that of
+        the first variant.
+        """
+        roi = _dots.roi_bounds(
+            image.shape, self.params.clip_rectangle_origin_px, self.params.clip_rectangle_size_px
+        )
+        first: FrameFiducials | None = None
+        for radius in dict.fromkeys((self.disk_radius_px, self.retry_disk_radius_px)):
+            dots = self._dots(image, roi, radius)
+            for variant in variants:
+                result, _ = variant._attempt(dots)
+                if result.ok:
+                    return result
+                first = result if first is None else first
+        assert first is not None
+        return first
+
+    def _dots(
         self, image: NDArray[np.uint8], roi: tuple[int, int, int, int], disk_radius_px: int
-    ) -> tuple[FrameFiducials, bool]:
-        """One detection with the given disk; also says whether labelling was reached."""
+    ) -> _dots.DotCandidates:
+        """Candidate dots of ``image`` with the given disk."""
         params = self.params
-        k = self.n_patterns
-        dots = _dots.find_dots(
+        return _dots.find_dots(
             image,
             bar_half_length_px=self.bar_half_length_px,
             disk_radius_px=disk_radius_px,
@@ -545,6 +632,10 @@ class _Detector:
             max_candidates=params.number_of_maximum_fiducial_point_candidates,
             use_original_intensity=params.use_original_image_intensity_for_dot_intensity_score,
         )
+
+    def _attempt(self, dots: _dots.DotCandidates) -> tuple[FrameFiducials, bool]:
+        """Lines, line sets and labels from the dots; also says whether labelling was reached."""
+        k = self.n_patterns
         centres = dots.centres_px
 
         def failed(status: str, **extra: object) -> FrameFiducials:
@@ -560,7 +651,9 @@ class _Detector:
 
         if len(centres) < 3 * k:
             return failed(f"{len(centres)} candidate dots, need {3 * k}"), False
-        lines = _lines.find_lines(centres, dots.scores, self.limits).strongest(MAX_LINES)
+        # every geometric check in mm: scale the pixel coordinates per axis
+        centres_mm = centres * self.spacing_mm_per_px
+        lines = _lines.find_lines(centres_mm, dots.scores, self.limits).strongest(MAX_LINES)
         if len(lines) == 0:
             lo, hi = self.end_span_mm
             return failed(f"no 3 collinear dots spanning {_fmt(lo)}-{_fmt(hi)} mm"), False
@@ -593,10 +686,14 @@ class _Detector:
             return self._result(points, lines, _by_image_position(lines, centres, chosen), dots)
         # sort each set's lines by their offset across the image (the hypotheses assume it)
         sets = [_sorted_across(lines, candidate) for candidate in sets]
-        spacing = params.approximate_spacing_mm_per_pixel
+        spacing = self.spacing_mm_per_px
         labelled = [
             _labelling.label_lines(
-                centres[lines.dots[list(candidate)]], self.geometry, self.hypotheses, spacing
+                centres[lines.dots[list(candidate)]],
+                self.geometry,
+                self.hypotheses,
+                spacing,
+                max_spacing_factor=self.max_spacing_factor,
             )
             for candidate in sets
         ]
@@ -627,7 +724,13 @@ class _Detector:
         # N-wires are, under a half turn). Take PLUS's image-position labels if
         # they are among those that fit, else give up.
         points = _labelling.label_by_image_position(centres[lines.dots[list(best_set)]])
-        by_position = _labelling.label_lines(points, self.geometry, self.identity, spacing)
+        by_position = _labelling.label_lines(
+            points,
+            self.geometry,
+            self.identity,
+            spacing,
+            max_spacing_factor=self.max_spacing_factor,
+        )
         if by_position.score_mm < tie:
             return self._result(
                 points,
@@ -673,7 +776,10 @@ class _Detector:
         """The successful result; ``line_of_pattern[k]`` = the line labelled as pattern k."""
         k = self.n_patterns
         idx = np.asarray(line_of_pattern)
-        fits = np.column_stack([lines.centres_px[idx], lines.directions[idx]])
+        # the lines were fitted in mm: back to px
+        direction_px = lines.directions[idx] / self.spacing_mm_per_px
+        direction_px /= np.linalg.norm(direction_px, axis=1, keepdims=True)
+        fits = np.column_stack([lines.centres_mm[idx] / self.spacing_mm_per_px, direction_px])
         extra.setdefault("labelled_by", "image-position")
         return FrameFiducials(
             points_px=np.ascontiguousarray(points.reshape(3 * k, 2), dtype=np.float64),
@@ -697,7 +803,7 @@ def _by_image_position(
 def _sorted_across(lines: _lines.Lines, chosen: tuple[int, ...]) -> tuple[int, ...]:
     """The lines ``chosen`` sorted by the offset of their centres across the first line."""
     dx, dy = lines.directions[chosen[0]]
-    offsets = [float(lines.centres_px[i] @ (-dy, dx)) for i in chosen]
+    offsets = [float(lines.centres_mm[i] @ (-dy, dx)) for i in chosen]
     return tuple(chosen[i] for i in np.argsort(offsets, kind="stable"))
 
 
@@ -708,10 +814,25 @@ def _check_image(image: ArrayLike, name: str = "image") -> NDArray[np.uint8]:
     return np.ascontiguousarray(arr)
 
 
+def _spacing_variants(detector: _Detector) -> list[_Detector]:
+    """The detector at every spacing hypothesis of the search, most plausible first."""
+    s = detector.params.approximate_spacing_mm_per_pixel
+    pairs = [
+        (fx, fy)
+        for fx in SPACING_SEARCH_FACTORS
+        for fy in SPACING_SEARCH_FACTORS
+        if 1 / MAX_SEARCH_ASPECT <= fx / fy <= MAX_SEARCH_ASPECT
+    ]
+    pairs.sort(key=lambda f: (abs(math.log(f[0])) + abs(math.log(f[1])), -f[0], -f[1]))
+    return [detector.with_spacing((s * fx, s * fy)) for fx, fy in pairs]
+
+
 def detect_fiducials(
     image: ArrayLike,
     phantom: PhantomDefinition,
     params: SegmentationParameters | None = None,
+    *,
+    search_spacing: bool = False,
 ) -> FrameFiducials:
     """Find and label the N-wire dots of one B-mode image.
 
@@ -723,6 +844,16 @@ def detect_fiducials(
         The phantom's N-wire patterns, Phantom frame, mm.
     params : SegmentationParameters, optional
         Defaults to ``SegmentationParameters()`` (PLUS's defaults, whole image).
+        The geometric checks use ``params.spacing_mm_per_px``, or the
+        approximate spacing on both axes when it is None.
+    search_spacing : bool
+        When the pixel spacing is not known (``params.spacing_mm_per_px`` is
+        None) and the frame fails at the approximate spacing, try the
+        geometric checks with ``sx``, ``sy`` each 1.2 or 1.44 times larger or
+        smaller (:data:`SPACING_SEARCH_FACTORS`), most plausible first: an
+        image whose pixels are not square, or a config whose approximate
+        spacing is that of one axis. The spacing of the labelled frame is
+        then in the columns of ``image_to_phantom``.
 
     Returns
     -------
@@ -772,7 +903,134 @@ def detect_fiducials(
     [[400.0, 40.0], [250.0, 40.0], [100.0, 40.0]]
     """
     detector = _Detector.prepare(phantom, SegmentationParameters() if params is None else params)
-    return detector.detect(_check_image(image))
+    frame = _check_image(image)
+    if not search_spacing or detector.params.spacing_mm_per_px is not None:
+        return detector.detect(frame)
+    return detector.detect_any_spacing(frame, _spacing_variants(detector))
+
+
+@dataclass(frozen=True, slots=True)
+class SpacingEstimate:
+    """Pixel spacing of a capture estimated from its N-wire dots.
+
+    Attributes
+    ----------
+    spacing_mm_per_px : (float, float) or None
+        Median over the labelled sample frames of the spacing ``(sx, sy)``
+        (mm/px) of each frame's fitted map into the phantom
+        (``FrameFiducials.image_to_phantom``); None when fewer than
+        :data:`MIN_SPACING_FRAMES` frames were labelled.
+    spread_percent : (float, float)
+        Robust spread of the per-frame values (1.4826 x median absolute
+        deviation), in per cent of the estimate (NaN when there is none).
+    frames_used : int
+        Sample frames labelled.
+    frames_tried : int
+        Sample frames detected.
+    """
+
+    spacing_mm_per_px: tuple[float, float] | None
+    spread_percent: tuple[float, float]
+    frames_used: int
+    frames_tried: int
+
+
+def _spread_order(count: int) -> NDArray[np.int64]:
+    """0..count-1 in an order whose every prefix is spread over the range (van der Corput)."""
+
+    def radical_inverse(i: int) -> float:
+        value, base = 0.0, 0.5
+        while i:
+            value += base * (i & 1)
+            i >>= 1
+            base *= 0.5
+        return value
+
+    return np.argsort([radical_inverse(i) for i in range(count)], kind="stable").astype(np.int64)
+
+
+def estimate_pixel_spacing(
+    images: ArrayLike,
+    phantom: PhantomDefinition,
+    params: SegmentationParameters | None = None,
+    *,
+    max_frames: int = SPACING_SAMPLE_FRAMES,
+    enough_frames: int = SPACING_ENOUGH_FRAMES,
+) -> SpacingEstimate:
+    """Estimate the pixel spacing ``(sx, sy)`` of a capture from its N-wire dots.
+
+    Up to ``max_frames`` frames spread over the sequence are detected with
+    the spacing search of :func:`detect_fiducials` (``search_spacing=True``:
+    the approximate spacing first, then each axis 1.2 or 1.44 times larger
+    or smaller), until ``enough_frames`` are labelled. Each labelled frame's
+    fitted map from the image into the phantom has orthogonal axes of free
+    lengths (:mod:`uscal.calib._labelling`), its pose and its pixel spacing:
+    the lengths of its first two columns. Their median over the labelled
+    frames is the estimate.
+
+    Parameters
+    ----------
+    images : (N, H, W) ndarray of uint8
+        B-mode frames, MF orientation.
+    phantom : PhantomDefinition
+    params : SegmentationParameters, optional
+        Its ``spacing_mm_per_px`` is ignored; the labelling is always by geometry.
+    max_frames, enough_frames : int
+        Most sample frames detected, and labelled frames that suffice.
+
+    Returns
+    -------
+    SpacingEstimate
+
+    Raises
+    ------
+    InputError
+        ``images`` is not a 3-D uint8 array, or ``max_frames`` < 1.
+
+    Notes
+    -----
+    Each frame's fit gives the spacing to about 1 % (nine dots over 20-30 mm,
+    0.1-0.3 mm from their wires); the geometric checks tolerate about 10 %, so
+    a dozen frames are plenty. The estimate is only used to convert the
+    detection's mm tolerances; the calibration estimates the spacing again
+    from all frames and the tracking.
+    """
+    arr = _check_images(images)
+    if max_frames < 1:
+        raise InputError(f"max_frames must be >= 1, got {max_frames!r}")
+    base = SegmentationParameters() if params is None else params
+    base = dataclasses.replace(base, spacing_mm_per_px=None, labelling="geometry")
+    detector = _Detector.prepare(phantom, base)
+    variants = _spacing_variants(detector)
+    n = len(arr)
+    sample = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(np.int64))
+    found: list[NDArray[np.float64]] = []
+    tried = 0
+    for index in sample[_spread_order(len(sample))]:
+        tried += 1
+        result = detector.detect_any_spacing(np.ascontiguousarray(arr[index]), variants)
+        if result.ok and np.all(np.isfinite(result.image_to_phantom)):
+            found.append(np.linalg.norm(result.image_to_phantom[:3, :2], axis=0))
+            if len(found) >= enough_frames:
+                break
+    if len(found) < MIN_SPACING_FRAMES:
+        return SpacingEstimate(None, (math.nan, math.nan), len(found), tried)
+    values = np.array(found)
+    median = np.median(values, axis=0)
+    spread = 1.4826 * np.median(np.abs(values - median), axis=0) / median * 100
+    return SpacingEstimate(
+        (float(median[0]), float(median[1])),
+        (float(spread[0]), float(spread[1])),
+        len(found),
+        tried,
+    )
+
+
+def _check_images(images: ArrayLike) -> NDArray[np.uint8]:
+    arr = np.asarray(images)
+    if arr.ndim != 3 or arr.dtype != np.uint8:
+        raise InputError(f"images must be a 3-D uint8 array (N, H, W), got {arr.dtype} {arr.shape}")
+    return arr
 
 
 def detect_sequence(
@@ -781,8 +1039,9 @@ def detect_sequence(
     params: SegmentationParameters | None = None,
     *,
     progress: bool | None = None,
+    estimate_spacing: bool = True,
 ) -> list[FrameFiducials]:
-    """:func:`detect_fiducials` on every frame of a stack.
+    """:func:`detect_fiducials` on every frame of a stack, at the capture's own pixel spacing.
 
     Parameters
     ----------
@@ -792,21 +1051,58 @@ def detect_sequence(
     params : SegmentationParameters, optional
     progress : bool or None
         Show a progress bar: None = only on a terminal.
+    estimate_spacing : bool
+        When ``params.spacing_mm_per_px`` is None, first estimate the pixel
+        spacing ``(sx, sy)`` from a sample of frames
+        (:func:`estimate_pixel_spacing`) and do every frame's geometric checks
+        in mm at that spacing; if too few sample frames are labelled, the
+        approximate spacing is used on both axes. False = PLUS's behaviour
+        (the approximate spacing on both axes).
 
     Returns
     -------
     list of FrameFiducials
-        One per frame; each frame is detected on its own.
+        One per frame; each frame is detected on its own (only the spacing
+        is shared).
 
     Raises
     ------
     InputError
         ``images`` is not a 3-D uint8 array.
+
+    Notes
+    -----
+    Real probes often have ``sx != sy`` by 5-50 % (the depth setting sets
+    ``sy``, the element pitch ``sx``), and a config gives one approximate
+    spacing. Converted with it, a 25 mm side-wire distance along x and a
+    10 mm plane spacing along y are off by half the aspect error; beyond
+    about 15 % the patterns are no longer found. At the estimated spacing
+    the checks are exact whatever the aspect.
     """
-    arr = np.asarray(images)
-    if arr.ndim != 3 or arr.dtype != np.uint8:
-        raise InputError(f"images must be a 3-D uint8 array (N, H, W), got {arr.dtype} {arr.shape}")
-    detector = _Detector.prepare(phantom, SegmentationParameters() if params is None else params)
+    arr = _check_images(images)
+    base = SegmentationParameters() if params is None else params
+    if estimate_spacing and base.spacing_mm_per_px is None and len(arr):
+        estimate = estimate_pixel_spacing(arr, phantom, base)
+        if estimate.spacing_mm_per_px is None:
+            log.info(
+                "pixel spacing: only %d of %d sample frames labelled, using the approximate "
+                "spacing %g mm/px on both axes",
+                estimate.frames_used,
+                estimate.frames_tried,
+                base.approximate_spacing_mm_per_pixel,
+            )
+        else:
+            sx, sy = estimate.spacing_mm_per_px
+            log.info(
+                "pixel spacing %.4g x %.4g mm/px from %d of %d sample frames (approximate %g)",
+                sx,
+                sy,
+                estimate.frames_used,
+                estimate.frames_tried,
+                base.approximate_spacing_mm_per_pixel,
+            )
+            base = dataclasses.replace(base, spacing_mm_per_px=(sx, sy))
+    detector = _Detector.prepare(phantom, base)
     results = [
         detector.detect(np.ascontiguousarray(frame))
         for frame in _progress_bar(arr, total=len(arr), desc="detecting dots", enabled=progress)

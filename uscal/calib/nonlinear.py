@@ -88,6 +88,7 @@ __all__ = [
     "pose_noise_components",
     "refine_nonlinear",
     "smooth_pose_track",
+    "solution_whitener",
     "split_image_to_probe",
 ]
 
@@ -370,10 +371,10 @@ class _Model:
         p2r = self.probe_to_reference if self.pose_at_lag is None else self.pose_at_lag(lag)
         return invert(p2r) @ self.phantom_to_reference
 
-    def evaluate(self, x, r0, *, jacobian: bool, fixed_lag: float = 0.0):
+    def evaluate(self, x, r0, *, jacobian: bool, fixed_lag_s: float = 0.0):
         w, rot, t, sx, sy, phi, rho, lag = self.unpack(x, r0)
         if self.pose_at_lag is None:
-            lag = fixed_lag
+            lag = fixed_lag_s
         g = self._phantom_to_probe(lag)[self.obs_frame]  # (M, 4, 4)
         a = self.origins[self.obs_wire]
         d = self.directions[self.obs_wire]
@@ -695,8 +696,53 @@ def _whitener(
     n_frames = len(model.points)
     if noise.pose_cov_mm2 is None:
         return lambda r, j=None: _whiten(r, j, frames, n_frames, noise)
-    _, jac = model.evaluate(x, r0, jacobian=True, fixed_lag=lag)
+    _, jac = model.evaluate(x, r0, jacobian=True, fixed_lag_s=lag)
     return _pose_whitener(jac[:, 3:6], frames, noise)
+
+
+def solution_whitener(
+    solution: NonlinearSolution,
+) -> Callable[[NDArray[np.float64]], NDArray[np.float64]] | None:
+    """The GLS whitening ``W`` of a solution fitted with a frame noise model (else None).
+
+    A generalised least-squares fit (``noise_model="frame"`` or ``"pose"``) is
+    the ordinary least-squares fit of the whitened residuals ``W r`` (``W`` block
+    diagonal by frame, :func:`_whiten` / :func:`_pose_whitener` with the
+    solution's variance components, at the optimum). Its sandwich covariance
+    and first-order sensitivities are those of least squares with ``W J``,
+    ``W r`` and ``W dr/dx`` in place of ``J``, ``r`` and ``dr/dx``
+    (``cov = (J^T W^T W J)^-1 J^T W^T Omega W J (J^T W^T W J)^-1``).
+
+    Returns
+    -------
+    callable or None
+        ``apply(a)`` for an (R,) or (R, Q) array whose rows are the solution's
+        residual components (``residual_frame`` order); None for an
+        ``"independent"`` fit (W = I).
+    """
+    noise = solution.noise
+    if noise is None:
+        return None
+    frames = np.asarray(solution.residual_frame[::2], dtype=np.int64)
+    if noise.pose_cov_mm2 is None:
+        n_frames = int(frames.max()) + 1 if len(frames) else 0
+
+        def apply_frame(a: NDArray[np.float64]) -> NDArray[np.float64]:
+            a = np.asarray(a, dtype=np.float64)
+            if a.ndim == 1:
+                return _whiten(a, None, frames, n_frames, noise)[0]
+            return _whiten(np.zeros(len(a)), a, frames, n_frames, noise)[1]
+
+        return apply_frame
+    pose_w = _pose_whitener(solution.jacobian[:, 3:6], frames, noise)
+
+    def apply_pose(a: NDArray[np.float64]) -> NDArray[np.float64]:
+        a = np.asarray(a, dtype=np.float64)
+        if a.ndim == 1:
+            return pose_w(a)[0]
+        return pose_w(np.zeros(len(a)), a)[1]
+
+    return apply_pose
 
 
 def refine_nonlinear(
@@ -807,8 +853,8 @@ def refine_nonlinear(
     n_frames = len(pts)
     candidate = np.ones(n_frames, dtype=bool)
     pose_at_lag = None
-    fixed_lag = float(tracker_lag_s)
-    if estimate_lag or (fixed_lag != 0.0 and pose_track is not None):
+    fixed_lag_s = float(tracker_lag_s)
+    if estimate_lag or (fixed_lag_s != 0.0 and pose_track is not None):
         from uscal.trackers.interpolate import interpolate_poses
 
         if timestamps_s is None or pose_track is None:
@@ -825,10 +871,10 @@ def refine_nonlinear(
                     f"principal axis (range {swing:.1f} mm): lag and translation are "
                     f"indistinguishable; record a sweep that moves back and forth"
                 )
-            lo, hi = fixed_lag - max_lag_s, fixed_lag + max_lag_s
+            lo, hi = fixed_lag_s - max_lag_s, fixed_lag_s + max_lag_s
         else:
-            lo = hi = fixed_lag
-        for lag in (lo, hi, fixed_lag):
+            lo = hi = fixed_lag_s
+        for lag in (lo, hi, fixed_lag_s):
             _, ok = interpolate_poses(track_t, track_p, track_v, times, lag_s=lag)
             candidate &= ok
 
@@ -841,7 +887,7 @@ def refine_nonlinear(
         if estimate_lag:
             pose_at_lag = pose_at
         else:
-            p2r = pose_at(fixed_lag)
+            p2r = pose_at(fixed_lag_s)
     model = _Model(
         pts,
         p2r,
@@ -861,14 +907,14 @@ def refine_nonlinear(
     if refine_phantom:
         x = np.concatenate([x, np.zeros(6)])
     if estimate_lag:
-        x = np.concatenate([x, [fixed_lag]])
+        x = np.concatenate([x, [fixed_lag_s]])
     lower = np.full(len(x), -np.inf)
     upper = np.full(len(x), np.inf)
     if estimate_lag:
-        lower[-1], upper[-1] = fixed_lag - max_lag_s, fixed_lag + max_lag_s
+        lower[-1], upper[-1] = fixed_lag_s - max_lag_s, fixed_lag_s + max_lag_s
 
     model.set_frames(used)
-    _, jac0 = model.evaluate(x, r0, jacobian=True, fixed_lag=fixed_lag)
+    _, jac0 = model.evaluate(x, r0, jacobian=True, fixed_lag_s=fixed_lag_s)
     if 2 * len(model.obs_frame) < len(x):
         raise DegenerateDataError(
             f"{method_name} calibration: {2 * len(model.obs_frame)} equations for "
@@ -898,10 +944,10 @@ def refine_nonlinear(
     while rounds < max_rounds:
         rounds += 1
         model.set_frames(used)
-        whitener = None if noise is None else _whitener(model, x, r0, fixed_lag, noise)
+        whitener = None if noise is None else _whitener(model, x, r0, fixed_lag_s, noise)
 
         def fun_jac(z, _r0=r0, _w=whitener):
-            res_z, jac_z = model.evaluate(z, _r0, jacobian=True, fixed_lag=fixed_lag)
+            res_z, jac_z = model.evaluate(z, _r0, jacobian=True, fixed_lag_s=fixed_lag_s)
             return (res_z, jac_z) if _w is None else _w(res_z, jac_z)
 
         result = _huber_levenberg_marquardt(fun_jac, x, lower, upper, f_scale=scale)
@@ -911,7 +957,7 @@ def refine_nonlinear(
         x[:3] = 0.0
         settled = True
         if noise_model != "independent":
-            res_u, jac_u = model.evaluate(x, r0, jacobian=True, fixed_lag=fixed_lag)
+            res_u, jac_u = model.evaluate(x, r0, jacobian=True, fixed_lag_s=fixed_lag_s)
             if noise_model == "frame":
                 noise = frame_noise_components(res_u, model.obs_frame, n_frames)
                 new_sizes = np.concatenate([noise.common_var_mm2, noise.rest_var_mm2])
@@ -925,9 +971,9 @@ def refine_nonlinear(
             )
             sizes = new_sizes
         model.set_frames(candidate & enough)
-        res_all = model.evaluate(x, r0, jacobian=False, fixed_lag=fixed_lag)
+        res_all = model.evaluate(x, r0, jacobian=False, fixed_lag_s=fixed_lag_s)
         if noise is not None:
-            res_all = _whitener(model, x, r0, fixed_lag, noise)(res_all)[0]
+            res_all = _whitener(model, x, r0, fixed_lag_s, noise)(res_all)[0]
         frame_rms = _frame_rms(res_all, model.obs_frame, n_frames)
         in_use = frame_rms[used]
         med = float(np.median(in_use))
@@ -943,11 +989,10 @@ def refine_nonlinear(
     assert result is not None
     if noise is not None:  # report the plain in-plane RMS of every frame
         model.set_frames(candidate & enough)
-        frame_rms = _frame_rms(
-            model.evaluate(x, r0, jacobian=False, fixed_lag=fixed_lag), model.obs_frame, n_frames
-        )
+        residuals = model.evaluate(x, r0, jacobian=False, fixed_lag_s=fixed_lag_s)
+        frame_rms = _frame_rms(residuals, model.obs_frame, n_frames)
     model.set_frames(used)
-    res, jac_opt = model.evaluate(x, r0, jacobian=True, fixed_lag=fixed_lag)
+    res, jac_opt = model.evaluate(x, r0, jacobian=True, fixed_lag_s=fixed_lag_s)
     _, rot, t, sx, sy, phi, rho, lag = model.unpack(x, r0)
     image_to_probe = complete_image_to_probe(rot[:, 0] * sx, rot[:, 1] * sy, t)
     image_to_probe[:3, 2] = rot[:, 2]
@@ -958,12 +1003,12 @@ def refine_nonlinear(
     params = x.copy()
     params[:3] = Rotation.from_matrix(rot).as_rotvec()
     if not estimate_lag:
-        lag = fixed_lag
+        lag = fixed_lag_s
     elif max_lag_s > NARROW_LAG_S:
-        if abs(lag - fixed_lag) > 0.98 * max_lag_s:
+        if abs(lag - fixed_lag_s) > 0.98 * max_lag_s:
             raise DegenerateDataError(
                 f"--estimate-lag: the estimate ({lag * 1000:.0f} ms) is at the limit of the "
-                f"search range ({fixed_lag * 1000:.0f} +- {max_lag_s * 1000:.0f} ms): the "
+                f"search range ({fixed_lag_s * 1000:.0f} +- {max_lag_s * 1000:.0f} ms): the "
                 f"motion does not determine the lag"
             )
         # frames near the ends were left out for the whole +-max_lag_s search range;

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError, NoTransformPathError
+from uscal._progress import progress
 from uscal._validation import as_transform, check_choice
 from uscal.calib.closed_form import AffineFit, BeslFit, affine_lsq, besl_fit
 from uscal.calib.metrics import (
@@ -59,6 +60,10 @@ SCHEMA = "uscal.nwire/1"
 
 MIN_SEGMENTED = {"nonlinear": 1, "linear": 10, "besl": 1}
 """Fewest segmented frames each method accepts (PLUS's linear fit needs 10)."""
+
+LAG_NOISE_MODEL = "independent"
+"""Residual model of the nonlinear fit when the lag is estimated (``noise_model`` of
+:func:`uscal.calib.nonlinear.refine_nonlinear`; see ``docs/temporal-uncertainty.md``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -362,6 +367,7 @@ def _solve(
     refine_phantom: bool,
     tracker_lag_s: float,
     pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+    lag_noise_model: str = LAG_NOISE_MODEL,
 ) -> _Fit:
     """Calibrate on the frames of ``capture`` selected by ``mask`` (segmented ones)."""
     idx = np.flatnonzero(mask & capture.segmented)
@@ -437,6 +443,7 @@ def _solve(
             timestamps_s=capture.timestamps_s[idx],
             pose_track=pose_track if estimate_lag else None,
             tracker_lag_s=tracker_lag_s if estimate_lag else 0.0,
+            noise_model=lag_noise_model if estimate_lag else "independent",
         )
         image_to_probe = solution.image_to_probe
         used_local = solution.used
@@ -514,7 +521,8 @@ def _cross_validate(
     names = phantom.wire_names
     origins, directions = wire_lines(phantom)
     errors, along, residuals, per_block = [], [], [], []
-    for b, block in enumerate(contiguous_blocks(capture.segmented.size, k)):
+    blocks = contiguous_blocks(capture.segmented.size, k)
+    for b, block in enumerate(progress(blocks, total=len(blocks), desc="cross-validation")):
         train = np.ones(capture.segmented.size, dtype=bool)
         train[block] = False
         test = np.zeros_like(train)
@@ -576,6 +584,7 @@ def calibrate_nwire(
     estimate_lag: bool = False,
     refine_phantom: bool = False,
     tracker_lag_s: float = 0.0,
+    lag_noise_model: str = LAG_NOISE_MODEL,
     speed_of_sound_m_per_s: float = 1540.0,
     scanner_speed_of_sound_m_per_s: float = 1540.0,
     validation: TrackedSequence | None = None,
@@ -609,6 +618,9 @@ def calibrate_nwire(
         Also estimate a small rigid correction of PhantomToReference (nonlinear).
     tracker_lag_s : float
         Known lag (or the starting value when estimating it), s.
+    lag_noise_model : {"independent", "frame", "pose"}
+        Residual model of the fit when ``estimate_lag`` (the ``noise_model`` of
+        :func:`uscal.calib.nonlinear.refine_nonlinear`); ignored otherwise.
     speed_of_sound_m_per_s : float
         Speed of sound in the phantom's medium during the calibration (e.g.
         1480 for water at room temperature), m/s.
@@ -659,6 +671,7 @@ def calibrate_nwire(
         estimate_lag=estimate_lag,
         refine_phantom=refine_phantom,
         tracker_lag_s=float(tracker_lag_s),
+        lag_noise_model=lag_noise_model,
     )
     fit = _solve(capture, capture.segmented, phantom, ph2r, pose_track=pose_track, **options)
     calibration, p2r_used = _evaluate(fit, capture, phantom, pose_track, used=fit.used)

@@ -22,12 +22,17 @@ from __future__ import annotations
 import datetime as _dt
 import os
 import xml.etree.ElementTree as ET
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import ConfigError
 from uscal._files import atomic_output
+
+if TYPE_CHECKING:
+    from uscal.calib.config import CalibrationConfig
+    from uscal.calib.nwire import NWireCalibration
 
 __all__ = ["plus_image_to_probe", "write_plus_config"]
 
@@ -60,7 +65,9 @@ def _set_transform(
         new.set(key, value)
 
 
-def write_plus_config(result, config, path: str | os.PathLike[str]) -> None:
+def write_plus_config(
+    result: NWireCalibration, config: CalibrationConfig, path: str | os.PathLike[str]
+) -> None:
     """Write ``config``'s PLUS XML with the calibration's ImageToProbe to ``path``.
 
     Parameters

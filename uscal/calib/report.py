@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal._files import atomic_output, atomic_path
+from uscal._files import atomic_output, atomic_path, output_folder
 from uscal.calib.middle_wire import middle_wire_points, wire_image_points, wire_lines
 from uscal.trackers.se3 import invert
 
@@ -241,8 +241,7 @@ def write_report(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(directory)
     predicted, p2p = _predicted(result)
     _frames_figure(plt, result, images, predicted, out / "frames.png")
     res_mm = _residuals_figure(plt, result, predicted, out / "residuals.png")

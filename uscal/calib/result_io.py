@@ -21,6 +21,8 @@ from numpy.typing import NDArray
 
 from uscal._errors import InputError
 
+__all__ = ["SCHEMA", "CalibrationChain", "read_calibration_json"]
+
 SCHEMA = "uscal.nwire/1"
 """The schema tag a calibration result must carry."""
 

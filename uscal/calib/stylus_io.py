@@ -47,6 +47,20 @@ def stylus_poses(
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """``<stylus>To<reference>`` per frame of a tracked sequence, with validity.
 
+    Parameters
+    ----------
+    sequence : TrackedSequence
+        A tracker recording; the transform is derived through the transform
+        repository (e.g. ``inv(ReferenceToTracker) @ StylusToTracker``).
+    stylus, reference : PLUS frame names of the stylus marker and the reference.
+
+    Returns
+    -------
+    poses : (N, 4, 4) ndarray of float
+        ``StylusToReference`` per frame, mm.
+    valid : (N,) ndarray of bool
+        True where every transform of the chain is valid.
+
     Raises
     ------
     InputError
@@ -144,24 +158,11 @@ def read_stylus_calibration(
             str(source),
             sd_arr,
         )
+    from uscal.calib.config import stored_transform
     from uscal.trackers.repository import read_coordinate_definitions
 
     repo = read_coordinate_definitions(source)
-    try:
-        matrix, _ = repo.get_transform(f"{tip_frame}To{stylus}")
-    except NoTransformPathError:
-        have = ", ".join(rec.name for rec in repo) or "none"
-        raise ConfigError(
-            f"{source}: <CoordinateDefinitions> has no {tip_frame} -> {stylus} transform "
-            f"(it has: {have})"
-        ) from None
-    error = None
-    for name in (f"{tip_frame}To{stylus}", f"{stylus}To{tip_frame}"):
-        try:
-            error = repo.record(name).error
-            break
-        except NoTransformPathError:
-            continue
+    matrix, error = stored_transform(repo, tip_frame, stylus, source)
     return StylusCalibrationFile(_tip_from_matrix(matrix, str(source)), error, str(source))
 
 
@@ -196,7 +197,16 @@ def write_pivot_plus_xml(
     *,
     stylus: str = "Stylus",
 ) -> None:
-    """A PLUS config fragment with the ``<stylus>Tip`` -> ``<stylus>`` transform and its Error."""
+    """Write a PLUS config fragment with the ``<stylus>Tip`` -> ``<stylus>`` transform.
+
+    Parameters
+    ----------
+    path : output XML (written atomically).
+    stylus_tip_to_stylus : (4, 4) ndarray of float
+        StylusTipToStylus, mm (:func:`uscal.calib.pivot.stylus_tip_to_stylus`).
+    error_mm : the transform's ``Error`` attribute (mean pivot residual, mm).
+    stylus : PLUS frame name of the stylus marker.
+    """
     root = ET.Element("PlusConfiguration", {"version": "2.1"})
     defs = ET.SubElement(root, "CoordinateDefinitions")
     defs.append(_transform_element(f"{stylus}Tip", stylus, stylus_tip_to_stylus, error_mm))

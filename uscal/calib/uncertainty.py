@@ -1113,7 +1113,11 @@ def nwire_uncertainty(
     if phantom_to_reference_error_mm is not None and phantom_covariance is not None:
         raise InputError("give the PhantomToReference error or its covariance, not both")
     names = tuple(sol.parameter_names)
-    jac = sol.jacobian
+    from uscal.calib.nonlinear import solution_whitener
+
+    # a GLS fit (frame noise model) is least squares on whitened residuals: whiten J, r, dr/dx
+    whiten = solution_whitener(sol) or (lambda a: a)
+    jac = whiten(sol.jacobian)
     model = nwire_residual_model(result)
     if phantom_to_reference_error_mm is not None or phantom_covariance is not None or tools:
         mismatch = float(np.max(np.abs(
@@ -1133,7 +1137,7 @@ def nwire_uncertainty(
         bandwidth_frames = max(1, default_block_length(max(n_clusters, 2),
                                                        samples_per_second=rate) - 1)
     cov_capture = sandwich_covariance(
-        jac, sol.residuals_mm, frames_solver, bandwidth=bandwidth_frames
+        jac, whiten(sol.residuals_mm), frames_solver, bandwidth=bandwidth_frames
     )
     n_par = len(names)
     cov_phantom = np.zeros((n_par, n_par))
@@ -1147,13 +1151,13 @@ def nwire_uncertainty(
             result.phantom, phantom_to_reference_error_mm
         )
     if sigma_phantom is not None:
-        a_ph = first_order_sensitivity(jac, _phantom_input_jacobian(model))
+        a_ph = first_order_sensitivity(jac, whiten(_phantom_input_jacobian(model)))
         cov_phantom = a_ph @ sigma_phantom @ a_ph.T
     cov_tracker = np.zeros((n_par, n_par))
     if tools:
         bread = jac.T @ jac
         for tool in tools:
-            d = _tool_input_jacobian(model, tool.frame)
+            d = whiten(_tool_input_jacobian(model, tool.frame))
             per_res = jac[:, :, None] * d[:, None, :]  # (R, P, 6)
             per_frame = np.zeros((len(times), n_par, 6))
             np.add.at(per_frame, frames_solver, per_res)

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import InputError
-from uscal._validation import ROTATION_TOLERANCE, rotation_defect
+from uscal._validation import ROTATION_TOLERANCE, as_transform, rotation_defect
 from uscal.calib.metrics import SetMetrics, evaluate_set, mapped_point_errors
 from uscal.phantoms.model import PhantomDefinition
 
@@ -38,6 +38,7 @@ __all__ = [
     "GroundTruth",
     "PointsValidation",
     "TruthValidation",
+    "phantom_to_reference_error",
     "read_truth_json",
     "read_validation_points",
     "validate_against_truth",
@@ -95,6 +96,50 @@ class GroundTruth:
     wires: tuple[str, ...]
     points_px: NDArray[np.float64]
     source: str = ""
+
+
+def phantom_to_reference_error(
+    phantom: PhantomDefinition, estimate: ArrayLike, truth: ArrayLike
+) -> tuple[float, float]:
+    """How far two PhantomToReference transforms disagree over the phantom's volume.
+
+    Parameters
+    ----------
+    phantom : PhantomDefinition
+        Its wires and landmarks span the volume (Phantom frame, mm).
+    estimate, truth : (4, 4) array-like
+        PhantomToReference (rigid, mm), e.g. a landmark registration and the
+        simulated truth (or PLUS's result for the same recording).
+
+    Returns
+    -------
+    max_mm : float
+        Largest distance between the two maps of the eight corners of the box
+        holding every wire end and landmark (mm; for a rigid difference the
+        largest over the box is reached at a corner).
+    rotation_deg : float
+        Angle of the rotation ``R_estimate R_truth^T`` (degrees).
+
+    Raises
+    ------
+    InputError
+        A transform is not a finite 4x4 matrix.
+    """
+    est, tru = as_transform(estimate, "estimate"), as_transform(truth, "truth")
+    pts = np.r_[
+        [w.front_mm for w in phantom.wires],
+        [w.back_mm for w in phantom.wires],
+        np.asarray(phantom.landmark_positions_mm, dtype=float).reshape(-1, 3),
+    ]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    diff = corners @ (est[:3, :3] - tru[:3, :3]).T + (est[:3, 3] - tru[:3, 3])
+    from scipy.spatial.transform import Rotation
+
+    angle_rad = Rotation.from_matrix(est[:3, :3] @ tru[:3, :3].T).magnitude()
+    return float(np.linalg.norm(diff, axis=1).max()), math.degrees(float(angle_rad))
 
 
 def _matrix(data: dict[str, Any], key: str, name: str) -> NDArray[np.float64]:

@@ -37,6 +37,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from uscal._progress import progress
+
 DISPLAY_THRESHOLD = 0.10
 """Fraction of full scale above which a pixel counts for the echo centroid."""
 
@@ -216,7 +218,7 @@ def render_frames(
     images = np.empty((n_frames, height, width), np.uint8)
     dropouts: list[str] = []
     display = np.empty((height, width), np.float32)
-    for i in range(n_frames):
+    for i in progress(range(n_frames), total=n_frames, desc="rendering frames"):
         field = rng.standard_normal((2, height, width), dtype=np.float32)
         field *= scale  # Rayleigh envelope of mean speckle_level after the blur
         re = cv2.GaussianBlur(field[0], (0, 0), sigmaX=blur[0], sigmaY=blur[1])

@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
-from uscal._files import atomic_output, write_json
+from uscal._files import atomic_output, output_folder, write_json
 from uscal._validation import ROTATION_TOLERANCE, as_transform, rotation_defect
 from uscal.phantoms._bmode import BModeParameters, render_frames
 from uscal.phantoms._trajectory import (
@@ -878,10 +878,7 @@ def write_simulated_capture(
     """
     from uscal.trackers.io import write_sequence
 
-    folder = Path(directory)
-    if folder.exists() and not folder.is_dir():
-        raise InputError(f"{folder}: exists and is not a folder")
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = output_folder(directory)
     files = CaptureFiles(folder / CAPTURE_FILE, folder / CONFIG_FILE, folder / TRUTH_FILE)
     written: list[Path] = []
     try:
