@@ -9,13 +9,17 @@ at three noise levels:
   :mod:`uscal.calib.temporal_sim`; target: within 2 ms;
 - `uscal nwire --estimate-lag`: a freehand fCal 2.0 sweep
   (:mod:`uscal.phantoms.simulate`, 200 frames at 10 frames/s, marker noise,
-  timestamp jitter, 0.3 px dot noise); target: within 5 ms.
+  timestamp jitter, 0.3 px dot noise); target: within 5 ms. The marker noise
+  is the 3D RMS of each of the four markers of both tools, white at the frame
+  rate: NDI specifies 0.25 mm RMS per marker for Polaris Spectra / Vicra and
+  0.12 mm for Vega, so "high" (0.3 mm) is beyond a tracker's specification.
 
 Each cell is the largest |error| over the seeds. Both go through the library
 functions that the commands wrap (:func:`uscal.calib.temporal.temporal_calibration`,
 :func:`uscal.calib.nwire.calibrate_nwire`).
 
 Usage: python benchmarks/bench_temporal.py [--seeds 3] [--nwire-seeds 2]
+       [--lag-noise-model pose|frame|independent]   (the fit's residual model with the lag)
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import time
 
 import numpy as np
 
-from uscal.calib.nwire import calibrate_nwire
+from uscal.calib.nwire import LAG_NOISE_MODEL, calibrate_nwire
 from uscal.calib.temporal import temporal_calibration
 from uscal.calib.temporal_sim import simulate_line_recording
 from uscal.calib.uncertainty import nwire_uncertainty
@@ -60,7 +64,9 @@ def tank_errors(n_seeds: int) -> dict[tuple[str, float], list[float]]:
     return out
 
 
-def nwire_errors(n_seeds: int) -> tuple[dict[tuple[str, float], list[float]], list[float]]:
+def nwire_errors(
+    n_seeds: int, lag_noise_model: str = LAG_NOISE_MODEL
+) -> tuple[dict[tuple[str, float], list[float]], list[float]]:
     phantom = builtin_phantom("fcal-2.0").definition
     out: dict[tuple[str, float], list[float]] = {}
     z_scores: list[float] = []
@@ -84,7 +90,8 @@ def nwire_errors(n_seeds: int) -> tuple[dict[tuple[str, float], list[float]], li
                 rng = np.random.default_rng(s)
                 pts = sim.points_px + rng.normal(0.0, 0.3, sim.points_px.shape)
                 res = calibrate_nwire(
-                    seq, phantom, sim.phantom_to_reference, fiducials=pts, estimate_lag=True
+                    seq, phantom, sim.phantom_to_reference, fiducials=pts, estimate_lag=True,
+                    lag_noise_model=lag_noise_model,
                 )
                 unc = nwire_uncertainty(res, grid=(3, 3))
                 sd = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])
@@ -115,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3, help="water-tank seeds per cell")
     parser.add_argument("--nwire-seeds", type=int, default=2, help="N-wire seeds per cell")
+    parser.add_argument("--lag-noise-model", choices=("pose", "frame", "independent"),
+                        default=LAG_NOISE_MODEL,
+                        help=f"residual model of the N-wire fit with the lag (default "
+                             f"{LAG_NOISE_MODEL}, as uscal nwire --estimate-lag)")
     args = parser.parse_args(argv)
     logging.getLogger("uscal").setLevel(logging.ERROR)
     t0 = time.time()
@@ -126,11 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{k} {v[0]:g}/{v[1]:g}/{1e3 * v[2]:g}" for k, v in TANK_NOISE.items()),
         tank, TANK_NOISE, 2.0,
     )
-    nw, z = nwire_errors(args.nwire_seeds)
+    nw, z = nwire_errors(args.nwire_seeds, args.lag_noise_model)
     t2 = time.time()
     w_nw = _table(
         f"uscal nwire --estimate-lag (fCal 2.0 sweep, 200 frames), max |lag error| in ms over "
-        f"{args.nwire_seeds} seeds ({t2 - t1:.0f} s); noise: marker mm / jitter ms "
+        f"{args.nwire_seeds} seeds ({t2 - t1:.0f} s), noise model {args.lag_noise_model}; "
+        f"noise: marker mm / jitter ms "
         + ", ".join(f"{k} {v[0]:g}/{1e3 * v[1]:g}" for k, v in NWIRE_NOISE.items()),
         nw, NWIRE_NOISE, 5.0,
     )

@@ -20,6 +20,7 @@ from uscal.calib.nonlinear import (
     pose_noise_components,
     refine_nonlinear,
     smooth_pose_track,
+    solution_whitener,
     split_image_to_probe,
 )
 from uscal.phantoms.simulate import simulate_nwire_geometry
@@ -333,6 +334,17 @@ def test_frame_clustered_noise_models_meet_the_accuracy_target(phantom, noise_mo
     rot = gls.image_to_probe[:3, :3] @ np.diag([1 / gls.spacing_mm_per_px[0],
                                                 1 / gls.spacing_mm_per_px[1], 1.0])
     np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-12)
+    # the GLS optimum is a least-squares optimum of the whitened residuals, not of the plain ones
+    assert solution_whitener(ols) is None
+    whiten = solution_whitener(gls)
+    assert whiten is not None
+
+    def gradient(j, r):  # normalised: cosine between each column and the residuals
+        return np.abs(j.T @ r / np.linalg.norm(j, axis=0) / np.linalg.norm(r)).max()
+
+    plain = gradient(gls.jacobian, gls.residuals_mm)
+    white = gradient(whiten(gls.jacobian), whiten(gls.residuals_mm))
+    assert white < 0.1 * plain
 
 
 def test_rejects_an_unknown_noise_model(exact, phantom):

@@ -129,6 +129,34 @@ def test_estimate_lag_fills_tracker_lag(phantom):
     assert err["mean_mm"] < 0.1
 
 
+def test_estimate_lag_weights_by_the_frame_pose_noise(phantom):
+    """Polaris-like marker noise: the GLS lag (pose noise model, the default) beats plain LS.
+
+    A late tracker (+50 ms, DESIGN.md's sign) is recovered as +50 ms. Per-frame
+    pose errors move all of a frame's wires together, as velocity x lag does; the
+    frame-clustered model weights them and its sandwich sd covers the error.
+    """
+    from uscal.calib.uncertainty import nwire_uncertainty
+
+    sim = simulate_nwire_geometry(phantom, n_frames=160, seed=35, tracker_lag_s=0.05,
+                                  tracker_noise_mm=0.2, timestamp_jitter_s=0.001)
+    pts = noisy_points(sim, 0.3, seed=35)
+    errors, sds = {}, {}
+    for model in ("pose", "independent"):
+        res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
+                              fiducials=pts, estimate_lag=True, lag_noise_model=model)
+        unc = nwire_uncertainty(res, grid=(2, 2))
+        errors[model] = res.tracker_lag_s - 0.05
+        sds[model] = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])
+        assert (res.solution.noise is not None) == (model == "pose")
+    default = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
+                              fiducials=pts, estimate_lag=True)
+    assert default.tracker_lag_s == errors["pose"] + 0.05
+    assert abs(errors["pose"]) < 0.004  # the 5 ms target, with margin
+    assert abs(errors["pose"]) < 3.0 * sds["pose"]
+    assert sds["pose"] < 0.7 * sds["independent"]  # more efficient (1.1 vs 2.5 ms), and says so
+
+
 def test_refine_phantom_corrects_a_perturbed_registration(phantom):
     from uscal.trackers.se3 import pose_from_rotvec
 

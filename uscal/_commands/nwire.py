@@ -77,6 +77,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the tracker's per-tool marker-fit RMS, added to the uncertainty as a pose "
         "error of each tool (4-marker passive layout, constant over the capture)",
     )
+    parser.add_argument(
+        "--bootstrap", type=integer_at_least(20, "a number of resamples", "resamples"), default=0,
+        metavar="N",
+        help="also re-fit N moving-block bootstrap resamples over time: checks the "
+        "covariance and gives the calibration reproducibility (CR); nonlinear method only",
+    )
     parser.set_defaults(run=run)
 
 
@@ -113,8 +119,24 @@ def summary_lines(result) -> list[str]:
             f"cross-validation ({cv['blocks']} contiguous blocks, held out): 2D RMS "
             f"{cv['reprojection2d_mm']['rms']:.3f} mm, PRE3D {cv['pre3d_mm']['mean']:.3f} mm"
         )
+    unc = result.uncertainty
+    if unc:
+        r95 = unc["radius95_mm"]
+        lines.append(
+            f"uncertainty: 95% radius {r95['centre']:.3f} mm at the image centre, "
+            f"{max(r95['corners']):.3f} mm at the worst corner (Probe frame)"
+        )
+        if unc.get("cr_mm"):
+            lines.append(f"  reproducibility (CR, block bootstrap): {_cr_text(unc['cr_mm'])}")
     lines += list(result.notes)
     return lines
+
+
+def _cr_text(cr_mm: dict) -> str:
+    return (
+        f"{cr_mm['centre']:.3f} mm at the image centre, {max(cr_mm['corners']):.3f} mm at the "
+        f"worst corner, {cr_mm['mean']:.3f} mm mean"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -146,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
     result = add_uncertainty(
         result, phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
         tools=default_tools(*args.tracker_rms) if args.tracker_rms else (),
+        n_bootstrap=args.bootstrap,
     )
     # the result JSON comes last; a refusal on the way removes what this run wrote
     written: list[Path] = []

@@ -61,7 +61,7 @@ SCHEMA = "uscal.nwire/1"
 MIN_SEGMENTED = {"nonlinear": 1, "linear": 10, "besl": 1}
 """Fewest segmented frames each method accepts (PLUS's linear fit needs 10)."""
 
-LAG_NOISE_MODEL = "independent"
+LAG_NOISE_MODEL = "pose"
 """Residual model of the nonlinear fit when the lag is estimated (``noise_model`` of
 :func:`uscal.calib.nonlinear.refine_nonlinear`; see ``docs/temporal-uncertainty.md``)."""
 

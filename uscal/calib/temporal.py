@@ -68,6 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import DegenerateDataError, InputError, NoTransformPathError, TimestampError
+from uscal._progress import progress
 from uscal._validation import check_choice
 from uscal.calib._resampling import default_block_length, moving_block_indices
 from uscal.trackers.sequence import TrackedSequence
@@ -908,7 +909,7 @@ def estimate_lag(
     )
     boot = np.empty(n_bootstrap)
     at_edge = 0
-    for k in range(n_bootstrap):
+    for k in progress(range(n_bootstrap), total=n_bootstrap, desc="lag bootstrap"):
         idx = moving_block_indices(m, block_length=blk, rng=rng)
         wts = np.bincount(idx, minlength=m).astype(np.float64)
         rb, _ = _correlation_rows(a_f, bf, wts)
@@ -1184,10 +1185,9 @@ def write_temporal_report(result: TemporalCalibration, directory: str | Path) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from uscal._files import atomic_path
+    from uscal._files import atomic_path, output_folder
 
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(directory)
     written: list[Path] = []
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))

@@ -1270,10 +1270,12 @@ def _nwire_bootstrap(
             assert track is not None
             kwargs = {"estimate_lag": True, "timestamps_s": result.timestamps_s[frames],
                       "pose_track": track, "tracker_lag_s": float(result.tracker_lag_s)}
+        if sol.noise is not None:  # a GLS fit: re-estimate its variance components too
+            kwargs["noise_model"] = "frame" if sol.noise.pose_cov_mm2 is None else "pose"
         s = refine_nonlinear(
             result.points_px[frames], p2r, ph2r_input, origins, directions, m0,
-            isotropic=isotropic, refine_phantom=refine_phantom, n_sigma=np.inf, max_rounds=1,
-            method_name="bootstrap", **kwargs,
+            isotropic=isotropic, refine_phantom=refine_phantom, n_sigma=np.inf,
+            max_rounds=1 if sol.noise is None else 4, method_name="bootstrap", **kwargs,
         )
         mb = s.image_to_probe
         rb = mb[:3, :3] / np.linalg.norm(mb[:3, :3], axis=0)
@@ -1291,8 +1293,9 @@ def _nwire_bootstrap(
 
 def write_uncertainty_report(unc: NWireUncertainty, directory: str | Path) -> list[Path]:
     """Write ``error_map.png`` (the 95% radius over the image) into ``directory``."""
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
+    from uscal._files import output_folder
+
+    out = output_folder(directory)
     target = write_error_map(unc.radius95_grid_mm, unc.image_size, out / "error_map.png")
     return [target]
 

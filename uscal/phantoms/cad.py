@@ -242,6 +242,165 @@ def _polygonal_prisms(solid: Any, normal: NDArray[np.float64], depth_mm: float) 
     return prisms
 
 
+def _cut(solid: Any, tools: Sequence[Any]) -> Any:
+    """``solid`` minus all ``tools`` in one OCCT boolean (no history kept).
+
+    The same operation as ``solid.cut(*tools)``; OCCT's history of the
+    modified sub-shapes, which nothing here uses, is not recorded (about 10 %
+    of the time of the plates' cuts).
+    """
+    import cadquery as cq
+    from OCP.BRepAlgoAPI import BRepAlgoAPI_Cut
+    from OCP.TopTools import TopTools_ListOfShape
+
+    arguments, cutters = TopTools_ListOfShape(), TopTools_ListOfShape()
+    arguments.Append(solid.wrapped)
+    for tool in tools:
+        cutters.Append(tool.wrapped)
+    op = BRepAlgoAPI_Cut()
+    op.SetArguments(arguments)
+    op.SetTools(cutters)
+    op.SetToFillHistory(False)
+    op.SetRunParallel(True)
+    op.Build()
+    if not op.IsDone():
+        raise RuntimeError(f"OCCT could not cut {len(tools)} tools from the solid")
+    return cq.Shape.cast(op.Shape())
+
+
+def _wire_hole_tools(wall: Wall, diameter_mm: float) -> list[Any]:
+    """fCal 3.1 wire holes: the published triangular channel and the round hole, fused.
+
+    Every hole of a wall has the same shape relative to its end point: the
+    triangular channel slanted 20 degrees towards -x (:mod:`uscal.phantoms._fcal31`)
+    and the round hole along the wall normal, both through the wall. The two
+    cross each other, which is what made the plates' boolean slow when all
+    476 channels and holes were cut as separate tools. Here the channel and
+    the round hole are fused once, and the fused tool is placed at every
+    hole by a translation (shared geometry); the tools of one wall do not
+    touch each other, so the plate's cut only meets the plate's faces.
+    """
+    import cadquery as cq
+    from OCP.gp import gp_Trsf, gp_Vec
+    from OCP.TopLoc import TopLoc_Location
+
+    holes = list(wall.holes().values())
+    if not holes:
+        return []
+    p0 = holes[0]
+    slant = math.tan(F.CHANNEL_SLANT_RAD)
+    length = wall.thickness_mm + 2 * _EXTRA_MM
+    start = p0 - _EXTRA_MM * wall.normal + np.array([_EXTRA_MM * slant, 0.0, 0.0])
+    section = [
+        start,
+        start + np.array([F.CHANNEL_BASE, 0.0, 0.0]),
+        start + np.array([F.CHANNEL_BASE / 2.0, 0.0, F.CHANNEL_HEIGHT]),
+    ]
+    channel = _prism(section, length * wall.normal + np.array([-length * slant, 0.0, 0.0]))
+    # the round hole sticks out further than the channel: no coplanar end faces
+    round_hole = cq.Solid.makeCylinder(
+        diameter_mm / 2.0,
+        wall.thickness_mm + 4 * _EXTRA_MM,
+        _vector(p0 - 2 * _EXTRA_MM * wall.normal),
+        _vector(wall.normal),
+    )
+    fused = channel.fuse(round_hole).clean()
+    solids = fused.Solids()
+    if len(solids) != 1:
+        raise RuntimeError(f"fusing a wire channel with its round hole gave {len(solids)} solids")
+    template = solids[0].wrapped
+    tools = []
+    for point in holes:
+        shift = gp_Trsf()
+        shift.SetTranslation(gp_Vec(*(point - p0).tolist()))
+        tools.append(cq.Shape.cast(template.Moved(TopLoc_Location(shift))))
+    return tools
+
+
+def _glyph_outlines(text: str, size_mm: float) -> list[list[NDArray[np.float64]]]:
+    """The glyphs of ``text`` as polygons in the text plane (centred), mm.
+
+    One entry per glyph face: its outer loop first, then its inner loops
+    (counters), each a (K, 2) array. The font's Bezier outlines are replaced
+    by polylines with points at most :data:`_GLYPH_STEP_MM` apart (chord error
+    about 0.01 mm at label sizes): planar side faces make the engraving's
+    boolean about twice as fast.
+    """
+    import cadquery as cq
+    from OCP.BRepTools import BRepTools_WireExplorer
+    from OCP.TopAbs import TopAbs_REVERSED
+
+    flat = cq.Compound.makeText(text, size_mm, 0.0, halign="center", valign="center")
+    glyphs = []
+    for face in flat.Faces():
+        loops = []
+        for wire in [face.outerWire(), *face.innerWires()]:
+            points: list[tuple[float, float]] = []
+            explorer = BRepTools_WireExplorer(wire.wrapped, face.wrapped)
+            while explorer.More():
+                edge = cq.Edge(explorer.Current())
+                backwards = explorer.Current().Orientation() == TopAbs_REVERSED
+                if edge.geomType() == "LINE":
+                    samples = [0.0]
+                else:
+                    count = max(2, math.ceil(edge.Length() / _GLYPH_STEP_MM))
+                    samples = list(np.linspace(0.0, 1.0, count, endpoint=False))
+                for t in samples:
+                    p = edge.positionAt(1.0 - float(t) if backwards else float(t))
+                    if not points or math.dist((p.x, p.y), points[-1]) > 1e-6:
+                        points.append((p.x, p.y))
+                explorer.Next()
+            if len(points) > 1 and math.dist(points[0], points[-1]) < 1e-6:
+                points.pop()
+            loops.append(np.asarray(points, dtype=np.float64))
+        glyphs.append(loops)
+    return glyphs
+
+
+def _engraving_tools(
+    wall: Wall, size_limit: tuple[NDArray[np.float64], NDArray[np.float64]]
+) -> list[Any]:
+    """Engraved column letters above the first row and row numbers after the last column.
+
+    Flat-sided glyph prisms, :data:`LABEL_DEPTH_MM` deep into the wall's outer
+    face and 0.1 mm out of it; each text's outline is made once per wall and
+    placed in the face's plane (text x along ``normal x up``, readable from
+    outside).
+    """
+    import cadquery as cq
+
+    lo, hi = size_limit
+    up = -wall.row_axis
+    x_dir = np.cross(-wall.normal, up)
+    y_dir = np.cross(wall.normal, x_dir)  # the text plane's y (cq.Plane's convention)
+    depth = LABEL_DEPTH_MM + 0.1
+    push = _vector(-depth * wall.normal)
+    outlines: dict[tuple[str, float], list[list[NDArray[np.float64]]]] = {}
+    tools = []
+    for grid in wall.grids:
+        for text, point, size in _label_positions(wall, grid):
+            outer = point + wall.thickness_mm * wall.normal
+            half = np.abs(x_dir) * size * 0.5 * len(text) + np.abs(up) * size * 0.6
+            if np.any(outer - half < lo) or np.any(outer + half > hi):
+                logger.warning(
+                    "label %s of the %s wall does not fit on the face; left out", text, wall.name
+                )
+                continue
+            if (text, size) not in outlines:
+                outlines[text, size] = _glyph_outlines(text, size)
+            origin = outer + 0.1 * wall.normal
+            for loops in outlines[text, size]:
+                wires = []
+                for loop in loops:
+                    points = origin + loop[:, :1] * x_dir + loop[:, 1:2] * y_dir
+                    wires.append(
+                        cq.Wire.makePolygon([cq.Vector(*p) for p in points.tolist()], close=True)
+                    )
+                face = cq.Face.makeFromWires(wires[0], wires[1:])
+                tools.append(cq.Solid.extrudeLinear(face, push))
+    return tools
+
+
 def _label_positions(wall: Wall, grid: HoleGrid) -> list[tuple[str, NDArray[np.float64], float]]:
     size = min(0.5 * min(grid.column_pitch_mm, grid.row_pitch_mm), 4.0)
     out = []
@@ -425,11 +584,67 @@ def _edge_round_tool(y_inner: float, outward: float, radius: float) -> Any:
     return corner.cut(disc)
 
 
-def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
+def _fcal31_plate(geometry: PhantomGeometry, wall: Wall, diameter_mm: float, labels: bool) -> Any:
+    """One fCal 3.1 plate: tiled box, pegs, then every hole, groove and label in one cut."""
+    import cadquery as cq
+
+    outward = float(wall.normal[1])  # -1 front, +1 back
+    y_inner = wall.inner_offset_mm * outward
+    y_outer = y_inner + outward * wall.thickness_mm
+    y0 = min(y_inner, y_outer)
+    plate = _tiled_box(F.X_MIN, F.X_MAX, y0, y0 + wall.thickness_mm, F.Z_MIN, F.Z_MAX)
+    pegs = F.FRONT_PEGS if wall.name == "front" else F.BACK_PEGS
+    # no clean(): merging coplanar faces would undo the tiles
+    plate = plate.fuse(*[_peg(x, z, y_outer, outward, pegs) for x, z in pegs[0]])
+    tools = _wire_hole_tools(wall, diameter_mm)
+    tools.append(_edge_round_tool(y_inner, outward, F.INNER_BOTTOM_FILLET))
+    for x0, x1, z0, z1, axis, positions, (px, pz) in F.BLOCKS.values():
+        for position in positions:
+            if axis == "x":
+                start, stop = (x0 - 1.0, x1) if x0 <= F.X_MIN else (x0, x1 + 1.0)
+            else:
+                start, stop = z0, z1 + 1.0
+            tools.append(_tongue(axis, position, y_inner, outward, F.GROOVE_CLEARANCE, start, stop))
+        tools.append(
+            cq.Solid.makeCylinder(
+                (F.PIN_DIAMETER + F.PIN_CLEARANCE) / 2,
+                wall.thickness_mm + 2 * _EXTRA_MM,
+                cq.Vector(px, y_inner - outward * _EXTRA_MM, pz),
+                cq.Vector(0.0, outward, 0.0),
+            )
+        )
+    if wall.name == "back":
+        hx, hz, hd = F.BACK_EXTRA_HOLE
+        tools.append(
+            cq.Solid.makeCylinder(
+                hd / 2,
+                wall.thickness_mm + 2 * _EXTRA_MM,
+                cq.Vector(hx, y_inner - outward * _EXTRA_MM, hz),
+                cq.Vector(0.0, outward, 0.0),
+            )
+        )
+    y_lo, y_hi = sorted((y_inner, y_outer))
+    tools += _divot_tools(geometry, keep=lambda p, a=y_lo, b=y_hi: a < p[1] < b)
+    if labels:
+        lo = np.array([F.X_MIN, y_lo, F.Z_MIN])
+        hi = np.array([F.X_MAX, y_hi, F.Z_MAX])
+        tools += _engraving_tools(wall, (lo - 1.0, hi + 1.0))
+    solids = _cut(plate, tools).Solids()
+    if len(solids) != 1:
+        raise RuntimeError(f"the {wall.name} plate came out as {len(solids)} solids")
+    return solids[0]
+
+
+def _fcal31_parts(
+    geometry: PhantomGeometry, diameter_mm: float, labels: bool, *, fused_holes: bool = True
+) -> dict[str, Any]:
     import cadquery as cq
 
     parts: dict[str, Any] = {}
     for wall in geometry.walls:
+        if fused_holes:
+            parts[f"{wall.name}-plate"] = _fcal31_plate(geometry, wall, diameter_mm, labels)
+            continue
         outward = float(wall.normal[1])  # -1 front, +1 back
         y_inner = wall.inner_offset_mm * outward
         y_outer = y_inner + outward * wall.thickness_mm

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from uscal._files import atomic_path, write_json
+from uscal._files import atomic_path, output_folder, write_json
 from uscal.shape.cmm import CMMComparison, _Polylines, cmm_curve
 from uscal.shape.reconstruct import Centreline
 
@@ -150,8 +150,7 @@ def write_shape_report(
     -------
     list of Path : the files written.
     """
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(directory)
     written = [out / "centreline_3d.png", out / "track_uv.png"]
     plot_centreline_3d(written[0], centreline, cmm_points_mm)
     plot_track_uv(written[1], centreline)
