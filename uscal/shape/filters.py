@@ -184,7 +184,34 @@ _NAN4 = np.full(4, np.nan)
 _NAN44 = np.full((4, 4), np.nan)
 
 
-class KalmanFilter:
+class _SequentialFilter:
+    """``step`` and ``run`` for a filter with ``reset``, ``predict`` and ``update``.
+
+    Subclasses provide ``predict()``, ``update(measurement)``, ``reset()``, the
+    ``process_noise`` used by the last prediction, ``transition`` and ``method``.
+    """
+
+    method: str
+    transition: NDArray[np.float64]
+    process_noise: NDArray[np.float64]
+
+    def step(self, measurement: Any) -> FilterState:
+        """Predict and update for one frame; ``None`` = no measurement."""
+        self.predict()
+        return self.update(measurement)
+
+    def run(self, measurements: Any) -> Track:
+        """Reset, then filter every frame of ``measurements`` (None = missing)."""
+        self.reset()
+        states, noises = [], []
+        for m in measurements:
+            self.predict()
+            noises.append(self.process_noise.copy())
+            states.append(self.update(m))
+        return _stack(states, noises, self.transition, self.method)
+
+
+class KalmanFilter(_SequentialFilter):
     """Kalman filter of the cross-section centre, thesis Algorithm 3.1.
 
     Parameters
@@ -341,20 +368,6 @@ class KalmanFilter:
     def _adapt(self, prev_mean, prev_cov, mean, cov) -> None:
         """Hook for the AKF: called after every update that used a measurement."""
 
-    def step(self, measurement: Any) -> FilterState:
-        """Predict and update for one frame; ``None`` = no measurement."""
-        self.predict()
-        return self.update(measurement)
-
-    def run(self, measurements: Any) -> Track:
-        """Reset, then filter every frame of ``measurements`` (None = missing)."""
-        self.reset()
-        states, noises = [], []
-        for m in measurements:
-            self.predict()
-            noises.append(self.process_noise.copy())
-            states.append(self.update(m))
-        return _stack(states, noises, self.transition, self.method)
 
 
 def _stack(states: list[FilterState], noises: list, transition, method: str) -> Track:
@@ -486,7 +499,7 @@ class AdaptiveKalmanFilter(KalmanFilter):
             self.process_mean = q.mean(axis=0)  # qbar, the process noise's mean (mu_p)
 
 
-class ParticleFilter:
+class ParticleFilter(_SequentialFilter):
     """Condensation tracker of the cross-section contour (thesis Algorithm 3.2).
 
     Each of the ``n_particles`` particles is a hypothesis ``(u, v, du, dv)`` of a
@@ -742,20 +755,6 @@ class ParticleFilter:
         cov[:2, 2:] = cov[2:, :2] = 0.0
         return FilterState(mean, cov, st.prior_mean, st.prior_covariance, True)
 
-    def step(self, measurement: Any) -> FilterState:
-        """Predict and update for one frame; ``None`` = no measurement."""
-        self.predict()
-        return self.update(measurement)
-
-    def run(self, measurements: Any) -> Track:
-        """Reset, then filter every frame (CrossSection or None)."""
-        self.reset()
-        states, noises = [], []
-        for m in measurements:
-            self.predict()
-            noises.append(self.process_noise.copy())
-            states.append(self.update(m))
-        return _stack(states, noises, self.transition, self.method)
 
 
 def _ellipse_centre(
