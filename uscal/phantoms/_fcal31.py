@@ -41,9 +41,11 @@ CHANNEL_HEIGHT = 2.0
 CHANNEL_SLANT_RAD = math.radians(20.0)
 """Channels run towards -x by tan(20 deg) per mm of depth into the plate."""
 
-TILE_X = (-15.5, 34.5, 94.5)
+TILE_X = (-15.5, 32.9, 94.5)
 TILE_Z = (-55.0,)
-"""Where the plates' faces are split for meshing (between hole columns / rows), mm."""
+"""Where the plates' faces are split for meshing, mm: between hole columns / rows, and
+where a split must cross the 5 mm grid (x = 32.9) through the middle of a channel's
+faces, never tangent to a round hole."""
 
 TONGUE_BASE = 6.0
 TONGUE_HEIGHT = 4.0

@@ -20,8 +20,11 @@ What is cut, in the Phantom frame (mm):
   triangular wire channels, V grooves, pin holes, pegs and end blocks.
 
 All holes, divots and labels of a part are cut in one boolean operation
-(``Solid.cut(*tools)``), which OCCT does in one pass; cutting them one by one
-would rebuild the part hundreds of times.
+(:func:`_cut`), which OCCT does in one pass; cutting them one by one would
+rebuild the part hundreds of times. On the fcal-3.1 plates each wire hole
+(triangular channel and round hole, which cross) is fused once and placed at
+every hole, so the plate's cut never intersects a channel with a round hole;
+the plates' faces stay split into tiles for a faster tessellation.
 """
 
 from __future__ import annotations
@@ -157,89 +160,6 @@ def _divot_tools(geometry: PhantomGeometry, keep: Any = None) -> list[Any]:
             )
         )
     return tools
-
-
-def _label_tools(
-    wall: Wall, size_limit: tuple[NDArray[np.float64], NDArray[np.float64]]
-) -> list[Any]:
-    """Engraved column letters above the first row and row numbers after the last column."""
-    import cadquery as cq
-
-    lo, hi = size_limit
-    up = -wall.row_axis
-    x_dir = np.cross(-wall.normal, up)
-    tools = []
-    for grid in wall.grids:
-        for text, point, size in _label_positions(wall, grid):
-            outer = point + wall.thickness_mm * wall.normal
-            half = np.abs(x_dir) * size * 0.5 * len(text) + np.abs(up) * size * 0.6
-            if np.any(outer - half < lo) or np.any(outer + half > hi):
-                logger.warning(
-                    "label %s of the %s wall does not fit on the face; left out", text, wall.name
-                )
-                continue
-            plane = cq.Plane(
-                origin=_vector(outer + 0.1 * wall.normal),
-                xDir=_vector(x_dir),
-                normal=_vector(wall.normal),
-            )
-            solid = (
-                cq.Workplane(plane)
-                .text(
-                    text,
-                    size,
-                    -(LABEL_DEPTH_MM + 0.1),
-                    combine=False,
-                    clean=False,
-                    halign="center",
-                    valign="center",
-                )
-                .val()
-            )
-            tools += _polygonal_prisms(solid, wall.normal, LABEL_DEPTH_MM + 0.1)
-    return tools
-
-
-def _polygonal_prisms(solid: Any, normal: NDArray[np.float64], depth_mm: float) -> list[Any]:
-    """The glyphs of a text solid as prisms with flat sides only.
-
-    The font's Bezier outlines are replaced by polylines with points at most
-    :data:`_GLYPH_STEP_MM` apart (chord error about 0.01 mm at label sizes); planar
-    side faces make the boolean with the wall about twice as fast.
-    """
-    import cadquery as cq
-    from OCP.BRepTools import BRepTools_WireExplorer
-    from OCP.TopAbs import TopAbs_REVERSED
-
-    n = _vector(normal)
-    top = max(f.Center().dot(n) for f in solid.Faces())
-    prisms = []
-    for face in solid.Faces():
-        if abs(abs(face.normalAt().dot(n)) - 1.0) > 1e-6 or abs(face.Center().dot(n) - top) > 1e-6:
-            continue
-        wires = []
-        for wire in [face.outerWire(), *face.innerWires()]:
-            points: list[Any] = []
-            explorer = BRepTools_WireExplorer(wire.wrapped, face.wrapped)
-            while explorer.More():
-                edge = cq.Edge(explorer.Current())
-                backwards = explorer.Current().Orientation() == TopAbs_REVERSED
-                if edge.geomType() == "LINE":
-                    samples = [0.0]
-                else:
-                    count = max(2, math.ceil(edge.Length() / _GLYPH_STEP_MM))
-                    samples = list(np.linspace(0.0, 1.0, count, endpoint=False))
-                for t in samples:
-                    p = edge.positionAt(1.0 - float(t) if backwards else float(t))
-                    if not points or (p - points[-1]).Length > 1e-6:
-                        points.append(p)
-                explorer.Next()
-            if len(points) > 1 and (points[0] - points[-1]).Length < 1e-6:
-                points.pop()
-            wires.append(cq.Wire.makePolygon(points, close=True))
-        outline = cq.Face.makeFromWires(wires[0], wires[1:])
-        prisms.append(cq.Solid.extrudeLinear(outline, n * (-depth_mm)))
-    return prisms
 
 
 def _cut(solid: Any, tools: Sequence[Any]) -> Any:
@@ -437,9 +357,9 @@ def _frame_body(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> 
     for wall in geometry.walls:
         tools += _hole_tools(wall, diameter_mm)
         if labels:
-            tools += _label_tools(wall, (lo, hi))
+            tools += _engraving_tools(wall, (lo, hi))
     tools += _divot_tools(geometry)
-    return {"body": solid.cut(*tools)}
+    return {"body": _cut(solid, tools)}
 
 
 def _prism(section: Sequence[Sequence[float]], vector: Sequence[float]) -> Any:
@@ -449,23 +369,6 @@ def _prism(section: Sequence[Sequence[float]], vector: Sequence[float]) -> Any:
     wire = cq.Wire.makePolygon([cq.Vector(*map(float, p)) for p in section], close=True)
     face = cq.Face.makeFromWires(wire)
     return cq.Solid.extrudeLinear(face, cq.Vector(*map(float, vector)))
-
-
-def _channel_tools(wall: Wall) -> list[Any]:
-    """The published fCal 3.1 triangular wire channels, slanted 20 degrees towards -x."""
-    tools = []
-    slant = math.tan(F.CHANNEL_SLANT_RAD)
-    length = wall.thickness_mm + 2 * _EXTRA_MM
-    for point in wall.holes().values():
-        start = point - _EXTRA_MM * wall.normal + np.array([_EXTRA_MM * slant, 0.0, 0.0])
-        section = [
-            start,
-            start + np.array([F.CHANNEL_BASE, 0.0, 0.0]),
-            start + np.array([F.CHANNEL_BASE / 2.0, 0.0, F.CHANNEL_HEIGHT]),
-        ]
-        vector = length * wall.normal + np.array([-length * slant, 0.0, 0.0])
-        tools.append(_prism(section, vector))
-    return tools
 
 
 def _tongue_section(
@@ -635,59 +538,12 @@ def _fcal31_plate(geometry: PhantomGeometry, wall: Wall, diameter_mm: float, lab
     return solids[0]
 
 
-def _fcal31_parts(
-    geometry: PhantomGeometry, diameter_mm: float, labels: bool, *, fused_holes: bool = True
-) -> dict[str, Any]:
+def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
     import cadquery as cq
 
     parts: dict[str, Any] = {}
     for wall in geometry.walls:
-        if fused_holes:
-            parts[f"{wall.name}-plate"] = _fcal31_plate(geometry, wall, diameter_mm, labels)
-            continue
-        outward = float(wall.normal[1])  # -1 front, +1 back
-        y_inner = wall.inner_offset_mm * outward
-        y_outer = y_inner + outward * wall.thickness_mm
-        y0 = min(y_inner, y_outer)
-        plate = _tiled_box(F.X_MIN, F.X_MAX, y0, y0 + wall.thickness_mm, F.Z_MIN, F.Z_MAX)
-        pegs = F.FRONT_PEGS if wall.name == "front" else F.BACK_PEGS
-        plate = plate.fuse(*[_peg(x, z, y_outer, outward, pegs) for x, z in pegs[0]]).clean()
-        tools = _channel_tools(wall) + _hole_tools(wall, diameter_mm)
-        tools.append(_edge_round_tool(y_inner, outward, F.INNER_BOTTOM_FILLET))
-        for x0, x1, z0, z1, axis, positions, (px, pz) in F.BLOCKS.values():
-            for position in positions:
-                if axis == "x":
-                    start, stop = (x0 - 1.0, x1) if x0 <= F.X_MIN else (x0, x1 + 1.0)
-                else:
-                    start, stop = z0, z1 + 1.0
-                tools.append(
-                    _tongue(axis, position, y_inner, outward, F.GROOVE_CLEARANCE, start, stop)
-                )
-            tools.append(
-                cq.Solid.makeCylinder(
-                    (F.PIN_DIAMETER + F.PIN_CLEARANCE) / 2,
-                    wall.thickness_mm + 2 * _EXTRA_MM,
-                    cq.Vector(px, y_inner - outward * _EXTRA_MM, pz),
-                    cq.Vector(0.0, outward, 0.0),
-                )
-            )
-        if wall.name == "back":
-            hx, hz, hd = F.BACK_EXTRA_HOLE
-            tools.append(
-                cq.Solid.makeCylinder(
-                    hd / 2,
-                    wall.thickness_mm + 2 * _EXTRA_MM,
-                    cq.Vector(hx, y_inner - outward * _EXTRA_MM, hz),
-                    cq.Vector(0.0, outward, 0.0),
-                )
-            )
-        y_lo, y_hi = sorted((y_inner, y_outer))
-        tools += _divot_tools(geometry, keep=lambda p, a=y_lo, b=y_hi: a < p[1] < b)
-        if labels:
-            lo = np.array([F.X_MIN, y_lo, F.Z_MIN])
-            hi = np.array([F.X_MAX, y_hi, F.Z_MAX])
-            tools += _label_tools(wall, (lo - 1.0, hi + 1.0))
-        parts[f"{wall.name}-plate"] = plate.cut(*tools)
+        parts[f"{wall.name}-plate"] = _fcal31_plate(geometry, wall, diameter_mm, labels)
     y_front = -geometry.front.inner_offset_mm
     y_back = geometry.back.inner_offset_mm
     for name, (x0, x1, z0, z1, axis, positions, (px, pz)) in F.BLOCKS.items():
