@@ -91,7 +91,7 @@ def nwire_errors(
                 pts = sim.points_px + rng.normal(0.0, 0.3, sim.points_px.shape)
                 res = calibrate_nwire(
                     seq, phantom, sim.phantom_to_reference, fiducials=pts, estimate_lag=True,
-                    lag_noise_model=lag_noise_model,
+                    noise_model=lag_noise_model,
                 )
                 unc = nwire_uncertainty(res, grid=(3, 3))
                 sd = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])

@@ -144,7 +144,7 @@ def test_estimate_lag_weights_by_the_frame_pose_noise(phantom):
     errors, sds = {}, {}
     for model in ("pose", "independent"):
         res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
-                              fiducials=pts, estimate_lag=True, lag_noise_model=model)
+                              fiducials=pts, estimate_lag=True, noise_model=model)
         unc = nwire_uncertainty(res, grid=(2, 2))
         errors[model] = res.tracker_lag_s - 0.05
         sds[model] = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])

@@ -65,6 +65,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--isotropic", action="store_true", help="one pixel spacing for u and v")
     parser.add_argument(
+        "--noise-model", choices=("independent", "frame", "pose"), default=None,
+        help="residual model of the nonlinear fit: every residual alike (default), or "
+        "generalised least squares with a per-frame in-plane shift or 3D pose error "
+        "(default with --estimate-lag: pose)",
+    )
+    parser.add_argument(
         "--speed-of-sound", type=speed_of_sound, default=1540.0, metavar="M_PER_S",
         help="speed of sound in the phantom's medium (e.g. 1480 in water at 20 C; default 1540)",
     )
@@ -158,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
         estimate_lag=args.estimate_lag,
         refine_phantom=args.refine_phantom,
         tracker_lag_s=args.tracker_lag,
+        noise_model=args.noise_model,
         speed_of_sound_m_per_s=args.speed_of_sound,
         scanner_speed_of_sound_m_per_s=args.scanner_speed_of_sound,
         validation=validation,

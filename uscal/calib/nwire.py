@@ -66,6 +66,13 @@ LAG_NOISE_MODEL = "pose"
 :func:`uscal.calib.nonlinear.refine_nonlinear`; see ``docs/temporal-uncertainty.md``)."""
 
 
+def _noise_model(noise_model: str | None, estimate_lag: bool) -> str:
+    """The residual model asked for, or the default for this fit (see ``calibrate_nwire``)."""
+    if noise_model is not None:
+        return noise_model
+    return LAG_NOISE_MODEL if estimate_lag else "independent"
+
+
 @dataclass(frozen=True, slots=True)
 class _Fit:
     """One solve of the calibration on a set of frames."""
@@ -214,11 +221,22 @@ class NWireCalibration:
             )
         return out
 
+    @property
+    def noise_model(self) -> str | None:
+        """Residual model of the nonlinear fit ("independent", "frame", "pose"); None otherwise."""
+        if self.solution is None:
+            return None
+        noise = self.solution.noise
+        if noise is None:
+            return "independent"
+        return "pose" if noise.pose_cov_mm2 is not None else "frame"
+
     def to_dict(self) -> dict[str, Any]:
         """The ``uscal.nwire/1`` JSON content (primitives only, no NaN)."""
         return {
             "schema": SCHEMA,
             "method": self.method,
+            "noise_model": self.noise_model,
             "ImageToProbe": self.image_to_probe.tolist(),
             "spacing_mm_per_px": [float(s) for s in self.spacing_mm_per_px],
             "image_size": list(self.image_size) if self.image_size is not None else None,
@@ -367,7 +385,7 @@ def _solve(
     refine_phantom: bool,
     tracker_lag_s: float,
     pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
-    lag_noise_model: str = LAG_NOISE_MODEL,
+    noise_model: str | None = None,
 ) -> _Fit:
     """Calibrate on the frames of ``capture`` selected by ``mask`` (segmented ones)."""
     idx = np.flatnonzero(mask & capture.segmented)
@@ -443,7 +461,7 @@ def _solve(
             timestamps_s=capture.timestamps_s[idx],
             pose_track=pose_track if estimate_lag else None,
             tracker_lag_s=tracker_lag_s if estimate_lag else 0.0,
-            noise_model=lag_noise_model if estimate_lag else "independent",
+            noise_model=_noise_model(noise_model, estimate_lag),
         )
         image_to_probe = solution.image_to_probe
         used_local = solution.used
@@ -584,7 +602,7 @@ def calibrate_nwire(
     estimate_lag: bool = False,
     refine_phantom: bool = False,
     tracker_lag_s: float = 0.0,
-    lag_noise_model: str = LAG_NOISE_MODEL,
+    noise_model: Literal["independent", "frame", "pose"] | None = None,
     speed_of_sound_m_per_s: float = 1540.0,
     scanner_speed_of_sound_m_per_s: float = 1540.0,
     validation: TrackedSequence | None = None,
@@ -618,9 +636,12 @@ def calibrate_nwire(
         Also estimate a small rigid correction of PhantomToReference (nonlinear).
     tracker_lag_s : float
         Known lag (or the starting value when estimating it), s.
-    lag_noise_model : {"independent", "frame", "pose"}
-        Residual model of the fit when ``estimate_lag`` (the ``noise_model`` of
-        :func:`uscal.calib.nonlinear.refine_nonlinear`); ignored otherwise.
+    noise_model : {"independent", "frame", "pose"}, optional
+        Residual model of the nonlinear fit (the ``noise_model`` of
+        :func:`uscal.calib.nonlinear.refine_nonlinear`): every residual alike, or
+        generalised least squares with a per-frame in-plane shift or 3D pose
+        error. Default: ``"independent"``, or :data:`LAG_NOISE_MODEL` when
+        ``estimate_lag`` (the lag is seen only as a per-frame displacement).
     speed_of_sound_m_per_s : float
         Speed of sound in the phantom's medium during the calibration (e.g.
         1480 for water at room temperature), m/s.
@@ -671,7 +692,7 @@ def calibrate_nwire(
         estimate_lag=estimate_lag,
         refine_phantom=refine_phantom,
         tracker_lag_s=float(tracker_lag_s),
-        lag_noise_model=lag_noise_model,
+        noise_model=noise_model,
     )
     fit = _solve(capture, capture.segmented, phantom, ph2r, pose_track=pose_track, **options)
     calibration, p2r_used = _evaluate(fit, capture, phantom, pose_track, used=fit.used)

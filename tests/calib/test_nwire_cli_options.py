@@ -1,4 +1,4 @@
-"""`uscal nwire --bootstrap`: block-bootstrap check of the covariance and the reproducibility."""
+"""`uscal nwire` options: --bootstrap (covariance check, reproducibility) and --noise-model."""
 
 from __future__ import annotations
 
@@ -46,3 +46,25 @@ def test_too_few_resamples_is_a_usage_error(
     assert exc.value.code == 2
     assert "need at least 20 resamples" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_noise_model_option_reaches_the_fit(
+    real_capture_path: Path, fcal20_config_path: Path, tmp_path: Path
+) -> None:
+    """--noise-model frame fits by GLS: the frame-clustered model keeps the image plane
+    nearer the probe's z axis than the default on this capture (docs/nwire.md)."""
+    import numpy as np
+
+    results = {}
+    for model in ("independent", "frame"):
+        out = tmp_path / f"{model}.json"
+        argv = ["nwire", str(real_capture_path), "--config", str(fcal20_config_path)]
+        assert main([*argv, "-o", str(out), "--noise-model", model]) == 0
+        results[model] = json.loads(out.read_text())
+    assert results["independent"]["noise_model"] == "independent"
+    assert results["frame"]["noise_model"] == "frame"
+    tilt = {
+        m: np.degrees(np.arccos(abs(np.asarray(r["ImageToProbe"])[2, 2])))
+        for m, r in results.items()
+    }
+    assert tilt["frame"] < 3.0 < tilt["independent"]
