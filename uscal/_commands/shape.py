@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uscal._commands._types import finite, integer_at_least, non_negative, positive
+
 ORDER = 60
 
 
@@ -12,8 +14,8 @@ def _threshold(text: str) -> float | str:
     if text.lower() == "otsu":
         return "otsu"
     try:
-        return float(text)
-    except ValueError:
+        return finite(text)
+    except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(f"expected a number or 'otsu', got {text!r}") from None
 
 
@@ -87,35 +89,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     seg.add_argument(
         "--open-radius-px",
-        type=int,
+        type=integer_at_least(0),
         default=1,
         metavar="PX",
         help="radius of the morphological opening (default 1)",
     )
     seg.add_argument(
         "--gate-px",
-        type=float,
+        type=positive,
         default=40.0,
         metavar="PX",
         help="search radius around the prediction (default 40)",
     )
     seg.add_argument(
         "--diameter-mm",
-        type=float,
+        type=positive,
         metavar="MM",
         help="catheter diameter: blobs outside 0.25-4x its cross-section's area "
         "are ignored (a size window in mm, converted with the spacing)",
     )
     seg.add_argument(
         "--min-area-px",
-        type=float,
+        type=non_negative,
         default=12.0,
         metavar="PX",
         help="smallest blob, px (default 12; overridden by --diameter-mm)",
     )
     seg.add_argument(
         "--max-area-px",
-        type=float,
+        type=positive,
         metavar="PX",
         help="largest blob, px (default none; overridden by --diameter-mm)",
     )
@@ -129,14 +131,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     trk.add_argument(
         "--max-gap-frames",
-        type=int,
+        type=integer_at_least(0),
         default=10,
         metavar="N",
         help="bridge gaps of up to N frames without the catheter (default 10)",
     )
     trk.add_argument(
         "--max-lost-fraction",
-        type=float,
+        type=non_negative,
         default=0.5,
         metavar="F",
         help="refuse the sweep when more than this fraction is lost (default 0.5)",

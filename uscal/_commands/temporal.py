@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uscal._commands._types import integer_at_least, positive
+
 ORDER = 40
 
 _TRACKER_TABLES = (".csv", ".tsv", ".txt")
@@ -31,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--probe-transform", default="ProbeToReference", metavar="NAME",
                    help="pose of the probe, derived through the transform repository "
                         "(default: ProbeToReference)")
-    p.add_argument("--max-lag", type=float, default=0.5, metavar="S",
+    p.add_argument("--max-lag", type=positive, default=0.5, metavar="S",
                    help="search the lag in [-S, +S] seconds (default 0.5)")
     p.add_argument("--metric", choices=("ssd", "correlation"), default="ssd",
                    help="cost of the normalised signals (default ssd; same minimiser)")
@@ -45,7 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "never (none, as PLUS), or when the raw line hardly moves (auto)")
     p.add_argument("--config", type=Path, metavar="PLUSCONFIG.xml",
                    help="PLUS device set with the phantom and Segmentation (for --signal nwire)")
-    p.add_argument("--bootstrap", type=int, default=200, metavar="B",
+    p.add_argument("--bootstrap", type=integer_at_least(20, "a number of resamples", "resamples"),
+                   default=200, metavar="B",
                    help="block-bootstrap resamples for the lag's sd (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="lag.json",
