@@ -47,6 +47,28 @@ def test_info_json(real_capture_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert data["transforms"]["ProbeToTracker"]["fraction_valid"] == 1.0
 
 
+def test_info_on_a_real_tracker_buffer_with_rotation_defects(
+    plus_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # rotations orthonormal only to ~5e-4, as real trackers write them: every frame valid
+    path = plus_dir / "WaterTankBottomTranslationTrackerBuffer-trimmed.igs.mha"
+    assert main(["info", "--json", str(path)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    for name in ("ProbeToTracker", "ReferenceToTracker", "StylusToTracker"):
+        entry = data["transforms"][name]
+        assert entry["valid_frames"] == 801
+        assert 1e-4 < entry["max_rotation_defect"] < 1e-3
+    assert data["derived_transforms"]["ProbeToReference"]["valid_frames"] == 801
+    assert main(["info", str(path)]) == 0
+    assert "801/801 valid (100.0 %), largest rotation defect 0.00045" in capsys.readouterr().out
+    # convert keeps the matrices as the tracker wrote them
+    out = tmp_path / "copy.igs.mha"
+    assert main(["convert", str(path), str(out)]) == 0
+    field = "Seq_Frame0000_ProbeToTrackerTransform ="
+    lines = [ln for ln in path.read_text("latin-1").splitlines() if ln.startswith(field)]
+    assert lines and lines[0] in out.read_text("latin-1").splitlines()
+
+
 def test_convert_with_frames_between_formats(real_capture_path: Path, tmp_path: Path) -> None:
     out = tmp_path / "part.igs.nrrd"
     assert main(["convert", str(real_capture_path), str(out), "--frames", "5:15"]) == 0

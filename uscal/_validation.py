@@ -1,4 +1,6 @@
-"""Validators used at the public boundary of uscal (shape, finiteness, rotations).
+"""Validators used at the public boundary of uscal (shape, finiteness, choices).
+
+Rotation checks live in :mod:`uscal.trackers.se3` (one tolerance rule).
 
 Each raises :class:`uscal._errors.InputError` with a message that says what was
 expected and what was given ("must have shape (N, 3), got (4, 2)").
@@ -10,9 +12,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import InputError
-
-ROTATION_TOLERANCE = 1e-4
-"""Largest allowed deviation of a tracker rotation from orthonormal with det +1."""
 
 
 def as_points(points: ArrayLike, dim: int, name: str = "points") -> NDArray[np.float64]:
@@ -43,21 +42,6 @@ def as_transform_stack(matrices: ArrayLike, name: str = "transforms") -> NDArray
     if arr.ndim != 3 or arr.shape[1:] != (4, 4):
         raise InputError(f"{name} must have shape (N, 4, 4), got {arr.shape}")
     return arr
-
-
-def rotation_defect(rotation: NDArray[np.float64]) -> tuple[float, float]:
-    """Orthonormality and determinant defects of (..., 3, 3) rotations.
-
-    Returns
-    -------
-    (orthonormality, determinant) : the largest ``|R^T R - I|`` entry and the
-    largest ``|det R - 1|``, over the stack.
-    """
-    r = np.asarray(rotation, dtype=np.float64)
-    gram = np.einsum("...ji,...jk->...ik", r, r) - np.eye(3)
-    ortho = float(np.max(np.abs(gram))) if gram.size else 0.0
-    det = float(np.max(np.abs(np.linalg.det(r) - 1.0))) if r.size else 0.0
-    return ortho, det
 
 
 def check_choice(value: str, allowed: tuple[str, ...], name: str) -> str:

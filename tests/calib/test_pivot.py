@@ -110,7 +110,7 @@ def test_too_few_poses_and_bad_input(rng):
         calibrate_pivot(poses, method="lsq")  # type: ignore[arg-type]
     bad = _pivot_poses(rng.uniform(-0.4, 0.4, (20, 3)), np.array([0, 0, 150.0]), np.zeros(3))
     bad[3, :3, :3] *= -1.0
-    with pytest.raises(InputError, match="proper and orthonormal"):
+    with pytest.raises(InputError, match="pose 3 is not rigid: improper rotation"):
         calibrate_pivot(bad)
     with pytest.raises(InputError, match=r"must have shape \(N, 4, 4\)"):
         calibrate_pivot(np.eye(4))

@@ -366,3 +366,32 @@ def test_fast_irregular_motion_is_not_ambiguous() -> None:
     rec = _record(0.1, seed=2, period_s=0.8)
     res = temporal_calibration(rec.video, rec.tracker, n_bootstrap=N_BOOT)
     assert abs(res.tracker_lag_s - 0.1) < LAG_TOL_S
+
+
+def test_cli_on_a_tracker_with_real_rotation_defects(
+    recording: LineRecording, files: Path, tmp_path: Path
+) -> None:
+    # real trackers write rotations orthonormal only to ~5e-4 (determinants 1.0001-1.0005):
+    # the recording must be read whole and give the same lag as the exact one
+    from uscal.phantoms.simulate import with_rotation_defects
+
+    rng = np.random.default_rng(11)
+    rounded = dataclasses.replace(
+        recording.tracker,
+        transforms={
+            name: with_rotation_defects(stack, 5e-4, rng)
+            for name, stack in recording.tracker.transforms.items()
+        },
+    )
+    write_sequence(rounded, tmp_path / "tracker.igs.mha")
+    out = tmp_path / "lag.json"
+    video = str(files / "video.igs.mha")
+    exact_out = tmp_path / "e.json"
+    runs = ((tmp_path / "tracker.igs.mha", out), (files / "tracker.igs.mha", exact_out))
+    for tracker, result in runs:
+        assert main(["temporal", video, str(tracker), "--bootstrap", "20", "-o", str(result)]) == 0
+    lag = json.loads(out.read_text())["tracker_lag_s"]
+    exact = json.loads(exact_out.read_text())["tracker_lag_s"]
+    assert abs(lag - 0.137) < LAG_TOL_S
+    # the projection removes the defects; what is left moves the lag by far less than its sd
+    assert abs(lag - exact) < 2e-4

@@ -314,7 +314,7 @@ def test_read_validation_points_errors(rng: np.random.Generator, tmp_path: Path)
     bad = p2r.copy()
     bad[1, :3, :3] *= 1.01
     _write_points_csv(path, uv, bad, reference, "matrix")
-    with pytest.raises(InputError, match="row 3: the ProbeToReference rotation is not proper"):
+    with pytest.raises(InputError, match="row 3: the ProbeToReference is not rigid"):
         read_validation_points(path)
     text = path.read_text(encoding="utf-8").splitlines()
     text[1] = "a" + text[1]

@@ -246,7 +246,7 @@ def test_truth_dict_schema(fcal20: PhantomDefinition) -> None:
         ({"max_tilt_deg": 60.0}, "max_tilt_deg must be within"),
         ({"image_to_probe": np.diag([0.1, 0.1, 0.5, 1.0])}, "rotation times diag"),
         ({"spacing_mm_per_px": (0.16, -0.15)}, "spacing_mm_per_px must be > 0"),
-        ({"phantom_to_reference": np.diag([1.0, 1.0, -1.0, 1.0])}, "must be rigid"),
+        ({"phantom_to_reference": np.diag([1.0, 1.0, -1.0, 1.0])}, "not a rigid transform"),
         ({"speed_of_sound_m_per_s": 100.0}, "within 300..3000 m/s"),
     ],
 )

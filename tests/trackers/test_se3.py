@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from uscal._errors import InputError
 from uscal.trackers.se3 import (
+    as_rigid_transform,
     average_poses,
     check_rigid,
     euler_from_pose,
@@ -19,7 +20,9 @@ from uscal.trackers.se3 import (
     pose_from_euler,
     pose_from_quaternion,
     pose_from_rotvec,
+    project_rigid,
     quaternion_from_pose,
+    rotation_defect,
     rotvec_from_pose,
 )
 
@@ -131,8 +134,8 @@ def test_check_rigid_reasons() -> None:
     good = np.eye(4)
     reflection = np.diag([1.0, 1.0, -1.0, 1.0])
     shear = np.eye(4)
-    shear[0, 1] = 1e-3
-    scaled = np.diag([1.001, 1.0, 1.0, 1.0])
+    shear[0, 1] = 3e-2
+    scaled = np.diag([1.02, 1.0, 1.0, 1.0])
     nan = np.full((4, 4), np.nan)
     last_row = np.eye(4)
     last_row[3, 0] = 0.5
@@ -144,6 +147,47 @@ def test_check_rigid_reasons() -> None:
     assert "determinant" in reasons[3]
     assert "non-finite" in reasons[4]
     assert "last row" in reasons[5]
+
+
+def test_rounding_defects_of_real_trackers_pass_and_are_projected(
+    rng: np.random.Generator, random_rigid: Callable[..., np.ndarray]
+) -> None:
+    # determinants 1.0001-1.0005 and |R^T R - I| ~ 5e-4, as EM trackers write them
+    exact = np.stack([random_rigid() for _ in range(20)])
+    sym = rng.uniform(-2.5e-4, 2.5e-4, (20, 3, 3))
+    noisy = exact.copy()
+    noisy[:, :3, :3] = exact[:, :3, :3] @ (np.eye(3) + (sym + sym.transpose(0, 2, 1)) / 2)
+    noisy[0, :3, :3] *= 1.00015  # det 1.00045
+    projected, defect, ok, reasons = project_rigid(noisy)
+    assert ok.all() and reasons == [""] * 20
+    assert 1e-4 < defect.max() < 1e-3
+    # the projection is rigid to machine precision and removes only the symmetric part
+    assert rotation_defect(projected).max() < 1e-14
+    np.testing.assert_allclose(projected[:, :3, :3], exact[:, :3, :3], atol=1e-6)
+    np.testing.assert_array_equal(projected[:, :3, 3], noisy[:, :3, 3])
+
+
+def test_gross_defects_are_invalid_and_left_unchanged() -> None:
+    scaled = np.diag([2.0, 2.0, 2.0, 1.0])
+    projected, defect, ok, reasons = project_rigid(np.stack([np.eye(4), scaled]))
+    assert ok.tolist() == [True, False]
+    assert "determinant" in reasons[1]
+    np.testing.assert_array_equal(projected[1], scaled)
+    assert defect[1] == pytest.approx(7.0)
+
+
+def test_as_rigid_transform_refuses_scale_zero_and_reflection() -> None:
+    nearly = np.eye(4)
+    nearly[0, 1] = 4e-4
+    fixed = as_rigid_transform(nearly, "PhantomToReference")
+    assert rotation_defect(fixed)[0] < 1e-14
+    for bad, word in (
+        (np.diag([1.0, 1.0, 77.0, 1.0]), "determinant"),
+        (np.zeros((4, 4)), "last row"),
+        (np.diag([1.0, 1.0, -1.0, 1.0]), "reflection"),
+    ):
+        with pytest.raises(InputError, match=f"PhantomToReference is not a rigid.*{word}"):
+            as_rigid_transform(bad, "PhantomToReference")
 
 
 def test_orthonormalize_gives_the_nearest_rotation(random_rigid: Callable[..., np.ndarray]) -> None:

@@ -48,10 +48,13 @@ def test_real_capture_shape_and_fields(real_sequence: TrackedSequence) -> None:
 def test_real_capture_first_frame_transform_equals_header(
     real_sequence: TrackedSequence, real_capture_path: Path
 ) -> None:
+    # as read (PLUS's 6-digit text, defects ~1.5e-6), and projected to the nearest rotation
     expected = _header_matrix(real_capture_path, "Seq_Frame0000_ProbeToTrackerTransform")
-    np.testing.assert_array_equal(real_sequence.transforms["ProbeToTracker"][0], expected)
+    np.testing.assert_array_equal(real_sequence.raw_transforms["ProbeToTracker"][0], expected)
+    np.testing.assert_allclose(real_sequence.transforms["ProbeToTracker"][0], expected, atol=5e-6)
     last = _header_matrix(real_capture_path, "Seq_Frame0189_StylusToTrackerTransform")
-    np.testing.assert_array_equal(real_sequence.transforms["StylusToTracker"][189], last)
+    np.testing.assert_array_equal(real_sequence.raw_transforms["StylusToTracker"][189], last)
+    assert 1e-7 < real_sequence.largest_rotation_defects()["StylusToTracker"] < 1e-5
 
 
 def test_real_capture_probe_to_reference_via_repository(
@@ -64,7 +67,8 @@ def test_real_capture_probe_to_reference_via_repository(
         real_capture_path, "Seq_Frame0000_ReferenceToTrackerTransform"
     )
     expected = np.linalg.solve(reference_to_tracker, probe_to_tracker)
-    np.testing.assert_allclose(probe_to_reference[0], expected, atol=1e-9)
+    # through the projected rotations: within the file's 6-digit rounding (~1e-6 x 300 mm)
+    np.testing.assert_allclose(probe_to_reference[0], expected, atol=1e-3)
     # the probe stays within the tracked volume near the reference: tens of cm at most
     assert np.all(np.linalg.norm(probe_to_reference[:, :3, 3], axis=1) < 500.0)
 
@@ -328,7 +332,8 @@ def test_improper_and_non_orthonormal_rotations_marked_invalid_not_repaired(tmp_
         "Seq_Frame0000_ProbeToTrackerTransform = -1 0 0 10 0 1 0 20 0 0 1 30 0 0 0 1",
         "Seq_Frame0000_ProbeToTrackerTransformStatus = OK",
         "Seq_Frame0000_Timestamp = 1.5",
-        "Seq_Frame0001_ProbeToTrackerTransform = 1 0.01 0 11 0 1 0 21 0 0 1 31 0 0 0 1",
+        # a shear of 5e-2: not rounding, so the frame is invalid, not projected
+        "Seq_Frame0001_ProbeToTrackerTransform = 1 0.05 0 11 0 1 0 21 0 0 1 31 0 0 0 1",
         "Seq_Frame0001_ProbeToTrackerTransformStatus = OK",
         "Seq_Frame0001_Timestamp = 1.6",
     ]
@@ -337,9 +342,58 @@ def test_improper_and_non_orthonormal_rotations_marked_invalid_not_repaired(tmp_
     seq = read_sequence(path)
     assert not seq.transform_valid["ProbeToTracker"].any()
     assert seq.transforms["ProbeToTracker"][0, 0, 0] == -1.0  # kept as in the file
-    assert seq.transforms["ProbeToTracker"][1, 0, 1] == 0.01
+    assert seq.transforms["ProbeToTracker"][1, 0, 1] == 0.05
     text = " ".join(seq.notes)
     assert "improper rotation" in text and "not orthonormal" in text
+
+
+def test_rounding_defects_are_projected_and_written_back_as_read(tmp_path: Path) -> None:
+    # det 1.0004 and |R^T R - I| ~ 4e-4, as EM trackers write them
+    matrix = "1.0002 0.0002 0 11 0.0002 1.0002 0 21 0 0 1 31 0 0 0 1"
+    frames = [
+        f"Seq_Frame0000_ProbeToTrackerTransform = {matrix}",
+        "Seq_Frame0000_ProbeToTrackerTransformStatus = OK",
+        "Seq_Frame0000_Timestamp = 1.5",
+    ]
+    path = tmp_path / "em.igs.mha"
+    path.write_bytes(_metaio(_header("0 0 1", "MET_OTHER"), frames))
+    seq = read_sequence(path)
+    assert seq.transform_valid["ProbeToTracker"].all()
+    rotation = seq.transforms["ProbeToTracker"][0, :3, :3]
+    np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(rotation, np.eye(3), atol=1e-12)  # the symmetric part removed
+    assert 3e-4 < seq.largest_rotation_defects()["ProbeToTracker"] < 1e-3
+    assert any("projected to the nearest rotation" in n for n in seq.notes)
+    out = tmp_path / "em2.igs.mha"
+    write_sequence(seq, out)
+    assert f"Seq_Frame0000_ProbeToTrackerTransform = {matrix}" in out.read_text("latin-1")
+    # a selection keeps the matrices as read too
+    write_sequence(seq.select_frames([0]), out)
+    assert f"Seq_Frame0000_ProbeToTrackerTransform = {matrix}" in out.read_text("latin-1")
+
+
+def test_real_tracker_buffer_every_frame_valid_and_defects_reported(plus_dir: Path) -> None:
+    # a real optical-tracker recording whose rotations are orthonormal only to ~5e-4
+    path = plus_dir / "WaterTankBottomTranslationTrackerBuffer-trimmed.igs.mha"
+    seq = read_sequence(path)
+    assert seq.n_frames == 801
+    for name in ("ProbeToTracker", "ReferenceToTracker", "StylusToTracker"):
+        assert seq.transform_valid[name].all(), name
+        assert 1e-4 < seq.largest_rotation_defects()[name] < 1e-3, name
+        r = seq.transforms[name][:, :3, :3]
+        gram = np.einsum("nji,njk->nik", r, r) - np.eye(3)
+        assert np.abs(gram).max() < 1e-12
+
+
+def test_real_tracker_buffer_round_trip_is_lossless(plus_dir: Path, tmp_path: Path) -> None:
+    path = plus_dir / "WaterTankBottomTranslationTrackerBuffer-trimmed.igs.mha"
+    seq = read_sequence(path)
+    out = tmp_path / "copy.igs.mha"
+    write_sequence(seq, out)
+    again = read_sequence(out)
+    for name in seq.transforms:
+        np.testing.assert_array_equal(again.raw_transforms[name], seq.raw_transforms[name])
+        np.testing.assert_array_equal(again.transforms[name], seq.transforms[name])
 
 
 def test_rotation_within_plus_rounding_is_valid(tmp_path: Path) -> None:

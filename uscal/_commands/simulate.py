@@ -175,6 +175,14 @@ def add_simulation_options(
         metavar="P",
         help="probability of a dark frame or dark side per frame (default 0.02)",
     )
+    parser.add_argument(
+        "--rotation-defect",
+        type=non_negative,
+        default=0.0,
+        metavar="D",
+        help="write the tracker matrices orthonormal only to about D, as real EM and optical "
+        "trackers do (e.g. 5e-4; default 0: exact)",
+    )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -278,7 +286,9 @@ def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any
             error_mm=args.phantom_registration_error_mm,
             seed=np.random.default_rng([args.seed, 7]),
         )
-    files = write_simulated_capture(capture, output, phantom_to_reference=stated)
+    files = write_simulated_capture(
+        capture, output, phantom_to_reference=stated, rotation_defect=args.rotation_defect
+    )
     return capture, files
 
 

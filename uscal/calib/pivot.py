@@ -47,7 +47,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError
-from uscal._validation import ROTATION_TOLERANCE, as_transform_stack, check_choice, rotation_defect
+from uscal._validation import as_transform_stack, check_choice
+from uscal.trackers.se3 import project_rigid
 
 logger = logging.getLogger(__name__)
 
@@ -291,17 +292,17 @@ class MultiPivotCalibration:
 
 
 def _check_poses(stylus_to_reference: ArrayLike) -> NDArray[np.float64]:
+    """The poses projected to exactly rigid; a gross rotation defect is refused."""
     poses = as_transform_stack(stylus_to_reference, "stylus_to_reference")
     if not np.all(np.isfinite(poses)):
         raise InputError("stylus_to_reference must be finite (drop invalid frames first)")
-    if len(poses):
-        ortho, det = rotation_defect(poses[:, :3, :3])
-        if ortho > ROTATION_TOLERANCE or det > ROTATION_TOLERANCE:
-            raise InputError(
-                "stylus_to_reference rotations must be proper and orthonormal "
-                f"(defects {ortho:.2g}, {det:.2g} > {ROTATION_TOLERANCE:g})"
-            )
-    return poses
+    if not len(poses):
+        return poses
+    projected, _, ok, reasons = project_rigid(poses)
+    if not ok.all():
+        first = int(np.flatnonzero(~ok)[0])
+        raise InputError(f"stylus_to_reference pose {first} is not rigid: {reasons[first]}")
+    return projected
 
 
 def _outlier_test(

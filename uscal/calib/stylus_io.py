@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from uscal._errors import ConfigError, InputError, NoTransformPathError
 from uscal._files import atomic_output
+from uscal.trackers.se3 import check_rigid
 
 __all__ = [
     "StylusCalibrationFile",
@@ -235,10 +236,10 @@ def _existing_rotation(defs: ET.Element, tip: str, stylus: str) -> NDArray[np.fl
         if values.shape != (16,):
             return None
         matrix = values.reshape(4, 4)
-        rotation = matrix[:3, :3] if pair == (tip, stylus) else matrix[:3, :3].T
-        if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-4):
+        if not check_rigid(matrix[None])[0][0]:
             return None
-        return rotation
+        # the config's axes are written back as they were (the tolerance rule only checks them)
+        return matrix[:3, :3] if pair == (tip, stylus) else matrix[:3, :3].T
     return None
 
 

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import InputError
-from uscal._validation import ROTATION_TOLERANCE, as_transform, rotation_defect
+from uscal._validation import as_transform
 from uscal.calib.metrics import SetMetrics, evaluate_set, mapped_point_errors
 from uscal.phantoms.model import PhantomDefinition
 
@@ -532,13 +532,12 @@ def read_validation_points(
             p2r = pose_from_quaternion(pose[:, 3:], pose[:, :3], order="wxyz")
         except InputError as exc:
             raise InputError(f"{name}: {exc}") from None
-    for i in range(n):
-        ortho, det = rotation_defect(p2r[i, :3, :3])
-        if max(ortho, det) > ROTATION_TOLERANCE:
-            raise InputError(
-                f"{name}: row {i + 2}: the ProbeToReference rotation is not proper "
-                f"(orthonormality {ortho:.1e}, det {det:.1e}; tolerance {ROTATION_TOLERANCE:g})"
-            )
+    from uscal.trackers.se3 import project_rigid
+
+    p2r, _, ok, reasons = project_rigid(p2r)
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
+        raise InputError(f"{name}: row {i + 2}: the ProbeToReference is not rigid: {reasons[i]}")
     return values[:, :2], p2r, values[:, 2:5]
 
 

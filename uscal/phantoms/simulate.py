@@ -48,7 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
 from uscal._files import atomic_output, output_folder, write_json
-from uscal._validation import ROTATION_TOLERANCE, as_transform, rotation_defect
+from uscal._validation import as_transform
 from uscal.phantoms._bmode import BModeParameters, render_frames
 from uscal.phantoms._trajectory import (
     PlaneTrajectory,
@@ -57,7 +57,7 @@ from uscal.phantoms._trajectory import (
     wire_crossings,
 )
 from uscal.phantoms.model import PhantomDefinition
-from uscal.trackers.se3 import invert
+from uscal.trackers.se3 import as_rigid_transform, invert
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
@@ -460,19 +460,13 @@ def simulate_nwire_geometry(
     phantom_to_reference_t = (
         drawn[1]
         if phantom_to_reference is None
-        else as_transform(phantom_to_reference, "phantom_to_reference")
+        else as_rigid_transform(phantom_to_reference, "phantom_to_reference")
     )
     reference_to_tracker_t = (
         drawn[2]
         if reference_to_tracker is None
-        else as_transform(reference_to_tracker, "reference_to_tracker")
+        else as_rigid_transform(reference_to_tracker, "reference_to_tracker")
     )
-    for name, matrix in (
-        ("phantom_to_reference", phantom_to_reference_t),
-        ("reference_to_tracker", reference_to_tracker_t),
-    ):
-        if max(rotation_defect(matrix[:3, :3])) > ROTATION_TOLERANCE:
-            raise InputError(f"{name} must be rigid (a proper rotation and a translation)")
     sx, sy = (float(np.linalg.norm(image_to_probe_t[:3, k])) for k in (0, 1))
     if min(sx, sy) <= 0.0:
         raise InputError("image_to_probe must have non-zero first two columns")
@@ -638,17 +632,25 @@ class SimulatedCapture:
         """Number of frames N."""
         return self.geometry.n_frames
 
-    def to_sequence(self) -> TrackedSequence:
-        """The capture as a :class:`TrackedSequence` (ProbeToTracker, ReferenceToTracker)."""
+    def to_sequence(self, *, rotation_defect: float = 0.0, seed: int = 0) -> TrackedSequence:
+        """The capture as a :class:`TrackedSequence` (ProbeToTracker, ReferenceToTracker).
+
+        ``rotation_defect`` > 0 writes the tracker matrices as a real tracker
+        does, orthonormal only to about that much (:func:`with_rotation_defects`,
+        seeded by ``seed``); the poses they stand for are unchanged.
+        """
         g = self.geometry
         n = g.n_frames
+        rng = np.random.default_rng(seed)
         return TrackedSequence(
             timestamps_s=g.timestamps_s.copy(),
             images=self.images,
             image_valid=np.ones(n, dtype=bool),
             transforms={
-                "ProbeToTracker": g.probe_to_tracker.copy(),
-                "ReferenceToTracker": g.reference_to_tracker_measured.copy(),
+                "ProbeToTracker": with_rotation_defects(g.probe_to_tracker, rotation_defect, rng),
+                "ReferenceToTracker": with_rotation_defects(
+                    g.reference_to_tracker_measured, rotation_defect, rng
+                ),
             },
             transform_valid={
                 "ProbeToTracker": np.ones(n, dtype=bool),
@@ -854,11 +856,41 @@ class CaptureFiles:
     truth: Path
 
 
+def with_rotation_defects(
+    transforms: ArrayLike, defect: float, rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """Rigid transforms as a real tracker writes them: rotations orthonormal only to ~``defect``.
+
+    Each rotation block ``R`` becomes ``R (I + E)`` with ``E`` symmetric, entries
+    uniform in ``[-defect / 2, defect / 2]``, so ``|R^T R - I|`` is up to about
+    ``defect`` and ``det`` about ``1 +- 1.5 defect`` (EM trackers and float
+    pipelines write 1.0001-1.0005). The nearest rotation of the result is ``R``
+    to second order (the polar factor of ``I + E`` is ``I``); translations are kept.
+
+    Parameters
+    ----------
+    transforms : (N, 4, 4) array_like of float
+    defect : float
+        0 returns a copy unchanged; must be in [0, 0.1).
+    rng : numpy.random.Generator
+    """
+    stack = np.array(transforms, dtype=np.float64)
+    if not 0.0 <= defect < 0.1:
+        raise InputError(f"rotation defect must be in [0, 0.1), got {defect}")
+    if defect == 0.0 or not len(stack):
+        return stack
+    e = rng.uniform(-defect / 2, defect / 2, (len(stack), 3, 3))
+    e = (e + np.swapaxes(e, 1, 2)) / 2
+    stack[:, :3, :3] = stack[:, :3, :3] @ (np.eye(3) + e)
+    return stack
+
+
 def write_simulated_capture(
     capture: SimulatedCapture,
     directory: str | os.PathLike[str],
     *,
     phantom_to_reference: ArrayLike | None = None,
+    rotation_defect: float = 0.0,
 ) -> CaptureFiles:
     """Write ``capture.igs.mha``, ``config.xml`` and ``truth.json`` into ``directory``.
 
@@ -871,6 +903,9 @@ def write_simulated_capture(
     directory : folder (created if missing).
     phantom_to_reference : (4, 4) array-like or None
         PhantomToReference stated in the config (default: the truth).
+    rotation_defect : float
+        Write the tracker matrices orthonormal only to about this much, as real
+        trackers do (see :meth:`SimulatedCapture.to_sequence`); default exact.
 
     Returns
     -------
@@ -882,7 +917,7 @@ def write_simulated_capture(
     files = CaptureFiles(folder / CAPTURE_FILE, folder / CONFIG_FILE, folder / TRUTH_FILE)
     written: list[Path] = []
     try:
-        write_sequence(capture.to_sequence(), files.capture)
+        write_sequence(capture.to_sequence(rotation_defect=rotation_defect), files.capture)
         written.append(files.capture)
         root = device_set_config(capture, phantom_to_reference=phantom_to_reference)
         ET.indent(root)

@@ -22,8 +22,13 @@ Reading
       are read as 2D; RGB(A) frames are converted to grey (BT.601 luma) with a
       warning;
     * every transform's rotation is checked (finite, last row ``0 0 0 1``,
-      orthonormal and det +1 within 1e-4): a failing frame is marked invalid
-      and the reason is recorded, the matrix is never repaired.
+      orthonormal and det +1): real trackers write rotations orthonormal only
+      to about 5e-4, so a rounding defect (up to 1e-2) is projected to the
+      nearest rotation, which every computation uses, and the largest defect
+      per tool is recorded; a gross defect (a scale, shear or reflection) or a
+      non-finite value marks the frame invalid with its reason. The matrices
+      as read are kept (``TrackedSequence.raw_transforms``) and written back
+      unchanged, so a round trip stays lossless.
 
 Writing
     Transforms and timestamps are written with the shortest decimal text that
@@ -51,7 +56,7 @@ from numpy.typing import NDArray
 from uscal._errors import SequenceFormatError
 from uscal._files import atomic_output
 from uscal.trackers import _metaio
-from uscal.trackers._rigid import check_rigid
+from uscal.trackers._rigid import project_rigid
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
@@ -62,6 +67,9 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+_TEXT_ROUNDING_DEFECT = 1e-5
+"""A rotation defect below this is the file's text rounding (PLUS writes 6 digits): no note."""
 
 SEQUENCE_SUFFIXES = (".igs.mha", ".seq.mha", ".mha", ".mhd", ".igs.nrrd", ".seq.nrrd", ".nrrd")
 """File name endings :func:`read_sequence` and :func:`write_sequence` understand."""
@@ -692,6 +700,8 @@ def _assemble(
     # Transforms
     transforms: dict[str, NDArray[np.float64]] = {}
     transform_valid: dict[str, NDArray[np.bool_]] = {}
+    raw_transforms: dict[str, NDArray[np.float64]] = {}
+    rotation_defects: dict[str, NDArray[np.float64]] = {}
     frame_fields: dict[str, tuple[str, ...]] = {}
     names = [k[: -len("Transform")] for k in per_frame if k.endswith("Transform") and len(k) > 9]
     for name in names:
@@ -708,14 +718,23 @@ def _assemble(
         missing = int(np.sum(~present))
         if missing:
             notes.append(f"{name}: missing in {missing} frames (marked invalid)")
-        rigid_ok, reasons = check_rigid(matrices)
+        projected, defect, rigid_ok, reasons = project_rigid(matrices)
         bad = np.flatnonzero(status_ok & ~rigid_ok)
         if len(bad):
             shown = "; ".join(f"frame {i}: {reasons[i]}" for i in bad[:3])
             more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
             notes.append(f"{name}: {len(bad)} frames marked invalid: {shown}{more}")
             logger.warning("%s: %s: %d frames marked invalid: %s", source, name, len(bad), shown)
-        transforms[name] = matrices
+        rounded = present & rigid_ok & (defect > _TEXT_ROUNDING_DEFECT)
+        if rounded.any():
+            notes.append(
+                f"{name}: rotations of {int(rounded.sum())} frames projected to the nearest "
+                f"rotation (largest defect {float(np.max(defect[rounded])):.2g})"
+            )
+        if not np.array_equal(projected, matrices, equal_nan=True):
+            raw_transforms[name] = matrices
+        transforms[name] = projected
+        rotation_defects[name] = defect
         transform_valid[name] = status_ok & rigid_ok
     for orphan in [k for k in per_frame if k.endswith("TransformStatus")]:
         notes.append(f"{orphan} without a matching transform kept as a frame field")
@@ -730,6 +749,8 @@ def _assemble(
         image_valid=image_valid,
         transforms=transforms,
         transform_valid=transform_valid,
+        raw_transforms=raw_transforms,
+        rotation_defects=rotation_defects,
         orientation=orientation,
         frame_fields=frame_fields,
         header_fields=header_fields,
@@ -771,9 +792,12 @@ def _frame_lines(sequence: TrackedSequence, *, nrrd: bool) -> Iterable[tuple[str
     }
     valid = sequence.image_valid
     assert valid is not None
+    # the matrices as they were read, so that a round trip is lossless
+    raw = sequence.raw_transforms
+    written = {name: raw.get(name, stack) for name, stack in sequence.transforms.items()}
     for i in range(n):
         prefix = f"Seq_Frame{i:04d}_"
-        for name, stack in sequence.transforms.items():
+        for name, stack in written.items():
             yield f"{prefix}{name}Transform", _matrix_text(stack[i])
             if sequence.transform_valid[name][i]:
                 status = "OK"

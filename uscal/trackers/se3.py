@@ -20,20 +20,35 @@ from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
 from uscal._validation import check_choice
-from uscal.trackers._rigid import _stack, check_rigid, invert, rotation_defects
+from uscal.trackers._rigid import (
+    GROSS_ROTATION_DEFECT,
+    _stack,
+    as_rigid_transform,
+    check_rigid,
+    invert,
+    nearest_rigid,
+    project_rigid,
+    rotation_defect,
+    rotation_defects,
+)
 
 __all__ = [
     "EULER_CONVENTIONS",
+    "GROSS_ROTATION_DEFECT",
     "QUATERNION_ORDERS",
+    "as_rigid_transform",
     "average_poses",
     "check_rigid",
     "euler_from_pose",
     "invert",
+    "nearest_rigid",
     "orthonormalize",
     "pose_from_euler",
     "pose_from_quaternion",
     "pose_from_rotvec",
+    "project_rigid",
     "quaternion_from_pose",
+    "rotation_defect",
     "rotation_defects",
     "rotvec_from_pose",
 ]
@@ -180,23 +195,14 @@ def rotvec_from_pose(transforms: ArrayLike) -> NDArray[np.float64]:
 
 
 def orthonormalize(transforms: ArrayLike) -> NDArray[np.float64]:
-    """Nearest proper rigid transforms (polar decomposition of the rotation block).
+    """Nearest proper rigid transforms: :func:`nearest_rigid` (polar decomposition).
 
-    The rotation block ``M`` is replaced by ``U diag(1, 1, det(U V^T)) V^T``
-    from its SVD ``M = U S V^T`` (the closest rotation in the Frobenius norm);
-    translations are kept. Use it on purpose (e.g. after averaging); readers
-    never call it: a bad rotation in a file is reported, not repaired.
+    Readers project tracker matrices with a rounding defect themselves
+    (:func:`project_rigid`); call this on purpose, e.g. after averaging.
 
     Returns (4, 4) or (N, 4, 4) as given.
     """
-    stack, single = _stack(transforms, "transforms")
-    u, _, vt = np.linalg.svd(stack[:, :3, :3])
-    d = np.sign(np.linalg.det(u @ vt))
-    u[:, :, 2] *= d[:, None]
-    out = stack.copy()
-    out[:, :3, :3] = u @ vt
-    out[:, 3] = [0.0, 0.0, 0.0, 1.0]
-    return out[0] if single else out
+    return nearest_rigid(transforms)
 
 
 def average_poses(

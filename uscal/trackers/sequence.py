@@ -35,7 +35,16 @@ class TrackedSequence:
         Per-frame transforms by PLUS name (``"ProbeToTracker"``), mm.
     transform_valid : mapping of str to (N,) ndarray of bool
         Validity per frame: the file's status was OK *and* the matrix passed
-        the checks (finite, proper rotation within 1e-4).
+        the checks (finite, a proper rotation up to a rounding defect of 1e-2,
+        :data:`uscal.trackers.se3.GROSS_ROTATION_DEFECT`).
+    raw_transforms : mapping of str to (N, 4, 4) ndarray of float
+        The matrices as the file holds them, for the transforms whose rotations
+        were projected to the nearest rotation on reading (``transforms`` holds
+        the projected ones, which every computation uses); writers write these,
+        so a round trip is lossless.
+    rotation_defects : mapping of str to (N,) ndarray of float
+        Per frame, the rotation defect of the matrix as read
+        (:func:`uscal.trackers.se3.rotation_defect`; NaN where not finite).
     orientation : str
         ``UltrasoundImageOrientation`` of the file as read ("MF", "MFA", "UF", ...);
         images here are always MF.
@@ -56,6 +65,8 @@ class TrackedSequence:
     image_valid: NDArray[np.bool_] | None = None
     transforms: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
     transform_valid: Mapping[str, NDArray[np.bool_]] = field(default_factory=dict)
+    raw_transforms: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
+    rotation_defects: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
     orientation: str = "MF"
     frame_fields: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     header_fields: Mapping[str, str] = field(default_factory=dict)
@@ -80,6 +91,21 @@ class TrackedSequence:
             valid = self.transform_valid.get(name)
             if valid is None or valid.shape != (n,):
                 raise InputError(f"transform {name} needs a validity array of shape ({n},)")
+        for name, stack in self.raw_transforms.items():
+            if name not in self.transforms or stack.shape != (n, 4, 4):
+                raise InputError(f"raw transform {name} must match a transform of ({n}, 4, 4)")
+        for name, defect in self.rotation_defects.items():
+            if name not in self.transforms or defect.shape != (n,):
+                raise InputError(f"rotation defects of {name} must have shape ({n},)")
+
+    def largest_rotation_defects(self) -> dict[str, float]:
+        """Largest finite rotation defect per transform as read (0.0 when none is known)."""
+        out: dict[str, float] = {}
+        for name in self.transforms:
+            defect = self.rotation_defects.get(name)
+            finite = defect[np.isfinite(defect)] if defect is not None else np.empty(0)
+            out[name] = float(finite.max()) if len(finite) else 0.0
+        return out
 
     @property
     def n_frames(self) -> int:
@@ -135,6 +161,8 @@ class TrackedSequence:
             image_valid=valid[index],
             transforms={k: v[index] for k, v in self.transforms.items()},
             transform_valid={k: v[index] for k, v in self.transform_valid.items()},
+            raw_transforms={k: v[index] for k, v in self.raw_transforms.items()},
+            rotation_defects={k: v[index] for k, v in self.rotation_defects.items()},
             orientation=self.orientation,
             frame_fields={k: tuple(v[i] for i in picked) for k, v in self.frame_fields.items()},
             header_fields=dict(self.header_fields),

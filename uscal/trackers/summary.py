@@ -22,11 +22,17 @@ __all__ = ["SequenceSummary", "TransformSummary", "summarize_sequence"]
 
 @dataclass(frozen=True, slots=True)
 class TransformSummary:
-    """Validity count of one per-frame transform."""
+    """Validity count of one per-frame transform, and its largest rotation defect as read.
+
+    ``max_rotation_defect`` is :func:`uscal.trackers.se3.rotation_defect` over the
+    frames (0 for an exact tracker, about 5e-4 for real EM / optical trackers);
+    rotations up to 1e-2 are projected to the nearest rotation, not refused.
+    """
 
     name: str
     valid_frames: int
     frames: int
+    max_rotation_defect: float = 0.0
 
     @property
     def fraction_valid(self) -> float:
@@ -122,6 +128,7 @@ class SequenceSummary:
                 t.name: {
                     "valid_frames": t.valid_frames,
                     "fraction_valid": t.fraction_valid,
+                    "max_rotation_defect": t.max_rotation_defect,
                 }
                 for t in self.transforms
             },
@@ -169,7 +176,8 @@ class SequenceSummary:
             for t in self.transforms:
                 lines.append(
                     f"  {t.name:<{width}}  {t.valid_frames}/{t.frames} valid "
-                    f"({100 * t.fraction_valid:.1f} %)"
+                    f"({100 * t.fraction_valid:.1f} %), largest rotation defect "
+                    f"{t.max_rotation_defect:.2g}"
                 )
         else:
             lines.append("transforms:  none")
@@ -229,8 +237,14 @@ def summarize_sequence(sequence: TrackedSequence) -> SequenceSummary:
         )
     else:
         duration, rate, stats = None, None, (None, None, None, None)
+    defects = sequence.largest_rotation_defects()
     transforms = tuple(
-        TransformSummary(name=name, valid_frames=int(np.sum(valid)), frames=n)
+        TransformSummary(
+            name=name,
+            valid_frames=int(np.sum(valid)),
+            frames=n,
+            max_rotation_defect=defects.get(name, 0.0),
+        )
         for name, valid in sequence.transform_valid.items()
     )
     for ts in transforms:

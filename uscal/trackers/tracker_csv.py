@@ -36,9 +36,9 @@ from uscal.trackers.repository import split_transform_name
 from uscal.trackers.se3 import (
     EULER_CONVENTIONS,
     QUATERNION_ORDERS,
-    check_rigid,
     pose_from_euler,
     pose_from_quaternion,
+    project_rigid,
 )
 from uscal.trackers.sequence import TrackedSequence
 
@@ -230,7 +230,7 @@ def read_tracker_csv(
         notes.append(
             f"{name}: {missing} samples with a missing or non-numeric value marked invalid"
         )
-    rigid_ok, reasons = check_rigid(poses)
+    poses, defect, rigid_ok, reasons = project_rigid(poses)
     bad = np.flatnonzero(ok & ~rigid_ok)
     if len(bad):
         notes.append(
@@ -253,6 +253,7 @@ def read_tracker_csv(
         images=None,
         transforms={name: poses},
         transform_valid={name: ok},
+        rotation_defects={name: defect},
         frame_fields=frame_fields,
         header_fields={"TrackerExportRotation": rotation_text},
         notes=tuple(notes),
