@@ -38,6 +38,50 @@ PARALLEL_PLANES_TOLERANCE = 1e-6
 """Pattern planes whose unit normals' dot product is within this of +-1 are parallel."""
 
 
+FREE_DIRECTION_RATIO = 1e-10
+"""``A^T A`` with an eigenvalue below this times its largest leaves a direction free."""
+
+
+def leaves_free_direction(phantom: PhantomDefinition, normals: NDArray[np.float64]) -> bool:
+    """Whether the dots of one image leave one direction of the image-to-phantom map free.
+
+    The map (9 unknowns) is fitted to two equations per dot. When every side
+    wire runs along one axis, the map's component along that axis (3
+    unknowns: the image plane's tilt and position along the wires) is seen
+    only by the diagonals' dots, one per pattern: a double-N (iCal 1.0,
+    fCal 1.0) fixes two of the three and leaves one free, whatever the
+    image. Tested on the cut of the wires by the plane through their
+    midpoints' centroid, perpendicular to their mean direction.
+
+    Parameters
+    ----------
+    phantom : PhantomDefinition
+    normals : (K, 3, 2, 3) ndarray of float
+        As :attr:`WireGeometry.normals`.
+    """
+    wires = [w for p in phantom.patterns for w in p.wires]
+    first = wires[0].direction
+    axis = np.mean([w.direction * np.sign(w.direction @ first) for w in wires], axis=0)
+    axis /= np.linalg.norm(axis)
+    centre = np.mean([0.5 * (w.front_mm + w.back_mm) for w in wires], axis=0)
+    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    along = np.array([w.direction @ axis for w in wires])
+    if np.any(np.abs(along) < 1e-6):
+        return False
+    cuts = np.array(
+        [w.front_mm + (centre - w.front_mm) @ axis / a * w.direction for w, a in zip(wires, along)]
+    )
+    image = np.column_stack([(cuts - centre) @ e1, (cuts - centre) @ e2])  # (3K, 2) mm
+    n = normals.reshape(-1, 2, 3)  # (3K, basis, xyz)
+    a_l = np.einsum("wbr,wc->wbrc", n, image).reshape(-1, 6)
+    a = np.concatenate([a_l, n.reshape(-1, 3)], axis=1)
+    eig = np.linalg.eigvalsh(a.T @ a)
+    return bool(eig[0] <= FREE_DIRECTION_RATIO * eig[-1])
+
+
 @dataclass(frozen=True, slots=True)
 class WireGeometry:
     """Per-wire constraint data of a phantom, Phantom frame, mm.
@@ -51,11 +95,15 @@ class WireGeometry:
     plane_order : (K,) ndarray of int or None
         Patterns sorted by the offset of their planes along the first
         pattern's normal; None when the planes are not parallel.
+    free_direction : bool
+        The dots of one image leave one direction of the map free
+        (:func:`leaves_free_direction`): a double-N such as iCal 1.0 or fCal 1.0.
     """
 
     normals: NDArray[np.float64]
     offsets_mm: NDArray[np.float64]
     plane_order: NDArray[np.int64] | None
+    free_direction: bool = False
 
     @classmethod
     def from_phantom(cls, phantom: PhantomDefinition) -> WireGeometry:
@@ -81,7 +129,7 @@ class WireGeometry:
         if parallel:
             plane_offsets = [float(first @ p.wires[0].front_mm) for p in phantom.patterns]
             order = np.argsort(plane_offsets, kind="stable").astype(np.int64)
-        return cls(normals, offsets, order)
+        return cls(normals, offsets, order, leaves_free_direction(phantom, normals))
 
     def hypotheses(self) -> Hypotheses:
         """The hypotheses to test for lines sorted by their offset across the image."""
@@ -228,23 +276,26 @@ def fit_orthogonal_affine(m: NDArray[np.float64], c: NDArray[np.float64]) -> NDA
     lo = -1.0 / d[:, -1]  # d ascending: d[:, -1] > 0 > d[:, 0]
     hi = -1.0 / d[:, 0]
     weights = d * g * g
-    w_pos = np.where(d > 0, weights, 0.0)  # f = P - N, P and N > 0
-    w_neg = np.where(d < 0, -weights, 0.0)
+    # f = P - N with P, N > 0: the terms with d > 0 and d < 0, stacked as (H, 2, 9)
+    w_pn = np.stack([np.where(d > 0, weights, 0.0), np.where(d < 0, -weights, 0.0)], axis=1)
+    w_pn_d = -2.0 * w_pn * d[:, None, :]  # for the derivatives dP/dlam, dN/dlam
     lam = np.zeros_like(lo)  # the unconstrained solution; the bracket holds 0
     with np.errstate(divide="ignore", invalid="ignore"):  # at a pole: the hard case below
         for _ in range(ROOT_STEPS):
-            den = 1.0 + lam[:, None] * d
-            p = np.sum(w_pos / den**2, axis=1)
-            n = np.sum(w_neg / den**2, axis=1)
+            inv = 1.0 / (1.0 + lam[:, None] * d)
+            inv2 = inv * inv
+            pn = (w_pn * inv2[:, None, :]).sum(axis=2)
+            p, n = pn[:, 0], pn[:, 1]
             if np.all(np.abs(p - n) <= ROOT_TOLERANCE * (p + n)):
                 break
-            lo = np.where(p > n, lam, lo)
-            hi = np.where(p > n, hi, lam)
+            above = p > n
+            lo = np.where(above, lam, lo)
+            hi = np.where(above, hi, lam)
             # Newton on phi = P^-1/2 - N^-1/2: increasing, nearly linear near either pole
-            dp = np.sum(-2.0 * w_pos * d / den**3, axis=1)
-            dn = np.sum(-2.0 * w_neg * d / den**3, axis=1)
-            phi = 1.0 / np.sqrt(p) - 1.0 / np.sqrt(n)
-            slope = -0.5 * dp / (p * np.sqrt(p)) + 0.5 * dn / (n * np.sqrt(n))
+            dpn = (w_pn_d * (inv2 * inv)[:, None, :]).sum(axis=2)
+            root = np.sqrt(pn)
+            phi = 1.0 / root[:, 0] - 1.0 / root[:, 1]
+            slope = 0.5 * (dpn[:, 1] / (n * root[:, 1]) - dpn[:, 0] / (p * root[:, 0]))
             step = lam - phi / slope
             inside = np.isfinite(step) & (step > lo) & (step < hi)
             lam = np.where(inside, step, 0.5 * (lo + hi))
@@ -279,6 +330,199 @@ def _hard_case(d: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.flo
     return best
 
 
+def _second_solution(m: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The other constrained point on the line through ``x`` along the weakest direction of ``m``.
+
+    When the dots leave one direction ``n`` of the map free (``A n = 0``: a
+    double-N phantom such as iCal, whose side wires all run along one axis,
+    fixes the tilt of the image plane about that axis only through the two
+    diagonals' dots), every ``x + s n`` fits alike and the constraint
+    ``x^T Q x = 0`` is met at two of them: ``x`` and the ``s`` that solves
+    ``s^2 n^T Q n + 2 s x^T Q n + x^T Q x = 0`` with the larger ``|s|``. The two
+    maps tilt the image plane about different axes and give different pixel
+    spacings; only the spacing can tell them apart. For a well-determined fit
+    the second point fits worse, and is then not taken.
+
+    Parameters
+    ----------
+    m : (H, 9, 9) ndarray of float
+        ``A^T A``.
+    x : (H, 9) ndarray of float
+        Constrained solutions (:func:`fit_orthogonal_affine`).
+
+    Returns
+    -------
+    (H, 9) ndarray of float
+        NaN rows where the line does not meet the constraint again.
+    """
+    _, vectors = np.linalg.eigh(m)
+    n = vectors[:, :, 0]  # eigenvalues ascending: the weakest direction
+    qn = n @ _Q
+    alpha = np.einsum("hi,hi->h", n, qn)
+    beta = np.einsum("hi,hi->h", x, qn)
+    gamma = np.einsum("hi,ij,hj->h", x, _Q, x)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = np.sqrt(beta * beta - alpha * gamma)
+        s = -(beta + np.copysign(root, beta)) / alpha  # the root away from s = 0
+    return np.where(np.isfinite(s)[:, None], x + s[:, None] * n, np.nan)
+
+
+RIGID_STEPS = 8
+"""Gauss-Newton steps of the fit at the given spacing (it converges in 3-4 from the start)."""
+
+
+def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``[v]x`` for a stack of 3-vectors (..., 3) -> (..., 3, 3)."""
+    z = np.zeros(v.shape[:-1])
+    return np.stack(
+        [
+            np.stack([z, -v[..., 2], v[..., 1]], axis=-1),
+            np.stack([v[..., 2], z, -v[..., 0]], axis=-1),
+            np.stack([-v[..., 1], v[..., 0], z], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def fit_at_spacing(
+    a: NDArray[np.float64], b: NDArray[np.float64], x_start: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Least squares ``min |A x - b|^2`` over maps whose image axes are orthonormal.
+
+    In the scaled coordinates of :func:`label_lines` (pixels times the
+    spacing) a map at exactly that spacing has ``L^T L = I``: the image
+    plane's pose is all that is left (a rigid fit of the dots to their
+    wires, mirrored or not as ``x_start``). Solved by Gauss-Newton on
+    ``L = exp([w]x) L_k`` and ``t``, from the orthonormal factor of
+    ``x_start``'s ``L`` (polar decomposition).
+
+    Parameters
+    ----------
+    a : (H, E, 9) ndarray of float
+    b : (E,) ndarray of float
+    x_start : (H, 9) ndarray of float
+        Start maps (e.g. the orthogonal-axis fits of :func:`fit_orthogonal_affine`).
+
+    Returns
+    -------
+    (H, 9) ndarray of float
+        NaN rows where ``x_start`` is not finite.
+    """
+    finite = np.all(np.isfinite(x_start), axis=1)
+    lin = np.where(finite[:, None], x_start[:, :6], np.array([1.0, 0, 0, 1, 0, 0]))
+    u, _, vt = np.linalg.svd(lin.reshape(-1, 3, 2), full_matrices=False)
+    l_k = u @ vt  # (H, 3, 2), orthonormal columns
+    t = np.where(finite[:, None], x_start[:, 6:], 0.0)
+    a_l, a_t = a[:, :, :6], a[:, :, 6:]
+    for _ in range(RIGID_STEPS):
+        r = (a_l @ l_k.reshape(-1, 6, 1))[..., 0] + (a_t @ t[..., None])[..., 0] - b
+        # d L[:, j] = w x c_j = -[c_j]x w: rows of vec(L) (row-major) against w
+        d = -np.swapaxes(_skew(np.swapaxes(l_k, 1, 2)), 1, 2).reshape(-1, 6, 3)
+        jac = np.concatenate([a_l @ d, a_t], axis=2)  # (H, E, 6)
+        step = _solve_normal(jac, -r)
+        w, t = step[:, :3], t + step[:, 3:]
+        angle = np.linalg.norm(w, axis=1)
+        k = _skew(w / np.where(angle > 0, angle, 1.0)[:, None])
+        rot = (
+            np.eye(3)
+            + np.sin(angle)[:, None, None] * k
+            + (1 - np.cos(angle))[:, None, None] * (k @ k)
+        )  # Rodrigues
+        l_k = rot @ l_k
+    out = np.concatenate([l_k.reshape(-1, 6), t], axis=1)
+    return np.where(finite[:, None], out, np.nan)
+
+
+def _solve_normal(jac: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Least-squares steps of a stack of small systems through their normal equations."""
+    jtj = np.swapaxes(jac, 1, 2) @ jac
+    jtj = jtj + 1e-12 * np.trace(jtj, axis1=1, axis2=2)[:, None, None] * np.eye(jtj.shape[-1])
+    return np.linalg.solve(jtj, (np.swapaxes(jac, 1, 2) @ rhs[..., None]))[..., 0]
+
+
+FIT_TIE_RELATIVE = 1e-6
+"""Two constrained maps whose RMS differ by less than this fraction fit alike."""
+
+
+def _evaluate(
+    a: NDArray[np.float64], b: NDArray[np.float64], x: NDArray[np.float64], log_limit: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Score (RMS mm; inf when implausible), spacing deviation and RMS of maps ``x`` (H, 9).
+
+    The deviation is ``|log|x0|| + |log|x1||`` of the map's column lengths in
+    the scaled coordinates (0 = exactly the given spacing); a map is
+    plausible when each ``|log|`` is below ``log_limit``.
+    """
+    r = (a @ x[..., None])[..., 0] - b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_norms = np.abs(np.log(np.linalg.norm(x[:, :6].reshape(-1, 3, 2), axis=1)))
+        rms = np.sqrt(np.sum(r * r, axis=1) / (len(b) / 2))  # 2 equations per dot
+    plausible = np.all(log_norms < log_limit, axis=1) & np.isfinite(rms)
+    return np.where(plausible, rms, np.inf), log_norms.sum(axis=1), rms
+
+
+def _constrained_fits(
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    m: NDArray[np.float64],
+    c: NDArray[np.float64],
+    max_spacing_factor: float,
+    rescue_below_mm: float,
+    free_direction: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Best plausible orthogonal-axis map of each hypothesis and its score (RMS mm, inf if none).
+
+    The constrained minimiser (:func:`fit_orthogonal_affine`) when it is
+    plausible (both fitted spacings within ``max_spacing_factor`` of the given
+    one). When it is not but fits within ``rescue_below_mm``, the dots may
+    leave the image plane's tilt free, and the tilt the minimiser chose
+    lengthened an axis: then, when the phantom leaves a direction free
+    (``free_direction``), the second constrained point along it
+    (:func:`_second_solution`) if it is plausible, else the map at
+    exactly the given spacing (:func:`fit_at_spacing`), which has no such
+    freedom. Neither fits better than the minimiser (both are among the maps
+    it ranges over), so the lower bounds of :func:`label_lines` still hold.
+    """
+    log_limit = float(np.log(max_spacing_factor))
+    x = fit_orthogonal_affine(m, c)
+    score, _, rms = _evaluate(a, b, x, log_limit)
+    for refit in (_second_solution, None) if free_direction else (None,):
+        rescue = np.flatnonzero(np.isinf(score) & (rms <= rescue_below_mm))
+        if not len(rescue):
+            break
+        if refit is None:
+            again = fit_at_spacing(a[rescue], b, x[rescue])
+        else:
+            again = refit(m[rescue], x[rescue])
+        again_score, _, _ = _evaluate(a[rescue], b, again, log_limit)
+        ok = np.isfinite(again_score)
+        x[rescue[ok]] = again[ok]
+        score[rescue[ok]] = again_score[ok]
+    return x, score
+
+
+def _nearer_alike(
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    m: NDArray[np.float64],
+    x: NDArray[np.float64],
+    max_spacing_factor: float,
+) -> NDArray[np.float64]:
+    """``x`` (9,), or the second constrained map (:func:`_second_solution`) if it fits alike
+    (RMS within :data:`FIT_TIE_RELATIVE`) and its spacing is nearer the given one.
+
+    Both maps then explain the dots equally well (a free tilt); only the
+    spacing can choose, and the map carries the frame's spacing estimate.
+    """
+    log_limit = float(np.log(max_spacing_factor))
+    pair = np.stack([x, _second_solution(m[None], x[None])[0]])
+    score, deviation, _ = _evaluate(np.stack([a, a]), b, pair, log_limit)
+    if np.isfinite(score[1]) and score[1] <= score[0] * (1 + FIT_TIE_RELATIVE):
+        if deviation[1] < deviation[0]:
+            return pair[1]
+    return x
+
+
 def label_lines(
     line_points_px: NDArray[np.float64],
     geometry: WireGeometry,
@@ -286,6 +530,7 @@ def label_lines(
     spacing_mm_per_px: float | NDArray[np.float64],
     *,
     max_spacing_factor: float = MAX_SPACING_FACTOR,
+    max_score_mm: float = np.inf,
 ) -> Labelling:
     """Score every hypothesis for one line set and return the best.
 
@@ -304,6 +549,10 @@ def label_lines(
         more than ``max_spacing_factor`` is rejected.
     max_spacing_factor : float
         > 1; 2 when the spacing is only approximate, less when it is known.
+    max_score_mm : float
+        Scores above this are of no interest (the caller rejects them): a
+        hypothesis whose orthogonal-axis fit is implausible is fitted again at
+        exactly ``spacing_mm_per_px`` only when it fits within this.
 
     Returns
     -------
@@ -337,29 +586,22 @@ def label_lines(
     while done < h:
         chunk = by_lower[done : done + CHUNK]
         done += len(chunk)
-        x[chunk] = fit_orthogonal_affine(m[chunk], c[chunk])
-        r = (a[chunk] @ x[chunk, :, None])[..., 0] - b
-        lin = x[chunk, :6].reshape(-1, 3, 2)
-        norm0 = np.linalg.norm(lin[:, :, 0], axis=1)
-        norm1 = np.linalg.norm(lin[:, :, 1], axis=1)
-        plausible = (
-            (norm0 > 1 / max_spacing_factor)
-            & (norm0 < max_spacing_factor)
-            & (norm1 > 1 / max_spacing_factor)
-            & (norm1 < max_spacing_factor)
+        x[chunk], score[chunk] = _constrained_fits(
+            a[chunk], b, m[chunk], c[chunk], max_spacing_factor, max_score_mm,
+            geometry.free_direction,
         )
-        rms = np.sqrt(np.sum(r * r, axis=1) / (3 * k))
-        score[chunk] = np.where(np.isfinite(rms) & plausible, rms, np.inf)
         second = np.partition(score, 1)[1] if h > 1 else score[0]
         if done < h and lower[by_lower[done]] >= second:
             break
-    lin = x[:, :6].reshape(h, 3, 2)
     order = np.argsort(score, kind="stable")
     best = int(order[0])
     runner_up = float(score[order[1]]) if h > 1 else np.inf
     points = lines[best] / spacing_mm_per_px + mean
-    lin_px = lin[best] * spacing_mm_per_px
-    t_px = x[best, 6:] - lin_px @ mean
+    x_best = x[best]
+    if geometry.free_direction and np.isfinite(score[best]):
+        x_best = _nearer_alike(a[best], b, m[best], x_best, max_spacing_factor)
+    lin_px = x_best[:6].reshape(3, 2) * spacing_mm_per_px
+    t_px = x_best[6:] - lin_px @ mean
     normal = np.cross(lin_px[:, 0], lin_px[:, 1])
     normal /= max(np.linalg.norm(normal), 1e-12)
     image_to_phantom = np.eye(4)

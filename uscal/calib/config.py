@@ -24,7 +24,13 @@ from uscal.phantoms.model import PhantomDefinition
 if TYPE_CHECKING:
     from uscal.trackers.repository import TransformRepository
 
-__all__ = ["CalibrationConfig", "read_calibration_config", "stored_transform"]
+__all__ = [
+    "CalibrationConfig",
+    "DetectionConfig",
+    "read_calibration_config",
+    "read_detection_config",
+    "stored_transform",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,6 +59,58 @@ class CalibrationConfig:
     segmentation: Any
     coordinate_definitions: Any = field(repr=False)
     source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class DetectionConfig:
+    """The parts of a PLUS config that N-fiducial detection needs.
+
+    Attributes
+    ----------
+    phantom : PhantomDefinition
+        N-wire patterns, Phantom frame, mm.
+    segmentation : SegmentationParameters
+        From ``<Segmentation>`` (PLUS defaults for missing attributes).
+    source : str
+        The config file.
+    """
+
+    phantom: PhantomDefinition
+    segmentation: Any
+    source: str = ""
+
+
+def read_detection_config(path: str | os.PathLike[str]) -> DetectionConfig:
+    """Read the phantom and the segmentation parameters of a PLUS config; no transform needed.
+
+    Parameters
+    ----------
+    path : PLUS device-set XML (``PlusDeviceSet_*.xml``).
+
+    Returns
+    -------
+    DetectionConfig
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or not XML, has no ``<PhantomDefinition>``, or has
+        bad segmentation values; the message starts with the file name.
+    PhantomGeometryError
+        The phantom breaks PLUS's geometry rules.
+    """
+    from uscal.calib.detection import segmentation_parameters_from_config
+    from uscal.phantoms.plus_xml import read_phantom_definition
+
+    source = Path(path)
+    if not source.is_file():
+        raise ConfigError(f"{source}: no such file")
+    phantom = read_phantom_definition(source)
+    return DetectionConfig(
+        phantom=phantom,
+        segmentation=segmentation_parameters_from_config(source),
+        source=str(source),
+    )
 
 
 def stored_transform(

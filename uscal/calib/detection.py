@@ -55,9 +55,12 @@ from uscal.calib import _dots, _labelling, _lines
 from uscal.phantoms.model import PhantomDefinition
 
 __all__ = [
+    "CaptureDetection",
     "FrameFiducials",
     "SegmentationParameters",
+    "SpacingChoice",
     "SpacingEstimate",
+    "detect_capture",
     "detect_fiducials",
     "detect_sequence",
     "estimate_pixel_spacing",
@@ -576,15 +579,31 @@ class _Detector:
             ),
         )
 
-    def detect(self, image: NDArray[np.uint8]) -> FrameFiducials:
+    def detect(
+        self, image: NDArray[np.uint8], cache: dict[int, _dots.DotCandidates] | None = None
+    ) -> FrameFiducials:
+        """Detect one image; ``cache`` keeps its dots per disk radius for another pass.
+
+        The morphology does not depend on the spacing of the geometric checks
+        (it always uses the approximate one), so a second detector at another
+        spacing can reuse the dots of the first.
+        """
         roi = _dots.roi_bounds(
             image.shape, self.params.clip_rectangle_origin_px, self.params.clip_rectangle_size_px
         )
-        result, labelled = self._attempt(self._dots(image, roi, self.disk_radius_px))
+
+        def dots(radius: int) -> _dots.DotCandidates:
+            if cache is None:
+                return self._dots(image, roi, radius)
+            if radius not in cache:
+                cache[radius] = self._dots(image, roi, radius)
+            return cache[radius]
+
+        result, labelled = self._attempt(dots(self.disk_radius_px))
         if result.ok or labelled or self.retry_disk_radius_px == self.disk_radius_px:
             return result
         # the disk may have erased a small wire echo: try again with a smaller one
-        retry, _ = self._attempt(self._dots(image, roi, self.retry_disk_radius_px))
+        retry, _ = self._attempt(dots(self.retry_disk_radius_px))
         if retry.ok:
             log.debug(
                 "found the dots with a %g px disk after: %s",
@@ -694,6 +713,7 @@ class _Detector:
                 self.hypotheses,
                 spacing,
                 max_spacing_factor=self.max_spacing_factor,
+                max_score_mm=params.max_labelling_score_mm,
             )
             for candidate in sets
         ]
@@ -730,6 +750,7 @@ class _Detector:
             self.identity,
             spacing,
             max_spacing_factor=self.max_spacing_factor,
+            max_score_mm=params.max_labelling_score_mm,
         )
         if by_position.score_mm < tie:
             return self._result(
@@ -1033,15 +1054,93 @@ def _check_images(images: ArrayLike) -> NDArray[np.uint8]:
     return arr
 
 
-def detect_sequence(
+SPACING_SOURCES = ("estimated", "approximate", "given")
+
+
+@dataclass(frozen=True, slots=True)
+class SpacingChoice:
+    """The pixel spacing a capture's geometric checks used, and why it was kept.
+
+    Attributes
+    ----------
+    kept : {"estimated", "approximate", "given"}
+        ``"estimated"``: :func:`estimate_pixel_spacing`; ``"approximate"``:
+        the config's ApproximateSpacingMmPerPixel on both axes (PLUS's rule);
+        ``"given"``: ``SegmentationParameters.spacing_mm_per_px``.
+    spacing_mm_per_px : (float, float)
+        The spacing used, ``(sx, sy)`` mm/px.
+    approximate_mm_per_px : float
+        The config's approximate spacing.
+    estimate : SpacingEstimate or None
+        The estimate, when one was tried.
+    segmented_estimated, segmented_approximate : int or None
+        Frames segmented at each spacing; None when that pass was not run to
+        the end (not needed, or stopped once it could no longer segment more).
+    reason : str
+        Why ``kept`` was kept, in one sentence.
+    """
+
+    kept: Literal["estimated", "approximate", "given"]
+    spacing_mm_per_px: tuple[float, float]
+    approximate_mm_per_px: float
+    estimate: SpacingEstimate | None
+    segmented_estimated: int | None
+    segmented_approximate: int | None
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureDetection:
+    """N-fiducial detection of every frame of a capture (:func:`detect_capture`).
+
+    Attributes
+    ----------
+    frames : tuple of FrameFiducials
+        One per frame, in capture order.
+    spacing : SpacingChoice
+        The pixel spacing of the geometric checks and why.
+    """
+
+    frames: tuple[FrameFiducials, ...]
+    spacing: SpacingChoice
+
+    @property
+    def segmented(self) -> int:
+        """Frames whose every wire was found and labelled."""
+        return sum(f.ok for f in self.frames)
+
+
+def _detect_all(
+    detector: _Detector,
+    arr: NDArray[np.uint8],
+    caches: list[dict[int, _dots.DotCandidates]],
+    *,
+    progress: bool | None,
+    desc: str,
+    max_failures: int | None = None,
+) -> list[FrameFiducials] | None:
+    """Every frame with ``detector``; None once more than ``max_failures`` frames failed."""
+    results: list[FrameFiducials] = []
+    failures = 0
+    for i in _progress_bar(range(len(arr)), total=len(arr), desc=desc, enabled=progress):
+        result = detector.detect(np.ascontiguousarray(arr[i]), caches[i])
+        results.append(result)
+        failures += not result.ok
+        if max_failures is not None and failures > max_failures:
+            return None
+    return results
+
+
+def detect_capture(
     images: ArrayLike,
     phantom: PhantomDefinition,
     params: SegmentationParameters | None = None,
     *,
     progress: bool | None = None,
     estimate_spacing: bool = True,
-) -> list[FrameFiducials]:
-    """:func:`detect_fiducials` on every frame of a stack, at the capture's own pixel spacing.
+    spacing_estimate: SpacingEstimate | None = None,
+) -> CaptureDetection:
+    """:func:`detect_fiducials` on every frame of a capture, at the spacing that segments most.
 
     Parameters
     ----------
@@ -1052,18 +1151,22 @@ def detect_sequence(
     progress : bool or None
         Show a progress bar: None = only on a terminal.
     estimate_spacing : bool
-        When ``params.spacing_mm_per_px`` is None, first estimate the pixel
-        spacing ``(sx, sy)`` from a sample of frames
-        (:func:`estimate_pixel_spacing`) and do every frame's geometric checks
-        in mm at that spacing; if too few sample frames are labelled, the
-        approximate spacing is used on both axes. False = PLUS's behaviour
-        (the approximate spacing on both axes).
+        When ``params.spacing_mm_per_px`` is None, estimate the pixel spacing
+        ``(sx, sy)`` from a sample of frames (:func:`estimate_pixel_spacing`),
+        detect every frame with the geometric checks in mm at that spacing and
+        also at the approximate spacing on both axes, and keep the spacing that
+        segments more frames (a tie keeps the estimate). False = PLUS's rule
+        only (the approximate spacing on both axes).
+    spacing_estimate : SpacingEstimate, optional
+        Use this estimate (e.g. from another capture of the same probe and
+        depth) instead of estimating one from ``images``; it is still compared
+        with the approximate spacing.
 
     Returns
     -------
-    list of FrameFiducials
-        One per frame; each frame is detected on its own (only the spacing
-        is shared).
+    CaptureDetection
+        The frames (each detected on its own; only the spacing is shared) and
+        which spacing was kept (:class:`SpacingChoice`).
 
     Raises
     ------
@@ -1077,36 +1180,124 @@ def detect_sequence(
     spacing. Converted with it, a 25 mm side-wire distance along x and a
     10 mm plane spacing along y are off by half the aspect error; beyond
     about 15 % the patterns are no longer found. At the estimated spacing
-    the checks are exact whatever the aspect.
+    the checks are exact whatever the aspect, and a labelling whose fitted
+    spacing is 15 % off the estimate is rejected. But an estimate is only as
+    good as its sample frames, so it must never cost frames: the
+    approximate spacing is tried too and wins when it segments more. Why a
+    tie keeps the estimate: its checks are the tighter ones (the spacing
+    guard is 15 % instead of a factor 2), so at equal counts its labels are
+    the better guarded. The dots are found once per frame (the morphology
+    uses the approximate spacing either way) and the second pass stops as
+    soon as it can no longer segment more frames; it is not run when the
+    estimate segments every frame.
     """
     arr = _check_images(images)
     base = SegmentationParameters() if params is None else params
-    if estimate_spacing and base.spacing_mm_per_px is None and len(arr):
-        estimate = estimate_pixel_spacing(arr, phantom, base)
-        if estimate.spacing_mm_per_px is None:
-            log.info(
-                "pixel spacing: only %d of %d sample frames labelled, using the approximate "
-                "spacing %g mm/px on both axes",
-                estimate.frames_used,
-                estimate.frames_tried,
-                base.approximate_spacing_mm_per_pixel,
-            )
-        else:
-            sx, sy = estimate.spacing_mm_per_px
-            log.info(
-                "pixel spacing %.4g x %.4g mm/px from %d of %d sample frames (approximate %g)",
-                sx,
-                sy,
-                estimate.frames_used,
-                estimate.frames_tried,
-                base.approximate_spacing_mm_per_pixel,
-            )
-            base = dataclasses.replace(base, spacing_mm_per_px=(sx, sy))
-    detector = _Detector.prepare(phantom, base)
-    results = [
-        detector.detect(np.ascontiguousarray(frame))
-        for frame in _progress_bar(arr, total=len(arr), desc="detecting dots", enabled=progress)
-    ]
-    ok = sum(r.ok for r in results)
-    log.debug("detected the N-wire dots in %d of %d frames", ok, len(results))
-    return results
+    approx = base.approximate_spacing_mm_per_pixel
+    caches: list[dict[int, _dots.DotCandidates]] = [{} for _ in range(len(arr))]
+    if base.spacing_mm_per_px is not None or not estimate_spacing or not len(arr):
+        kept = "given" if base.spacing_mm_per_px is not None else "approximate"
+        detector = _Detector.prepare(phantom, base)
+        frames = _detect_all(detector, arr, caches, progress=progress, desc="detecting dots")
+        assert frames is not None
+        reason = "given" if kept == "given" else "spacing estimation not asked for (PLUS's rule)"
+        count = sum(f.ok for f in frames)
+        choice = SpacingChoice(
+            kept,  # type: ignore[arg-type]
+            tuple(float(v) for v in detector.spacing_mm_per_px),  # type: ignore[arg-type]
+            approx,
+            None,
+            None,
+            count if kept == "approximate" else None,
+            reason,
+        )
+        return CaptureDetection(tuple(frames), choice)
+    if spacing_estimate is None:
+        spacing_estimate = estimate_pixel_spacing(arr, phantom, base)
+    return _detect_both(arr, phantom, base, spacing_estimate, caches, progress=progress)
+
+
+def _detect_both(
+    arr: NDArray[np.uint8],
+    phantom: PhantomDefinition,
+    base: SegmentationParameters,
+    estimate: SpacingEstimate,
+    caches: list[dict[int, _dots.DotCandidates]],
+    *,
+    progress: bool | None,
+) -> CaptureDetection:
+    """The estimated spacing first, then the approximate one while it can still segment more."""
+    approx = base.approximate_spacing_mm_per_pixel
+    plus_rule = _Detector.prepare(phantom, base)
+    if estimate.spacing_mm_per_px is None:
+        frames = _detect_all(plus_rule, arr, caches, progress=progress, desc="detecting dots")
+        assert frames is not None
+        reason = (
+            f"no estimate: only {estimate.frames_used} of {estimate.frames_tried} sample "
+            "frames labelled"
+        )
+        choice = SpacingChoice(
+            "approximate", (approx, approx), approx, estimate, None,
+            sum(f.ok for f in frames), reason,
+        )
+        return CaptureDetection(tuple(frames), choice)
+    sx, sy = estimate.spacing_mm_per_px
+    estimated = _Detector.prepare(phantom, dataclasses.replace(base, spacing_mm_per_px=(sx, sy)))
+    first = _detect_all(estimated, arr, caches, progress=progress, desc="detecting dots")
+    assert first is not None
+    n_first = sum(f.ok for f in first)
+    failures = len(arr) - n_first
+    second = None
+    if failures:
+        # the approximate spacing only matters if it fails fewer frames: stop once it cannot
+        second = _detect_all(
+            plus_rule, arr, caches, progress=progress,
+            desc="detecting dots (approximate spacing)", max_failures=failures - 1,
+        )
+    n_second = None if second is None else sum(f.ok for f in second)
+    if second is not None and n_second is not None and n_second > n_first:
+        kept, frames, spacing = "approximate", second, (approx, approx)
+        reason = f"the approximate spacing segments more frames ({n_second} vs {n_first})"
+    else:
+        kept, frames, spacing = "estimated", first, (sx, sy)
+        reason = (
+            "the estimate segments every frame"
+            if not failures
+            else f"the approximate spacing does not segment more frames than the estimate "
+            f"({n_first} of {len(arr)})"
+        )
+    log.info(
+        "pixel spacing for the checks: %s %.4g x %.4g mm/px (%s; approximate %g)",
+        kept, *spacing, reason, approx,
+    )
+    choice = SpacingChoice(
+        kept, spacing, approx, estimate, n_first, n_second, reason  # type: ignore[arg-type]
+    )
+    return CaptureDetection(tuple(frames), choice)
+
+
+def detect_sequence(
+    images: ArrayLike,
+    phantom: PhantomDefinition,
+    params: SegmentationParameters | None = None,
+    *,
+    progress: bool | None = None,
+    estimate_spacing: bool = True,
+) -> list[FrameFiducials]:
+    """The frames of :func:`detect_capture` (same parameters), as a list.
+
+    Returns
+    -------
+    list of FrameFiducials
+        One per frame; :func:`detect_capture` also says which spacing was kept.
+
+    Raises
+    ------
+    InputError
+        ``images`` is not a 3-D uint8 array.
+    """
+    found = detect_capture(
+        images, phantom, params, progress=progress, estimate_spacing=estimate_spacing
+    )
+    log.debug("detected the N-wire dots in %d of %d frames", found.segmented, len(found.frames))
+    return list(found.frames)
