@@ -14,17 +14,23 @@ Prints three tables:
    and both (labels must follow the geometry: the same wire names at the
    mirrored positions), cropped and resized, with the largest and median
    distance of each dot from where it is expected (px of the original image).
-2. Simulated captures (``uscal.phantoms.simulate``, B-mode renderer) of
+2. The USTC capture of another scanner (200 frames, 640x480, stored MN) over the
+   iCal 1.0 double-N phantom, with its segmentation-only config: frames segmented
+   next to PLUS's baseline (200), the distance of uscal's labelled dots from
+   PLUS's where both segment (largest and median, px), how the frames were
+   labelled, which pixel spacing was kept and with PLUS's rule (the approximate
+   spacing only).
+3. Simulated captures (``uscal.phantoms.simulate``, B-mode renderer) of
    other image sizes, spacings and a probe turned round: frames segmented and
    the distance of the detected dots from the true crossings (median, 95th
    percentile, max, px).
-3. End to end: the default calibration (:func:`uscal.calib.nwire.calibrate_nwire`)
+4. End to end: the default calibration (:func:`uscal.calib.nwire.calibrate_nwire`)
    on the capture as recorded and mirrored left-right (the probe turned round),
    with uscal's labels and with PLUS's image-position rule: 2D reprojection
    RMS and PRE3D mean of the calibration set.
-4. Speed on one core (``cv2.setNumThreads(1)``, set ``OMP_NUM_THREADS=1``):
-   frames per second of :func:`detect_sequence` on the 190 frames, best of the
-   repeats, and the share of the morphology.
+5. Speed on one core (``cv2.setNumThreads(1)``, set ``OMP_NUM_THREADS=1``):
+   frames per second of :func:`detect_sequence` on the 190 frames (and on the
+   200 USTC frames), best of the repeats, and the share of the morphology.
 
 ``--out DIR`` (default ``benchmarks/out``) receives ``detection_frame0.png``:
 frame 0 with the candidate dots and the labelled wires.
@@ -46,12 +52,14 @@ import cv2
 import numpy as np
 
 from uscal.calib import _dots
-from uscal.calib.config import read_calibration_config
+from uscal.calib.config import read_calibration_config, read_detection_config
 from uscal.calib.detection import (
+    detect_capture,
     detect_sequence,
     segmentation_parameters_from_config,
     segmentation_parameters_from_element,
 )
+from uscal.calib.dots_io import read_plus_segmentation_baseline
 from uscal.calib.nwire import calibrate_nwire
 from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import segmentation_attributes, simulate_nwire_capture
@@ -60,6 +68,9 @@ from uscal.trackers.io import read_sequence
 REPO = Path(__file__).resolve().parents[1]
 CAPTURE = "fCal_Test_Calibration_3NWires_fCal2.0.igs.mha"
 CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
+USTC = "USTC_FrameGrabber_ProbeRotationData.igs.mha"
+USTC_CONFIG = "PlusDeviceSet_iCal_CalibrationOnly_FrameGrabber.xml"
+USTC_BASELINE = "USTC_FrameGrabber_ProbeRotationData_Segmentation_baseline.xml"
 
 
 def _compare(found, expected: np.ndarray, scale: float = 1.0) -> tuple[int, float, float]:
@@ -97,6 +108,40 @@ def _overlay(image: np.ndarray, found, names: tuple[str, ...], path: Path) -> No
     cv2.putText(canvas, found.status, (10, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), canvas)
+
+
+def _ustc(plus: Path) -> np.ndarray:
+    """Section 2: the USTC capture (iCal 1.0 double-N) next to PLUS's baseline; its images."""
+    images = read_sequence(plus / USTC).images
+    ical = read_detection_config(plus / USTC_CONFIG)
+    baseline = read_plus_segmentation_baseline(plus / USTC_BASELINE)
+    n = len(images)
+    plus_points = baseline.points_for(n)
+    plus_ok = np.isfinite(plus_points).all(axis=(1, 2))
+    print(f"\n2. USTC capture {USTC} ({n} frames, {images.shape[2]}x{images.shape[1]}, "
+          f"iCal 1.0 double-N), config {USTC_CONFIG}")  # fmt: skip
+    print(f"   {'case':<42} {'segmented':>10} {'max dev px':>11} {'median px':>10}")
+    print(f"   {'PLUS (baseline XML)':<42} {plus_ok.sum():>6}/{n:<3}")
+    found = None
+    cases = (("uscal (default)", True), ("uscal, PLUS's rule: approximate spacing", False))
+    for name, estimate in cases:
+        detection = detect_capture(
+            images, ical.phantom, ical.segmentation, estimate_spacing=estimate
+        )
+        found = detection if estimate else found
+        ok = np.array([f.ok for f in detection.frames])
+        points = np.array([f.points_px for f in detection.frames])
+        dev = np.linalg.norm(points - plus_points, axis=2)[ok & plus_ok]
+        print(f"   {name:<42} {ok.sum():>6}/{n:<3} {dev.max():>11.3f} {np.median(dev):>10.3f}")
+    assert found is not None
+    choice = found.spacing
+    sx, sy = choice.spacing_mm_per_px
+    print(f"   spacing kept: {choice.kept} {sx:.4f} x {sy:.4f} mm/px ({choice.reason}; "
+          f"approximate {choice.approximate_mm_per_px:g})")  # fmt: skip
+    print(f"   labelled by: {dict(Counter(f.labelled_by for f in found.frames if f.ok))}")
+    reasons = Counter(f.status for f in found.frames if not f.ok)
+    print(f"   failure reasons: {dict(reasons) if reasons else 'none'}")
+    return images
 
 
 def main() -> int:
@@ -178,8 +223,11 @@ def main() -> int:
     print(f"   failure reasons: {dict(reasons) if reasons else 'none'}")
     _overlay(images[0], found[0], phantom.wire_names, args.out / "detection_frame0.png")
 
-    # ---------------------------------------------------------------- 2. simulated
-    print(f"\n2. simulated captures ({args.sim_frames} frames each): dot error vs truth, px")
+    # ---------------------------------------------------------------- 2. USTC, iCal 1.0
+    ustc_images = _ustc(plus)
+
+    # ---------------------------------------------------------------- 3. simulated
+    print(f"\n3. simulated captures ({args.sim_frames} frames each): dot error vs truth, px")
     print(f"   {'case':<44} {'segmented':>10} {'median':>7} {'p95':>7} {'max':>7}")
     cases = [
         (
@@ -226,7 +274,7 @@ def main() -> int:
         sequence, images=np.ascontiguousarray(sequence.images[:, :, ::-1])
     )
     logging.getLogger("uscal").setLevel(logging.ERROR)  # the solver's warnings would cut the table
-    print("\n3. calibration (default method) from these dots: calibration-set figures")
+    print("\n4. calibration (default method) from these dots: calibration-set figures")
     header = f"{'segmented':>10} {'used':>5} {'2D RMS mm':>10} {'PRE3D mm':>9}"
     print(f"   {'capture, labels':<44} {header}")
     for name, seq, labelling in (
@@ -258,13 +306,24 @@ def main() -> int:
     for frame in images:
         _dots.enhance_dots(frame, bar_half_length_px=26, disk_radius_px=3, roi=roi)
     morph = time.perf_counter() - t0
+    ical = read_detection_config(plus / USTC_CONFIG)
+    best_ustc = np.inf
+    for _ in range(args.repeats):
+        c0 = time.process_time()
+        detect_sequence(ustc_images, ical.phantom, ical.segmentation)
+        best_ustc = min(best_ustc, time.process_time() - c0)
     threads = os.environ.get("OMP_NUM_THREADS", "unset")
     print(
-        f"\n4. speed, one core (cv2 threads 1, OMP_NUM_THREADS={threads}), best of {args.repeats}"
+        f"\n5. speed, one core (cv2 threads 1, OMP_NUM_THREADS={threads}), best of {args.repeats}"
     )
     print(f"   wall: {n / best:.0f} frames/s of {width}x{height} ({1000 * best / n:.2f} ms/frame)")
     print(f"   CPU:  {n / best_cpu:.0f} frames per CPU second ({1000 * best_cpu / n:.2f} ms/frame)")
     print(f"   morphology alone: {1000 * morph / n:.2f} ms/frame wall")
+    n_ustc, h_ustc, w_ustc = ustc_images.shape
+    print(
+        f"   USTC: {n_ustc / best_ustc:.0f} frames per CPU second of {w_ustc}x{h_ustc} "
+        f"({1000 * best_ustc / n_ustc:.2f} ms/frame)"
+    )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
         f"   (1-min load average {load:.1f} on {os.cpu_count()} CPUs: wall time suffers under load)"

@@ -19,6 +19,20 @@ of the mapped dots from their wires. A mirrored map is as good as a direct
 one, so a probe turned the other way round (image mirrored), or a phantom
 entered from its other side, is labelled as well as the usual setup.
 
+A hypothesis is *plausible* when the fitted spacing of both image axes is
+within a factor of the given one (2 for an approximate spacing, 1.15 for a
+known one). With two patterns whose side wires all run along one axis (a
+double-N: iCal 1.0, fCal 1.0), 6K = 12 equations do not fix the 9 unknowns:
+the map's row along the wires is seen only by the two diagonal dots, so one
+direction of (L, t) is free and the orthogonality constraint meets it twice.
+Both maps fit alike; they tilt the image plane about different axes and the
+wrong one lengthens an image axis by tens of per cent. The constrained
+minimiser is whichever the solver lands on, so an implausible one is replaced
+by the other solution, or, failing that, by the best map at exactly the given
+spacing (a rigid fit, which has no free direction); of two maps that fit alike
+the one nearer the given spacing is reported. Neither replacement fits better
+than the minimiser, so a wrong labelling is not made to fit.
+
 Collinear ratios survive any affine map, so this is the same model that gives
 the middle-wire point ``A + alpha (B - A)`` (PLUS ``AddPositionsPerImage``;
 seed thesis eqs. 4.8-4.9): the fit just uses all wires at once.

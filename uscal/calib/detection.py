@@ -17,8 +17,11 @@ Three stages, after PLUS's ``PlusFidPatternRecognition`` (see
    sorts by image position and so assumes one way of holding the probe, a
    probe turned round (image mirrored) or a phantom scanned from its other
    side is labelled correctly. ``labelling="image-position"`` gives PLUS's rule;
-   a symmetric phantom, whose labellings fit alike, gets PLUS's labels when they
-   are among those that fit.
+   a symmetric phantom, whose labellings fit alike (the iCal 1.0 and fCal 1.0
+   double-Ns), gets PLUS's labels when they are among those that fit. A
+   double-N leaves the image plane's tilt about the wires' axis to the two
+   diagonal dots: the fit then has two solutions that fit alike, and the one
+   whose spacing is plausible is taken (:mod:`uscal.calib._labelling`).
 
 A frame whose dots do not give a line set is tried again with a smaller disk
 (the disk opening can erase a small wire echo). Every frame gets a status:
@@ -30,8 +33,10 @@ them from a PLUS device-set config's ``<Segmentation>`` element. PLUS converts
 them to pixels with one approximate spacing, which fails when the pixels are
 not square (``sx != sy`` by more than about 15 %); here the geometric checks
 are done on dot coordinates scaled per axis, ``(x sx, y sy)``, at the spacing
-``SegmentationParameters.spacing_mm_per_px``, which :func:`detect_sequence`
-estimates from the capture itself (:func:`estimate_pixel_spacing`).
+``SegmentationParameters.spacing_mm_per_px``, which :func:`detect_capture`
+estimates from the capture itself (:func:`estimate_pixel_spacing`); the
+approximate spacing is tried as well, and the spacing that segments more frames
+is kept (:class:`SpacingChoice`).
 """
 
 from __future__ import annotations
@@ -1193,28 +1198,38 @@ def detect_capture(
     """
     arr = _check_images(images)
     base = SegmentationParameters() if params is None else params
-    approx = base.approximate_spacing_mm_per_pixel
     caches: list[dict[int, _dots.DotCandidates]] = [{} for _ in range(len(arr))]
     if base.spacing_mm_per_px is not None or not estimate_spacing or not len(arr):
-        kept = "given" if base.spacing_mm_per_px is not None else "approximate"
-        detector = _Detector.prepare(phantom, base)
-        frames = _detect_all(detector, arr, caches, progress=progress, desc="detecting dots")
-        assert frames is not None
-        reason = "given" if kept == "given" else "spacing estimation not asked for (PLUS's rule)"
-        count = sum(f.ok for f in frames)
-        choice = SpacingChoice(
-            kept,  # type: ignore[arg-type]
-            tuple(float(v) for v in detector.spacing_mm_per_px),  # type: ignore[arg-type]
-            approx,
-            None,
-            None,
-            count if kept == "approximate" else None,
-            reason,
-        )
-        return CaptureDetection(tuple(frames), choice)
+        return _detect_once(arr, phantom, base, caches, progress=progress)
     if spacing_estimate is None:
         spacing_estimate = estimate_pixel_spacing(arr, phantom, base)
     return _detect_both(arr, phantom, base, spacing_estimate, caches, progress=progress)
+
+
+def _detect_once(
+    arr: NDArray[np.uint8],
+    phantom: PhantomDefinition,
+    base: SegmentationParameters,
+    caches: list[dict[int, _dots.DotCandidates]],
+    *,
+    progress: bool | None,
+) -> CaptureDetection:
+    """One pass at the given spacing, or at the approximate one (PLUS's rule)."""
+    given = base.spacing_mm_per_px is not None
+    detector = _Detector.prepare(phantom, base)
+    frames = _detect_all(detector, arr, caches, progress=progress, desc="detecting dots")
+    assert frames is not None
+    count = sum(f.ok for f in frames)
+    choice = SpacingChoice(
+        "given" if given else "approximate",
+        (float(detector.spacing_mm_per_px[0]), float(detector.spacing_mm_per_px[1])),
+        base.approximate_spacing_mm_per_pixel,
+        None,
+        None,
+        None if given else count,
+        "given" if given else "spacing estimation not asked for (PLUS's rule)",
+    )
+    return CaptureDetection(tuple(frames), choice)
 
 
 def _detect_both(

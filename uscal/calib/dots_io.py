@@ -119,31 +119,36 @@ def dots_to_dict(
                 "labelled_by": found.labelled_by if ok else None,
             }
         )
-    choice = detection.spacing
-    estimate = choice.estimate
-    estimated = None if estimate is None else estimate.spacing_mm_per_px
     return {
         "schema": SCHEMA,
         "capture": capture,
         "image_size": [int(image_size[0]), int(image_size[1])],
         "wires": list(wire_names),
-        "spacing_mm_per_px": [float(v) for v in choice.spacing_mm_per_px],
-        "spacing": {
-            "kept": choice.kept,
-            "approximate_mm_per_px": float(choice.approximate_mm_per_px),
-            "estimated_mm_per_px": None if estimated is None else [float(v) for v in estimated],
-            "estimate_frames": (
-                None if estimate is None else [estimate.frames_used, estimate.frames_tried]
-            ),
-            "segmented": {
-                "estimated": choice.segmented_estimated,
-                "approximate": choice.segmented_approximate,
-            },
-            "reason": choice.reason,
-        },
+        "spacing_mm_per_px": [float(v) for v in detection.spacing.spacing_mm_per_px],
+        "spacing": _spacing_dict(detection),
         "segmented": sum(f["status"] == "ok" for f in out_frames),
         "frames_total": len(out_frames),
         "frames": out_frames,
+    }
+
+
+def _spacing_dict(detection: CaptureDetection) -> dict[str, Any]:
+    """The ``spacing`` block: which spacing was kept, the candidates and their counts."""
+    choice = detection.spacing
+    estimate = choice.estimate
+    estimated = None if estimate is None else estimate.spacing_mm_per_px
+    return {
+        "kept": choice.kept,
+        "approximate_mm_per_px": float(choice.approximate_mm_per_px),
+        "estimated_mm_per_px": None if estimated is None else [float(v) for v in estimated],
+        "estimate_frames": (
+            None if estimate is None else [estimate.frames_used, estimate.frames_tried]
+        ),
+        "segmented": {
+            "estimated": choice.segmented_estimated,
+            "approximate": choice.segmented_approximate,
+        },
+        "reason": choice.reason,
     }
 
 
