@@ -18,8 +18,8 @@ Prints three tables:
    iCal 1.0 double-N phantom, with its segmentation-only config: frames segmented
    next to PLUS's baseline (200), the distance of uscal's labelled dots from
    PLUS's where both segment (largest and median, px), how the frames were
-   labelled, which pixel spacing was kept and with PLUS's rule (the approximate
-   spacing only).
+   labelled, which pixel spacing was kept, with PLUS's rule (the approximate
+   spacing only), and what the spacing rule keeps when the estimate is 12 % off.
 3. Simulated captures (``uscal.phantoms.simulate``, B-mode renderer) of
    other image sizes, spacings and a probe turned round: frames segmented and
    the distance of the detected dots from the true crossings (median, 95th
@@ -135,6 +135,15 @@ def _ustc(plus: Path) -> np.ndarray:
         print(f"   {name:<42} {ok.sum():>6}/{n:<3} {dev.max():>11.3f} {np.median(dev):>10.3f}")
     assert found is not None
     choice = found.spacing
+    # the rule that keeps the spacing segmenting more frames, with an estimate 12 % off along u
+    estimate = choice.estimate
+    assert estimate is not None and estimate.spacing_mm_per_px is not None
+    ex, ey = estimate.spacing_mm_per_px
+    off = dataclasses.replace(estimate, spacing_mm_per_px=(1.12 * ex, ey))
+    wrong = detect_capture(images, ical.phantom, ical.segmentation, spacing_estimate=off).spacing
+    print(f"   {'uscal, given an estimate 12 % off along u':<42} "
+          f"{wrong.segmented_estimated:>6}/{n:<3} -> kept {wrong.kept} "
+          f"({wrong.segmented_approximate}/{n})")  # fmt: skip
     sx, sy = choice.spacing_mm_per_px
     print(f"   spacing kept: {choice.kept} {sx:.4f} x {sy:.4f} mm/px ({choice.reason}; "
           f"approximate {choice.approximate_mm_per_px:g})")  # fmt: skip

@@ -8,7 +8,9 @@ is either the mean of sx and sy or sx alone:
 - *before*: PLUS's rule, every mm tolerance converted with the approximate
   spacing on both axes (``detect_sequence(..., estimate_spacing=False)``);
 - *after*: uscal's default, the spacing (sx, sy) estimated from a sample of
-  frames first, then every check done in mm at that spacing.
+  frames first, then every check done in mm at that spacing (or at the
+  approximate spacing, if that segments more frames: the last lines say which
+  spacing each capture kept).
 
 Columns: frames segmented, median distance of the detected dots from the
 simulator's exact crossings (px), and the mean mapped-point error of the
@@ -26,12 +28,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from collections import Counter
 
 import numpy as np
 
 from uscal._errors import UscalError
 from uscal.calib.detection import (
-    detect_sequence,
+    detect_capture,
     estimate_pixel_spacing,
     segmentation_parameters_from_element,
 )
@@ -71,14 +74,17 @@ def _truth_error(capture, phantom, fiducials) -> float:
 
 
 def _evaluate(capture, phantom, params, *, estimate: bool):
-    """Frames segmented, median dot error (px), mean mapped-point error vs truth (mm), ok."""
+    """Frames segmented, median dot error (px), mean mapped-point error vs truth (mm), ok,
+    and the spacing kept ("estimated", "approximate")."""
     g = capture.geometry
-    fiducials = detect_sequence(capture.images, phantom, params, estimate_spacing=estimate)
+    detection = detect_capture(capture.images, phantom, params, estimate_spacing=estimate)
+    fiducials = list(detection.frames)
     ok = np.array([f.ok for f in fiducials])
     found = np.array([f.points_px for f in fiducials])[ok]
     distance = np.linalg.norm(found - g.points_px[ok], axis=-1)
     median = float(np.median(distance)) if ok.any() else np.nan
-    return int(ok.sum()), median, _truth_error(capture, phantom, fiducials), ok
+    truth = _truth_error(capture, phantom, fiducials)
+    return int(ok.sum()), median, truth, ok, detection.spacing.kept
 
 
 def _cell(value: float, fmt: str) -> str:
@@ -98,6 +104,7 @@ def main() -> None:
     )
     totals = {"before": [0, 0], "after": [0, 0]}
     worst = {"before": 0.0, "after": 0.0}
+    kept: Counter[str] = Counter()  # which spacing the default kept, per capture
     start = time.process_time()
     for name in args.phantom:
         phantom = builtin_phantom(name).definition
@@ -133,6 +140,7 @@ def main() -> None:
                     )
                     before = _evaluate(capture, phantom, params, estimate=False)
                     after = _evaluate(capture, phantom, params, estimate=True)
+                    kept[after[4]] += 1
                     exact_dots = np.where(
                         after[3][:, None, None], capture.geometry.points_px, np.nan
                     )
@@ -160,6 +168,7 @@ def main() -> None:
             f"worst mean error vs truth {_cell(worst[key], '.3f')} mm ('-' = some capture "
             "had too few frames to calibrate)"
         )
+    print(f"after : spacing kept per capture: {dict(kept)}")
     print(
         f"({args.frames} frames per capture, seed {args.seed}, 0.1 mm marker noise; "
         f"{time.process_time() - start:.0f} CPU s)"
