@@ -20,7 +20,10 @@ is the same calibration on the simulator's exact dots of the frames detected
 after: what the tracker noise and the poses alone leave.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_detection_robustness.py \
-        [--frames N] [--seed S] [--phantom fcal-2.0 fcal-3.1]
+        [--frames N] [--seed S] [--phantom fcal-2.0 fcal-3.1 CONFIG.xml]
+
+``--phantom ../shared/data/plus/PlusDeviceSet_iCal_CalibrationOnly_FrameGrabber.xml``
+simulates the iCal 1.0 double-N of that config.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ from uscal.calib.detection import (
 from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
+from uscal.phantoms.model import PhantomDefinition
+from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import device_set_config, simulate_nwire_capture
 
 SIZES = {  # image size -> square spacing (mm/px) that holds the phantom
@@ -87,6 +92,21 @@ def _evaluate(capture, phantom, params, *, estimate: bool):
     return int(ok.sum()), median, truth, ok, detection.spacing.kept
 
 
+def _phantom(name: str) -> PhantomDefinition:
+    """A builtin phantom (``fcal-2.0``), or the PhantomDefinition of a PLUS config (``*.xml``)."""
+    if name.lower().endswith(".xml"):
+        return read_phantom_definition(name)
+    return builtin_phantom(name).definition
+
+
+def _label(name: str, phantom: PhantomDefinition) -> str:
+    """The phantom's column: the builtin name, or the config's Description Name and Version."""
+    if not name.lower().endswith(".xml"):
+        return name
+    d = phantom.description
+    return f"{d.get('Name', 'config')}-{d.get('Version', '')}".rstrip("-")[:9]
+
+
 def _cell(value: float, fmt: str) -> str:
     return "-" if not np.isfinite(value) else format(value, fmt)
 
@@ -95,7 +115,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--seed", type=int, default=11)
-    parser.add_argument("--phantom", nargs="+", default=["fcal-2.0", "fcal-3.1"])
+    parser.add_argument(
+        "--phantom", nargs="+", default=["fcal-2.0", "fcal-3.1"],
+        help="builtin phantoms, or PLUS configs (*.xml) whose PhantomDefinition to simulate",
+    )
     args = parser.parse_args()
     print(
         "phantom   image      spacing mm/px    aspect     config  est. spacing     "
@@ -107,7 +130,8 @@ def main() -> None:
     kept: Counter[str] = Counter()  # which spacing the default kept, per capture
     start = time.process_time()
     for name in args.phantom:
-        phantom = builtin_phantom(name).definition
+        phantom = _phantom(name)
+        name = _label(name, phantom)
         for size, base in SIZES.items():
             for label, fx, fy in ASPECTS:
                 spacing = (round(base * fx, 6), round(base * fy, 6))

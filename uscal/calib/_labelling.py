@@ -31,7 +31,9 @@ minimiser is whichever the solver lands on, so an implausible one is replaced
 by the other solution, or, failing that, by the best map at exactly the given
 spacing (a rigid fit, which has no free direction); of two maps that fit alike
 the one nearer the given spacing is reported. Neither replacement fits better
-than the minimiser, so a wrong labelling is not made to fit.
+than the minimiser. A phantom without a free direction (three N-wires) keeps
+the plain rule: there an implausible spacing means a misfit (a wrong dot),
+which a forced spacing would hide.
 
 Collinear ratios survive any affine map, so this is the same model that gives
 the middle-wire point ``A + alpha (B - A)`` (PLUS ``AddPositionsPerImage``;
@@ -488,19 +490,22 @@ def _constrained_fits(
 
     The constrained minimiser (:func:`fit_orthogonal_affine`) when it is
     plausible (both fitted spacings within ``max_spacing_factor`` of the given
-    one). When it is not but fits within ``rescue_below_mm``, the dots may
-    leave the image plane's tilt free, and the tilt the minimiser chose
-    lengthened an axis: then, when the phantom leaves a direction free
-    (``free_direction``), the second constrained point along it
-    (:func:`_second_solution`) if it is plausible, else the map at
-    exactly the given spacing (:func:`fit_at_spacing`), which has no such
+    one). When it is not but fits within ``rescue_below_mm`` and the phantom
+    leaves a direction free (``free_direction``), the tilt the minimiser chose
+    may be what lengthened an axis: then the second constrained point along
+    that direction (:func:`_second_solution`) if it is plausible, else the map
+    at exactly the given spacing (:func:`fit_at_spacing`), which has no such
     freedom. Neither fits better than the minimiser (both are among the maps
     it ranges over), so the lower bounds of :func:`label_lines` still hold.
+    Without a free direction the minimiser is the one map that fits best, and
+    an implausible spacing means the dots do not fit the phantom (a wrong dot
+    bends the map): forcing the spacing would only hide that, so it stays
+    rejected.
     """
     log_limit = float(np.log(max_spacing_factor))
     x = fit_orthogonal_affine(m, c)
     score, _, rms = _evaluate(a, b, x, log_limit)
-    for refit in (_second_solution, None) if free_direction else (None,):
+    for refit in (_second_solution, None) if free_direction else ():
         rescue = np.flatnonzero(np.isinf(score) & (rms <= rescue_below_mm))
         if not len(rescue):
             break
