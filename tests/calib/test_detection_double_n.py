@@ -26,6 +26,7 @@ from uscal.calib.detection import (
     detect_capture,
     detect_fiducials,
     estimate_pixel_spacing,
+    segmentation_parameters_from_element,
 )
 from uscal.calib.dots_io import PlusSegmentationBaseline, read_plus_segmentation_baseline
 from uscal.phantoms.plus_xml import read_phantom_definition
@@ -378,3 +379,26 @@ def test_fcal20_spacing_rule_changes_nothing(real_capture_path, fcal20_definitio
         np.array([f.points_px for f in plus_rule.frames]),
         atol=1e-9,
     )
+
+
+def test_three_n_phantom_keeps_rejecting_implausible_fits(fcal20_definition):
+    # fCal 2.0 leaves no direction free: an implausible spacing means a misfit.
+    # In this capture (pixels 1.44x longer along u) frame 4's strongest line set
+    # has a clutter dot 19 px off wire 6; its fit stretches u by more than the
+    # 15 % guard. Forced to the known spacing it would fit at 0.85 mm, under the
+    # 1 mm limit: that fit is not tried, and every labelled dot is a true one.
+    from uscal.phantoms.simulate import device_set_config, simulate_nwire_capture
+
+    capture = simulate_nwire_capture(
+        fcal20_definition, seed=11, n_frames=60, tracker_noise_mm=0.1,
+        image_size_px=(640, 480), spacing_mm_per_px=(0.144, 0.1),
+    )  # fmt: skip
+    params = segmentation_parameters_from_element(device_set_config(capture).find("Segmentation"))
+    found = detect_capture(capture.images, fcal20_definition, params)
+    assert found.spacing.kept == "estimated" and found.segmented >= 57
+    ok = np.array([f.ok for f in found.frames])
+    error = np.linalg.norm(
+        np.array([f.points_px for f in found.frames]) - capture.geometry.points_px, axis=2
+    )[ok]
+    assert error.max() < 5.0
+    assert found.frames[4].status.startswith("no labelling fits the phantom")
