@@ -384,7 +384,8 @@ def _second_solution(m: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[
 
 
 RIGID_STEPS = 8
-"""Gauss-Newton steps of the fit at the given spacing (it converges in 3-4 from the start)."""
+"""Gauss-Newton steps of the fit at the given spacing: on the USTC capture they leave the
+RMS within 3e-5 mm of its value after 30 (4 steps: 2e-3 mm)."""
 
 
 def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
