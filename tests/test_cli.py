@@ -18,9 +18,10 @@ def test_version(capsys: pytest.CaptureFixture[str]) -> None:
     assert __version__ in capsys.readouterr().out
 
 
-def test_no_command_prints_help_and_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+def test_no_command_is_one_error_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([]) == 2
-    assert "usage: uscal" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("uscal: error: give a command: ") and err.count("\n") == 1
 
 
 def test_unknown_command_exits_2() -> None:

@@ -2,31 +2,57 @@
 
 Each subcommand lives in its own module of :mod:`uscal._commands` with a
 ``register(subparsers)`` function that adds its parser and sets
-``run=function(args) -> int``. Modules import the library lazily inside
-``run`` so that ``uscal --help`` stays fast and never loads cadquery.
+``run=function(args) -> int`` and, to have its outputs checked before the work,
+``paths=function(args) -> uscal._files.Paths`` (see :mod:`uscal._files`).
+Modules import the library lazily inside ``run`` so that ``uscal --help`` stays
+fast and never loads cadquery.
 
-Errors: a :class:`uscal.UscalError` (bad input) becomes one line
-``uscal: error: <message>`` on stderr and exit code 2; argparse usage errors
-also exit 2; anything else is a bug and shows its traceback. ``--debug``
-re-raises :class:`UscalError` too.
+The error contract (docs/errors.md):
+
+- a :class:`uscal.UscalError` (bad input) and an argparse usage error each give
+  exactly one line ``uscal: error: <message>`` on stderr and exit code 2
+  (``--help`` shows the usage); Ctrl-C gives ``uscal: interrupted`` and exit
+  code 130; anything else is a bug and shows its traceback (``--debug``
+  re-raises :class:`UscalError` too);
+- ``run`` works inside one output transaction (:func:`uscal._files.outputs`):
+  its files are committed together when it returns, and a failed run leaves
+  every file as it was and no new file;
+- what a run prints (stdout, log messages, Python warnings) is held until it
+  has succeeded, so a failed run prints only its error line; ``--verbose``
+  streams the log as it comes instead.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import io
 import logging
 import pkgutil
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import NoReturn
 
 from uscal import __version__
 from uscal._errors import UscalError
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line ``uscal: error: ...``, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        command = self.prog.removeprefix("uscal").strip()
+        where = f"{command}: " if command else ""
+        help_command = " ".join(("uscal", command, "--help")) if command else "uscal --help"
+        text = " ".join(message.split())
+        self.exit(2, f"uscal: error: {where}{text} (see {help_command})\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand of :mod:`uscal._commands`."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="uscal",
         description="Calibration of tracked freehand ultrasound (N-wire phantoms, PLUS formats).",
     )
@@ -45,25 +71,92 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``uscal`` with ``argv`` (default: ``sys.argv[1:]``); return the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        format="uscal: %(message)s",
-    )
-    if getattr(args, "run", None) is None:
-        parser.print_help(sys.stderr)
-        return 2
+class _HeldRecords(logging.Handler):
+    """Keeps log records until the run is over (printed on success, dropped on failure)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+@contextmanager
+def _held_output(verbose: bool) -> Iterator[list[bool]]:
+    """Hold stdout, log records and warnings; release them when ``ok[0]`` is set on exit."""
+    ok = [False]
+    root = logging.getLogger()
+    level = root.level
+    stream = logging.StreamHandler(sys.stderr)
+    held = _HeldRecords()
+    stream.setFormatter(logging.Formatter("uscal: %(message)s"))
+    handler: logging.Handler = stream if verbose else held
+    root.addHandler(handler)
+    root.setLevel(logging.INFO if verbose else logging.WARNING)
+    stdout = sys.stdout
+    sys.stdout = buffer = io.StringIO()
     try:
+        with warnings.catch_warnings(record=True) as caught:
+            yield ok
+    finally:
+        sys.stdout = stdout
+        root.removeHandler(handler)
+        root.setLevel(level)
+    if ok[0]:
+        stdout.write(buffer.getvalue())
+        stdout.flush()
+        for record in held.records:
+            stream.handle(record)
+        for w in caught:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """``args.run(args)`` inside the output transaction declared by ``args.paths``."""
+    from uscal._files import Paths, outputs
+
+    declare = getattr(args, "paths", None)
+    paths: Paths = declare(args) if declare is not None else Paths()
+    with outputs(inputs=paths.inputs, files=paths.files, folders=paths.folders):
         return int(args.run(args))
-    except UscalError as exc:
-        if args.debug:
-            raise
-        message = " ".join(str(exc).split()) or type(exc).__name__
-        print(f"uscal: error: {message}", file=sys.stderr)
-        return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``uscal`` with ``argv`` (default: ``sys.argv[1:]``); return the exit code.
+
+    Usage errors raise ``SystemExit(2)`` after their one line (as argparse does).
+    """
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if getattr(args, "run", None) is None:
+            sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+            print(
+                f"uscal: error: give a command: {', '.join(sub.choices)} (see uscal --help)",
+                file=sys.stderr,
+            )
+            return 2
+        with _held_output(args.verbose) as ok:
+            try:
+                code = _run(args)
+            except UscalError as exc:
+                if args.debug:
+                    ok[0] = True
+                    raise
+                message = " ".join(str(exc).split()) or type(exc).__name__
+                print(f"uscal: error: {message}", file=sys.stderr)
+                return 2
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except BaseException:
+                ok[0] = True  # a bug: show what the run printed before its traceback
+                raise
+            ok[0] = True
+            return code
+    except KeyboardInterrupt:
+        print("uscal: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

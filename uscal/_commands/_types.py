@@ -1,8 +1,13 @@
 """argparse ``type=`` converters shared by the subcommands.
 
 Each converter turns the text of one option into a value or raises
-:class:`argparse.ArgumentTypeError`, so that argparse prints
-``uscal <command>: error: argument --x: <why>`` and exits 2 before any work.
+:class:`argparse.ArgumentTypeError`, so that the parser prints one line
+``uscal: error: <command>: argument --x: <why>`` and exits 2 before any work.
+
+Every numeric option has a range that makes sense (:func:`number_in`,
+:func:`integer_in`): a value far outside what any recording or phantom has is
+refused by the parser, with the range, rather than met by an overflow, a
+huge allocation or a silent clamp deep in the work.
 """
 
 from __future__ import annotations
@@ -68,3 +73,60 @@ def speed_of_sound(text: str) -> float:
     if not 300.0 <= value <= 3000.0:
         raise argparse.ArgumentTypeError(f"speed of sound must be within 300..3000 m/s, got {text}")
     return value
+
+
+def _text(value: float) -> str:
+    return f"{value:g}"
+
+
+def number_in(
+    low: float, high: float, *, unit: str = "", low_open: bool = False
+) -> Callable[[str], float]:
+    """A finite number within ``low..high`` (``low`` excluded when ``low_open``)."""
+    unit_text = f" {unit}" if unit else ""
+    span = (
+        f"> {_text(low)} and <= {_text(high)}"
+        if low_open
+        else f"within {_text(low)}..{_text(high)}"
+    )
+
+    def parse(text: str) -> float:
+        value = finite(text)
+        if value < low or value > high or (low_open and value == low):
+            raise argparse.ArgumentTypeError(f"must be {span}{unit_text}, got {text}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+def integer_in(
+    low: int, high: int, what: str = "an integer", unit: str = ""
+) -> Callable[[str], int]:
+    """A whole number within ``low..high``; ``what`` and ``unit`` name it in the messages."""
+    unit_text = f" {unit}" if unit else ""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"must be within {low}..{high}{unit_text}, got {value}"
+            )
+        return value
+
+    parse.__name__ = what
+    return parse
+
+
+seed = integer_in(0, 2**63 - 1, "a seed (a whole number >= 0)")
+"""A random seed: a whole number within 0..2**63-1 (numpy refuses negative seeds)."""
+
+
+def non_empty(text: str) -> str:
+    """A string that is not empty."""
+    if not text:
+        raise argparse.ArgumentTypeError("must not be empty")
+    return text
