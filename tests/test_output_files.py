@@ -50,9 +50,13 @@ def test_a_failed_write_leaves_nothing(tmp_path: Path) -> None:
 def test_an_output_path_under_a_file_is_an_input_error(tmp_path: Path) -> None:
     blocker = tmp_path / "file.txt"
     blocker.write_text("x", encoding="utf-8")
-    with pytest.raises(InputError, match=r"result\.json: cannot write here: .*file\.txt is a file"):
+    with pytest.raises(
+        InputError, match=r"result\.json: cannot write here: .*file\.txt: exists and is not"
+    ):
         write_json(blocker / "result.json", {})
-    with pytest.raises(InputError, match=r"mesh\.stl: cannot write here: .*file\.txt is a file"):
+    with pytest.raises(
+        InputError, match=r"mesh\.stl: cannot write here: .*file\.txt: exists and is not"
+    ):
         with atomic_path(blocker / "mesh.stl"):
             pass
     with pytest.raises(InputError, match=r"file\.txt/sub: cannot create the folder"):
@@ -105,7 +109,7 @@ def test_refusals_at_declaration(tmp_path: Path) -> None:
         ({"files": [tmp_path / "a.json", tmp_path / "a.json"]}, "given for two outputs"),
         ({"files": [tmp_path / "x"], "folders": [tmp_path / "x"]}, "given for two outputs"),
         ({"files": ["/dev/null"]}, "not a regular file"),
-        ({"files": [report / "r.json"]}, r"cannot write here: .*report\.txt is a file"),
+        ({"files": [report / "r.json"]}, r"report\.txt: exists and is not a folder"),
         ({"files": ["/proc/self/nowhere/r.json"]}, "cannot write here"),
     ]
     for kwargs, pattern in cases:

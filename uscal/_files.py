@@ -202,7 +202,7 @@ class OutputSet:
                 break
             probe = probe.parent
         if probe.exists() and not probe.is_dir():
-            raise InputError(f"{target}: {what}: {probe} is a file, not a folder")
+            raise InputError(f"{target}: {what}: {probe}: exists and is not a folder")
         for created in reversed(missing):
             try:
                 created.mkdir()

@@ -391,7 +391,7 @@ def test_writing_leaves_no_partial_set(rendered: dict, tmp_path: Path, monkeypat
     monkeypatch.setattr(simulate, "write_json", fail)
     with pytest.raises(OSError, match="disk full"):
         simulate.write_simulated_capture(rendered["fcal-2.0"], tmp_path / "sim")
-    assert list((tmp_path / "sim").iterdir()) == []
+    assert not (tmp_path / "sim").exists()  # the folder this call created went too
 
 
 def test_phantom_registration_error_is_as_asked(fcal20: PhantomDefinition) -> None:
@@ -476,7 +476,11 @@ def test_cli_simulate_with_a_plus_phantom_file(tmp_path: Path, fcal20_config_pat
     [
         (["--image-size", "100", "80"], "too small for the phantom"),
         (["--phantom", "fcal-9"], "not a built-in phantom"),
-        (["--frames", "1"], "--frames must be at least 2"),
+        (["--frames", "1"], "argument --frames: need at least 2 frames"),
+        (["--dropout-probability", "5"], "argument --dropout-probability: must be within 0..1"),
+        (["--frames", "100000000"], "100000000 frames of 640x480 px would need about 92.4 TB"),
+        (["--frames", "1000000", "--image-size", "100000", "100000"], "would need about 30 PB"),
+        (["--seed", "-1"], "argument --seed: need at least 0"),
         (["--tracker-noise-mm", "0.1", "0.1", "0.1"], "takes one or two values"),
     ],
 )
@@ -486,9 +490,14 @@ def test_cli_simulate_bad_input(
     from uscal.cli import main
 
     out = tmp_path / "sim"
-    assert main(["simulate", "nwire", "-o", str(out), "--frames", "5", *extra]) == 2
-    assert message in capsys.readouterr().err
-    assert not out.exists() or list(out.iterdir()) == []
+    try:
+        code = main(["simulate", "nwire", "-o", str(out), "--frames", "5", *extra])
+    except SystemExit as exc:  # a usage error, refused by the parser
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and err.count("\n") == 1, err
+    assert not out.exists()
 
 
 def test_cli_simulate_needs_a_kind(capsys: pytest.CaptureFixture[str]) -> None:

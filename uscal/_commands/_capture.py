@@ -12,6 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from uscal._commands._types import number_in
+
 TABLE_SUFFIXES = (".csv", ".tsv", ".txt", ".tab")
 
 
@@ -28,6 +30,17 @@ def column_list(count: int) -> Callable[[str], tuple[str, ...]]:
 
     parse.__name__ = f"{count} column names"
     return parse
+
+
+def delimiter(text: str) -> str:
+    """argparse type: one column delimiter character (``\\t`` or ``tab`` for a tab)."""
+    if text in ("\\t", "tab", "TAB"):
+        return "\t"
+    if len(text) != 1 or text in "\"\r\n" or text.isalnum():
+        raise argparse.ArgumentTypeError(
+            f"expected one delimiter character such as , ; | or \\t (tab), got {text!r}"
+        )
+    return text
 
 
 def add_tracker_table_options(parser: argparse.ArgumentParser) -> None:
@@ -56,11 +69,14 @@ def add_tracker_table_options(parser: argparse.ArgumentParser) -> None:
         help="the table has no time column: use --frame-rate-hz",
     )
     group.add_argument(
-        "--frame-rate-hz", type=float, metavar="HZ", help="sample rate without a time column"
+        "--frame-rate-hz",
+        type=number_in(0.0, 10000.0, unit="Hz", low_open=True),
+        metavar="HZ",
+        help="sample rate without a time column",
     )
     group.add_argument(
         "--time-scale",
-        type=float,
+        type=number_in(0.0, 1e6, low_open=True),
         default=1.0,
         metavar="F",
         help="factor from the time column's unit to seconds (0.001 for ms)",
@@ -99,7 +115,9 @@ def add_tracker_table_options(parser: argparse.ArgumentParser) -> None:
         default="deg",
         help="Euler angle unit (default: deg)",
     )
-    group.add_argument("--sep", metavar="CHAR", help="column delimiter (default: detected)")
+    group.add_argument(
+        "--sep", type=delimiter, metavar="CHAR", help="column delimiter (default: detected)"
+    )
 
 
 def is_table(path: Path) -> bool:

@@ -111,10 +111,10 @@ def integer_in(
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(
-                f"must be within {low}..{high}{unit_text}, got {value}"
-            )
+        if value < low:
+            raise argparse.ArgumentTypeError(f"need at least {low}{unit_text}, got {value}")
+        if value > high:
+            raise argparse.ArgumentTypeError(f"at most {high}{unit_text}, got {value}")
         return value
 
     parse.__name__ = what

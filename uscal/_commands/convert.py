@@ -7,6 +7,7 @@ import logging
 from pathlib import Path
 
 from uscal._commands._capture import add_tracker_table_options, load_capture
+from uscal._files import Paths
 
 ORDER = 11
 
@@ -44,7 +45,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--raw", action="store_true", help="write uncompressed pixel data")
     add_tracker_table_options(parser)
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, paths=paths)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Input and outputs of ``run`` (a detached .mhd has a data file beside it)."""
+    files = [args.output]
+    name = args.output.name
+    if name.lower().endswith(".mhd"):  # the data file name of uscal.trackers.io's writer
+        data = name[: -len(".mhd")] + (".raw" if args.raw else ".zraw")
+        files.append(args.output.with_name(data))
+    return Paths(inputs=(args.input,), files=tuple(files))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import shutil
 import time
 from pathlib import Path
 
-from uscal._commands.simulate import add_phantom_option, add_simulation_options, simulate_from_args
+from uscal._commands.simulate import (
+    add_phantom_option,
+    add_simulation_options,
+    phantom_input,
+    simulate_from_args,
+)
+from uscal._files import Paths
 
 ORDER = 1
 
@@ -49,11 +54,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     # (benchmarks/bench_simulated_accuracy.py)
     add_simulation_options(parser, frames=DEMO_FRAMES, tracker_noise_mm=DEMO_NOISE_MM)
     parser.add_argument("--no-report", action="store_true", help="skip the HTML report")
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, paths=paths)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and the output folder of ``run``, checked before the work (uscal._files)."""
+    return Paths(inputs=(args.chain_from, phantom_input(args.phantom)), folders=(args.output,))
 
 
 def run(args: argparse.Namespace) -> int:
-    from uscal._files import write_json
+    from uscal._files import final_path, write_json
     from uscal.calib.config import read_calibration_config
     from uscal.calib.nwire import calibrate_nwire
     from uscal.calib.validation import read_truth_json, validate_against_truth
@@ -64,59 +74,47 @@ def run(args: argparse.Namespace) -> int:
     capture, files = simulate_from_args(args, out)
     g = capture.geometry
     t_sim = time.perf_counter() - start
-    # a refusal after the simulation leaves no files of this run behind
-    written = [files.capture, files.config, files.truth]
-    report_dir = out / "report"
-    new_report_dir = not report_dir.exists()
-    try:
-        # calibrate from the files, as a user would:
-        # uscal nwire capture.igs.mha --config config.xml
-        config = read_calibration_config(files.config)
-        sequence = read_sequence(files.capture)
-        result = calibrate_nwire(
-            sequence,
-            config.phantom,
-            config.phantom_to_reference,
-            segmentation=config.segmentation,
-            tracker_lag_s=0.0,
-            speed_of_sound_m_per_s=args.speed_of_sound,
-        )
-        result_path = out / "result.json"
-        write_json(result_path, result.to_dict())
-        written.append(result_path)
-        t_cal = time.perf_counter() - start - t_sim
-        truth = read_truth_json(files.truth)
-        check = validate_against_truth(
-            result.image_to_probe,
-            truth.image_to_probe,
-            truth.image_size,
-            tracker_lag_s=result.tracker_lag_s,
-            true_tracker_lag_s=truth.tracker_lag_s,
-        )
-        validation_path = out / "validation.json"
-        write_json(
-            validation_path,
-            {
-                "schema": "uscal.validation/1",
-                "mode": "truth",
-                "result": str(result_path),
-                **check.to_dict(),
-            },
-        )
-        written.append(validation_path)
-        report_path = None
-        if not args.no_report:
-            from uscal.calib.report import write_report
+    # every file lands in DIR together when the run succeeds (uscal._files); until then
+    # the capture and config are read back from the staging folder, as a user would:
+    # uscal nwire capture.igs.mha --config config.xml
+    config = read_calibration_config(files.config)
+    sequence = read_sequence(files.capture)
+    result = calibrate_nwire(
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        segmentation=config.segmentation,
+        tracker_lag_s=0.0,
+        speed_of_sound_m_per_s=args.speed_of_sound,
+    )
+    result_path = out / "result.json"
+    write_json(result_path, result.to_dict())
+    t_cal = time.perf_counter() - start - t_sim
+    truth = read_truth_json(files.truth)
+    check = validate_against_truth(
+        result.image_to_probe,
+        truth.image_to_probe,
+        truth.image_size,
+        tracker_lag_s=result.tracker_lag_s,
+        true_tracker_lag_s=truth.tracker_lag_s,
+    )
+    validation_path = out / "validation.json"
+    write_json(
+        validation_path,
+        {
+            "schema": "uscal.validation/1",
+            "mode": "truth",
+            "result": str(result_path),
+            **check.to_dict(),
+        },
+    )
+    report_path = None
+    if not args.no_report:
+        from uscal.calib.report import write_report
 
-            report_path = write_report(
-                result, report_dir, images=sequence.images, title="uscal demo (simulated)"
-            )
-    except BaseException:
-        for path in written:
-            path.unlink(missing_ok=True)
-        if new_report_dir:
-            shutil.rmtree(report_dir, ignore_errors=True)
-        raise
+        report_path = write_report(
+            result, out / "report", images=sequence.images, title="uscal demo (simulated)"
+        )
     cal = result.calibration
     sx, sy = g.spacing_mm_per_px
     ex, ey = result.spacing_mm_per_px
@@ -147,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         f"(mean <= {MEAN_BOUND_MM} mm, max <= {MAX_BOUND_MM} mm)"
     )
     for path in (files.capture, files.config, files.truth, result_path, validation_path):
-        print(f"wrote {path}")
+        print(f"wrote {final_path(path)}")
     if report_path is not None:
-        print(f"wrote {report_path}")
+        print(f"wrote {final_path(report_path)}")
     return 0

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from uscal._commands._capture import add_tracker_table_options, load_capture
+from uscal._files import Paths
 
 ORDER = 10
 
@@ -25,16 +25,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("capture", type=Path, help="sequence file or tracker table")
     parser.add_argument("--json", action="store_true", help="print JSON (schema uscal.info/1)")
     add_tracker_table_options(parser)
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, paths=lambda args: Paths(inputs=(args.capture,)))
 
 
 def run(args: argparse.Namespace) -> int:
+    from uscal._files import json_text
     from uscal.trackers.summary import summarize_sequence
 
     summary = summarize_sequence(load_capture(args.capture, args))
     if args.json:
-        json.dump(summary.to_dict(), sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        sys.stdout.write(json_text(summary.to_dict(), name=args.capture))
     else:
         print(summary.to_text())
     return 0

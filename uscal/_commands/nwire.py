@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import argparse
 import logging
-import shutil
 from pathlib import Path
 
-from uscal._commands._types import integer_at_least, speed_of_sound
+from uscal._commands._types import integer_in, number_in, speed_of_sound
+from uscal._files import Paths
 
 ORDER = 30
 
 logger = logging.getLogger(__name__)
+
+MAX_BOOTSTRAP = 2000
+"""Most --bootstrap resamples (each one re-fits the whole capture)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -48,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--validation", type=Path, metavar="CAPTURE2", help="independent capture to evaluate on"
     )
     parser.add_argument(
-        "--cross-validate", type=integer_at_least(2, "a number of blocks", "blocks"), metavar="K",
+        "--cross-validate", type=integer_in(2, 100, "a number of blocks", "blocks"), metavar="K",
         help="K-fold cross-validation over contiguous time blocks",
     )
     parser.add_argument(
@@ -56,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also estimate the tracker lag (the sweep must move back and forth)",
     )
     parser.add_argument(
-        "--tracker-lag", type=float, default=0.0, metavar="S",
+        "--tracker-lag", type=number_in(-5.0, 5.0, unit="s"), default=0.0, metavar="S",
         help="known tracker lag in s (start value with --estimate-lag; default 0)",
     )
     parser.add_argument(
@@ -79,17 +82,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="speed of sound the scanner assumes (default 1540)",
     )
     parser.add_argument(
-        "--tracker-rms", type=float, nargs=2, metavar=("PROBE_MM", "REFERENCE_MM"),
+        "--tracker-rms", type=number_in(0.0, 10.0, unit="mm"), nargs=2,
+        metavar=("PROBE_MM", "REFERENCE_MM"),
         help="the tracker's per-tool marker-fit RMS, added to the uncertainty as a pose "
         "error of each tool (4-marker passive layout, constant over the capture)",
     )
     parser.add_argument(
-        "--bootstrap", type=integer_at_least(20, "a number of resamples", "resamples"), default=0,
+        "--bootstrap", type=integer_in(20, MAX_BOOTSTRAP, "a number of resamples", "resamples"),
+        default=0,
         metavar="N",
         help="also re-fit N moving-block bootstrap resamples over time: checks the "
         "covariance and gives the calibration reproducibility (CR); nonlinear method only",
     )
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, paths=paths)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and outputs of ``run``, checked before the work (uscal._files)."""
+    return Paths(
+        inputs=(args.capture, args.config, args.validation),
+        files=(args.output, args.plus_xml),
+        folders=(args.report,),
+    )
 
 
 def _line(label: str, metrics) -> list[str]:
@@ -145,12 +159,42 @@ def _cr_text(cr_mm: dict) -> str:
     )
 
 
+def _check_usable(result, args: argparse.Namespace) -> None:
+    """DegenerateDataError unless the fit used frames and its figures are finite."""
+    import math
+
+    from uscal._errors import DegenerateDataError
+
+    cal = result.calibration
+    if cal.used == 0 or not math.isfinite(cal.reprojection_used.rms_mm):
+        lag = (
+            f"; --tracker-lag {args.tracker_lag:g} s needs a pose at each image time + lag"
+            if args.tracker_lag
+            else ""
+        )
+        raise DegenerateDataError(
+            f"{args.capture}: the fit used no frame ({cal.segmented} of {cal.frames} "
+            f"segmented{lag}): no result written"
+        )
+    val = result.validation
+    if val is not None and (val.segmented == 0 or not math.isfinite(val.reprojection.rms_mm)):
+        raise DegenerateDataError(
+            f"{args.validation}: no frame of the validation capture could be evaluated "
+            f"({val.segmented} of {val.frames} segmented)"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
+    from uscal._errors import InputError
     from uscal._files import write_json
     from uscal.calib.config import read_calibration_config
     from uscal.calib.nwire import calibrate_nwire
     from uscal.trackers.io import read_sequence
 
+    if args.bootstrap and args.method != "nonlinear":
+        raise InputError(
+            f"--bootstrap re-fits the nonlinear method only, not --method {args.method}"
+        )
     config = read_calibration_config(args.config)
     sequence = read_sequence(args.capture)
     validation = read_sequence(args.validation) if args.validation is not None else None
@@ -177,26 +221,17 @@ def run(args: argparse.Namespace) -> int:
         tools=default_tools(*args.tracker_rms) if args.tracker_rms else (),
         n_bootstrap=args.bootstrap,
     )
-    # the result JSON comes last; a refusal on the way removes what this run wrote
-    written: list[Path] = []
-    new_report = args.report is not None and not args.report.exists()
-    try:
-        if args.report is not None:
-            from uscal.calib.report import write_report
+    _check_usable(result, args)
+    # all three are committed together when the run succeeds (uscal._files)
+    if args.report is not None:
+        from uscal.calib.report import write_report
 
-            write_report(result, args.report, images=sequence.images, title=args.capture.name)
-        if args.plus_xml is not None:
-            from uscal.calib.plus_export import write_plus_config
+        write_report(result, args.report, images=sequence.images, title=args.capture.name)
+    if args.plus_xml is not None:
+        from uscal.calib.plus_export import write_plus_config
 
-            write_plus_config(result, config, args.plus_xml)
-            written.append(args.plus_xml)
-        write_json(args.output, result.to_dict())
-    except BaseException:
-        for path in written:
-            path.unlink(missing_ok=True)
-        if new_report:
-            shutil.rmtree(args.report, ignore_errors=True)
-        raise
+        write_plus_config(result, config, args.plus_xml)
+    write_json(args.output, result.to_dict())
     for line in summary_lines(result):
         print(line)
     print(f"wrote {args.output}")

@@ -4,18 +4,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+from uscal._commands._types import number_in
+from uscal._files import Paths
 
 ORDER = 20
 
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
+MIN_STL_TOLERANCE_MM = 0.005
+"""Finest STL tessellation tolerance, mm: a tenth of the default (a finer one only makes
+the file larger and the tessellation slower)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,14 +41,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--parts", metavar="DIR", help="also write each printable part as an STL")
     parser.add_argument(
         "--hole-diameter",
-        type=_positive_float,
+        type=number_in(0.0, 100.0, unit="mm", low_open=True),
         default=1.0,
         metavar="MM",
         help="wire hole diameter in mm (default 1.0)",
     )
     parser.add_argument(
         "--tolerance",
-        type=_positive_float,
+        type=number_in(MIN_STL_TOLERANCE_MM, 1.0, unit="mm"),
         default=None,
         metavar="MM",
         help="STL tessellation tolerance in mm (default 0.05)",
@@ -58,7 +56,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--no-labels", action="store_true", help="do not engrave the column and row labels"
     )
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, paths=paths)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and outputs of ``run``, checked before the work (uscal._files)."""
+    spec = args.phantom
+    is_spec = spec is not None and Path(spec).suffix.lower() in (".json", ".yaml", ".yml")
+    return Paths(
+        inputs=(Path(spec) if is_spec else None,),
+        files=(args.output, args.step, args.definition),
+        folders=(args.parts,),
+    )
 
 
 def run(args: argparse.Namespace) -> int:

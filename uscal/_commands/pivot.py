@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uscal._commands._types import non_negative, positive
+from uscal._commands._types import number_in
+from uscal._files import Paths
 
 ORDER = 25
 
@@ -36,14 +37,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--outlier-sigma",
-        type=positive,
+        type=number_in(1.0, 100.0),
         default=3.0,
         metavar="K",
         help="reject poses with a residual beyond K robust sigmas (default 3)",
     )
     p.add_argument(
         "--min-swing-deg",
-        type=non_negative,
+        type=number_in(0.0, 180.0, unit="deg"),
         default=15.0,
         metavar="DEG",
         help="smallest angular range of the poses (default 15, as PLUS)",
@@ -63,7 +64,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also write a PLUS CoordinateDefinitions fragment with StylusTipToStylus",
     )
     add_tracker_table_options(p)
-    p.set_defaults(run=run, transform_name="StylusToReference")
+    p.set_defaults(run=run, paths=paths, transform_name="StylusToReference")
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Input and outputs of ``run``, checked before the work (uscal._files)."""
+    return Paths(inputs=(args.recording,), files=(args.output, args.plus_xml))
 
 
 def run(args: argparse.Namespace) -> int:

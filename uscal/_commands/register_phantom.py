@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uscal._commands._types import non_negative, positive
+from uscal._commands._types import number_in
+from uscal._files import Paths
 
 ORDER = 26
 
@@ -59,35 +60,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--fle-mm",
-        type=non_negative,
+        type=number_in(0.0, 10.0, unit="mm"),
         metavar="MM",
         help="known fiducial localisation error for the expected TRE "
         "(default: estimated from the residuals)",
     )
     p.add_argument(
         "--tip-box-mm",
-        type=positive,
+        type=number_in(0.0, 100.0, unit="mm", low_open=True),
         default=1.5,
         metavar="MM",
         help="the resting tip stays within a box of this diagonal (default 1.5)",
     )
     p.add_argument(
         "--min-dwell-s",
-        type=positive,
+        type=number_in(0.0, 60.0, unit="s", low_open=True),
         default=1.0,
         metavar="S",
         help="shortest rest in a divot (default 1)",
     )
     p.add_argument(
         "--shaft-motion-mm",
-        type=positive,
+        type=number_in(0.0, 1000.0, unit="mm", low_open=True),
         default=30.0,
         metavar="MM",
         help="a point 10 cm up the shaft moves at least this much (default 30)",
     )
     p.add_argument(
         "--min-landmark-distance-mm",
-        type=positive,
+        type=number_in(0.0, 1000.0, unit="mm", low_open=True),
         default=15.0,
         metavar="MM",
         help="landmarks are at least this far apart (default 15)",
@@ -108,7 +109,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "config copied, or the phantom definition), for uscal nwire --config",
     )
     add_tracker_table_options(p)
-    p.set_defaults(run=run, transform_name="StylusToReference")
+    p.set_defaults(run=run, paths=paths, transform_name="StylusToReference")
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and outputs of ``run``, checked before the work (uscal._files)."""
+    return Paths(
+        inputs=(args.recording, args.config, args.stylus_calibration),
+        files=(args.output, args.plus_xml),
+    )
 
 
 def _tip_from_config(config: Path, stylus: str) -> tuple[object | None, str | None]:

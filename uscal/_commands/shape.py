@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uscal._commands._types import finite, integer_at_least, non_negative, positive
+from uscal._commands._types import integer_in, number_in, seed
+from uscal._files import Paths
 
 ORDER = 60
 
@@ -14,9 +15,11 @@ def _threshold(text: str) -> float | str:
     if text.lower() == "otsu":
         return "otsu"
     try:
-        return finite(text)
+        return number_in(0.0, 255.0)(text)
     except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(f"expected a number or 'otsu', got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected an 8-bit intensity level 0..255 or 'otsu', got {text!r}"
+        ) from None
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -89,62 +92,72 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     seg.add_argument(
         "--open-radius-px",
-        type=integer_at_least(0),
+        type=integer_in(0, 50, "a radius in px", "px"),
         default=1,
         metavar="PX",
         help="radius of the morphological opening (default 1)",
     )
     seg.add_argument(
         "--gate-px",
-        type=positive,
+        type=number_in(0.0, 10_000.0, unit="px", low_open=True),
         default=40.0,
         metavar="PX",
         help="search radius around the prediction (default 40)",
     )
     seg.add_argument(
         "--diameter-mm",
-        type=positive,
+        type=number_in(0.05, 50.0, unit="mm"),
         metavar="MM",
         help="catheter diameter: blobs outside 0.25-4x its cross-section's area "
         "are ignored (a size window in mm, converted with the spacing)",
     )
     seg.add_argument(
         "--min-area-px",
-        type=non_negative,
+        type=number_in(0.0, 1e8, unit="px"),
         default=12.0,
         metavar="PX",
         help="smallest blob, px (default 12; overridden by --diameter-mm)",
     )
     seg.add_argument(
         "--max-area-px",
-        type=positive,
+        type=number_in(0.0, 1e8, unit="px", low_open=True),
         metavar="PX",
         help="largest blob, px (default none; overridden by --diameter-mm)",
     )
     trk = p.add_argument_group("tracking")
     trk.add_argument(
         "--initial-px",
-        type=float,
+        type=number_in(-0.5, 100_000.0, unit="px"),
         nargs=2,
         metavar=("U", "V"),
         help="insertion point in the first frame (default: its largest blob)",
     )
     trk.add_argument(
         "--max-gap-frames",
-        type=integer_at_least(0),
+        type=integer_in(0, 100_000, "a number of frames", "frames"),
         default=10,
         metavar="N",
         help="bridge gaps of up to N frames without the catheter (default 10)",
     )
     trk.add_argument(
         "--max-lost-fraction",
-        type=non_negative,
+        type=number_in(0.0, 1.0),
         default=0.5,
         metavar="F",
         help="refuse the sweep when more than this fraction is lost (default 0.5)",
     )
-    trk.add_argument("--seed", type=int, default=0, help="seed of the particle filter (default 0)")
-    p.set_defaults(run=run)
+    trk.add_argument("--seed", type=seed, default=0, help="seed of the particle filter (default 0)")
+    p.set_defaults(run=run, paths=paths)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and outputs of ``run``, checked before the work (uscal._files)."""
+    cmm = None if args.cmm is None or args.cmm.startswith("thesis:") else Path(args.cmm)
+    return Paths(
+        inputs=(args.sweep, args.calibration, cmm),
+        files=(args.output,),
+        folders=(args.report,),
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -152,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from uscal._errors import InputError
+    from uscal._files import final_path
     from uscal.calib.result_io import read_calibration_json
     from uscal.shape.cmm import THESIS_CATHETERS, compare, read_cmm_csv, thesis_cmm_points
     from uscal.shape.reconstruct import reconstruct, write_centreline_csv
@@ -232,5 +246,5 @@ def run(args: argparse.Namespace) -> int:
             comparison=comparison,
             source=str(args.sweep),
         )
-        print(f"report: {', '.join(str(f) for f in files)}")
+        print(f"report: {', '.join(str(final_path(f)) for f in files)}")
     return 0

@@ -7,15 +7,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from uscal._commands._types import (
-    finite,
-    non_negative,
-    positive,
-    positive_int,
-    speed_of_sound,
-)
+from uscal._commands._types import integer_in, number_in, seed, speed_of_sound
+from uscal._files import Paths
 
 ORDER = 70
+
+
+def phantom_input(text: str) -> Path | None:
+    """The file a ``--phantom`` value names (None for a built-in name)."""
+    from uscal.phantoms.builtin import BUILTIN_NAMES
+
+    return None if text in BUILTIN_NAMES else Path(text)
 
 
 def load_phantom(text: str) -> Any:
@@ -53,17 +55,17 @@ def add_simulation_options(
     parser: argparse.ArgumentParser, *, frames: int = 100, tracker_noise_mm: float = 0.15
 ) -> None:
     """Options shared by ``uscal simulate nwire`` and ``uscal demo`` (with their defaults)."""
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     parser.add_argument(
         "--frames",
-        type=positive_int,
+        type=integer_in(2, 10**9, "a number of frames", "frames"),
         default=frames,
         metavar="N",
         help=f"frames (default {frames})",
     )
     parser.add_argument(
         "--image-size",
-        type=positive_int,
+        type=integer_in(16, 100_000, "a size in px", "px"),
         nargs=2,
         default=(640, 480),
         metavar=("W", "H"),
@@ -71,7 +73,7 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--spacing",
-        type=positive,
+        type=number_in(0.001, 10.0, unit="mm/px"),
         nargs=2,
         default=(0.1, 0.093),
         metavar=("SX", "SY"),
@@ -79,14 +81,14 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--frame-rate",
-        type=positive,
+        type=number_in(0.1, 1000.0, unit="Hz"),
         default=10.0,
         metavar="HZ",
         help="image rate (default 10)",
     )
     parser.add_argument(
         "--tracker-noise-mm",
-        type=non_negative,
+        type=number_in(0.0, 10.0, unit="mm"),
         nargs="+",
         default=[tracker_noise_mm],
         metavar="MM",
@@ -95,49 +97,49 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--noise-correlation-s",
-        type=non_negative,
+        type=number_in(0.0, 60.0, unit="s"),
         default=0.0,
         metavar="S",
         help="correlation time of the tracker noise (default 0: white)",
     )
     parser.add_argument(
         "--timestamp-jitter-s",
-        type=non_negative,
+        type=number_in(0.0, 0.1, unit="s"),
         default=0.0005,
         metavar="S",
         help="SD of the image timestamps about the acquisition times (default 0.0005)",
     )
     parser.add_argument(
         "--lag-s",
-        type=finite,
+        type=number_in(-5.0, 5.0, unit="s"),
         default=0.0,
         metavar="S",
         help="tracker lag: tracker timestamps late by S seconds (default 0)",
     )
     parser.add_argument(
         "--lose-wires",
-        type=non_negative,
+        type=number_in(0.0, 0.6),
         default=0.0,
         metavar="FRACTION",
         help="fraction of the sweep (0..0.6) spent sliding off the side or past the wire ends",
     )
     parser.add_argument(
         "--max-tilt-deg",
-        type=non_negative,
+        type=number_in(0.0, 60.0, unit="deg"),
         default=15.0,
         metavar="DEG",
         help="amplitude of the elevation tilt (default 15)",
     )
     parser.add_argument(
         "--max-yaw-deg",
-        type=non_negative,
+        type=number_in(0.0, 60.0, unit="deg"),
         default=15.0,
         metavar="DEG",
         help="amplitude of the yaw about the depth axis (default 15)",
     )
     parser.add_argument(
         "--max-roll-deg",
-        type=non_negative,
+        type=number_in(0.0, 60.0, unit="deg"),
         default=12.0,
         metavar="DEG",
         help="amplitude of the in-plane roll (default 12)",
@@ -147,7 +149,7 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--phantom-registration-error-mm",
-        type=non_negative,
+        type=number_in(0.0, 10.0, unit="mm"),
         default=0.0,
         metavar="MM",
         help="RMS error of the PhantomToReference written to config.xml over the wires "
@@ -170,14 +172,14 @@ def add_simulation_options(
     )
     parser.add_argument(
         "--dropout-probability",
-        type=non_negative,
+        type=number_in(0.0, 1.0),
         default=0.02,
         metavar="P",
         help="probability of a dark frame or dark side per frame (default 0.02)",
     )
     parser.add_argument(
         "--rotation-defect",
-        type=non_negative,
+        type=number_in(0.0, 0.1),
         default=0.0,
         metavar="D",
         help="write the tracker matrices orthonormal only to about D, as real EM and optical "
@@ -207,17 +209,64 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     nwire.add_argument("-o", "--output", type=Path, required=True, metavar="DIR")
     add_phantom_option(nwire)
     add_simulation_options(nwire)
-    nwire.set_defaults(run=run)
+    nwire.set_defaults(run=run, paths=paths)
     parser.set_defaults(run=_usage(parser))
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and the output folder of ``run``, checked before the work (uscal._files)."""
+    return Paths(inputs=(args.chain_from, phantom_input(args.phantom)), folders=(args.output,))
 
 
 def _usage(parser: argparse.ArgumentParser):
     def run_usage(args: argparse.Namespace) -> int:
-        parser.print_usage(sys.stderr)
-        print("uscal simulate: error: choose what to simulate (nwire)", file=sys.stderr)
+        print(
+            "uscal: error: simulate: choose what to simulate: nwire (see uscal simulate --help)",
+            file=sys.stderr,
+        )
         return 2
 
     return run_usage
+
+
+def _available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (None where there is none)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _check_fits_in_memory(n_frames: int, width: int, height: int) -> None:
+    """InputError, with the size it would need, when the simulation cannot fit in memory.
+
+    The uint8 frames are held about three times (rendered, compressed for the
+    file, read back by ``uscal demo``), plus the per-frame geometry (~2 KB) and
+    the float32 buffers of one frame being rendered.
+    """
+    from uscal._errors import InputError
+
+    needed = n_frames * (3 * width * height + 2048) + 64 * width * height
+    available = _available_memory_bytes()
+    if available is not None and needed > available:
+        raise InputError(
+            f"{n_frames} frames of {width}x{height} px would need about {_size(needed)} of "
+            f"memory, {_size(available)} is available: lower --frames or --image-size"
+        )
+
+
+def _size(n_bytes: float) -> str:
+    """``n_bytes`` in B, KB, ... PB (powers of 1000), 3 significant digits."""
+    units = ("B", "KB", "MB", "GB", "TB", "PB")
+    for unit in units[:-1]:
+        if n_bytes < 1000:
+            return f"{n_bytes:.3g} {unit}"
+        n_bytes /= 1000
+    return f"{n_bytes:.3g} {units[-1]}"
 
 
 def _chain_from(path: Path) -> dict[str, Any]:
@@ -253,8 +302,7 @@ def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any
     noise = args.tracker_noise_mm
     if len(noise) > 2:
         raise InputError(f"--tracker-noise-mm takes one or two values, got {len(noise)}")
-    if args.frames < 2:
-        raise InputError(f"--frames must be at least 2, got {args.frames}")
+    _check_fits_in_memory(args.frames, *args.image_size)
     phantom = load_phantom(args.phantom)
     chain: dict[str, Any] = {}
     if args.chain_from is not None:
@@ -262,7 +310,7 @@ def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any
     capture = simulate_nwire_capture(
         phantom,
         seed=args.seed,
-        bmode=BModeParameters(dropout_probability=min(args.dropout_probability, 1.0)),
+        bmode=BModeParameters(dropout_probability=args.dropout_probability),
         n_frames=args.frames,
         image_size_px=tuple(args.image_size),
         spacing_mm_per_px=tuple(args.spacing),
@@ -302,6 +350,8 @@ def run(args: argparse.Namespace) -> int:
         f"{g.spacing_mm_per_px[1]:g} mm/px; every wire visible in {int(g.all_visible.sum())}, "
         f"{dropouts} dropout(s); tracker lag {g.tracker_lag_s * 1000:g} ms"
     )
+    from uscal._files import final_path
+
     for path in (files.capture, files.config, files.truth):
-        print(f"wrote {path}")
+        print(f"wrote {final_path(path)}")
     return 0

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uscal._commands._types import integer_at_least, positive
+from uscal._commands._types import integer_in, number_in, seed
+from uscal._files import Paths
 
 ORDER = 40
 
@@ -33,29 +34,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--probe-transform", default="ProbeToReference", metavar="NAME",
                    help="pose of the probe, derived through the transform repository "
                         "(default: ProbeToReference)")
-    p.add_argument("--max-lag", type=positive, default=0.5, metavar="S",
+    p.add_argument("--max-lag", type=number_in(0.0, 10.0, unit="s", low_open=True), default=0.5,
+                   metavar="S",
                    help="search the lag in [-S, +S] seconds (default 0.5)")
     p.add_argument("--metric", choices=("ssd", "correlation"), default="ssd",
                    help="cost of the normalised signals (default ssd; same minimiser)")
     p.add_argument("--signal", choices=("line", "nwire"), default="line",
                    help="video signal: a bright line (water-tank bottom) or the N-wire dots "
                         "(needs --config)")
-    p.add_argument("--roi", type=int, nargs=4, metavar=("U_MIN", "V_MIN", "U_MAX", "V_MAX"),
+    p.add_argument("--roi", type=integer_in(0, 100_000, "a pixel index", "px"), nargs=4,
+                   metavar=("U_MIN", "V_MIN", "U_MAX", "V_MAX"),
                    help="region of interest of the line, px, inclusive (default: whole image)")
     p.add_argument("--background", choices=("auto", "none", "median"), default="auto",
                    help="line signal: remove each pixel's median over time first (median), "
                         "never (none, as PLUS), or when the raw line hardly moves (auto)")
     p.add_argument("--config", type=Path, metavar="PLUSCONFIG.xml",
                    help="PLUS device set with the phantom and Segmentation (for --signal nwire)")
-    p.add_argument("--bootstrap", type=integer_at_least(20, "a number of resamples", "resamples"),
+    p.add_argument("--bootstrap", type=integer_in(20, 10_000, "a number of resamples", "resamples"),
                    default=200, metavar="B",
                    help="block-bootstrap resamples for the lag's sd (default 200)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the bootstrap (default 0)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="lag.json",
                    help="result (uscal.lag/1 JSON)")
     p.add_argument("--report", type=Path, metavar="DIR",
                    help="write the cost curve and the aligned signals as PNG into DIR")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, paths=paths)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and outputs of ``run``, checked before the work (uscal._files)."""
+    return Paths(
+        inputs=(args.video, args.tracker, args.config),
+        files=(args.output,),
+        folders=(args.report,),
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     from uscal._errors import InputError
-    from uscal._files import write_json
+    from uscal._files import final_path, write_json
     from uscal.calib.temporal import temporal_calibration, write_temporal_report
     from uscal.trackers.io import read_sequence
 
@@ -108,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.report is not None:
         for path in write_temporal_report(result, args.report):
-            log.info("wrote %s", path)
+            log.info("wrote %s", final_path(path))
     write_json(args.output, result.to_dict())
     print(
         f"tracker lag {1e3 * result.tracker_lag_s:.2f} ms (sd {1e3 * result.sd_s:.2f} ms), "

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
-from uscal._commands._types import positive
+from uscal._commands._types import number_in
+from uscal._files import Paths
 
 ORDER = 40
 
@@ -49,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", action="store_true", help=f"print JSON (schema {SCHEMA})")
     parser.add_argument(
         "--tolerance-mm",
-        type=positive,
+        type=number_in(0.0, 1000.0, unit="mm", low_open=True),
         metavar="T",
         help="PASS if the checked statistic is <= T mm (exit 0), else FAIL (exit 1)",
     )
@@ -60,7 +60,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="what --tolerance-mm checks: the mean (default) or the max of the mapped-point "
         "error (--truth), PRE3D (--capture) or PRA (--points)",
     )
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, paths=paths)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """The files ``run`` reads (it writes none)."""
+    return Paths(inputs=(args.result, args.truth, args.capture, args.points, args.config))
 
 
 def _truth(args: argparse.Namespace, chain: Any) -> tuple[dict[str, Any], list[str], dict]:
@@ -139,6 +144,7 @@ def _points(args: argparse.Namespace, chain: Any) -> tuple[dict[str, Any], list[
 
 
 def run(args: argparse.Namespace) -> int:
+    from uscal._files import json_text
     from uscal.calib.result_io import read_calibration_json
 
     chain = read_calibration_json(args.result)
@@ -166,8 +172,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         out = {"schema": SCHEMA, "mode": mode, "result": str(args.result), **body}
         out["check"] = verdict
-        json.dump(out, sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        sys.stdout.write(json_text(out, name="validation"))
     else:
         for line in lines:
             print(line)

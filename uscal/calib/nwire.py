@@ -312,6 +312,10 @@ def _capture(
     segmentation: Any,
     fiducials: Any,
 ) -> _Capture:
+    from uscal.trackers.interpolate import check_increasing
+
+    # the frames' times order the cross-validation blocks, the bootstrap and the lag
+    check_increasing(sequence.timestamps_s, name=f"{sequence.source or 'capture'}: timestamps")
     n, n_wires = sequence.n_frames, len(phantom.wire_names)
     p2r, pose_ok = probe_to_reference_of(sequence)
     if fiducials is None:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal._files import atomic_output, atomic_path, output_folder
+from uscal._files import all_or_nothing, atomic_output, atomic_path, output_folder
 from uscal.calib.middle_wire import middle_wire_points, wire_image_points, wire_lines
 from uscal.trackers.se3 import invert
 
@@ -219,6 +219,7 @@ def _metrics_rows(label: str, d: dict) -> str:
     )
 
 
+@all_or_nothing
 def write_report(
     result, directory: str | os.PathLike[str], *, images=None, title: str = "N-wire calibration"
 ) -> Path:

@@ -68,6 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import DegenerateDataError, InputError, NoTransformPathError, TimestampError
+from uscal._files import all_or_nothing
 from uscal._progress import progress
 from uscal._validation import check_choice
 from uscal.calib._resampling import default_block_length, moving_block_indices
@@ -1169,6 +1170,7 @@ def temporal_calibration(
     )
 
 
+@all_or_nothing
 def write_temporal_report(result: TemporalCalibration, directory: str | Path) -> list[Path]:
     """Write the report figures of a temporal calibration into ``directory``.
 

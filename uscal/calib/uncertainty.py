@@ -81,6 +81,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError, UscalError
+from uscal._files import all_or_nothing
 from uscal.calib._resampling import default_block_length, moving_block_indices
 
 logger = logging.getLogger(__name__)
@@ -1291,6 +1292,7 @@ def _nwire_bootstrap(
     return boot, np.stack(matrices)
 
 
+@all_or_nothing
 def write_uncertainty_report(unc: NWireUncertainty, directory: str | Path) -> list[Path]:
     """Write ``error_map.png`` (the 95% radius over the image) into ``directory``."""
     from uscal._files import output_folder

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from uscal import __version__
 from uscal._errors import PhantomGeometryError
-from uscal._files import atomic_path
+from uscal._files import all_or_nothing, atomic_path
 from uscal.phantoms.geometry import PhantomGeometry
 from uscal.phantoms.meshcheck import MeshReport, mesh_report
 from uscal.phantoms.plus_xml import write_phantom_definition
@@ -89,6 +89,7 @@ def _write_checked_stl(
     return report
 
 
+@all_or_nothing  # the STL, STEP, parts and PLUS XML together, or none
 def generate_phantom(
     geometry: PhantomGeometry,
     stl_path: str | os.PathLike[str],

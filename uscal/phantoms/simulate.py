@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
-from uscal._files import atomic_output, output_folder, write_json
+from uscal._files import all_or_nothing, atomic_output, output_folder, write_json
 from uscal._validation import as_transform
 from uscal.phantoms._bmode import BModeParameters, render_frames
 from uscal.phantoms._trajectory import (
@@ -885,6 +885,7 @@ def with_rotation_defects(
     return stack
 
 
+@all_or_nothing
 def write_simulated_capture(
     capture: SimulatedCapture,
     directory: str | os.PathLike[str],
@@ -915,22 +916,13 @@ def write_simulated_capture(
 
     folder = output_folder(directory)
     files = CaptureFiles(folder / CAPTURE_FILE, folder / CONFIG_FILE, folder / TRUTH_FILE)
-    written: list[Path] = []
-    try:
-        write_sequence(capture.to_sequence(rotation_defect=rotation_defect), files.capture)
-        written.append(files.capture)
-        root = device_set_config(capture, phantom_to_reference=phantom_to_reference)
-        ET.indent(root)
-        with atomic_output(files.config) as handle:
-            handle.write('<?xml version="1.0" encoding="utf-8"?>\n')
-            handle.write(ET.tostring(root, encoding="unicode") + "\n")
-        written.append(files.config)
-        write_json(files.truth, capture.truth_dict())
-        written.append(files.truth)
-    except BaseException:
-        for path in written:
-            path.unlink(missing_ok=True)
-        raise
+    write_sequence(capture.to_sequence(rotation_defect=rotation_defect), files.capture)
+    root = device_set_config(capture, phantom_to_reference=phantom_to_reference)
+    ET.indent(root)
+    with atomic_output(files.config) as handle:
+        handle.write('<?xml version="1.0" encoding="utf-8"?>\n')
+        handle.write(ET.tostring(root, encoding="unicode") + "\n")
+    write_json(files.truth, capture.truth_dict())
     logger.info("wrote %s, %s, %s", *(p.name for p in (files.capture, files.config, files.truth)))
     return files
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from uscal._files import atomic_path, output_folder, write_json
+from uscal._files import all_or_nothing, atomic_path, output_folder, write_json
 from uscal.shape.cmm import CMMComparison, _Polylines, cmm_curve
 from uscal.shape.reconstruct import Centreline
 
@@ -136,6 +136,7 @@ def plot_track_uv(path: str | os.PathLike[str], centreline: Centreline) -> None:
     plt.close(fig)
 
 
+@all_or_nothing
 def write_shape_report(
     directory: str | os.PathLike[str],
     centreline: Centreline,

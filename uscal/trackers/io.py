@@ -54,7 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import SequenceFormatError
-from uscal._files import atomic_output
+from uscal._files import all_or_nothing, atomic_output
 from uscal.trackers import _metaio
 from uscal.trackers._rigid import project_rigid
 from uscal.trackers.sequence import TrackedSequence
@@ -945,6 +945,7 @@ def _metaio_header_lines(
     return lines
 
 
+@all_or_nothing  # a detached .mhd: header and data file together, or neither
 def _write_metaio(
     sequence: TrackedSequence, path: Path, *, compress: bool, level: int, detached: bool
 ) -> None:
@@ -981,12 +982,8 @@ def _write_metaio(
         compressed_size=size if compressed else None,
         data_file=data_name,
     )
-    try:
-        with atomic_output(path, "wb") as handle:
-            handle.write(("\n".join(header) + "\n").encode("latin-1"))
-    except BaseException:
-        data_path.unlink(missing_ok=True)
-        raise
+    with atomic_output(path, "wb") as handle:
+        handle.write(("\n".join(header) + "\n").encode("latin-1"))
 
 
 def _write_nrrd(sequence: TrackedSequence, path: Path, *, compress: bool, level: int) -> None:

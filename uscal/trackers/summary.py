@@ -160,8 +160,9 @@ class SequenceSummary:
             lines.append("duration:    n/a (fewer than 2 timestamps)")
         else:
             lines.append(f"duration:    {self.duration_s:.3f} s")
+            rate = "n/a" if self.frame_rate_hz is None else f"{self.frame_rate_hz:.3f} Hz"
             lines.append(
-                f"frame rate:  {self.frame_rate_hz:.3f} Hz mean; "
+                f"frame rate:  {rate} mean; "
                 f"interval {ms(self.interval_mean_s)} +/- {ms(self.interval_sd_s)} (jitter, sd), "
                 f"min {ms(self.interval_min_s)}, max {ms(self.interval_max_s)}"
             )
