@@ -284,10 +284,12 @@ class OutputSet:
     @contextmanager
     def temp_path(self, path: PathLike) -> Iterator[Path]:
         """A temporary path that becomes ``path`` (at the commit, or in a staging folder)."""
-        found = self._staging_of(_key(path))
-        if found is not None:
-            root, rel = found
-            with _direct_path(root / rel) as tmp:
+        key = _key(path)
+        found = self._staging_of(key)
+        if found is not None or any(_key(f.temp) == key for f in self._files.values()):
+            # this run's own staging: a writer handed a staged name writes it at once
+            root, rel = found if found is not None else (Path(path), "")
+            with _direct_path(root / rel if rel else root) as tmp:
                 yield tmp
             return
         entry = self._files[_key(self.add_file(path))]

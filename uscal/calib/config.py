@@ -24,7 +24,42 @@ from uscal.phantoms.model import PhantomDefinition
 if TYPE_CHECKING:
     from uscal.trackers.repository import TransformRepository
 
-__all__ = ["CalibrationConfig", "read_calibration_config", "stored_transform"]
+__all__ = [
+    "CalibrationConfig",
+    "check_segmentation_ranges",
+    "read_calibration_config",
+    "stored_transform",
+]
+
+# PLUS attribute -> (field of SegmentationParameters, lowest, highest value accepted).
+# The ranges hold every real PLUS config with room to spare (PLUS's defaults are
+# 0.078 mm/px, 0.27 mm, 2 mm, 10 %, 10 deg, -70/70 deg, 10 mm, 10 %, 0.6 mm, 20);
+# beyond them a value is a typo, and some would make the detection allocate
+# or loop without end (a 1e9 mm opening disk).
+_SEGMENTATION_RANGES: dict[str, tuple[str, float, float]] = {
+    "ApproximateSpacingMmPerPixel": ("approximate_spacing_mm_per_pixel", 0.001, 10.0),
+    "MorphologicalOpeningCircleRadiusMm": ("morphological_opening_circle_radius_mm", 0.0, 20.0),
+    "MorphologicalOpeningBarSizeMm": ("morphological_opening_bar_size_mm", 0.0, 100.0),
+    "MaxLinePairDistanceErrorPercent": ("max_line_pair_distance_error_percent", 0.0, 100.0),
+    "AngleToleranceDegrees": ("angle_tolerance_degrees", 0.0, 90.0),
+    "MaxAngleDifferenceDegrees": ("max_angle_difference_degrees", -180.0, 180.0),
+    "MinThetaDegrees": ("min_theta_degrees", -180.0, 180.0),
+    "MaxThetaDegrees": ("max_theta_degrees", -180.0, 180.0),
+    "MaxLineShiftMm": ("max_line_shift_mm", 0.0, 1000.0),
+    "ThresholdImagePercent": ("threshold_image_percent", 0.0, 100.0),
+    "CollinearPointsMaxDistanceFromLineMm": (
+        "collinear_points_max_distance_from_line_mm", 0.0, 100.0,
+    ),
+    "NumberOfMaximumFiducialPointCandidates": (
+        "number_of_maximum_fiducial_point_candidates", 3, 100,
+    ),
+}
+
+MAX_OPENING_DISK_RADIUS_PX = 32
+"""Largest opening disk, px (PLUS's default is 3.5 px; the opening's cost grows as r^2)."""
+
+MAX_OPENING_BAR_HALF_LENGTH_PX = 500
+"""Largest half length of the line top-hats, px (PLUS's default is 26 px)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,7 +172,7 @@ def read_calibration_config(path: str | os.PathLike[str]) -> CalibrationConfig:
     matrix, error = stored_transform(
         repo, "Phantom", "Reference", source, hint="; register the phantom first"
     )
-    segmentation = segmentation_parameters_from_config(source)
+    segmentation = check_segmentation_ranges(segmentation_parameters_from_config(source), source)
     return CalibrationConfig(
         phantom=phantom,
         phantom_to_reference=matrix,
@@ -146,3 +181,43 @@ def read_calibration_config(path: str | os.PathLike[str]) -> CalibrationConfig:
         coordinate_definitions=repo,
         source=str(source),
     )
+
+
+def check_segmentation_ranges(segmentation: Any, source: str | os.PathLike[str]) -> Any:
+    """Return ``segmentation`` or raise ConfigError for a value outside its range.
+
+    Parameters
+    ----------
+    segmentation : SegmentationParameters
+        As parsed from ``<Segmentation>`` (each value already finite and signed right).
+    source : the config file, for the message.
+
+    Raises
+    ------
+    ConfigError
+        A value outside :data:`_SEGMENTATION_RANGES`, or an opening kernel larger
+        than :data:`MAX_OPENING_DISK_RADIUS_PX` / :data:`MAX_OPENING_BAR_HALF_LENGTH_PX`
+        once converted with ApproximateSpacingMmPerPixel; the message names the attribute.
+    """
+    for attribute, (name, low, high) in _SEGMENTATION_RANGES.items():
+        value = getattr(segmentation, name)
+        if not low <= value <= high:
+            raise ConfigError(
+                f"{source}: Segmentation {attribute}={value:g} is out of range "
+                f"({low:g}..{high:g})"
+            )
+    spacing = segmentation.approximate_spacing_mm_per_pixel
+    kernels = (
+        ("MorphologicalOpeningCircleRadiusMm", "morphological_opening_circle_radius_mm",
+         MAX_OPENING_DISK_RADIUS_PX),
+        ("MorphologicalOpeningBarSizeMm", "morphological_opening_bar_size_mm",
+         MAX_OPENING_BAR_HALF_LENGTH_PX),
+    )
+    for attribute, name, most_px in kernels:
+        value_mm = getattr(segmentation, name)
+        if value_mm / spacing > most_px:
+            raise ConfigError(
+                f"{source}: Segmentation {attribute}={value_mm:g} is {value_mm / spacing:.0f} px "
+                f"at ApproximateSpacingMmPerPixel={spacing:g}; at most {most_px} px"
+            )
+    return segmentation
