@@ -43,11 +43,25 @@ class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line ``uscal: error: ...``, exit 2."""
 
     def error(self, message: str) -> NoReturn:
-        command = self.prog.removeprefix("uscal").strip()
-        where = f"{command}: " if command else ""
-        help_command = " ".join(("uscal", command, "--help")) if command else "uscal --help"
-        text = " ".join(message.split())
-        self.exit(2, f"uscal: error: {where}{text} (see {help_command})\n")
+        _usage_error(self.prog.removeprefix("uscal").strip(), message)
+
+    def parse_args(self, args=None, namespace=None):  # type: ignore[override]
+        """As argparse's, with unknown arguments blamed on the subcommand that got them."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            words = [getattr(parsed, "command", None), getattr(parsed, "kind", None)]
+            command = " ".join(w for w in words if w)
+            _usage_error(command, f"unrecognized arguments: {' '.join(extras)}")
+        return parsed
+
+
+def _usage_error(command: str, message: str) -> NoReturn:
+    """Print ``uscal: error: <command>: <message> (see uscal <command> --help)``; exit 2."""
+    where = f"{command}: " if command else ""
+    help_command = " ".join(("uscal", command, "--help")) if command else "uscal --help"
+    text = " ".join(message.split())
+    sys.stderr.write(f"uscal: error: {where}{text} (see {help_command})\n")
+    sys.exit(2)
 
 
 def build_parser() -> argparse.ArgumentParser:

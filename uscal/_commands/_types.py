@@ -97,6 +97,7 @@ def number_in(
         return value
 
     parse.__name__ = "number"
+    parse.bounds = (low, high, low_open)  # type: ignore[attr-defined]  # for the tests
     return parse
 
 
@@ -118,6 +119,7 @@ def integer_in(
         return value
 
     parse.__name__ = what
+    parse.bounds = (low, high, False)  # type: ignore[attr-defined]  # for the tests
     return parse
 
 

@@ -249,6 +249,8 @@ def read_phantom_spec(path: str | os.PathLike[str]) -> PhantomGeometry:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+        except RecursionError:  # PyYAML's composer recurses once per nesting level
+            raise ConfigError(f"{path}: YAML nested too deep for a phantom spec") from None
     else:
         try:
             data = json.loads(text)
