@@ -1,5 +1,9 @@
 import sys
 
-from uscal.cli import main
+try:
+    from uscal.cli import main
+except KeyboardInterrupt:  # Ctrl-C while Python imports the CLI: the same one line
+    sys.stderr.write("uscal: interrupted\n")
+    sys.exit(130)
 
 sys.exit(main())

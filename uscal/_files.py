@@ -166,6 +166,8 @@ class OutputSet:
             if _key(path) in seen:
                 raise InputError(f"{path}: given for two outputs; give each output its own path")
             seen.add(_key(path))
+        for path, _ in outs:  # the worst mistake first: an output that is an input
+            self._check_output(path)
         for path, is_folder in outs:
             if is_folder:
                 self.add_folder(path)

@@ -28,6 +28,7 @@ import argparse
 import importlib
 import io
 import logging
+import os
 import pkgutil
 import sys
 import warnings
@@ -118,12 +119,25 @@ def _held_output(verbose: bool) -> Iterator[list[bool]]:
         root.removeHandler(handler)
         root.setLevel(level)
     if ok[0]:
-        stdout.write(buffer.getvalue())
-        stdout.flush()
+        try:
+            stdout.write(buffer.getvalue())
+            stdout.flush()
+        except BrokenPipeError:  # `uscal info x | head -1`: the reader has gone, not an error
+            _silence(stdout)
         for record in held.records:
             stream.handle(record)
         for w in caught:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+
+
+def _silence(stream: io.TextIOBase) -> None:
+    """Point ``stream``'s descriptor at /dev/null so that Python's flush at exit is quiet."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, io.UnsupportedOperation):
+        pass
 
 
 def _run(args: argparse.Namespace) -> int:

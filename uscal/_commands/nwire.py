@@ -178,9 +178,10 @@ def _check_usable(result, args: argparse.Namespace) -> None:
         )
     val = result.validation
     if val is not None and (val.segmented == 0 or not math.isfinite(val.reprojection.rms_mm)):
+        lag = args.tracker_lag and f", none with a pose at image time + {args.tracker_lag:g} s"
         raise DegenerateDataError(
             f"{args.validation}: no frame of the validation capture could be evaluated "
-            f"({val.segmented} of {val.frames} segmented)"
+            f"({val.segmented} of {val.frames} segmented{lag or ''})"
         )
 
 
