@@ -123,7 +123,7 @@ def test_hostile_output_folder(command, hostile, work: Workspace, capsys):
         new, pattern = "/proc/self/uscal-report", "cannot create the folder"
     else:
         inputs = [str(p) for p in declared.inputs if p is not None and Path(p).exists()]
-        new, pattern = inputs[0], "exists and is not a folder"
+        new, pattern = inputs[0], "is also an input"
     argv = _replace(argv, target, new)
     before = work.snapshot()
     assert_contract(run_main(argv, capsys), before, work.root, pattern)
