@@ -204,20 +204,27 @@ def inputs(tmp_path_factory, real_capture_path: Path, fcal20_config_path: Path) 
         "small": small, "config": config, "pivot": pivot, "landmarks": landmarks,
         "stylus": stylus, "video": video, "tracker": tracker, "sweep": sweep,
         "calibration": calibration, "result": result, "truth": truth,
-        **_hostile_inputs(folder, small, config),
+        **_hostile_inputs(folder, small, config, landmarks),
     }
 
 
-def _hostile_inputs(folder: Path, small: Path, config: Path) -> dict[str, Path]:
+TIMESTAMPS: dict[str, Callable[[int, bytes], bytes]] = {
+    "ts_nan": lambda i, t: b"nan",
+    "ts_inf": lambda i, t: b"inf" if i == 3 else t,
+    "ts_equal": lambda i, t: b"5.0",
+}
+
+
+def _hostile_inputs(folder: Path, small: Path, config: Path, landmarks: Path) -> dict[str, Path]:
     """Inputs with one thing wrong: timestamps, a Segmentation value, a CSV, a YAML spec."""
     bad = folder / "bad"
     bad.mkdir()
-    out = {
-        "ts_nan": _with_timestamps(small, bad / "ts_nan.igs.mha", lambda i, t: b"nan"),
-        "ts_inf": _with_timestamps(small, bad / "ts_inf.igs.mha",
-                                   lambda i, t: b"inf" if i == 3 else t),
-        "ts_equal": _with_timestamps(small, bad / "ts_equal.igs.mha", lambda i, t: b"5.0"),
-    }
+    out = {}
+    for name, change in TIMESTAMPS.items():
+        out[name] = _with_timestamps(small, bad / f"{name}.igs.mha", change)
+        out[f"landmarks_{name}"] = _with_timestamps(
+            landmarks, bad / f"landmarks_{name}.igs.mha", change
+        )
     text = config.read_text(encoding="utf-8")
     huge = bad / "huge_opening.xml"
     huge.write_text(re.sub(r'MorphologicalOpeningCircleRadiusMm="[^"]*"',

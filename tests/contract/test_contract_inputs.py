@@ -65,6 +65,14 @@ def test_timestamps_nan_inf_or_all_equal(bad, template, refuse, work: Workspace,
         assert_ok_or_refused(outcome, before, work.root)
 
 
+@pytest.mark.parametrize("bad", ["ts_nan", "ts_inf", "ts_equal"])
+def test_landmark_recording_timestamps(bad, work: Workspace, capsys):
+    argv = work.argv(BASE["register-phantom"], landmarks=str(work.input(f"landmarks_{bad}")))
+    before = work.snapshot()
+    pattern = r"landmarks_ts_\w+\.igs\.mha: timestamps"
+    assert_contract(run_main(argv, capsys), before, work.root, pattern)
+
+
 TABLES = ["csv_empty", "csv_header_only", "csv_text_cells", "csv_ragged", "csv_nan_time",
           "csv_binary", "csv_zero_quaternion", "csv_huge"]
 TABLE_COMMANDS = {

@@ -144,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     from uscal.calib.pivot import stylus_tip_to_stylus
     from uscal.calib.registration import DetectionParameters, register_phantom
     from uscal.calib.stylus_io import read_stylus_calibration, write_registration_plus_xml
+    from uscal.trackers.interpolate import check_increasing
 
     log = logging.getLogger("uscal.register_phantom")
     params = DetectionParameters(
@@ -171,6 +172,8 @@ def run(args: argparse.Namespace) -> int:
     if calibration is None and args.no_refine_tip:
         raise InputError("--no-refine-tip needs a stylus calibration (--stylus-calibration)")
     sequence, poses, valid = load_stylus_poses(args)
+    # touches are found by their duration: the times must be usable
+    check_increasing(sequence.timestamps_s, name=f"{args.recording}: timestamps")
     result = register_phantom(
         poses,
         valid,

@@ -213,10 +213,14 @@ def read_tracker_csv(
     n = len(table)
     poses = np.tile(np.eye(4), (n, 1, 1))
     if quaternion_columns is not None:
-        norms = np.linalg.norm(np.where(np.isfinite(rotations), rotations, 0.0), axis=1)
-        zero = ok & (norms < 1e-9)
+        with np.errstate(over="ignore"):  # a 1e300 component overflows: invalid below
+            norms = np.linalg.norm(np.where(np.isfinite(rotations), rotations, 0.0), axis=1)
+        zero = ok & ((norms < 1e-9) | ~np.isfinite(norms))
         if zero.any():
-            notes.append(f"{name}: {int(zero.sum())} samples with a zero quaternion marked invalid")
+            notes.append(
+                f"{name}: {int(zero.sum())} samples with a zero or overflowing quaternion "
+                "marked invalid"
+            )
         ok &= ~zero
         if ok.any():
             poses[ok] = pose_from_quaternion(rotations[ok], positions[ok], order=quaternion_order)  # type: ignore[arg-type]
