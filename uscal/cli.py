@@ -187,5 +187,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def entry_point() -> NoReturn:
+    """The ``uscal`` executable (and ``python -m uscal``): :func:`main`, then exit with its code."""
+    code = main()
+    if code == 130:
+        # CPython exits by re-raising SIGINT (status -2, not 130) when a KeyboardInterrupt
+        # went through an exec() of a string, as a lazily imported numpy or scipy module
+        # does, even though main() handled it; everything is cleaned up by now.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    sys.exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry_point()
