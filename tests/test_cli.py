@@ -36,3 +36,65 @@ def test_help_does_not_import_cadquery() -> None:
         "assert 'cadquery' not in sys.modules, 'cadquery imported by the CLI parser'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def _patched_info(monkeypatch, body) -> None:
+    import uscal._commands.info as info
+
+    monkeypatch.setattr(info, "run", body)
+
+
+def test_a_failed_run_prints_only_its_error_line(monkeypatch, capsys, tmp_path) -> None:
+    import logging
+    import warnings
+
+    from uscal._errors import InputError
+
+    def warns_then_fails(args):
+        print("a result line")
+        logging.getLogger("uscal.test").warning("a warning")
+        warnings.warn("a python warning", UserWarning, stacklevel=1)
+        raise InputError("the error")
+
+    _patched_info(monkeypatch, warns_then_fails)
+    assert main(["info", str(tmp_path / "x.igs.mha")]) == 2
+    captured = capsys.readouterr()
+    assert (captured.out, captured.err) == ("", "uscal: error: the error\n")
+
+
+def test_a_successful_run_prints_its_warnings_after_its_output(monkeypatch, capsys, tmp_path):
+    import logging
+    import warnings
+
+    def warns(args):
+        logging.getLogger("uscal.test").warning("a warning")
+        print("a result line")
+        return 0
+
+    _patched_info(monkeypatch, warns)
+    assert main(["info", str(tmp_path / "x.igs.mha")]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == "a result line\n"
+    assert captured.err == "uscal: a warning\n"
+
+    def python_warning(args):
+        warnings.warn("careful", UserWarning, stacklevel=1)
+        return 0
+
+    _patched_info(monkeypatch, python_warning)
+    with pytest.warns(UserWarning, match="careful"):
+        assert main(["info", str(tmp_path / "x.igs.mha")]) == 0
+
+
+def test_verbose_streams_the_log(monkeypatch, capsys, tmp_path) -> None:
+    import logging
+
+    from uscal._errors import InputError
+
+    def logs_then_fails(args):
+        logging.getLogger("uscal.test").info("step one")
+        raise InputError("the error")
+
+    _patched_info(monkeypatch, logs_then_fails)
+    assert main(["-v", "info", str(tmp_path / "x.igs.mha")]) == 2
+    assert capsys.readouterr().err == "uscal: step one\nuscal: error: the error\n"

@@ -244,3 +244,35 @@ def test_property_a_failed_transaction_changes_nothing(
             write_json(root / name, {"i": i})
         raise Boom
     assert tree(root) == before
+
+
+def test_a_writer_handed_a_staged_name_writes_it_at_once(tmp_path: Path) -> None:
+    """cadquery's export is given atomic_path's temporary name and wraps it in atomic_path
+    again; the mesh check then reads that name before the commit."""
+    target = tmp_path / "mesh.stl"
+    with outputs(files=[target]), atomic_path(target) as outer:
+        with atomic_path(outer) as inner:
+            inner.write_bytes(b"solid")
+        assert outer.read_bytes() == b"solid"
+        assert not target.exists()
+    assert target.read_bytes() == b"solid"
+    assert [p.name for p in tmp_path.iterdir()] == ["mesh.stl"]
+
+
+def test_all_or_nothing_maps_returned_dataclass_paths(tmp_path: Path) -> None:
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Written:
+        first: Path
+        count: int
+
+    @all_or_nothing
+    def write(folder: Path) -> Written:
+        out = output_folder(folder)
+        write_json(out / "a.json", {})
+        return Written(out / "a.json", 1)
+
+    written = write(tmp_path / "f")
+    assert written == Written(tmp_path / "f" / "a.json", 1)
+    assert written.first.is_file()
