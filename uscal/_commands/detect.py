@@ -7,6 +7,8 @@ import re
 from collections import Counter
 from pathlib import Path
 
+from uscal._files import Paths
+
 ORDER = 29
 
 TOP_REASONS = 5
@@ -36,6 +38,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="dots file (schema uscal.dots/1)",
     )
     parser.set_defaults(run=run)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and outputs of ``run``, checked before the work (uscal._files)."""
+    return Paths(inputs=(args.capture, args.config), files=(args.output,))
 
 
 def reason_kind(status: str) -> str:
@@ -76,7 +83,7 @@ def summary_lines(dots: dict) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from uscal._errors import InputError
-    from uscal._files import write_json
+    from uscal._files import final_path, write_json
     from uscal.calib.config import read_detection_config
     from uscal.calib.detection import detect_capture
     from uscal.calib.dots_io import dots_to_dict
@@ -98,5 +105,5 @@ def run(args: argparse.Namespace) -> int:
     write_json(args.output, dots)
     for line in summary_lines(dots):
         print(line)
-    print(f"wrote {args.output}")
+    print(f"wrote {final_path(args.output)}")
     return 0
