@@ -39,8 +39,11 @@ def test_demo_result_is_within_the_accuracy_target(demo_run: tuple[Path, str, in
     out, _, _ = demo_run
     check = json.loads((out / "validation.json").read_text(encoding="utf-8"))
     assert check["schema"] == "uscal.validation/1"
-    assert check["mapped_points_mm"]["mean"] <= 0.1
-    assert check["mapped_points_mm"]["max"] <= 0.3
+    from uscal._commands.demo import MAX_BOUND_MM, MEAN_BOUND_MM
+
+    # the default estimator's target on simulations (0.04 mm mean), and 0.3 mm max
+    assert check["mapped_points_mm"]["mean"] <= MEAN_BOUND_MM == 0.04
+    assert check["mapped_points_mm"]["max"] <= MAX_BOUND_MM
     result = json.loads((out / "result.json").read_text(encoding="utf-8"))
     assert result["schema"] == "uscal.nwire/1"
     assert result["calibration"]["segmented"] >= 135

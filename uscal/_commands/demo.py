@@ -11,8 +11,9 @@ from uscal._commands.simulate import add_phantom_option, add_simulation_options,
 
 ORDER = 1
 
-MEAN_BOUND_MM = 0.1
-"""Mean mapped-point error vs truth the demo expects (the project's accuracy target)."""
+MEAN_BOUND_MM = 0.04
+"""Mean mapped-point error vs truth the demo expects: the default estimator's target on
+simulations (0.1-0.2 mm marker noise, 80-150 frames; ``benchmarks/bench_estimators.py``)."""
 
 MAX_BOUND_MM = 0.3
 """Max mapped-point error vs truth over the image the demo expects."""

@@ -21,8 +21,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Detect the N-wire dots in every frame, compute ImageToProbe (default: the "
             "in-plane reprojection of every wire minimised over rotation, translation and "
-            "pixel spacing, seeded by PLUS's affine fit) and report PRE3D (as PLUS) and the "
-            "2D reprojection error over all segmented frames and over the frames used."
+            "pixel spacing by generalised least squares with one pose error per frame, seeded "
+            "by PLUS's affine fit) and report PRE3D (as PLUS) and the 2D reprojection error "
+            "over all segmented frames and over the frames used."
         ),
     )
     parser.add_argument("capture", type=Path, help="tracked capture (.igs.mha / .mha / .igs.nrrd)")
@@ -65,10 +66,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--isotropic", action="store_true", help="one pixel spacing for u and v")
     parser.add_argument(
-        "--noise-model", choices=("independent", "frame", "pose"), default=None,
-        help="residual model of the nonlinear fit: every residual alike (default), or "
-        "generalised least squares with a per-frame in-plane shift or 3D pose error "
-        "(default with --estimate-lag: pose)",
+        "--noise-model", choices=("rigid", "pose", "frame", "independent"), default=None,
+        help="residual model of the nonlinear fit: generalised least squares with one random "
+        "rigid pose error per frame (rigid, the default), a per-frame 3D translation (pose, "
+        "the default with --estimate-lag) or in-plane shift (frame), or every residual alike "
+        "(independent: plain least squares, the default before uscal chose by held-out and "
+        "simulated evidence)",
     )
     parser.add_argument(
         "--speed-of-sound", type=speed_of_sound, default=1540.0, metavar="M_PER_S",
@@ -108,7 +111,9 @@ def summary_lines(result) -> list[str]:
     """Text summary of an :class:`NWireCalibration` (what the command prints)."""
     sx, sy = result.spacing_mm_per_px
     lines = [
-        f"ImageToProbe ({result.method}): spacing {sx:.5f} x {sy:.5f} mm/px"
+        f"ImageToProbe ({result.method}"
+        + (f", noise model {result.noise_model}" if result.noise_model else "")
+        + f"): spacing {sx:.5f} x {sy:.5f} mm/px"
         + (f", tracker lag {result.tracker_lag_s * 1000:.1f} ms" if result.tracker_lag_s else ""),
     ]
     lines += _line("calibration", result.calibration)

@@ -33,15 +33,17 @@ the interpolated pose (the interpolant is piecewise smooth in time). These are
 the exact derivatives of the cost, used by a Levenberg-Marquardt solver of the
 Huber-reweighted normal equations (IRLS; bounds only on the lag).
 
-Noise model (option ``noise_model``). By default every residual counts alike.
-The residuals of one frame's wires share the frame's pose and registration
-error, so they are correlated; ``noise_model="frame"`` fits by generalised
-least squares with a per-frame random in-plane shift (covariance
-``s_c^2 1 1^T + s_i^2 I`` per image axis), ``"pose"`` with a per-frame random
-3D translation of the wires (covariance ``A Sigma A^T + s^2 I``, A the
-translation columns of the Jacobian). The variance components are estimated
-from the residuals by moments and the fit is repeated until they settle
-(iterated feasible GLS; Searle, Casella & McCulloch 1992).
+Noise model (option ``noise_model``, :mod:`uscal.calib._noise`). With
+``"independent"`` every residual counts alike. The residuals of one frame's
+wires share the frame's pose and registration error, so they are correlated;
+``noise_model="frame"`` fits by generalised least squares with a per-frame
+random in-plane shift (covariance ``s_c^2 1 1^T + s_i^2 I`` per image axis),
+``"pose"`` with a per-frame random 3D translation of the wires and ``"rigid"``
+with a per-frame random rigid motion (covariance ``A Sigma A^T + D``, A the
+translation, or rotation and translation, columns of the Jacobian, D the dot
+noise per image axis). The variance components are estimated from the
+residuals by moments and the fit is repeated until they settle (iterated
+feasible GLS; Searle, Casella & McCulloch 1992).
 
 Outliers: after each solve, frames whose RMS residual exceeds
 ``median + n_sigma * 1.4826 * MAD`` (over the frames in use) are excluded and
@@ -73,6 +75,15 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import DegenerateDataError, InputError
+from uscal.calib._noise import (
+    NOISE_MODELS,
+    POSE_COLUMNS,
+    FrameNoise,
+    frame_noise_components,
+    pose_noise_components,
+)
+from uscal.calib._noise import frame_whiten as _whiten
+from uscal.calib._noise import pose_whitener as _pose_whitener
 from uscal.calib.closed_form import complete_image_to_probe
 from uscal.trackers.se3 import invert
 
@@ -288,7 +299,8 @@ class NonlinearSolution:
     cost : float
         Final value of the robust cost.
     noise : FrameNoise or None
-        The estimated frame variance components (``noise_model="frame"``).
+        The estimated variance components of a GLS fit (``noise_model`` other
+        than ``"independent"``); its ``model`` names the residual model.
     """
 
     image_to_probe: NDArray[np.float64]
@@ -524,170 +536,6 @@ def _frame_rms(res: NDArray[np.float64], frames: NDArray[np.int64], n: int) -> N
         return np.sqrt(total / count)
 
 
-NOISE_MODELS = ("independent", "frame", "pose")
-"""Residual models: independent residuals; a per-frame common in-plane shift plus the
-rest; a per-frame random 3D translation of the wires (pose error) plus the rest."""
-
-
-@dataclass(frozen=True, slots=True)
-class FrameNoise:
-    """Variance components of the in-plane residuals, per image axis (mm^2).
-
-    The residuals of one frame's wires share a common shift (pose or
-    registration error): per axis, the covariance of a frame's n residuals is
-    ``common_var * 1 1^T + rest_var * I`` (a one-way random-effect model).
-    """
-
-    common_var_mm2: NDArray[np.float64]  # (2,) x, y
-    rest_var_mm2: NDArray[np.float64]  # (2,) x, y
-    pose_cov_mm2: NDArray[np.float64] | None = None  # (3, 3) Probe frame ("pose" model)
-
-
-def pose_noise_components(
-    residuals_mm: NDArray[np.float64],
-    translation_jacobian: NDArray[np.float64],
-    frames: NDArray[np.int64],
-) -> FrameNoise:
-    """Moment estimate of a per-frame random 3D translation plus independent dot noise.
-
-    Model: the residuals of frame f are ``r_f = A_f delta_f + e``, ``A_f`` the
-    derivative of the residuals with respect to a translation of the frame's
-    wires (minus the Jacobian's translation columns: a wire moved by delta
-    crosses the plane at ``Pi delta``, which for an oblique wire includes its
-    elevation), ``delta_f ~ N(0, Sigma)`` and ``e ~ N(0, s^2 I)``. With the
-    per-frame least-squares ``delta_f`` and residual sum of squares,
-    ``s^2 = sum RSS_f / sum (2 n_f - 3)`` and
-    ``Sigma = mean_f(delta_f delta_f^T) - s^2 mean_f((A_f^T A_f)^-1)``
-    (projected on the positive semi-definite cone).
-    """
-    r = residuals_mm.reshape(-1, 2)
-    a = -translation_jacobian.reshape(len(r), 2, 3)
-    rss = dof = 0.0
-    outer, spread, k = np.zeros((3, 3)), np.zeros((3, 3)), 0
-    starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]])
-    for lo, hi in zip(starts, np.r_[starts[1:], len(frames)], strict=True):
-        if hi - lo < 2:
-            continue
-        af, rf = a[lo:hi].reshape(-1, 3), r[lo:hi].reshape(-1)
-        ata = af.T @ af
-        delta = np.linalg.solve(ata, af.T @ rf)
-        rss += float(np.sum((rf - af @ delta) ** 2))
-        dof += 2 * (hi - lo) - 3
-        outer += np.outer(delta, delta)
-        spread += np.linalg.inv(ata)
-        k += 1
-    s2 = rss / dof if dof > 0 else float(np.mean(r**2))
-    cov = (outer - s2 * spread) / max(k, 1)
-    eig, vec = np.linalg.eigh(0.5 * (cov + cov.T))
-    cov = (vec * np.maximum(eig, 0.0)) @ vec.T
-    return FrameNoise(
-        common_var_mm2=np.full(2, np.nan), rest_var_mm2=np.full(2, s2), pose_cov_mm2=cov
-    )
-
-
-def _pose_whitener(
-    translation_jacobian: NDArray[np.float64], frames: NDArray[np.int64], noise: FrameNoise
-) -> Callable[..., tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
-    """``(res, jac) -> (W res, W jac)``: ``W = s C^(-1/2)`` per frame, ``C = A Sigma A^T + s^2 I``.
-
-    ``A`` is minus the translation columns of the Jacobian (at the round's start).
-    """
-    from scipy.sparse import block_diag
-
-    a = -translation_jacobian.reshape(-1, 2, 3)
-    s2 = float(noise.rest_var_mm2[0])
-    cov = noise.pose_cov_mm2
-    blocks = []
-    starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]])
-    for lo, hi in zip(starts, np.r_[starts[1:], len(frames)], strict=True):
-        af = a[lo:hi].reshape(-1, 3)
-        c = af @ cov @ af.T + s2 * np.eye(len(af))
-        eig, vec = np.linalg.eigh(c)
-        blocks.append((vec / np.sqrt(eig)) @ vec.T * np.sqrt(s2))
-    w = block_diag(blocks, format="csr")
-
-    def apply(res, jac=None):
-        return w @ res, None if jac is None else np.asarray(w @ jac)
-
-    return apply
-
-
-def frame_noise_components(
-    residuals_mm: NDArray[np.float64], frames: NDArray[np.int64], n_frames: int
-) -> FrameNoise:
-    """Method-of-moments (one-way ANOVA) estimate of the frame random-effect variances.
-
-    Parameters
-    ----------
-    residuals_mm : (2M,) ndarray of float, mm
-        In-plane residuals (x, y alternating) of M dots.
-    frames : (M,) ndarray of int
-        Frame of each dot.
-    n_frames : int
-
-    Returns
-    -------
-    FrameNoise
-        ``rest_var`` = pooled within-frame variance (``sum (r - mean_f)^2 /
-        sum (n_f - 1)``), ``common_var`` = ``mean_f(mean_f^2) - rest_var
-        mean_f(1 / n_f)`` (floored at 0).
-
-    References
-    ----------
-    Searle S. R., Casella G., McCulloch C. E., "Variance Components", Wiley
-    1992, sect. 3.5 (ANOVA estimators of the one-way random model).
-    """
-    r = residuals_mm.reshape(-1, 2)
-    count = np.bincount(frames, minlength=n_frames).astype(np.float64)
-    has = count > 0
-    common, rest = np.zeros(2), np.zeros(2)
-    for axis in range(2):
-        mean = np.bincount(frames, weights=r[:, axis], minlength=n_frames)[has] / count[has]
-        full = np.zeros(n_frames)
-        full[has] = mean
-        dof = float(np.sum(count[has] - 1.0))
-        within = float(np.sum((r[:, axis] - full[frames]) ** 2))
-        rest[axis] = within / dof if dof > 0 else float(np.mean(r[:, axis] ** 2))
-        spread = rest[axis] * float(np.mean(1.0 / count[has]))
-        common[axis] = max(float(np.mean(mean**2)) - spread, 0.0)
-    return FrameNoise(common_var_mm2=common, rest_var_mm2=rest)
-
-
-def _whiten(
-    res: NDArray[np.float64],
-    jac: NDArray[np.float64] | None,
-    frames: NDArray[np.int64],
-    n_frames: int,
-    noise: FrameNoise,
-) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Residuals (and Jacobian) premultiplied by the inverse square root of the frame covariance.
-
-    Per frame and axis, ``C = s_c^2 1 1^T + s_i^2 I`` (n dots) has
-    ``C^(-1/2) = (I - (k / n) 1 1^T) / s_i`` with ``k = 1 - s_i / sqrt(s_i^2 + n s_c^2)``:
-    a fraction k of the frame's mean residual is removed. The result is scaled
-    by the mean ``s_i`` of the two axes, so it stays in mm (the Huber scale and
-    the frame-outlier rule keep their meaning).
-    """
-    r = res.reshape(-1, 2)
-    count = np.bincount(frames, minlength=n_frames).astype(np.float64)
-    n = np.maximum(count, 1.0)
-    s_i = np.sqrt(np.maximum(noise.rest_var_mm2, 1e-12))
-    out_r = np.empty_like(r)
-    out_j = None if jac is None else np.empty_like(jac.reshape(len(r), 2, -1))
-    j = None if jac is None else jac.reshape(len(r), 2, -1)
-    for axis in range(2):
-        k = 1.0 - s_i[axis] / np.sqrt(s_i[axis] ** 2 + n * noise.common_var_mm2[axis])
-        gain = float(s_i.mean() / s_i[axis])
-        coef = (k / n)[frames]
-        mean_r = np.bincount(frames, weights=r[:, axis], minlength=n_frames)
-        out_r[:, axis] = gain * (r[:, axis] - coef * mean_r[frames])
-        if j is not None:
-            for col in range(j.shape[2]):
-                sums = np.bincount(frames, weights=j[:, axis, col], minlength=n_frames)
-                out_j[:, axis, col] = gain * (j[:, axis, col] - coef * sums[frames])
-    return out_r.reshape(-1), None if out_j is None else out_j.reshape(len(res), -1)
-
-
 def _whitener(
     model: _Model, x: NDArray[np.float64], r0: NDArray[np.float64], lag: float, noise: FrameNoise
 ) -> Callable[..., tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
@@ -697,7 +545,7 @@ def _whitener(
     if noise.pose_cov_mm2 is None:
         return lambda r, j=None: _whiten(r, j, frames, n_frames, noise)
     _, jac = model.evaluate(x, r0, jacobian=True, fixed_lag_s=lag)
-    return _pose_whitener(jac[:, 3:6], frames, noise)
+    return _pose_whitener(jac[:, POSE_COLUMNS[noise.model]], frames, noise)
 
 
 def solution_whitener(
@@ -705,7 +553,7 @@ def solution_whitener(
 ) -> Callable[[NDArray[np.float64]], NDArray[np.float64]] | None:
     """The GLS whitening ``W`` of a solution fitted with a frame noise model (else None).
 
-    A generalised least-squares fit (``noise_model="frame"`` or ``"pose"``) is
+    A generalised least-squares fit (``noise_model`` "frame", "pose" or "rigid") is
     the ordinary least-squares fit of the whitened residuals ``W r`` (``W`` block
     diagonal by frame, :func:`_whiten` / :func:`_pose_whitener` with the
     solution's variance components, at the optimum). Its sandwich covariance
@@ -734,7 +582,7 @@ def solution_whitener(
             return _whiten(np.zeros(len(a)), a, frames, n_frames, noise)[1]
 
         return apply_frame
-    pose_w = _pose_whitener(solution.jacobian[:, 3:6], frames, noise)
+    pose_w = _pose_whitener(solution.jacobian[:, POSE_COLUMNS[noise.model]], frames, noise)
 
     def apply_pose(a: NDArray[np.float64]) -> NDArray[np.float64]:
         a = np.asarray(a, dtype=np.float64)
@@ -800,21 +648,24 @@ def refine_nonlinear(
     robust_scale_mm : float, optional
         Huber scale of the residuals; default adaptive (2.5 robust sigmas of
         the previous round, 1 mm in the first).
-    noise_model : {"independent", "frame", "pose"}
-        ``"independent"``: every residual counts alike (ordinary robust least
-        squares). ``"frame"``: generalised least squares for residuals that
-        share a per-frame common shift: per axis the covariance of a frame's
-        residuals is ``s_c^2 1 1^T + s_i^2 I``, its components estimated from
-        the residuals (:func:`frame_noise_components`) and the fit repeated
-        until they settle (iterated feasible GLS; Huber loss and frame-outlier
-        rule on the whitened residuals). ``"pose"``: the same with a per-frame
-        random 3D translation of the wires instead of an in-plane shift
+    noise_model : {"independent", "frame", "pose", "rigid"}
+        Residual model (:mod:`uscal.calib._noise`). ``"independent"``: every
+        residual counts alike (ordinary robust least squares). ``"frame"``:
+        generalised least squares for residuals that share a per-frame common
+        shift: per axis the covariance of a frame's residuals is
+        ``s_c^2 1 1^T + s_i^2 I``, its components estimated from the residuals
+        (:func:`frame_noise_components`) and the fit repeated until they settle
+        (iterated feasible GLS; Huber loss and frame-outlier rule on the
+        whitened residuals). ``"pose"``: the same with a per-frame random 3D
+        translation of the wires instead of an in-plane shift
         (:func:`pose_noise_components`), so that a frame's elevation error,
         which moves only the crossings of oblique wires, is modelled too.
+        ``"rigid"``: a per-frame random rigid motion (rotation and translation)
+        of the wires, what a pose error of either tracked tool does to a frame.
         The solution's ``residuals_mm``, ``jacobian`` and ``frame_rms_mm`` are
-        the plain (not whitened) ones. On the shared PLUS capture the GLS fits
-        gain held-out PRE3D and lose held-out 2D against the default
-        (``docs/nwire.md``, ``benchmarks/bench_nwire_study.py``).
+        the plain (not whitened) ones. The default of ``uscal nwire`` is
+        chosen among these by truth and held-out evidence
+        (``benchmarks/bench_estimators.py``, ``docs/nwire.md``).
     n_sigma : float
         Frame-outlier threshold, in robust sigmas of the per-frame RMS.
     max_rounds : int
@@ -962,7 +813,10 @@ def refine_nonlinear(
                 noise = frame_noise_components(res_u, model.obs_frame, n_frames)
                 new_sizes = np.concatenate([noise.common_var_mm2, noise.rest_var_mm2])
             else:
-                noise = pose_noise_components(res_u, jac_u[:, 3:6], model.obs_frame)
+                noise = pose_noise_components(
+                    res_u, jac_u[:, POSE_COLUMNS[noise_model]], model.obs_frame,
+                    model=noise_model,
+                )
                 assert noise.pose_cov_mm2 is not None
                 new_sizes = np.concatenate([noise.pose_cov_mm2.ravel(), noise.rest_var_mm2])
             # iterated feasible GLS: stop once the variance components settle

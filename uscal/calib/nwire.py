@@ -12,7 +12,8 @@
 4. for ``method="nonlinear"`` (default), the in-plane reprojection of every wire
    minimised over rotation, translation and spacing (optionally a
    PhantomToReference correction and the tracker lag) with outlier frames
-   excluded (:mod:`uscal.calib.nonlinear`);
+   excluded (:mod:`uscal.calib.nonlinear`), by generalised least squares with
+   one random pose error per frame (:data:`DEFAULT_NOISE_MODEL`);
 5. PRE3D and 2D figures over all segmented frames and the used ones, on an
    optional validation capture, and K-fold cross-validation over contiguous
    time blocks (:mod:`uscal.calib.metrics`).
@@ -51,7 +52,13 @@ from uscal.trackers.sequence import TrackedSequence
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["METHODS", "NWireCalibration", "calibrate_nwire", "probe_to_reference_of"]
+__all__ = [
+    "DEFAULT_NOISE_MODEL",
+    "METHODS",
+    "NWireCalibration",
+    "calibrate_nwire",
+    "probe_to_reference_of",
+]
 
 METHODS = ("nonlinear", "linear", "besl")
 """Calibration methods: all-wire 2D refinement (default), PLUS's affine fit, Besl/Horn."""
@@ -61,16 +68,32 @@ SCHEMA = "uscal.nwire/1"
 MIN_SEGMENTED = {"nonlinear": 1, "linear": 10, "besl": 1}
 """Fewest segmented frames each method accepts (PLUS's linear fit needs 10)."""
 
+DEFAULT_NOISE_MODEL = "rigid"
+"""Residual model of the default nonlinear fit (``noise_model`` of
+:func:`uscal.calib.nonlinear.refine_nonlinear`): generalised least squares with one
+random rigid pose error per frame. Chosen by the truth error on simulations and the
+held-out figures on the shared capture (``benchmarks/bench_estimators.py``,
+``docs/nwire.md``), not by an in-sample figure."""
+
 LAG_NOISE_MODEL = "pose"
 """Residual model of the nonlinear fit when the lag is estimated (``noise_model`` of
 :func:`uscal.calib.nonlinear.refine_nonlinear`; see ``docs/temporal-uncertainty.md``)."""
 
 
-def _noise_model(noise_model: str | None, estimate_lag: bool) -> str:
+MIN_GLS_FRAMES = 10
+"""Fewest frames on which the default estimates its per-frame error model (by moments);
+on fewer, the default fit is plain least squares (``"independent"``)."""
+
+
+def _noise_model(noise_model: str | None, estimate_lag: bool, n_frames: int) -> str:
     """The residual model asked for, or the default for this fit (see ``calibrate_nwire``)."""
     if noise_model is not None:
         return noise_model
-    return LAG_NOISE_MODEL if estimate_lag else "independent"
+    if n_frames < MIN_GLS_FRAMES:
+        logger.info("%d frames: too few for a per-frame error model, plain least squares",
+                    n_frames)
+        return "independent"
+    return LAG_NOISE_MODEL if estimate_lag else DEFAULT_NOISE_MODEL
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,13 +246,11 @@ class NWireCalibration:
 
     @property
     def noise_model(self) -> str | None:
-        """Residual model of the nonlinear fit ("independent", "frame", "pose"); None otherwise."""
+        """Residual model of the nonlinear fit (one of ``NOISE_MODELS``); None for the others."""
         if self.solution is None:
             return None
         noise = self.solution.noise
-        if noise is None:
-            return "independent"
-        return "pose" if noise.pose_cov_mm2 is not None else "frame"
+        return "independent" if noise is None else noise.model
 
     def to_dict(self) -> dict[str, Any]:
         """The ``uscal.nwire/1`` JSON content (primitives only, no NaN)."""
@@ -461,7 +482,7 @@ def _solve(
             timestamps_s=capture.timestamps_s[idx],
             pose_track=pose_track if estimate_lag else None,
             tracker_lag_s=tracker_lag_s if estimate_lag else 0.0,
-            noise_model=_noise_model(noise_model, estimate_lag),
+            noise_model=_noise_model(noise_model, estimate_lag, len(idx)),
         )
         image_to_probe = solution.image_to_probe
         used_local = solution.used
@@ -602,7 +623,7 @@ def calibrate_nwire(
     estimate_lag: bool = False,
     refine_phantom: bool = False,
     tracker_lag_s: float = 0.0,
-    noise_model: Literal["independent", "frame", "pose"] | None = None,
+    noise_model: Literal["rigid", "pose", "frame", "independent"] | None = None,
     speed_of_sound_m_per_s: float = 1540.0,
     scanner_speed_of_sound_m_per_s: float = 1540.0,
     validation: TrackedSequence | None = None,
@@ -636,12 +657,15 @@ def calibrate_nwire(
         Also estimate a small rigid correction of PhantomToReference (nonlinear).
     tracker_lag_s : float
         Known lag (or the starting value when estimating it), s.
-    noise_model : {"independent", "frame", "pose"}, optional
+    noise_model : {"rigid", "pose", "frame", "independent"}, optional
         Residual model of the nonlinear fit (the ``noise_model`` of
-        :func:`uscal.calib.nonlinear.refine_nonlinear`): every residual alike, or
-        generalised least squares with a per-frame in-plane shift or 3D pose
-        error. Default: ``"independent"``, or :data:`LAG_NOISE_MODEL` when
-        ``estimate_lag`` (the lag is seen only as a per-frame displacement).
+        :func:`uscal.calib.nonlinear.refine_nonlinear`): generalised least
+        squares with one random rigid pose error, 3D translation or in-plane
+        shift per frame, or every residual alike (plain least squares). Default:
+        :data:`DEFAULT_NOISE_MODEL` (plain least squares on fewer than
+        :data:`MIN_GLS_FRAMES` segmented frames), or :data:`LAG_NOISE_MODEL` when
+        ``estimate_lag`` (the lag is seen only as a per-frame displacement, and
+        a random rotation per frame competes with it; ``benchmarks/bench_temporal.py``).
     speed_of_sound_m_per_s : float
         Speed of sound in the phantom's medium during the calibration (e.g.
         1480 for water at room temperature), m/s.

@@ -1271,7 +1271,7 @@ def _nwire_bootstrap(
             kwargs = {"estimate_lag": True, "timestamps_s": result.timestamps_s[frames],
                       "pose_track": track, "tracker_lag_s": float(result.tracker_lag_s)}
         if sol.noise is not None:  # a GLS fit: re-estimate its variance components too
-            kwargs["noise_model"] = "frame" if sol.noise.pose_cov_mm2 is None else "pose"
+            kwargs["noise_model"] = sol.noise.model
         s = refine_nonlinear(
             result.points_px[frames], p2r, ph2r_input, origins, directions, m0,
             isotropic=isotropic, refine_phantom=refine_phantom, n_sigma=np.inf,

@@ -18,7 +18,13 @@ log-compressed to 8 bits, as a scanner does:
   the plane meets a plane below the wires, and clutter (short streaks,
   small particles weaker than the wires);
 * occasional dropouts: a dark frame (probe lifted) or a dark side (lost
-  contact on one edge).
+  contact on one edge);
+* optionally a convex (curvilinear) probe's fan (:class:`FanGeometry`): the
+  scan lines radiate from a virtual apex above the image, so the echo PSF,
+  its ring-down tail, the attenuation and the near-field band follow each
+  line's direction and depth along it, and every pixel outside the annular
+  sector is black (the scanner's fan mask). The pixel grid stays Cartesian
+  (scan-converted), so the Image frame and ImageToProbe are as for a linear probe.
 
 Each echo is placed so that the intensity centroid of its displayed blob
 (after a grey opening with PLUS's 0.27 mm disk, pixels above 10 % of full
@@ -41,6 +47,93 @@ from uscal._progress import progress
 
 DISPLAY_THRESHOLD = 0.10
 """Fraction of full scale above which a pixel counts for the echo centroid."""
+
+
+@dataclass(frozen=True, slots=True)
+class FanGeometry:
+    """The image sector of a convex (curvilinear) probe, in ImageMm (mm from the first pixel).
+
+    The scan lines start on the transducer face, an arc of radius
+    ``radius_mm`` about the virtual apex ``apex_mm`` (above the image), and
+    run ``depth_mm`` along their own direction, within ``+-angle_deg / 2`` of
+    the image's v axis. A point ``(x, y)`` is on the line at angle
+    ``theta = atan2(x - apex_x, y - apex_y)`` at depth ``hypot(...) - radius_mm``.
+
+    Attributes
+    ----------
+    radius_mm : float
+        Radius of curvature of the transducer face (e.g. 40-60 mm for an abdominal probe).
+    angle_deg : float
+        Full opening angle of the fan, degrees.
+    apex_mm : (float, float)
+        Virtual apex ``(x, y)`` in ImageMm, mm (y < 0: above the first row).
+    depth_mm : float
+        Scan depth along each line, mm.
+    """
+
+    radius_mm: float
+    angle_deg: float
+    apex_mm: tuple[float, float]
+    depth_mm: float
+
+    @classmethod
+    def centred(
+        cls, radius_mm: float, angle_deg: float, field_mm: tuple[float, float]
+    ) -> FanGeometry:
+        """The fan whose face touches the middle of the first row and whose depth reaches the last.
+
+        ``field_mm`` is the image extent ``((w - 1) sx, (h - 1) sy)``, mm.
+        """
+        return cls(
+            radius_mm=float(radius_mm),
+            angle_deg=float(angle_deg),
+            apex_mm=(0.5 * float(field_mm[0]), -float(radius_mm)),
+            depth_mm=float(field_mm[1]),
+        )
+
+    def polar(
+        self, x_mm: NDArray[np.float64], y_mm: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Depth along the scan line (mm, from the face) and line angle (rad) of ImageMm points."""
+        dx = np.asarray(x_mm, dtype=np.float64) - self.apex_mm[0]
+        dy = np.asarray(y_mm, dtype=np.float64) - self.apex_mm[1]
+        return np.hypot(dx, dy) - self.radius_mm, np.arctan2(dx, dy)
+
+    def inside(
+        self, x_mm: NDArray[np.float64], y_mm: NDArray[np.float64], margin_mm: float = 0.0
+    ) -> NDArray[np.bool_]:
+        """True where an ImageMm point lies in the sector, at least ``margin_mm`` from its edges."""
+        depth, theta = self.polar(x_mm, y_mm)
+        half = 0.5 * np.deg2rad(self.angle_deg)
+        radius = depth + self.radius_mm
+        return (
+            (depth >= margin_mm)
+            & (depth <= self.depth_mm - margin_mm)
+            & (radius * np.sin(half - np.abs(theta)) >= margin_mm)
+            & (np.abs(theta) <= half)
+        )
+
+    def inscribed_rectangle(self, width_mm: float) -> tuple[float, float, float, float]:
+        """Largest axis-aligned rectangle ``(x0, y0, x1, y1)`` centred on the apex inside the fan.
+
+        Its top corners are on the fan's side edges and its bottom corners on
+        the deepest arc (a one-dimensional search over the top edge's depth);
+        it is also kept within ``0 <= x <= width_mm``.
+        """
+        half = 0.5 * np.deg2rad(self.angle_deg)
+        outer = self.radius_mm + self.depth_mm
+        best = (0.0, 0.0, 0.0, 0.0)
+        best_area = -1.0
+        for y0 in np.linspace(0.0, self.depth_mm, 401):
+            a = min((y0 - self.apex_mm[1]) * np.tan(half), 0.5 * width_mm)
+            if a >= outer:
+                continue
+            y1 = min(np.sqrt(outer**2 - a**2) + self.apex_mm[1], self.depth_mm)
+            area = 2.0 * a * (y1 - y0)
+            if y1 > y0 and area > best_area:
+                best_area = area
+                best = (self.apex_mm[0] - a, float(y0), self.apex_mm[0] + a, float(y1))
+        return best
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,22 +236,32 @@ def _echo_patch(
     lateral_mm: float,
     amplitude: float,
     p: BModeParameters,
+    beam: tuple[float, float] = (0.0, 1.0),
 ) -> NDArray[np.float64]:
-    """Linear amplitude of one wire echo on a grid (u_mm, v_mm broadcast), mm."""
+    """Linear amplitude of one wire echo on a grid (u_mm, v_mm broadcast), mm.
+
+    ``beam`` is the scan line's unit direction in ImageMm (``(0, 1)``, the v
+    axis, for a linear probe): the ring-down tail runs along it and the side
+    lobes across it.
+    """
     inv = np.linalg.inv(cov_mm2)
+    bx, by = beam
+    axial_precision = bx * bx * inv[0, 0] + 2.0 * bx * by * inv[0, 1] + by * by * inv[1, 1]
     total = np.zeros(np.broadcast_shapes(u_mm.shape, v_mm.shape))
     for k in range(p.tail_copies + 1):
-        du = u_mm - centre_mm[0]
-        dv = v_mm - (centre_mm[1] + k * p.tail_spacing_mm)
+        du = u_mm - (centre_mm[0] + k * p.tail_spacing_mm * bx)
+        dv = v_mm - (centre_mm[1] + k * p.tail_spacing_mm * by)
         q = inv[0, 0] * du * du + 2.0 * inv[0, 1] * du * dv + inv[1, 1] * dv * dv
         weight = amplitude * p.tail_decay**k
         total += weight * np.exp(-0.5 * q)
         if k == 0 and p.side_lobe_amplitude > 0.0:
             wide = lateral_mm * p.side_lobe_width
+            across = du * by - dv * bx
+            along = du * bx + dv * by
             total += (
                 weight
                 * p.side_lobe_amplitude
-                * np.exp(-0.5 * (du / wide) ** 2 - 0.5 * dv * dv * inv[1, 1])
+                * np.exp(-0.5 * (across / wide) ** 2 - 0.5 * along * along * axial_precision)
             )
     return total
 
@@ -172,8 +275,9 @@ def render_frames(
     spacing_mm_per_px: tuple[float, float],
     params: BModeParameters,
     rng: np.random.Generator,
+    fan: FanGeometry | None = None,
 ) -> tuple[NDArray[np.uint8], tuple[str, ...]]:
-    """Render N B-mode frames.
+    """Render N B-mode frames (a linear probe's rectangle, or a convex probe's fan).
 
     Parameters
     ----------
@@ -186,6 +290,9 @@ def render_frames(
     image_size_px, spacing_mm_per_px : (w, h), (sx, sy)
     params : BModeParameters
     rng : numpy Generator
+    fan : FanGeometry or None
+        A convex probe's sector (ImageMm): scan lines along the fan's radii,
+        black outside it; None for a linear probe.
 
     Returns
     -------
@@ -198,14 +305,21 @@ def render_frames(
     n_frames = points_px.shape[0]
     cols_mm = (np.arange(width) * sx)[None, :]
     rows_mm = (np.arange(height) * sy)[:, None]
-    depth_profile = np.exp(-params.attenuation_per_mm * rows_mm).astype(np.float32)  # (h, 1)
+    mask = None
+    if fan is None:  # depth along the scan lines (the rows) and position across them
+        depth_mm, across_mm = rows_mm, cols_mm
+    else:
+        line_depth, theta = fan.polar(cols_mm, rows_mm)
+        depth_mm, across_mm = np.maximum(line_depth, 0.0), fan.radius_mm * theta
+        mask = fan.inside(cols_mm, rows_mm).astype(np.float32)
+    depth_profile = np.exp(-params.attenuation_per_mm * depth_mm).astype(np.float32)
     near_field = (
         params.near_field_amplitude
-        * np.exp(-rows_mm / params.near_field_depth_mm)
-        * (0.75 + 0.25 * np.cos(2.0 * np.pi * rows_mm / 0.45))
+        * np.exp(-depth_mm / params.near_field_depth_mm)
+        * (0.75 + 0.25 * np.cos(2.0 * np.pi * depth_mm / 0.45))
     )
     near_field = (
-        near_field * (1.0 + 0.15 * np.sin(2 * np.pi * cols_mm / 17.0 + rng.uniform(0, 6)))
+        near_field * (1.0 + 0.15 * np.sin(2 * np.pi * across_mm / 17.0 + rng.uniform(0, 6)))
     ).astype(np.float32)
     # speckle correlation lengths: the PSF at mid depth, in px
     lat_mid, ax_mid, _ = params.sigmas_mm(np.array(0.5 * height * sy))
@@ -227,9 +341,13 @@ def render_frames(
         re += near_field
         _add_clutter(re, floor_lines[i], rows_mm, cols_mm, sx, sy, params, rng)
         frame_gain = max(0.2, 1.0 + params.gain_jitter * rng.standard_normal())
-        _add_echoes(re, points_px[i], wire_direction_image[i], sx, sy, frame_gain, params, rng)
+        _add_echoes(
+            re, points_px[i], wire_direction_image[i], sx, sy, frame_gain, params, rng, fan
+        )
         amplitude = cv2.magnitude(re, im)
         amplitude *= depth_profile * np.float32(frame_gain)
+        if mask is not None:  # the scanner shows nothing outside the fan
+            amplitude *= mask
         kind = ""
         if rng.random() < params.dropout_probability:
             if rng.random() < 0.5:
@@ -262,26 +380,45 @@ def _add_echoes(
     frame_gain: float,
     params: BModeParameters,
     rng: np.random.Generator,
+    fan: FanGeometry | None = None,
 ) -> None:
     """Add the wire echoes of one frame (in place), each centred by its blob centroid.
 
     ``frame_gain`` and the depth attenuation are applied later to the whole
     frame; they enter here only the displayed blob whose centroid is placed.
+    With a ``fan`` the PSF's axial axis and the ring-down tail follow the scan
+    line through the echo, and its widths the depth along that line.
     """
     disk = _disk(params.centroid_opening_radius_mm, 0.5 * (sx + sy))
     height, width = amplitude.shape
     for (u, v), direction in zip(points_px, directions, strict=True):
         if not np.isfinite(u):
             continue
-        depth = v * sy
+        beam = (0.0, 1.0)
+        if fan is None:
+            depth = v * sy
+        else:
+            line_depth, theta = fan.polar(np.array(u * sx), np.array(v * sy))
+            depth, beam = max(float(line_depth), 0.0), (float(np.sin(theta)), float(np.cos(theta)))
         lateral, axial, elevation = (float(x) for x in params.sigmas_mm(np.array(depth)))
         # smear along the wire's in-plane direction per mm of elevation
         m = direction[:2] / max(abs(direction[2]), 0.2)
-        cov = np.diag([lateral**2, axial**2]) + elevation**2 * np.outer(m, m)
+        b = np.array(beam)
+        across = np.array([beam[1], -beam[0]])
+        cov = (
+            lateral**2 * np.outer(across, across)
+            + axial**2 * np.outer(b, b)
+            + elevation**2 * np.outer(m, m)
+        )
         gain = params.wire_amplitude * rng.uniform(0.75, 1.25)
         gain /= np.sqrt(1.0 + elevation**2 * (m @ m) / lateral**2) ** 0.5
-        reach_u = 3.5 * max(np.sqrt(cov[0, 0]), lateral * params.side_lobe_width) + 0.5
-        reach_v = 3.5 * np.sqrt(cov[1, 1]) + params.tail_copies * params.tail_spacing_mm + 0.5
+        tail = params.tail_copies * params.tail_spacing_mm
+        if fan is None:
+            reach_u = 3.5 * max(np.sqrt(cov[0, 0]), lateral * params.side_lobe_width) + 0.5
+            reach_v = 3.5 * np.sqrt(cov[1, 1]) + tail + 0.5
+        else:
+            widest = float(np.sqrt(np.linalg.eigvalsh(cov)[-1]))
+            reach_u = reach_v = 3.5 * max(widest, lateral * params.side_lobe_width) + tail + 0.5
         u0, u1 = max(0, int(u - reach_u / sx)), min(width, int(u + reach_u / sx) + 2)
         v0, v1 = max(0, int(v - reach_v / sy)), min(height, int(v + reach_v / sy) + 2)
         if u1 <= u0 or v1 <= v0:
@@ -289,10 +426,13 @@ def _add_echoes(
         uu = (np.arange(u0, u1) * sx)[None, :]
         vv = (np.arange(v0, v1) * sy)[:, None]
         centre = np.array([u * sx, v * sy])
+        patch_depth = vv if fan is None else np.maximum(fan.polar(uu, vv)[0], 0.0)
         # centroid of the displayed blob of the echo alone, then shift it onto the crossing
-        patch = _echo_patch(uu, vv, centre, cov, lateral, gain, params)
+        patch = _echo_patch(uu, vv, centre, cov, lateral, gain, params, beam)
         shown = compress(
-            (frame_gain * patch * np.exp(-params.attenuation_per_mm * vv)).astype(np.float32),
+            (frame_gain * patch * np.exp(-params.attenuation_per_mm * patch_depth)).astype(
+                np.float32
+            ),
             params.dynamic_range_db,
         )
         if disk is not None:
@@ -301,7 +441,7 @@ def _add_echoes(
         total = weight.sum()
         if total > 0.0:  # shift the echo so that its blob centroid is the crossing
             offset = np.array([(weight * uu).sum(), (weight * vv).sum()]) / total - centre
-            patch = _echo_patch(uu, vv, centre - offset, cov, lateral, gain, params)
+            patch = _echo_patch(uu, vv, centre - offset, cov, lateral, gain, params, beam)
         amplitude[v0:v1, u0:u1] += patch.astype(np.float32)
 
 

@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 from uscal._errors import InputError
 from uscal._files import atomic_output, output_folder, write_json
 from uscal._validation import ROTATION_TOLERANCE, as_transform, rotation_defect
-from uscal.phantoms._bmode import BModeParameters, render_frames
+from uscal.phantoms._bmode import BModeParameters, FanGeometry, render_frames
 from uscal.phantoms._trajectory import (
     PlaneTrajectory,
     make_trajectory,
@@ -64,6 +64,7 @@ __all__ = [
     "MARKER_LAYOUT_MM",
     "BModeParameters",
     "CaptureFiles",
+    "FanGeometry",
     "SimulatedCapture",
     "SimulatedNWire",
     "device_set_config",
@@ -136,6 +137,9 @@ class SimulatedNWire:
         ``(medium, scanner)``: in a medium slower than the scanner assumes
         (water at room temperature, 1480 m/s) the images are stretched in
         depth by ``scanner / medium``.
+    fan : FanGeometry or None
+        The image sector of a convex probe (ImageMm of the recorded images);
+        None for a linear probe (the whole rectangle).
     """
 
     phantom: PhantomDefinition
@@ -158,6 +162,7 @@ class SimulatedNWire:
     wire_direction_image: NDArray[np.float64]
     parameters: dict[str, Any] = field(default_factory=dict)
     speed_of_sound_m_per_s: tuple[float, float] = (1540.0, 1540.0)
+    fan: FanGeometry | None = None
 
     @property
     def n_frames(self) -> int:
@@ -321,6 +326,25 @@ def _pair(value: ArrayLike, name: str, kind: type = float) -> tuple:
     return tuple(kind(a) for a in arr)
 
 
+def _fan_field(
+    radius_mm: float | None, angle_deg: float, image_mm: tuple[float, float]
+) -> tuple[FanGeometry | None, tuple[float, float], tuple[float, float]]:
+    """The convex probe's fan (or None), and the origin and size of the field the dots move in, mm.
+
+    For a linear probe the field is the whole image; for a convex one the
+    largest rectangle inside the fan (:meth:`FanGeometry.inscribed_rectangle`).
+    """
+    if radius_mm is None:
+        return None, (0.0, 0.0), image_mm
+    if not np.isfinite(radius_mm) or radius_mm <= 0.0:
+        raise InputError(f"fan_radius_mm must be > 0, got {radius_mm}")
+    if not np.isfinite(angle_deg) or not 10.0 <= angle_deg <= 150.0:
+        raise InputError(f"fan_angle_deg must be within 10..150 degrees, got {angle_deg}")
+    fan = FanGeometry.centred(radius_mm, angle_deg, image_mm)
+    x0, y0, x1, y1 = fan.inscribed_rectangle(image_mm[0])
+    return fan, (x0, y0), (x1 - x0, y1 - y0)
+
+
 def simulate_nwire_geometry(
     phantom: Any,
     *,
@@ -344,6 +368,8 @@ def simulate_nwire_geometry(
     image_to_probe: ArrayLike | None = None,
     phantom_to_reference: ArrayLike | None = None,
     reference_to_tracker: ArrayLike | None = None,
+    fan_radius_mm: float | None = None,
+    fan_angle_deg: float = 70.0,
 ) -> SimulatedNWire:
     """Simulate the geometry of a tracked freehand N-wire capture.
 
@@ -387,6 +413,15 @@ def simulate_nwire_geometry(
     image_to_probe, phantom_to_reference, reference_to_tracker : (4, 4) array-like or None
         Truth chain; drawn at random (:func:`make_truth_chain`) when None. A
         given ImageToProbe fixes the spacing (the lengths of its first two columns).
+    fan_radius_mm : float or None
+        A convex (curvilinear) probe: the images show only the annular sector
+        of a transducer face of this radius (mm) whose middle touches the
+        first row and whose scan lines reach the last row
+        (:meth:`FanGeometry.centred`); the motion keeps the dots inside the
+        largest rectangle of the sector, and a crossing outside the sector is
+        not visible. None (default): a linear probe.
+    fan_angle_deg : float
+        Full opening angle of the convex probe's fan, degrees (10-150).
 
     Returns
     -------
@@ -504,12 +539,15 @@ def simulate_nwire_geometry(
     timestamps = acquisition + jitter
     duration_s = float(acquisition[-1] - acquisition[0]) or period_s
 
+    fan, field_origin_mm, field_mm = _fan_field(
+        fan_radius_mm, fan_angle_deg, ((width - 1) * sx, (height - 1) * sy_img)
+    )
     trajectory: PlaneTrajectory = make_trajectory(
         definition,
         rng,
         t0_s=t0_s,
         duration_s=duration_s,
-        field_mm=((width - 1) * sx, (height - 1) * sy_img),
+        field_mm=field_mm,
         max_tilt_rad=np.deg2rad(max_tilt_deg),
         max_yaw_rad=np.deg2rad(max_yaw_deg),
         max_roll_rad=np.deg2rad(max_roll_deg),
@@ -519,12 +557,18 @@ def simulate_nwire_geometry(
     )
     probe_to_image_mm = invert(image_mm_to_probe)
     phantom_to_tracker = reference_to_tracker_t @ phantom_to_reference_t  # PhantomToTracker
+    # the motion is drawn in the field (the fan's rectangle): ImageMm = field + its origin
+    image_mm_to_field = np.eye(4)
+    image_mm_to_field[:2, 3] = -np.asarray(field_origin_mm)
+
+    def image_mm_to_phantom_at(times: NDArray[np.float64]) -> NDArray[np.float64]:
+        return trajectory.image_mm_to_phantom(times) @ image_mm_to_field
 
     def probe_to_tracker_at(times: NDArray[np.float64]) -> NDArray[np.float64]:
         # ProbeToTracker = PhantomToTracker @ ImageMmToPhantom @ ProbeToImageMm
-        return phantom_to_tracker @ trajectory.image_mm_to_phantom(times) @ probe_to_image_mm
+        return phantom_to_tracker @ image_mm_to_phantom_at(times) @ probe_to_image_mm
 
-    image_mm_to_phantom = trajectory.image_mm_to_phantom(acquisition)
+    image_mm_to_phantom = image_mm_to_phantom_at(acquisition)
     probe_to_tracker_true = probe_to_tracker_at(acquisition)
     # a late tracker: the pose recorded with timestamp t was measured at t - lag
     probe_to_tracker_recorded = probe_to_tracker_at(timestamps - tracker_lag_s)
@@ -561,6 +605,8 @@ def simulate_nwire_geometry(
         & (points[..., 1] >= 0.0)
         & (points[..., 1] <= height - 1)
     )
+    if fan is not None:
+        visible &= fan.inside(local[..., 0], local[..., 1])
     points = np.where(visible[..., None], points, np.nan)
     directions = (back - front) / np.linalg.norm(back - front, axis=1, keepdims=True)
     wire_dir_image = np.einsum("nij,wj->nwi", phantom_to_image_mm[:, :3, :3], directions)
@@ -579,6 +625,9 @@ def simulate_nwire_geometry(
         "lose_wires_fraction": float(lose_wires_fraction),
         "flip_probe": bool(flip_probe),
     }
+    if fan is not None:
+        parameters["fan_radius_mm"] = fan.radius_mm
+        parameters["fan_angle_deg"] = fan.angle_deg
     if parameters["seed"] is not None:
         parameters["seed"] = int(parameters["seed"])
     sim = SimulatedNWire(
@@ -605,6 +654,7 @@ def simulate_nwire_geometry(
             float(speed_of_sound_m_per_s),
             float(scanner_speed_of_sound_m_per_s),
         ),
+        fan=fan,
     )
     logger.debug(
         "simulated %d frames, %d with every wire visible", n_frames, int(sim.all_visible.sum())
@@ -726,6 +776,7 @@ def simulate_nwire_capture(
         spacing_mm_per_px=geometry.imaging_spacing_mm_per_px,
         params=params,
         rng=rng,
+        fan=geometry.fan,
     )
     return SimulatedCapture(geometry=geometry, images=images, dropout=dropout, bmode=params)
 
