@@ -146,6 +146,11 @@ def add_simulation_options(
         "--flip-probe", action="store_true", help="probe turned round (image u reversed)"
     )
     parser.add_argument(
+        "--convex", type=float, nargs=2, metavar=("RADIUS_MM", "ANGLE_DEG"),
+        help="a convex (curvilinear) probe: images show only the fan of a transducer face of "
+        "this radius and opening angle (e.g. 50 60), black outside it",
+    )
+    parser.add_argument(
         "--phantom-registration-error-mm",
         type=non_negative,
         default=0.0,
@@ -269,6 +274,8 @@ def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any
         lose_wires_fraction=args.lose_wires,
         flip_probe=args.flip_probe,
         speed_of_sound_m_per_s=args.speed_of_sound,
+        **({} if args.convex is None else
+           {"fan_radius_mm": args.convex[0], "fan_angle_deg": args.convex[1]}),
         **chain,
     )
     stated = None

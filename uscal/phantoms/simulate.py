@@ -337,9 +337,11 @@ def _fan_field(
     if radius_mm is None:
         return None, (0.0, 0.0), image_mm
     if not np.isfinite(radius_mm) or radius_mm <= 0.0:
-        raise InputError(f"fan_radius_mm must be > 0, got {radius_mm}")
+        raise InputError(f"the convex fan's radius must be > 0 mm, got {radius_mm}")
     if not np.isfinite(angle_deg) or not 10.0 <= angle_deg <= 150.0:
-        raise InputError(f"fan_angle_deg must be within 10..150 degrees, got {angle_deg}")
+        raise InputError(
+            f"the convex fan's opening angle must be within 10..150 degrees, got {angle_deg}"
+        )
     fan = FanGeometry.centred(radius_mm, angle_deg, image_mm)
     x0, y0, x1, y1 = fan.inscribed_rectangle(image_mm[0])
     return fan, (x0, y0), (x1 - x0, y1 - y0)
