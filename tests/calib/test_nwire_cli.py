@@ -191,3 +191,33 @@ def test_a_refused_output_removes_what_the_run_wrote(rendered, fcal20_config_pat
             "--plus-xml", str(xml), "-o", str(blocker / "r.json")]
     _refused(capsys, argv, r"file\.txt: exists and is not a folder", xml)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
+
+
+def test_nwire_on_a_tracker_with_real_rotation_defects(tmp_path: Path) -> None:
+    """Tracker matrices orthonormal only to ~5e-4 (as EM trackers write them): same calibration.
+
+    The two captures are the same simulation (same images, same noise); only the
+    written rotation blocks differ, by ``R (I + E)`` with ``|E| <= 5e-4``. The
+    reader projects each to its nearest rotation, which is ``R`` to second order
+    (~1e-7 rad), so every frame stays valid and the calibrations agree to far
+    below the calibration's own error (sub-micrometre over the image; 1e-3 mm asserted).
+    """
+    from uscal.calib.metrics import mapped_point_errors
+
+    results = {}
+    for defect in ("0", "5e-4"):
+        sim = tmp_path / f"sim_{defect}"
+        argv = ["simulate", "nwire", "-o", str(sim), "--seed", "4", "--frames", "60",
+                "--image-size", "400", "300", "--spacing", "0.16", "0.15",
+                "--rotation-defect", defect]
+        assert main(argv) == 0
+        out = tmp_path / f"result_{defect}.json"
+        assert main(["nwire", str(sim / "capture.igs.mha"), "--config", str(sim / "config.xml"),
+                     "-o", str(out)]) == 0
+        results[defect] = json.loads(out.read_text(encoding="utf-8"))
+    exact, defective = results["0"], results["5e-4"]
+    assert defective["calibration"]["segmented"] == exact["calibration"]["segmented"] >= 54
+    assert defective["calibration"]["used"] == exact["calibration"]["used"]
+    assert defective["noise_model"] == exact["noise_model"] == "rigid"
+    diff = mapped_point_errors(defective["ImageToProbe"], exact["ImageToProbe"], (400, 300))
+    assert diff["max_mm"] < 1e-3
