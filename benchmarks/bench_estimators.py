@@ -25,7 +25,10 @@ the one nearest to it. The run says whether that is the library's default.
         [--registration-error] [--shared DIR]
 
 ``--quick`` (1 simulation per setting, about 1 min), default (3, about 3 min),
-``--full`` (6 per setting, with the registration-error column).
+``--full`` (6 per setting, with the registration-error column). Exit code 1
+when the library's default is not the estimator this run's evidence chooses;
+the per-simulation target of the default (mean error <= 0.04 mm) is reported
+with the simulations where it is missed.
 """
 
 from __future__ import annotations
@@ -178,7 +181,7 @@ def print_truth_table(runs: list[SimRun]) -> None:
     print(f"A. truth: mean mapped-point error per simulation (mm, 9 x 9 grid), mean over the "
           f"simulations of each setting; {len(runs)} rendered fCal 2.0 captures, uscal detection, "
           "marker noise 0.1-0.2 mm, 80-150 frames")
-    head = (f"{'estimator':14s} | " + " ".join(f"{x:>10s}" for x in labels)
+    head = (f"{'estimator':18s} | " + " ".join(f"{x:>10s}" for x in labels)
             + f" | {'mean':>6s} {'median':>6s} {'p90':>6s} {'max':>6s} {'<=0.04':>6s}")
     print(head)
     print("-" * len(head))
@@ -186,13 +189,13 @@ def print_truth_table(runs: list[SimRun]) -> None:
         per = [np.nanmean([r.errors_mm[key] for r in runs if r.setting == x]) for x in labels]
         a = np.array([r.errors_mm[key] for r in runs])
         ok = np.isfinite(a)
-        print(f"{key:14s} | " + " ".join(f"{x:10.3f}" for x in per)
+        print(f"{key:18s} | " + " ".join(f"{x:10.3f}" for x in per)
               + f" | {np.nanmean(a):6.3f} {np.nanmedian(a):6.3f} {np.nanpercentile(a, 90):6.3f} "
               f"{np.nanmax(a):6.3f} {np.mean(a[ok] <= TARGET_MM):6.0%}"
               + ("" if ok.all() else f"  ({int((~ok).sum())} refused)"))
     floor = np.array([r.floor_mm for r in runs])
     per = [np.nanmean([r.floor_mm for r in runs if r.setting == x]) for x in labels]
-    print(f"{'(' + FLOOR + ')':14s} | " + " ".join(f"{x:10.3f}" for x in per)
+    print(f"{'(' + FLOOR + ')':18s} | " + " ".join(f"{x:10.3f}" for x in per)
           + f" | {np.nanmean(floor):6.3f} {np.nanmedian(floor):6.3f} "
           f"{np.nanpercentile(floor, 90):6.3f} {np.nanmax(floor):6.3f}")
     print("estimators: " + "; ".join(f"{k} = {d}" for k, d, _ in ESTIMATORS)
@@ -214,11 +217,12 @@ def default_distribution(runs: list[SimRun], key: str) -> None:
     q = np.nanpercentile(a, [10, 25, 50, 75, 90])
     print(f"\ntruth error of {key} over the {len(a)} simulations (mm): p10 {q[0]:.3f}, p25 "
           f"{q[1]:.3f}, median {q[2]:.3f}, p75 {q[3]:.3f}, p90 {q[4]:.3f}, max {np.nanmax(a):.3f}; "
-          f"target <= {TARGET_MM} mm met in {int(np.sum(a <= TARGET_MM))} of {len(a)}")
+          f"target <= {TARGET_MM} mm met in {int(np.sum(a <= TARGET_MM))} of {len(a)}"
+          + ("" if np.all(a <= TARGET_MM) else ", MISSED in the others"))
     over = [r for r in runs if not r.errors_mm[key] <= TARGET_MM]
     if over:
         print("  exceeded: " + "; ".join(
-            f"{r.setting} {r.noise_mm:g} mm {r.frames} fr: {r.errors_mm[key]:.3f}" for r in over))
+            f"{r.setting} {r.noise_mm:g} mm {r.frames} fr: {r.errors_mm[key]:.4f}" for r in over))
     for noise, frames in sorted({(r.noise_mm, r.frames) for r in runs}):
         sel = [r for r in runs if (r.noise_mm, r.frames) == (noise, frames)]
         err = np.array([r.errors_mm[key] for r in sel])
@@ -329,7 +333,7 @@ def choose(runs: list[SimRun], real: dict[str, dict[str, float]]) -> str:
 PLUS_DIR = Path(os.environ.get("USCAL_SHARED", REPO.parent / "shared")) / "data" / "plus"
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     size = parser.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="1 simulation per setting")
@@ -354,7 +358,8 @@ def main() -> None:
     for key in dict.fromkeys((DEFAULT_NOISE_MODEL, chosen)):
         default_distribution(runs, key)
     print(f"({time.perf_counter() - start:.0f} s)")
+    return 0 if chosen == DEFAULT_NOISE_MODEL else 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

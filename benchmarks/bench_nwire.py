@@ -13,7 +13,8 @@ default command (start-up, reading, detection, solving, JSON).
 Simulated captures (B-mode rendered by :mod:`uscal.phantoms.simulate`, other
 image sizes, spacings and poses; tracker noise 0.15 mm): error of mapped image
 points against the truth over the 9 x 9 grid of pixel centres, default method,
-dots from uscal's own detection.
+dots from uscal's own detection. The choice of the default estimator (by truth
+and held-out evidence, never by in-sample figures) is ``bench_estimators.py``.
 
     .venv/bin/python benchmarks/bench_nwire.py [--blocks 5] [--sim-seeds 3] [--shared DIR]
 """
@@ -34,7 +35,7 @@ import numpy as np
 from uscal.calib.config import read_calibration_config
 from uscal.calib.detection import detect_sequence, segmentation_parameters_from_element
 from uscal.calib.metrics import mapped_point_errors
-from uscal.calib.nwire import calibrate_nwire
+from uscal.calib.nwire import DEFAULT_NOISE_MODEL, calibrate_nwire
 from uscal.phantoms.simulate import segmentation_attributes, simulate_nwire_capture
 from uscal.trackers.io import read_sequence
 
@@ -45,7 +46,8 @@ CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
 VARIANTS = (
     ("linear (PLUS affine)", dict(method="linear")),
     ("besl (thesis)", dict(method="besl")),
-    ("nonlinear (default)", dict()),
+    (f"nonlinear (default, {DEFAULT_NOISE_MODEL})", dict()),
+    ("nonlinear, independent", dict(noise_model="independent")),
     ("nonlinear --isotropic", dict(isotropic=True)),
     ("nonlinear --estimate-lag", dict(estimate_lag=True)),
     ("nonlinear --refine-phantom", dict(refine_phantom=True)),
@@ -98,7 +100,8 @@ def real_data(plus: Path, blocks: int) -> None:
           "population sd), over used frames, untrimmed, along/across the diagonal wire; "
           f"{blocks}-block contiguous cross-validation (held out): 2D RMS mm, PRE3D mean mm")
     print("PLUS baseline on this capture (linear): PRE3D 0.479 +- 0.227 mm, 2D RMS 6.3 px; "
-          "targets (default): >= 184 segmented, 2D RMS <= 0.40 mm, PRE3D <= 0.58 mm")
+          "target: >= 184 segmented. In-sample figures are reported, not targeted: the default "
+          "estimator is chosen by truth and held-out evidence (benchmarks/bench_estimators.py)")
 
 
 def cli_wall_time(plus: Path, repeats: int = 3) -> None:
@@ -157,7 +160,8 @@ def simulated(seeds: int) -> None:
         print(f"{size[0]:4d}x{size[1]:<5d} {spacing[0]:.3f}x{spacing[1]:.3f} | "
               f"{np.mean(seg):7.1f} | {np.mean(means):6.3f} {np.mean(p95):6.3f} "
               f"{np.mean(mx):6.3f} | {np.max(means):10.3f}")
-    print("target: mean mapped-point error <= 0.1 mm")
+    print("target (default estimator): mean mapped-point error <= 0.04 mm per capture "
+          "(benchmarks/bench_estimators.py has the full grid)")
 
 
 PLUS_DIR = Path(os.environ.get("USCAL_SHARED", REPO.parent / "shared")) / "data" / "plus"

@@ -1,4 +1,4 @@
-"""Accuracy study of the default ``uscal nwire`` solver on the shared PLUS capture.
+"""Accuracy study of the all-wire ``uscal nwire`` estimators on the shared PLUS capture.
 
 Every alternative estimator is compared on the same dots (uscal's detection,
 run once) by the figures it gets in sample and **held out** by K-fold
@@ -8,8 +8,13 @@ frames share pose errors). Only the held-out figures (and the simulated truth,
 
 Alternatives (all: rotation, translation, sx, sy; no lag, no phantom correction):
 
-- ``default``: Huber loss with an adaptive scale (2.5 robust sigmas),
-  frame outliers beyond median + 3 MAD-sigmas of the frame RMS;
+- ``old default``: the default before the estimator was chosen by evidence
+  (``benchmarks/bench_estimators.py``): every residual alike, Huber loss with
+  an adaptive scale (2.5 robust sigmas), frame outliers beyond median + 3
+  MAD-sigmas of the frame RMS; the least-squares, Huber and outlier variants
+  below are variants of it;
+- ``gls rigid (default)``: today's default, generalised least squares with one
+  random rigid pose error per frame (same loss and outlier rule);
 - ``least squares``: plain least squares, no frame excluded;
 - ``huber, no outliers``: Huber loss, every frame kept;
 - ``huber 1.345 / 4.0``, ``outliers 2.5 / 4.0 MAD``: other loss scales and
@@ -63,8 +68,13 @@ REPO = Path(__file__).resolve().parents[1]
 CAPTURE = "fCal_Test_Calibration_3NWires_fCal2.0.igs.mha"
 CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
 
+DEFAULT = "gls rigid (default)"
+OLD = "old default"
+
 VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("default", {}),
+    (DEFAULT, dict(noise_model="rigid")),
+    ("gls rigid, LS", dict(noise_model="rigid", robust_scale_mm=1e6, n_sigma=np.inf)),
+    (OLD, {}),
     ("least squares", dict(robust_scale_mm=1e6, n_sigma=np.inf)),
     ("huber, no outliers", dict(n_sigma=np.inf)),
     ("huber 1.345 sigma", dict(huber_sigmas=1.345)),
@@ -252,8 +262,8 @@ def print_table(rows: list[tuple[str, dict[str, float]]], blocks: int) -> None:
     )
 
 
-def paired_blocks(data: Data, blocks: int, labels: tuple[str, ...] = ("gls frame", "gls pose")
-                  ) -> None:
+def paired_blocks(data: Data, blocks: int,
+                  labels: tuple[str, ...] = (OLD, "gls frame", "gls pose")) -> None:
     """Per held-out block, each alternative's 2D RMS and PRE3D minus the default's."""
     options = dict(VARIANTS)
 
@@ -269,7 +279,7 @@ def paired_blocks(data: Data, blocks: int, labels: tuple[str, ...] = ("gls frame
                         pre3d_statistics(e, d).mean_mm))
         return np.array(out)
 
-    base = per_block(options["default"])
+    base = per_block(options[DEFAULT])
     print(f"\nheld-out blocks, paired with the default ({blocks} blocks): alternative minus "
           "default, mm")
     for label in labels:
@@ -277,13 +287,13 @@ def paired_blocks(data: Data, blocks: int, labels: tuple[str, ...] = ("gls frame
         print(f"{label:12s} 2D   {' '.join(f'{x:+.3f}' for x in diff[:, 0])}  "
               f"(worse in {int(np.sum(diff[:, 0] > 0))} of {blocks})")
         print(f"{'':12s} PRE3D {' '.join(f'{x:+.3f}' for x in diff[:, 1])}  "
-              f"(better in {int(np.sum(diff[:, 1] < 0))} of {blocks})")
+              f"(worse in {int(np.sum(diff[:, 1] > 0))} of {blocks})")
 
 
 def residual_anatomy(data: Data) -> None:
     """The default fit's 2D residuals split into common shift, per-wire offset and scatter."""
     idx = np.flatnonzero(data.segmented)
-    m, used = fit(data, idx)
+    m, used = fit(data, idx, **dict(VARIANTS)[DEFAULT])
     p2p = invert(data.probe_to_reference[used]) @ data.phantom_to_reference
     origins, directions = wire_lines(data.phantom)
     res_px = data.points_px[used] - wire_image_points(m, p2p, origins, directions)
@@ -351,8 +361,8 @@ def tilt_profile(data: Data, blocks: int, step_deg: float) -> None:
     _, tu_aff = tilt_deg(m_aff)
     lo, hi = min(tu_def, tu_aff) - 2.0, max(tu_def, tu_aff) + 2.0
     angles = np.arange(np.floor(lo), np.ceil(hi) + 1e-9, step_deg)
-    print(f"\ntilt profile about the image v axis (default fit {tu_def:.2f} deg, affine "
-          f"{tu_aff:.2f} deg); least squares over the default's {len(uidx)} used frames, "
+    print(f"\ntilt profile about the image v axis (old default fit {tu_def:.2f} deg, affine "
+          f"{tu_aff:.2f} deg); least squares over the old default's {len(uidx)} used frames, "
           "other parameters re-fitted")
     head = (f"{'tilt v':>6s} | {'2D used':>7s} {'2D all':>6s} {'PRE3D':>6s} {'along':>6s} | "
             f"{'CV 2D':>6s} {'CV 3D':>6s}")
@@ -385,7 +395,7 @@ def compare_calibrations(data: Data, plus: Path) -> None:
 
     idx = np.flatnonzero(data.segmented)
     fits: dict[str, np.ndarray] = {"linear (PLUS affine)": affine_seed(data, idx)}
-    for label in ("default", "gls frame", "gls pose"):
+    for label in (OLD, "gls frame", "gls pose", DEFAULT):
         fits[label] = fit(data, idx, **dict(VARIANTS)[label])[0]
     corrected: dict[str, np.ndarray] = {}
     for label, extra in (("--refine-phantom", {}),
@@ -402,12 +412,12 @@ def compare_calibrations(data: Data, plus: Path) -> None:
     width = max(len(x) for x in [*labels, *corrected])
     print(f"\nmapped points: mean distance (mm) between calibrations over a 9 x 9 grid of the "
           f"{size[0]} x {size[1]} image; plane tilt from probe z about image u / v (deg); "
-          "rotation from the default and from --refine-phantom (deg)")
+          "rotation from the old default and from --refine-phantom (deg)")
     head = (f"{'':{width}s} {'tilt u':>6s} {'tilt v':>6s} {'rot-d':>5s} {'rot-p':>5s} | "
             + " ".join(f"{k + 1:>5d}" for k in range(len(labels))))
     print(head)
     print("-" * len(head))
-    r_def = split_image_to_probe(fits["default"])[0]
+    r_def = split_image_to_probe(fits[OLD])[0]
     r_ph = split_image_to_probe(corrected["--refine-phantom"])[0]
 
     def angle(m: np.ndarray, r: np.ndarray) -> float:
@@ -433,7 +443,7 @@ SIMULATED = (  # (image size, spacing), as benchmarks/bench_nwire.py
     ((512, 512), (0.12, 0.1)),
 )
 
-SIM_VARIANTS = ("default", "least squares", "gls frame", "gls pose", "middle wires only")
+SIM_VARIANTS = (DEFAULT, OLD, "least squares", "gls frame", "gls pose", "middle wires only")
 
 
 def registration_error(phantom: Any, error_mm: float, rng: np.random.Generator) -> np.ndarray:
@@ -518,7 +528,7 @@ def simulated_truth(plus: Path, seeds: int) -> None:
               f"{np.max(b):6.3f}")
     print("columns: true PhantomToReference (mean per image size, over all, worst capture); "
           f"one off by a random rigid error of the config's stated {error_mm:.2f} mm (RMS over "
-          "the wire ends). target: mean <= 0.1 mm")
+          "the wire ends). target (default): mean <= 0.04 mm")
 
 
 PLUS_DIR = Path(os.environ.get("USCAL_SHARED", REPO.parent / "shared")) / "data" / "plus"

@@ -27,6 +27,7 @@ from uscal.phantoms.simulate import segmentation_attributes, simulate_nwire_capt
 NOISES_MM = (0.0, 0.05, 0.1, 0.15, 0.25)
 FRAMES = (25, 50, 100, 150, 200, 300)
 NOISE_FOR_FRAMES_MM = 0.15
+TARGET_MEAN_MM = 0.04  # the default estimator's target (0.1-0.2 mm noise, 80-150 frames)
 FRAMES_FOR_NOISE = 150
 
 
@@ -94,7 +95,8 @@ def main() -> None:
     print("phantom   frames  noise_mm  mean_mm   max_mm  worst_mean  worst_max  rot_deg  seg_%")
     by_noise = sweep(args.phantom, [(FRAMES_FOR_NOISE, n) for n in NOISES_MM], args.seeds)
     by_frames = sweep(args.phantom, [(f, NOISE_FOR_FRAMES_MM) for f in FRAMES], args.seeds)
-    print(f"({args.seeds} seeds per row, 640x480 px images, {time.perf_counter() - start:.0f} s)")
+    print(f"({args.seeds} seeds per row, 640x480 px images, {time.perf_counter() - start:.0f} s); "
+          f"target of the default: mean <= {TARGET_MEAN_MM} mm at 0.1-0.2 mm noise, 80-150 frames")
 
     import matplotlib
     import matplotlib.ticker
@@ -116,7 +118,7 @@ def main() -> None:
         ax.plot(x, [r["mean_mm"] for r in rows], "o-", label="mean over the image")
         ax.plot(x, [r["max_mm"] for r in rows], "s-", label="max over the image")
         ax.plot(x, [r["worst_max_mm"] for r in rows], "^:", label="max, worst seed")
-        ax.axhline(0.1, color="grey", lw=0.8, ls="--")
+        ax.axhline(TARGET_MEAN_MM, color="grey", lw=0.8, ls="--")
         ax.axhline(0.3, color="grey", lw=0.8, ls="--")
         ax.set_xlabel(label)
         ax.set_ylabel("mapped-point error vs truth, mm")
