@@ -34,6 +34,7 @@ with the simulations where it is missed.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import time
 import xml.etree.ElementTree as ET
@@ -345,6 +346,7 @@ def main() -> int:
                              "config's stated error")
     parser.add_argument("--shared", type=Path, help="the shared data folder (default ../shared)")
     args = parser.parse_args()
+    logging.getLogger("uscal").setLevel(logging.ERROR)  # the affine fit's shear warnings
     plus = PLUS_DIR if args.shared is None else args.shared / "data" / "plus"
     per_setting = 1 if args.quick else 6 if args.full else 3
     reg = None

@@ -309,7 +309,40 @@ def test_pose_noise_components_recover_the_covariance():
     np.testing.assert_allclose(noise.pose_cov_mm2, cov3, atol=0.012)  # ~3 sd of the estimate
 
 
-@pytest.mark.parametrize("noise_model", ["frame", "pose"])
+def test_rigid_noise_components_recover_the_covariance_and_the_axis_noise():
+    """Six-column (rotation + translation) pose errors and unequal x / y dot noise."""
+    rng = np.random.default_rng(6)
+    n_frames = 3000
+    a = rng.normal(size=(n_frames, 9, 2, 6))
+    root = rng.normal(0.0, 0.2, (6, 6))
+    cov6 = root @ root.T + 0.01 * np.eye(6)
+    delta = rng.multivariate_normal(np.zeros(6), cov6, n_frames)
+    dots = rng.normal(0.0, 1.0, (n_frames, 9, 2)) * np.array([0.15, 0.06])  # lateral, axial
+    res = np.einsum("fwij,fj->fwi", a, delta) + dots
+    frames = np.repeat(np.arange(n_frames), 9)
+    noise = pose_noise_components(res.reshape(-1), -a.reshape(-1, 6), frames, model="rigid")
+    assert noise.model == "rigid" and noise.pose_cov_mm2.shape == (6, 6)
+    np.testing.assert_allclose(noise.rest_var_mm2, [0.15**2, 0.06**2], rtol=0.04)
+    # sd of each entry of a 3000-frame moment estimate: about |cov| * sqrt(2 / 3000)
+    np.testing.assert_allclose(noise.pose_cov_mm2, cov6, atol=4 * 0.026 * np.abs(cov6).max())
+
+
+def test_pose_whitening_with_unequal_axis_noise(rng):
+    a = rng.normal(size=(9, 2, 6))
+    frames = np.zeros(9, dtype=np.int64)
+    root = rng.normal(0.0, 0.1, (6, 6))
+    cov6 = root @ root.T
+    rest = np.array([0.03, 0.005])
+    noise = FrameNoise(common_var_mm2=np.full(2, np.nan), rest_var_mm2=rest,
+                       pose_cov_mm2=cov6, model="rigid")
+    w, _ = _pose_whitener(-a.reshape(18, 6), frames, noise)(np.eye(18))
+    af = a.reshape(18, 6)
+    cov = af @ cov6 @ af.T + np.diag(np.tile(rest, 9))
+    gain = np.sqrt(rest).mean()  # the whitened residuals stay in mm
+    np.testing.assert_allclose(w @ cov @ w.T, gain**2 * np.eye(18), atol=1e-12)
+
+
+@pytest.mark.parametrize("noise_model", ["frame", "pose", "rigid"])
 def test_frame_clustered_noise_models_meet_the_accuracy_target(phantom, noise_model):
     """Tracker noise is shared by a frame's wires: GLS handles it at least as well as OLS."""
     sim = simulate_nwire_geometry(phantom, n_frames=120, seed=4, tracker_noise_mm=0.15)
@@ -327,10 +360,12 @@ def test_frame_clustered_noise_models_meet_the_accuracy_target(phantom, noise_mo
     assert err["mean_mm"] < 1.1 * ref["mean_mm"]
     assert gls.noise is not None and ols.noise is None
     # tracker noise of 0.15 mm on both tools: a common shift well above zero
+    assert gls.noise.model == noise_model
     if noise_model == "frame":
         assert np.all(np.sqrt(gls.noise.common_var_mm2) > 0.05)
     else:
-        assert np.trace(gls.noise.pose_cov_mm2) > 0.05**2
+        translation = gls.noise.pose_cov_mm2[-3:, -3:]
+        assert np.trace(translation) > 0.05**2
     rot = gls.image_to_probe[:3, :3] @ np.diag([1 / gls.spacing_mm_per_px[0],
                                                 1 / gls.spacing_mm_per_px[1], 1.0])
     np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-12)
@@ -349,7 +384,8 @@ def test_frame_clustered_noise_models_meet_the_accuracy_target(phantom, noise_mo
 
 def test_rejects_an_unknown_noise_model(exact, phantom):
     origins, directions = wire_lines(phantom)
-    with pytest.raises(InputError, match="noise_model must be one of independent, frame, pose"):
+    with pytest.raises(InputError,
+                       match="noise_model must be one of independent, frame, pose, rigid"):
         refine_nonlinear(
             exact.points_px[:5], exact.probe_to_reference_true[:5], exact.phantom_to_reference,
             origins, directions, exact.image_to_probe, noise_model="clustered",

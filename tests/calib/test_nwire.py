@@ -157,6 +157,39 @@ def test_estimate_lag_weights_by_the_frame_pose_noise(phantom):
     assert sds["pose"] < 0.7 * sds["independent"]  # more efficient (1.1 vs 2.5 ms), and says so
 
 
+def test_estimate_lag_combines_with_the_rigid_model(phantom):
+    """``--estimate-lag --noise-model rigid``: the lag is recovered and its sd covers the error."""
+    from uscal.calib.uncertainty import nwire_uncertainty
+
+    sim = simulate_nwire_geometry(phantom, n_frames=160, seed=35, tracker_lag_s=0.05,
+                                  tracker_noise_mm=0.2, timestamp_jitter_s=0.001)
+    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
+                          fiducials=noisy_points(sim, 0.3, seed=35), estimate_lag=True,
+                          noise_model="rigid")
+    assert res.noise_model == "rigid"
+    sd = float(nwire_uncertainty(res, grid=(2, 2)).sd[-1])
+    assert abs(res.tracker_lag_s - 0.05) < max(3.0 * sd, 0.002) < 0.005
+    err = mapped_point_errors(res.image_to_probe, sim.image_to_probe, sim.image_size_px)
+    assert err["mean_mm"] < 0.1
+
+
+def test_few_frames_fall_back_to_plain_least_squares(sim, phantom):
+    """A per-frame error model cannot be estimated on a handful of frames."""
+    pts = noisy_points(sim, 1.0)
+    few = np.full_like(pts, np.nan)
+    keep = np.flatnonzero(sim.all_visible)
+    few[keep[:5]] = pts[keep[:5]]
+    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=few)
+    assert res.noise_model == "independent"
+    asked = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=few,
+                            noise_model="rigid")
+    assert asked.noise_model == "rigid"
+    more = np.full_like(pts, np.nan)
+    more[keep[:10]] = pts[keep[:10]]
+    assert calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
+                           fiducials=more).noise_model == "rigid"
+
+
 def test_refine_phantom_corrects_a_perturbed_registration(phantom):
     from uscal.trackers.se3 import pose_from_rotvec
 
@@ -165,6 +198,7 @@ def test_refine_phantom_corrects_a_perturbed_registration(phantom):
     pts = noisy_points(sim, 0.5)
     plain = calibrate_nwire(sequence_of(sim), phantom, wrong, fiducials=pts)
     refined = calibrate_nwire(sequence_of(sim), phantom, wrong, fiducials=pts, refine_phantom=True)
+    assert refined.noise_model == plain.noise_model == "rigid"  # the default model, combined
     assert refined.calibration.reprojection.rms_mm < 0.7 * plain.calibration.reprojection.rms_mm
     assert np.abs(refined.phantom_to_reference[:3, 3] - sim.phantom_to_reference[:3, 3]).max() < 0.3
 

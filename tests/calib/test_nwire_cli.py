@@ -87,6 +87,7 @@ def test_real_capture_writes_json_plus_config_and_report(
     assert "2D reprojection: RMS" in text and "PRE3D" in text
     d = json.loads(out.read_text())
     assert d["schema"] == "uscal.nwire/1" and d["method"] == "nonlinear"
+    assert d["noise_model"] == "rigid" and "(nonlinear, noise model rigid)" in text
     assert d["image_size"] == [820, 616]
     assert d["calibration"]["segmented"] >= 184
     coords = ET.parse(xml).getroot().find(".//CoordinateDefinitions")
