@@ -8,7 +8,9 @@ is either the mean of sx and sy or sx alone:
 - *before*: PLUS's rule, every mm tolerance converted with the approximate
   spacing on both axes (``detect_sequence(..., estimate_spacing=False)``);
 - *after*: uscal's default, the spacing (sx, sy) estimated from a sample of
-  frames first, then every check done in mm at that spacing.
+  frames first, then every check done in mm at that spacing (or at the
+  approximate spacing, if that segments more frames: the last lines say which
+  spacing each capture kept).
 
 Columns: frames segmented, median distance of the detected dots from the
 simulator's exact crossings (px), and the mean mapped-point error of the
@@ -18,7 +20,10 @@ is the same calibration on the simulator's exact dots of the frames detected
 after: what the tracker noise and the poses alone leave.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_detection_robustness.py \
-        [--frames N] [--seed S] [--phantom fcal-2.0 fcal-3.1]
+        [--frames N] [--seed S] [--phantom fcal-2.0 fcal-3.1 CONFIG.xml]
+
+``--phantom ../shared/data/plus/PlusDeviceSet_iCal_CalibrationOnly_FrameGrabber.xml``
+simulates the iCal 1.0 double-N of that config.
 """
 
 from __future__ import annotations
@@ -26,18 +31,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from collections import Counter
 
 import numpy as np
 
 from uscal._errors import UscalError
 from uscal.calib.detection import (
-    detect_sequence,
+    detect_capture,
     estimate_pixel_spacing,
     segmentation_parameters_from_element,
 )
 from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
+from uscal.phantoms.model import PhantomDefinition
+from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import device_set_config, simulate_nwire_capture
 
 SIZES = {  # image size -> square spacing (mm/px) that holds the phantom
@@ -71,14 +79,32 @@ def _truth_error(capture, phantom, fiducials) -> float:
 
 
 def _evaluate(capture, phantom, params, *, estimate: bool):
-    """Frames segmented, median dot error (px), mean mapped-point error vs truth (mm), ok."""
+    """Frames segmented, median dot error (px), mean mapped-point error vs truth (mm), ok,
+    and the spacing kept ("estimated", "approximate")."""
     g = capture.geometry
-    fiducials = detect_sequence(capture.images, phantom, params, estimate_spacing=estimate)
+    detection = detect_capture(capture.images, phantom, params, estimate_spacing=estimate)
+    fiducials = list(detection.frames)
     ok = np.array([f.ok for f in fiducials])
     found = np.array([f.points_px for f in fiducials])[ok]
     distance = np.linalg.norm(found - g.points_px[ok], axis=-1)
     median = float(np.median(distance)) if ok.any() else np.nan
-    return int(ok.sum()), median, _truth_error(capture, phantom, fiducials), ok
+    truth = _truth_error(capture, phantom, fiducials)
+    return int(ok.sum()), median, truth, ok, detection.spacing.kept
+
+
+def _phantom(name: str) -> PhantomDefinition:
+    """A builtin phantom (``fcal-2.0``), or the PhantomDefinition of a PLUS config (``*.xml``)."""
+    if name.lower().endswith(".xml"):
+        return read_phantom_definition(name)
+    return builtin_phantom(name).definition
+
+
+def _label(name: str, phantom: PhantomDefinition) -> str:
+    """The phantom's column: the builtin name, or the config's Description Name and Version."""
+    if not name.lower().endswith(".xml"):
+        return name
+    d = phantom.description
+    return f"{d.get('Name', 'config')}-{d.get('Version', '')}".rstrip("-")[:9]
 
 
 def _cell(value: float, fmt: str) -> str:
@@ -89,7 +115,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--seed", type=int, default=11)
-    parser.add_argument("--phantom", nargs="+", default=["fcal-2.0", "fcal-3.1"])
+    parser.add_argument(
+        "--phantom", nargs="+", default=["fcal-2.0", "fcal-3.1"],
+        help="builtin phantoms, or PLUS configs (*.xml) whose PhantomDefinition to simulate",
+    )
     args = parser.parse_args()
     print(
         "phantom   image      spacing mm/px    aspect     config  est. spacing     "
@@ -98,9 +127,11 @@ def main() -> None:
     )
     totals = {"before": [0, 0], "after": [0, 0]}
     worst = {"before": 0.0, "after": 0.0}
+    kept: Counter[str] = Counter()  # which spacing the default kept, per capture
     start = time.process_time()
     for name in args.phantom:
-        phantom = builtin_phantom(name).definition
+        phantom = _phantom(name)
+        name = _label(name, phantom)
         for size, base in SIZES.items():
             for label, fx, fy in ASPECTS:
                 spacing = (round(base * fx, 6), round(base * fy, 6))
@@ -133,6 +164,7 @@ def main() -> None:
                     )
                     before = _evaluate(capture, phantom, params, estimate=False)
                     after = _evaluate(capture, phantom, params, estimate=True)
+                    kept[after[4]] += 1
                     exact_dots = np.where(
                         after[3][:, None, None], capture.geometry.points_px, np.nan
                     )
@@ -160,6 +192,7 @@ def main() -> None:
             f"worst mean error vs truth {_cell(worst[key], '.3f')} mm ('-' = some capture "
             "had too few frames to calibrate)"
         )
+    print(f"after : spacing kept per capture: {dict(kept)}")
     print(
         f"({args.frames} frames per capture, seed {args.seed}, 0.1 mm marker noise; "
         f"{time.process_time() - start:.0f} CPU s)"
