@@ -148,9 +148,9 @@ def add_simulation_options(
         "--flip-probe", action="store_true", help="probe turned round (image u reversed)"
     )
     parser.add_argument(
-        "--convex", type=float, nargs=2, metavar=("RADIUS_MM", "ANGLE_DEG"),
+        "--convex", type=number_in(1.0, 1000.0), nargs=2, metavar=("RADIUS_MM", "ANGLE_DEG"),
         help="a convex (curvilinear) probe: images show only the fan of a transducer face of "
-        "this radius and opening angle (e.g. 50 60), black outside it",
+        "this radius (mm) and opening angle (10..150 degrees; e.g. 50 60), black outside it",
     )
     parser.add_argument(
         "--phantom-registration-error-mm",
