@@ -171,7 +171,9 @@ def sequence_kind(path: str | os.PathLike[str]) -> str:
 # --------------------------------------------------------------------------- reading
 
 
-def read_sequence(path: str | os.PathLike[str]) -> TrackedSequence:
+def read_sequence(
+    path: str | os.PathLike[str], *, allow_external_data: bool = False
+) -> TrackedSequence:
     """Read a PLUS sequence file into a :class:`TrackedSequence`.
 
     Parameters
@@ -181,6 +183,11 @@ def read_sequence(path: str | os.PathLike[str]) -> TrackedSequence:
         the ``ElementDataFile`` next to it, ``.raw`` or ``.zraw``) or
         ``.igs.nrrd``/``.nrrd`` (``encoding: gz`` or ``raw``; ``data file:``
         for detached data).
+    allow_external_data : bool
+        Read a detached data file (``ElementDataFile``, NRRD ``data file:``)
+        outside the header's folder. By default such a header is refused:
+        captures are shared between sites, and a header naming ``/etc/passwd``
+        must not make uscal read it.
 
     Returns
     -------
@@ -214,6 +221,7 @@ def read_sequence(path: str | os.PathLike[str]) -> TrackedSequence:
     except OSError as exc:
         raise SequenceFormatError(f"{source}: cannot open: {exc.strerror or exc}") from None
     with handle:
+        _metaio.check_regular_file(handle, source)
         header_bytes, offset = _metaio.read_header_bytes(handle, source, nrrd=kind == "nrrd")
         if kind == "nrrd":
             raw = _metaio.parse_nrrd_header(header_bytes, source)
@@ -221,27 +229,40 @@ def read_sequence(path: str | os.PathLike[str]) -> TrackedSequence:
         else:
             raw = _metaio.parse_metaio_header(header_bytes, source)
             layout = _metaio_layout(raw.fields, source)
+        del header_bytes
         notes = [*raw.notes, *layout.notes]
         if layout.data_file is None:
             handle.seek(offset)
             pixels = _read_pixels(handle, layout, source, notes)
         else:
-            data_path = path.parent / layout.data_file
-            try:
-                data_handle = open(data_path, "rb")
-            except OSError as exc:
-                if layout.n_bytes == 0:
-                    notes.append(f"data file {layout.data_file} not found (no pixels needed)")
-                    pixels = None
-                else:
-                    raise SequenceFormatError(
-                        f"{source}: cannot open the data file {layout.data_file} "
-                        f"({exc.strerror or exc})"
-                    ) from None
-            else:
-                with data_handle:
-                    pixels = _read_pixels(data_handle, layout, str(data_path), notes)
+            pixels = _read_data_file(path, layout, source, notes, allow_external_data)
+    # after the pixel sizes were checked against the file (their messages say more)
+    _metaio.check_frame_table(
+        raw.frame_fields, layout.n_frames, has_pixels=layout.n_bytes > 0, source=source
+    )
     return _assemble(raw, layout, pixels, notes, source, nrrd=kind == "nrrd")
+
+
+def _read_data_file(
+    path: Path, layout: _Layout, source: str, notes: list[str], allow_external: bool
+) -> NDArray[np.uint8] | None:
+    """The pixels of a detached data file (checked to be a regular file in the header's folder)."""
+    assert layout.data_file is not None
+    data_path = _metaio.resolve_data_file(
+        path, layout.data_file, source, allow_external=allow_external
+    )
+    try:
+        data_handle = open(data_path, "rb")
+    except OSError as exc:
+        if layout.n_bytes == 0:
+            notes.append(f"data file {layout.data_file} not found (no pixels needed)")
+            return None
+        raise SequenceFormatError(
+            f"{source}: cannot open the data file {layout.data_file} ({exc.strerror or exc})"
+        ) from None
+    with data_handle:
+        _metaio.check_regular_file(data_handle, source, f"the data file {layout.data_file}")
+        return _read_pixels(data_handle, layout, str(path.parent / layout.data_file), notes)
 
 
 class _Layout:
@@ -485,15 +506,21 @@ def _nrrd_layout(fields: dict[str, str], source: str) -> _Layout:
 def _read_pixels(
     handle: BinaryIO, layout: _Layout, source: str, notes: list[str]
 ) -> NDArray[np.uint8] | None:
-    """The (n_bytes,) pixel array from ``handle`` (positioned at the data), or None."""
+    """The (n_bytes,) pixel array from ``handle`` (positioned at the data), or None.
+
+    Every size is checked against the bytes the (regular) file holds before the
+    array is allocated; a compressed stream is read no further than its
+    declared size and inflated no further than the pixel bytes.
+    """
     n_bytes = layout.n_bytes
+    available = _metaio._count_rest(handle)
     if n_bytes == 0:
-        stray = _metaio._count_rest(handle)
-        if stray:
-            notes.append(f"{stray} stray bytes after the header ignored (no pixel data expected)")
+        if available:
+            notes.append(
+                f"{available} stray bytes after the header ignored (no pixel data expected)"
+            )
         return None
     if not layout.compressed:
-        available = _metaio._count_rest(handle)
         if available < n_bytes:  # checked before allocating what the header claims
             raise SequenceFormatError(
                 f"{source}: truncated pixel data: {layout.what} needs {n_bytes} bytes, "
@@ -503,26 +530,23 @@ def _read_pixels(
         if stray:
             notes.append(f"{stray} bytes after the pixel data ignored")
         return pixels
+    stream_bytes = available
     if layout.compressed_size is not None:
-        compressed = handle.read(layout.compressed_size)
-        if len(compressed) < layout.compressed_size:
+        if layout.compressed_size > available:
             raise SequenceFormatError(
                 f"{source}: truncated data: CompressedDataSize = {layout.compressed_size} but "
-                f"only {len(compressed)} bytes follow the header"
+                f"only {available} bytes follow the header"
             )
-        stray = _metaio._count_rest(handle)
-    else:
-        compressed = handle.read()
-        stray = 0
-    if n_bytes > _MAX_DEFLATE_RATIO * len(compressed) + 1024:
+        stream_bytes = layout.compressed_size
+    if n_bytes > _MAX_DEFLATE_RATIO * stream_bytes + 1024:
         raise SequenceFormatError(
-            f"{source}: truncated compressed data: {len(compressed)} bytes cannot inflate to the "
+            f"{source}: truncated compressed data: {stream_bytes} bytes cannot inflate to the "
             f"{n_bytes} bytes of {layout.what}"
         )
     pixels, after = _metaio.inflate_pixels(
-        compressed, n_bytes, source, what=layout.what, gzip=layout.gzip
+        handle, stream_bytes, n_bytes, source, what=layout.what, gzip=layout.gzip
     )
-    stray += after
+    stray = after + available - stream_bytes
     if stray:
         notes.append(f"{stray} bytes after the compressed pixel data ignored")
     return pixels
@@ -613,16 +637,23 @@ def _assemble(
 ) -> TrackedSequence:
     n = layout.n_frames
     per_frame: dict[str, list[str | None]] = {}
-    for index, name, value in raw.frame_fields:
-        if index >= n:
-            raise SequenceFormatError(
-                f"{source}: frame field Seq_Frame{index:04d}_{name} but the header's sizes "
-                f"give {n} frames"
-            )
+    repeated = 0
+    for index, name, value in raw.frame_fields:  # indices checked by check_frame_table
         column = per_frame.get(name)
         if column is None:
             column = per_frame[name] = [None] * n
+        repeated += column[index] is not None
         column[index] = value
+    if repeated:
+        notes.append(f"{repeated} per-frame fields given twice; the last value is used")
+        # repeated lines must not buy room for empty frames (checked before parsing matrices)
+        _metaio.check_frame_table(
+            raw.frame_fields,
+            n,
+            has_pixels=layout.n_bytes > 0,
+            source=source,
+            given=len(raw.frame_fields) - repeated,
+        )
 
     fields = raw.fields
     header_fields: dict[str, str] = {}
