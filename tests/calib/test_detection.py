@@ -161,7 +161,7 @@ def test_bad_attribute_is_config_error(tmp_path, attribute, value, expected):
 
 
 def test_unreadable_config(tmp_path):
-    with pytest.raises(ConfigError, match=r"missing\.xml: cannot read"):
+    with pytest.raises(ConfigError, match=r"missing\.xml: no such file"):
         segmentation_parameters_from_config(tmp_path / "missing.xml")
     path = tmp_path / "broken.xml"
     path.write_text("<PlusConfiguration><Segmentation")

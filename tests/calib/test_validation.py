@@ -137,7 +137,7 @@ def test_read_truth_json_round_trip(small_capture) -> None:
         ('{"schema": "uscal.truth/1"}', "no ImageToProbe"),
         (
             '{"schema": "uscal.truth/1", "ImageToProbe": [[1, 0], [0, 1]]}',
-            "ImageToProbe must be a finite 4x4 matrix",
+            r"ImageToProbe must have shape \(4, 4\)",
         ),
     ],
 )

@@ -156,7 +156,7 @@ def test_non_parallel_pattern_planes_are_refused() -> None:
 def test_unreadable_specs(tmp_path: Path) -> None:
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    with pytest.raises(ConfigError, match=r"bad\.json: not valid JSON"):
+    with pytest.raises(ConfigError, match=r"bad\.json: not JSON"):
         read_phantom_spec(bad)
     bad_yaml = tmp_path / "bad.yaml"
     bad_yaml.write_text("grids: [unclosed")

@@ -166,7 +166,11 @@ def test_read_coordinate_definitions_from_plus_config(fcal20_config_path: Path) 
     assert text is not None
     phantom = next(t for t in text.findall("Transform") if t.get("From") == "Phantom")
     expected = np.array([float(v) for v in phantom.get("Matrix", "").split()]).reshape(4, 4)
-    np.testing.assert_array_equal(repo.get_transform("PhantomToReference")[0], expected)
+    # the 6-digit matrix is projected to the nearest rotation (the tracker matrices' rule)
+    used = repo.get_transform("PhantomToReference")[0]
+    np.testing.assert_allclose(used, expected, atol=2e-5)
+    np.testing.assert_allclose(used[:3, :3].T @ used[:3, :3], np.eye(3), atol=1e-12)
+    np.testing.assert_array_equal(used[:3, 3], expected[:3, 3])
 
 
 def test_coordinate_definitions_round_trip(tmp_path: Path, fcal20_config_path: Path) -> None:
@@ -196,7 +200,7 @@ def _coords(attrs: str) -> str:
         (_coords(f'From="A" To="B" Matrix="{_EYE[:-1]}x"'), "not numbers"),
         (_coords(f'From="A" To="B" Matrix="{_EYE}" Error="big"'), "Error is not a number"),
         (_coords(f'From="A" To="B" Matrix="{_EYE[:-1]}2"'), "last row 0 0 0 1"),
-        ("<CoordinateDefinitions>", "not well-formed"),
+        ("<CoordinateDefinitions>", "not a valid XML file"),
     ],
 )
 def test_bad_coordinate_definitions(tmp_path: Path, xml: str, message: str) -> None:

@@ -113,12 +113,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _tip_from_config(config: Path, stylus: str) -> tuple[object | None, str | None]:
     """The config's ``<stylus>Tip`` <-> ``<stylus>`` transform, if it has one."""
-    import xml.etree.ElementTree as ET
-
+    from uscal._readers import read_xml
     from uscal.calib.stylus_io import read_stylus_calibration
 
     frames = {(f"{stylus}Tip", stylus), (stylus, f"{stylus}Tip")}
-    root = ET.parse(config).getroot()  # already read once as the phantom definition
+    root = read_xml(config)  # already read once as the phantom definition
     for item in root.iter("Transform"):
         if (item.get("From"), item.get("To")) in frames:
             return read_stylus_calibration(config, stylus=stylus), str(config)

@@ -18,8 +18,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal._errors import ConfigError, NoTransformPathError
+from uscal._errors import ConfigError, InputError, NoTransformPathError
 from uscal.phantoms.model import PhantomDefinition
+from uscal.trackers._rigid import as_rigid_transform
 
 if TYPE_CHECKING:
     from uscal.trackers.repository import TransformRepository
@@ -112,8 +113,10 @@ def read_calibration_config(path: str | os.PathLike[str]) -> CalibrationConfig:
     ConfigError
         The file is missing or not XML, has no ``<PhantomDefinition>``, no
         ``<CoordinateDefinitions>`` or no Phantom -> Reference transform (the
-        message lists the transforms it has), or bad segmentation values; the
-        message starts with the file name.
+        message lists the transforms it has), a PhantomToReference that is not
+        rigid (a scale, shear, reflection or zero matrix; the tracker matrices'
+        tolerance rule), or bad segmentation values; the message starts with
+        the file name.
     PhantomGeometryError
         The phantom breaks PLUS's geometry rules.
     """
@@ -137,6 +140,10 @@ def read_calibration_config(path: str | os.PathLike[str]) -> CalibrationConfig:
     matrix, error = stored_transform(
         repo, "Phantom", "Reference", source, hint="; register the phantom first"
     )
+    try:  # the chain may pass through several stored transforms: check the product too
+        matrix = as_rigid_transform(matrix, "PhantomToReference")
+    except InputError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
     segmentation = segmentation_parameters_from_config(source)
     return CalibrationConfig(
         phantom=phantom,

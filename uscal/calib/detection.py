@@ -408,13 +408,10 @@ def segmentation_parameters_from_config(path: str | os.PathLike[str]) -> Segment
         The file cannot be read or parsed, or an attribute is not a number;
         the message starts with the file name.
     """
+    from uscal._readers import read_xml
+
     source = os.fspath(path)
-    try:
-        root = ET.parse(source).getroot()
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read: {exc.strerror or exc}") from None
-    except ET.ParseError as exc:
-        raise ConfigError(f"{source}: not a valid XML file: {exc}") from None
+    root = read_xml(source, error=ConfigError)
     element = root if root.tag == "Segmentation" else root.find(".//Segmentation")
     if element is None:
         log.info("%s: no <Segmentation> element, using the default parameters", source)

@@ -82,11 +82,10 @@ def write_plus_config(
     ConfigError
         The template config cannot be read again.
     """
-    try:
-        tree = ET.parse(config.source)
-    except (OSError, ET.ParseError) as exc:
-        raise ConfigError(f"{config.source}: cannot read the config again: {exc}") from None
-    root = tree.getroot()
+    from uscal._readers import read_xml
+
+    root = read_xml(config.source, error=ConfigError)
+    tree = ET.ElementTree(root)
     coords = root.find(".//CoordinateDefinitions")
     if coords is None:
         coords = ET.SubElement(root, "CoordinateDefinitions")

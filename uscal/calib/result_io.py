@@ -10,11 +10,9 @@ with just these keys works too.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +23,12 @@ __all__ = ["SCHEMA", "CalibrationChain", "read_calibration_json"]
 
 SCHEMA = "uscal.nwire/1"
 """The schema tag a calibration result must carry."""
+
+MAX_IMAGE_SIDE_PX = 1 << 16
+"""Largest image width or height read from a result (B-mode images are < 4096 px)."""
+
+MAX_TRACKER_LAG_S = 10.0
+"""Largest tracker lag read from a result (real lags are tens of milliseconds)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,58 +95,60 @@ def read_calibration_json(path: str | os.PathLike[str]) -> CalibrationChain:
     Raises
     ------
     InputError
-        The file is missing or not JSON, its ``schema`` is not ``uscal.nwire/1``,
-        ``ImageToProbe`` is missing or not a finite 4x4 affine matrix of rank 3
-        with last row 0 0 0 1, ``image_size`` is not two positive integers, or
+        The file is missing, not strict JSON or hostile (:func:`uscal._readers.read_json`),
+        its ``schema`` is not ``uscal.nwire/1``, ``ImageToProbe`` is missing or
+        not a rotation times ``diag(sx, sy, sz)`` with plausible spacings
+        (:func:`uscal.trackers.se3.as_image_to_probe`), ``image_size`` is not two
+        positive integers, or
         ``tracker_lag_s`` is not a finite number, an ``uncertainty`` block without a
         matching ``parameters`` list and ``covariance`` matrix. The message starts with
         the file name.
     """
+    from uscal._readers import read_json, shown
+    from uscal.trackers._rigid import as_image_to_probe
+
     name = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{name}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{name}: cannot read ({exc})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{name}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    data = read_json(path, error=InputError)
     if not isinstance(data, dict):
         raise InputError(f"{name}: expected a JSON object, got {type(data).__name__}")
     schema = data.get("schema")
     if schema != SCHEMA:
-        raise InputError(f"{name}: schema must be {SCHEMA!r}, got {schema!r}")
+        raise InputError(f"{name}: schema must be {SCHEMA!r}, got {shown(schema)}")
     if "ImageToProbe" not in data:
         raise InputError(f"{name}: no ImageToProbe")
     try:
-        matrix = np.asarray(data["ImageToProbe"], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: ImageToProbe must be a 4x4 array of numbers") from None
-    if matrix.shape != (4, 4):
-        raise InputError(f"{name}: ImageToProbe must have shape (4, 4), got {matrix.shape}")
-    if not np.all(np.isfinite(matrix)):
-        raise InputError(f"{name}: ImageToProbe must be finite")
-    if not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise InputError(f"{name}: ImageToProbe must have last row 0 0 0 1, got {matrix[3]}")
-    if np.linalg.matrix_rank(matrix[:3, :3]) < 3:
-        raise InputError(f"{name}: ImageToProbe's 3x3 part is singular")
+        matrix = as_image_to_probe(data["ImageToProbe"])
+    except InputError as exc:
+        raise InputError(f"{name}: {exc}") from None
     image_size = None
     if data.get("image_size") is not None:
         size = data["image_size"]
         if (
             not isinstance(size, list | tuple)
             or len(size) != 2
-            or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)
+            or not all(
+                isinstance(s, int) and not isinstance(s, bool) and 0 < s <= MAX_IMAGE_SIDE_PX
+                for s in size
+            )
         ):
-            raise InputError(f"{name}: image_size must be [width, height] in px, got {size!r}")
+            raise InputError(
+                f"{name}: image_size must be [width, height] in px (1..{MAX_IMAGE_SIDE_PX}), "
+                f"got {str(size)[:60]}"
+            )
         image_size = (int(size[0]), int(size[1]))
     lag = data.get("tracker_lag_s", 0.0)
     if lag is None:
         lag = 0.0
-    if not isinstance(lag, int | float) or isinstance(lag, bool) or not math.isfinite(lag):
-        raise InputError(f"{name}: tracker_lag_s must be a number of seconds, got {lag!r}")
+    if (
+        not isinstance(lag, int | float)
+        or isinstance(lag, bool)
+        or not math.isfinite(lag)
+        or abs(lag) > MAX_TRACKER_LAG_S
+    ):
+        raise InputError(
+            f"{name}: tracker_lag_s must be a number of seconds within "
+            f"+-{MAX_TRACKER_LAG_S:g} s, got {str(lag)[:40]}"
+        )
     names, covariance = _uncertainty(data.get("uncertainty"), name)
     return CalibrationChain(
         image_to_probe=matrix,

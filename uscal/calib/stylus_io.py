@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import time
 import xml.etree.ElementTree as ET
@@ -26,6 +25,7 @@ from numpy.typing import NDArray
 
 from uscal._errors import ConfigError, InputError, NoTransformPathError
 from uscal._files import atomic_output
+from uscal._readers import read_json, read_xml, shown
 from uscal.trackers.se3 import check_rigid
 
 __all__ = [
@@ -105,9 +105,13 @@ class StylusCalibrationFile:
 
 
 def _tip_from_matrix(matrix: Any, where: str) -> NDArray[np.float64]:
-    arr = np.asarray(matrix, dtype=np.float64)
-    if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{where}: StylusTipToStylus must be a finite 4x4 matrix")
+    """The tip offset of a StylusTipToStylus checked as rigid (the tracker matrices' rule)."""
+    from uscal.trackers._rigid import as_rigid_transform
+
+    try:
+        arr = as_rigid_transform(matrix, "StylusTipToStylus")
+    except InputError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
     tip = arr[:3, 3].copy()
     if np.linalg.norm(tip) == 0:
         raise ConfigError(f"{where}: StylusTipToStylus has a zero translation (no tip offset)")
@@ -133,14 +137,11 @@ def read_stylus_calibration(
         raise ConfigError(f"{source}: no such file")
     tip_frame = f"{stylus}Tip"
     if source.suffix.lower() == ".json":
-        try:
-            data = json.loads(source.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"{source}: not a readable JSON file ({exc})") from None
+        data = read_json(source, error=ConfigError)
         if not isinstance(data, dict) or data.get("schema") != "uscal.pivot/1":
             schema = data.get("schema") if isinstance(data, dict) else None
             raise ConfigError(
-                f"{source}: not a uscal.pivot/1 stylus calibration (schema {schema!r})"
+                f"{source}: not a uscal.pivot/1 stylus calibration (schema {shown(schema)})"
             )
         key = f"{tip_frame}To{stylus}"
         matrix = data.get(key, data.get("StylusTipToStylus"))
@@ -150,7 +151,10 @@ def read_stylus_calibration(
         sd = data.get("tip_sd_mm")
         sd_arr = None
         if sd is not None:
-            sd_arr = np.asarray(sd, dtype=np.float64)
+            try:
+                sd_arr = np.asarray(sd, dtype=np.float64)
+            except (TypeError, ValueError):
+                sd_arr = np.zeros(0)
             if sd_arr.shape != (3,) or not np.all(np.isfinite(sd_arr)) or np.any(sd_arr <= 0):
                 raise ConfigError(f"{source}: tip_sd_mm must be three positive numbers")
         return StylusCalibrationFile(
@@ -284,14 +288,7 @@ def write_registration_plus_xml(
         Neither ``config`` nor ``phantom`` given.
     """
     if config is not None:
-        source = Path(config)
-        parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
-        try:
-            root = ET.parse(source, parser=parser).getroot()
-        except OSError as exc:
-            raise ConfigError(f"{source}: cannot open: {exc.strerror or exc}") from None
-        except ET.ParseError as exc:
-            raise ConfigError(f"{source}: not well-formed XML ({exc})") from None
+        root = read_xml(config, error=ConfigError, comments=True)
     elif phantom is not None:
         from uscal.phantoms.plus_xml import phantom_definition_to_xml
 

@@ -17,11 +17,9 @@ Three ways to judge an ``ImageToProbe`` (DESIGN.md step 6):
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from uscal._errors import InputError
 from uscal._validation import as_transform
 from uscal.calib.metrics import SetMetrics, evaluate_set, mapped_point_errors
+from uscal.calib.result_io import MAX_IMAGE_SIDE_PX, MAX_TRACKER_LAG_S
 from uscal.phantoms.model import PhantomDefinition
 
 __all__ = [
@@ -143,17 +142,17 @@ def phantom_to_reference_error(
 
 
 def _matrix(data: dict[str, Any], key: str, name: str) -> NDArray[np.float64]:
+    """``data[key]`` checked as an ImageToProbe (rotation x spacings) or a rigid transform."""
+    from uscal.trackers._rigid import as_image_to_probe, as_rigid_transform
+
     if key not in data:
         raise InputError(f"{name}: no {key}")
     try:
-        matrix = np.asarray(data[key], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: {key} must be a 4x4 array of numbers") from None
-    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
-        raise InputError(f"{name}: {key} must be a finite 4x4 matrix, got shape {matrix.shape}")
-    if not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise InputError(f"{name}: {key} must have last row 0 0 0 1")
-    return matrix
+        if key == "ImageToProbe":
+            return as_image_to_probe(data[key], key)
+        return as_rigid_transform(data[key], key)
+    except InputError as exc:
+        raise InputError(f"{name}: {exc}") from None
 
 
 def read_truth_json(path: str | os.PathLike[str]) -> GroundTruth:
@@ -165,31 +164,41 @@ def read_truth_json(path: str | os.PathLike[str]) -> GroundTruth:
         Missing or unreadable file, not JSON, wrong schema, or a key missing
         or malformed; the message starts with the file name.
     """
+    from uscal._readers import read_json, shown
+
     name = str(path)
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{name}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{name}: cannot read ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{name}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    data = read_json(path, error=InputError)
     if not isinstance(data, dict):
         raise InputError(f"{name}: expected a JSON object, got {type(data).__name__}")
     if data.get("schema") != TRUTH_SCHEMA:
-        raise InputError(f"{name}: schema must be {TRUTH_SCHEMA!r}, got {data.get('schema')!r}")
+        got = shown(data.get("schema"))
+        raise InputError(f"{name}: schema must be {TRUTH_SCHEMA!r}, got {got}")
     image_to_probe = _matrix(data, "ImageToProbe", name)
     phantom_to_reference = _matrix(data, "PhantomToReference", name)
     size = data.get("image_size")
     if (
         not isinstance(size, list)
         or len(size) != 2
-        or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)
+        or not all(
+            isinstance(s, int) and not isinstance(s, bool) and 0 < s <= MAX_IMAGE_SIDE_PX
+            for s in size
+        )
     ):
-        raise InputError(f"{name}: image_size must be [width, height] in px, got {size!r}")
+        raise InputError(
+            f"{name}: image_size must be [width, height] in px (1..{MAX_IMAGE_SIDE_PX}), "
+            f"got {str(size)[:60]}"
+        )
     lag = data.get("tracker_lag_s", 0.0)
-    if not isinstance(lag, int | float) or isinstance(lag, bool) or not math.isfinite(lag):
-        raise InputError(f"{name}: tracker_lag_s must be a number of seconds, got {lag!r}")
+    if (
+        not isinstance(lag, int | float)
+        or isinstance(lag, bool)
+        or not math.isfinite(lag)
+        or abs(lag) > MAX_TRACKER_LAG_S
+    ):
+        raise InputError(
+            f"{name}: tracker_lag_s must be a number of seconds within "
+            f"+-{MAX_TRACKER_LAG_S:g} s, got {str(lag)[:40]}"
+        )
     wires = data.get("wires", [])
     if not isinstance(wires, list) or not all(isinstance(w, str) for w in wires):
         raise InputError(f"{name}: wires must be a list of wire names")
@@ -203,8 +212,12 @@ def read_truth_json(path: str | os.PathLike[str]) -> GroundTruth:
         for k, uv in enumerate(frame):
             if uv is None:
                 continue
-            if not isinstance(uv, list) or len(uv) != 2:
-                raise InputError(f"{name}: points[{i}][{k}] must be [u, v] or null")
+            if (
+                not isinstance(uv, list)
+                or len(uv) != 2
+                or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in uv)
+            ):
+                raise InputError(f"{name}: points[{i}][{k}] must be [u, v] (px) or null")
             points[i, k] = uv
     spacing = np.linalg.norm(image_to_probe[:3, :2], axis=0)
     return GroundTruth(

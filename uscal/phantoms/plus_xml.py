@@ -184,17 +184,12 @@ def read_phantom_definition(path: str | os.PathLike[str]) -> PhantomDefinition:
     ...     read_phantom_definition(path).wire_names
     ('1:A1_a1', '2:B1_a1', '3:B1_b1')
     """
+    from uscal._readers import read_xml
+
     path = Path(path)
+    root = read_xml(path, error=ConfigError)
     try:
-        tree = ET.parse(path)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not an XML file") from None
-    except ET.ParseError as exc:
-        raise ConfigError(f"{path}: not a valid XML file ({exc})") from None
-    try:
-        return parse_phantom_definition(tree.getroot())
+        return parse_phantom_definition(root)
     except PhantomGeometryError as exc:
         raise PhantomGeometryError(f"{path}: {exc}") from None
     except ConfigError as exc:

@@ -48,7 +48,6 @@ from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
 from uscal._files import atomic_output, output_folder, write_json
-from uscal._validation import as_transform
 from uscal.phantoms._bmode import BModeParameters, render_frames
 from uscal.phantoms._trajectory import (
     PlaneTrajectory,
@@ -57,7 +56,7 @@ from uscal.phantoms._trajectory import (
     wire_crossings,
 )
 from uscal.phantoms.model import PhantomDefinition
-from uscal.trackers.se3 import as_rigid_transform, invert
+from uscal.trackers.se3 import as_image_to_probe, as_rigid_transform, invert
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
@@ -455,7 +454,9 @@ def simulate_nwire_geometry(
     # truth chain
     drawn = make_truth_chain(rng, spacing_mm_per_px=spacing)
     image_to_probe_t = (
-        drawn[0] if image_to_probe is None else as_transform(image_to_probe, "image_to_probe")
+        drawn[0]
+        if image_to_probe is None
+        else as_image_to_probe(image_to_probe, "image_to_probe", unit_normal=True, tolerance=1e-6)
     )
     phantom_to_reference_t = (
         drawn[1]
@@ -468,18 +469,10 @@ def simulate_nwire_geometry(
         else as_rigid_transform(reference_to_tracker, "reference_to_tracker")
     )
     sx, sy = (float(np.linalg.norm(image_to_probe_t[:3, k])) for k in (0, 1))
-    if min(sx, sy) <= 0.0:
-        raise InputError("image_to_probe must have non-zero first two columns")
     # ImageMm (image in mm, origin at the first pixel centre) -> Probe, rigid
     image_mm_to_probe = image_to_probe_t @ np.diag([1.0 / sx, 1.0 / sy, 1.0, 1.0])
     # rows of the recorded images in the medium: sy scaled by medium / scanner
     sy_img = sy * speed_of_sound_m_per_s / scanner_speed_of_sound_m_per_s
-    rot = image_mm_to_probe[:3, :3]
-    if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
-        raise InputError(
-            "image_to_probe must be a rotation times diag(sx, sy, 1) "
-            "(right-handed, orthogonal axes)"
-        )
 
     # timing: true acquisition times, recorded timestamps
     period_s = 1.0 / frame_rate_hz

@@ -30,7 +30,6 @@ N-wires per row would simply list more patterns)::
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -39,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from uscal._errors import ConfigError, PhantomGeometryError
+from uscal._readers import read_json, read_yaml, shown
 from uscal.phantoms.geometry import FrameBody, HoleGrid, LandmarkSpec, PhantomGeometry, Wall
 
 __all__ = ["phantom_from_spec", "read_phantom_spec"]
@@ -70,15 +70,22 @@ def _check_keys(
         raise ConfigError(f"{where}: missing key(s) {', '.join(missing)}")
 
 
+MAX_SPEC_MM = 1e4
+"""Largest coordinate or length of a phantom spec (10 m: far beyond any printable phantom)."""
+
+
 def _number(value: Any, where: str) -> float:
+    """A finite length or coordinate in mm, within +-:data:`MAX_SPEC_MM`."""
     if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        raise ConfigError(f"{where} must be a number, got {value!r}")
+        raise ConfigError(f"{where} must be a number, got {shown(value)}")
+    if abs(value) > MAX_SPEC_MM:
+        raise ConfigError(f"{where} = {value:.3g} mm is beyond +-{MAX_SPEC_MM:g} mm")
     return float(value)
 
 
 def _numbers(value: Any, count: int, where: str) -> list[float]:
     if not isinstance(value, list | tuple) or len(value) != count:
-        raise ConfigError(f"{where} must be a list of {count} numbers, got {value!r}")
+        raise ConfigError(f"{where} must be a list of {count} numbers, got {shown(value)}")
     return [_number(v, where) for v in value]
 
 
@@ -126,7 +133,7 @@ def phantom_from_spec(spec: Mapping[str, Any]) -> PhantomGeometry:
         if not isinstance(rows, list) or not all(
             isinstance(r, int) and not isinstance(r, bool) for r in rows
         ):
-            raise ConfigError(f"{where}.rows must be a list of integers, got {rows!r}")
+            raise ConfigError(f"{where}.rows must be a list of integers, got {shown(rows)}")
         x0, z0 = _numbers(g["origin_mm"], 2, f"{where}.origin_mm")
         for wall, y in (("front", front_y), ("back", back_y)):
             try:
@@ -232,28 +239,15 @@ def read_phantom_spec(path: str | os.PathLike[str]) -> PhantomGeometry:
     Raises
     ------
     ConfigError, PhantomGeometryError
-        Unreadable file, bad spec or bad geometry; the message starts with the
-        file name and names the wire, hole or key at fault.
+        Unreadable or hostile file (:func:`uscal._readers.read_json`,
+        :func:`uscal._readers.read_yaml`), bad spec or bad geometry; the message
+        starts with the file name and names the wire, hole or key at fault.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read ({exc})") from None
     if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
-
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+        data = read_yaml(path, error=ConfigError)
     else:
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+        data = read_json(path, error=ConfigError)
     try:
         return phantom_from_spec(data)
     except PhantomGeometryError as exc:

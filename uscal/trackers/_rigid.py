@@ -22,6 +22,20 @@ frame is invalid (DESIGN.md, "Tracker rotations").
 """
 
 
+MAX_TRANSLATION_MM = 1e5
+"""Largest translation of a transform read from a config or a result (100 m).
+
+No tracked volume is larger; a bigger value (``1e300``) is a corrupt file, and
+would turn every product with it into infinities.
+"""
+
+SPACING_RANGE_MM_PER_PX = (1e-3, 10.0)
+"""Plausible pixel spacings of an ``ImageToProbe``: 1 um to 1 cm per pixel.
+
+B-mode images run from about 0.01 mm/px (high-frequency probes) to about
+1 mm/px (deep abdominal imaging); anything outside this range is not an image.
+"""
+
 _DOUBLE_ROUNDING = 1e-12
 """A rotation defect below this is floating-point rounding of an exact rotation."""
 
@@ -196,16 +210,119 @@ def as_rigid_transform(matrix: ArrayLike, name: str = "transform") -> NDArray[np
     Raises
     ------
     InputError
-        Not (4, 4), not finite, last row not ``0 0 0 1``, or a gross rotation
-        defect (a scale, shear, reflection or a zero matrix), naming ``name``.
+        Not (4, 4) numbers, not finite, last row not ``0 0 0 1``, a gross
+        rotation defect (a scale, shear, reflection or a zero matrix), or a
+        translation beyond :data:`MAX_TRANSLATION_MM`, naming ``name``.
     """
-    arr = np.asarray(matrix, dtype=np.float64)
-    if arr.shape != (4, 4):
-        raise InputError(f"{name} must have shape (4, 4), got {arr.shape}")
+    arr = _matrix(matrix, name)
     projected, _, ok, reasons = project_rigid(arr[None])
     if not ok[0]:
         raise InputError(f"{name} is not a rigid transform: {reasons[0]}")
+    _check_translation(arr, name)
     return projected[0]
+
+
+def _matrix(matrix: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``matrix`` as a (4, 4) float array, or InputError (also for non-numbers)."""
+    try:
+        arr = np.asarray(matrix, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a 4x4 array of numbers") from None
+    if arr.shape != (4, 4):
+        raise InputError(f"{name} must have shape (4, 4), got {arr.shape}")
+    return arr
+
+
+def _check_translation(matrix: NDArray[np.float64], name: str) -> None:
+    norm = float(np.linalg.norm(matrix[:3, 3]))
+    if norm > MAX_TRANSLATION_MM:
+        raise InputError(
+            f"{name} has a translation of {norm:.3g} mm, beyond any tracked volume "
+            f"(at most {MAX_TRANSLATION_MM:g} mm)"
+        )
+
+
+def as_image_to_probe(
+    matrix: ArrayLike,
+    name: str = "ImageToProbe",
+    *,
+    unit_normal: bool = False,
+    tolerance: float = GROSS_ROTATION_DEFECT,
+) -> NDArray[np.float64]:
+    """An ``ImageToProbe`` read from a config or a result: a rotation times ``diag(sx, sy, sz)``.
+
+    ``ImageToProbe`` is not rigid: its first two columns carry the pixel
+    spacings ``sx``, ``sy`` (mm/px) and its third is the image normal, a unit
+    vector in uscal's files and scaled by the mean spacing in PLUS's
+    (DESIGN.md, "Conventions"). The columns divided by their lengths must form
+    a proper rotation within ``tolerance`` (the rule of :func:`project_rigid`:
+    a rounding defect is projected to the nearest rotation, a shear or a
+    reflection is refused), the spacings must lie in
+    :data:`SPACING_RANGE_MM_PER_PX` and the translation within
+    :data:`MAX_TRANSLATION_MM`.
+
+    Parameters
+    ----------
+    matrix : (4, 4) array_like of float
+        Pixels ``(u, v, 0, 1)`` to mm in Probe.
+    name : how the matrix is named in messages.
+    unit_normal : the third column must be a unit vector (within ``tolerance``).
+    tolerance : largest rotation defect projected (1e-2; the simulator asks 1e-6).
+
+    Returns
+    -------
+    (4, 4) ndarray of float
+        ``R diag(sx, sy, sz)`` with ``R`` the nearest rotation, the translation
+        and the column lengths as given; unchanged below double rounding.
+
+    Raises
+    ------
+    InputError
+        Not (4, 4) numbers, not finite, last row not ``0 0 0 1``, a spacing
+        out of range (a zero matrix, ``1e300``), a gross rotation defect, a
+        non-unit normal when asked, or a translation beyond 100 m.
+
+    Examples
+    --------
+    >>> m = np.diag([0.1, 0.08, 1.0, 1.0])
+    >>> bool(np.array_equal(as_image_to_probe(m), m))
+    True
+    >>> try:
+    ...     as_image_to_probe(np.diag([0.1, 0.08, -1.0, 1.0]))
+    ... except InputError as exc:
+    ...     print(str(exc).split(": ")[1])
+    improper rotation (determinant -1, a reflection)
+    """
+    arr = _matrix(matrix, name)
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} must be finite")
+    if np.any(np.abs(arr[3] - [0.0, 0.0, 0.0, 1.0]) > 1e-9):
+        raise InputError(f"{name} must have last row 0 0 0 1, got {arr[3].tolist()}")
+    lengths = np.linalg.norm(arr[:3, :3], axis=0)
+    low, high = SPACING_RANGE_MM_PER_PX
+    for axis, length in zip("xyz", lengths, strict=True):
+        if not low <= length <= high:
+            what = "spacing" if axis != "z" else "normal (third column) length"
+            raise InputError(
+                f"{name}'s {what} s{axis} = {length:.3g} mm/px is outside "
+                f"{low:g}..{high:g} mm/px (not an ultrasound image)"
+            )
+    if unit_normal and abs(lengths[2] - 1.0) > tolerance:
+        raise InputError(
+            f"{name} is not a rotation times diag(sx, sy, 1): its third column has "
+            f"length {lengths[2]:.6g}, not 1"
+        )
+    unscaled = np.eye(4)
+    unscaled[:3, :3] = arr[:3, :3] / lengths
+    projected, _, ok, reasons = project_rigid(unscaled[None], tolerance=tolerance)
+    if not ok[0]:
+        raise InputError(f"{name} is not a rotation times diag(sx, sy, sz): {reasons[0]}")
+    _check_translation(arr, name)
+    out = arr.copy()
+    out[:3, :3] = projected[0, :3, :3] * lengths
+    if np.array_equal(projected[0], unscaled):
+        return arr  # exact already: keep it bit for bit
+    return out
 
 
 def check_rigid(

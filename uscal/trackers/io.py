@@ -597,6 +597,10 @@ def _parse_timestamps(values: list[str | None], source: str) -> NDArray[np.float
             raise SequenceFormatError(
                 f"{source}: Seq_Frame{i:04d}_Timestamp is not a number: {value[:40]!r}"
             ) from None
+        if not np.isfinite(out[i]):  # NaN stands for a missing field, never for a written one
+            raise SequenceFormatError(
+                f"{source}: Seq_Frame{i:04d}_Timestamp is not a finite number: {value[:40]!r}"
+            )
     return out
 
 

@@ -40,7 +40,8 @@ from uscal._errors import (
     TransformCycleError,
 )
 from uscal._files import atomic_output
-from uscal.trackers._rigid import invert
+from uscal._validation import as_transform
+from uscal.trackers._rigid import MAX_TRANSLATION_MM, invert
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
@@ -575,21 +576,20 @@ def read_coordinate_definitions(
     Raises
     ------
     ConfigError
-        Unreadable XML, no ``CoordinateDefinitions``, a transform without
-        From/To/Matrix, a matrix that is not 16 numbers or not affine, a
-        non-numeric Error, or transforms that form a cycle. The message
+        Unreadable or hostile XML (:func:`uscal._readers.read_xml`), no
+        ``CoordinateDefinitions``, a transform without From/To/Matrix, a matrix
+        that is not 16 numbers or breaks the rule of its frames
+        (:func:`config_transform`: rigid between physical frames), an Error
+        that is not a distance, or transforms that form a cycle. The message
         starts with the file name.
     """
     if isinstance(source, ET.Element):
         root, label = source, "CoordinateDefinitions"
     else:
+        from uscal._readers import read_xml
+
         label = str(source)
-        try:
-            root = ET.parse(source).getroot()
-        except OSError as exc:
-            raise ConfigError(f"{label}: cannot open: {exc.strerror or exc}") from None
-        except ET.ParseError as exc:
-            raise ConfigError(f"{label}: not well-formed XML ({exc})") from None
+        root = read_xml(source, error=ConfigError)
     element = _find_coordinate_definitions(root)
     if element is None:
         raise ConfigError(f"{label}: no <CoordinateDefinitions> element")
@@ -611,18 +611,58 @@ def read_coordinate_definitions(
         try:
             error = float(error_text) if error_text not in (None, "") else None
         except ValueError:
-            raise ConfigError(f"{where}: Error is not a number: {error_text!r}") from None
+            raise ConfigError(f"{where}: Error is not a number: {error_text[:40]!r}") from None
+        if error is not None and not (np.isfinite(error) and error >= 0.0):
+            raise ConfigError(f"{where}: Error must be a distance >= 0 mm, got {error_text!r}")
         try:
-            repo.set(
-                frm,
-                to,
-                np.array(values).reshape(4, 4),
-                error=error,
-                date=item.get("Date"),
-            )
+            matrix = config_transform(frm, to, np.array(values).reshape(4, 4))
+            repo.set(frm, to, matrix, error=error, date=item.get("Date"))
         except (InputError, TransformCycleError) as exc:
             raise ConfigError(f"{where}: {exc}") from None
     return repo
+
+
+def _is_pixel_frame(frame: str) -> bool:
+    """A frame in pixels (``Image``, ``TransducerOriginPixel``): its transforms carry a scale."""
+    return "Image" in frame or "Pixel" in frame
+
+
+def config_transform(from_frame: str, to_frame: str, matrix: ArrayLike) -> NDArray[np.float64]:
+    """Check a transform read from a config by what its frames are; return it as used.
+
+    - ``ImageToProbe`` (or ``ProbeToImage``): a rotation times the pixel
+      spacings (:func:`uscal.trackers.se3.as_image_to_probe`);
+    - any other transform with a pixel frame (``ImageToTransducerOriginPixel``,
+      ``TransducerOriginPixelToTransducerOrigin``: translations, flips, scales):
+      affine, invertible and within :data:`MAX_TRANSLATION_MM`;
+    - every other one is between physical frames in mm and must be rigid, with
+      the tracker matrices' tolerance rule (a rounding defect up to 1e-2 is
+      projected to the nearest rotation; a scale, shear, reflection or zero
+      matrix is refused): :func:`uscal.trackers.se3.as_rigid_transform`.
+
+    Raises
+    ------
+    InputError
+        The matrix breaks the rule of its kind, with the reason.
+    """
+    from uscal.trackers._rigid import as_image_to_probe, as_rigid_transform
+
+    name = f"{from_frame}To{to_frame}"
+    arr = as_transform(matrix, name)
+    if {from_frame, to_frame} == {"Image", "Probe"}:
+        if from_frame == "Image":
+            return as_image_to_probe(arr, name)
+        return invert(as_image_to_probe(invert(arr), f"inverse of {name}"))
+    if _is_pixel_frame(from_frame) or _is_pixel_frame(to_frame):
+        if abs(np.linalg.det(arr[:3, :3])) < 1e-12:
+            raise InputError(f"{name} is singular (its 3x3 part has determinant 0)")
+        if np.linalg.norm(arr[:3, 3]) > MAX_TRANSLATION_MM:  # px or mm: beyond any image
+            raise InputError(
+                f"{name} has a translation of {np.linalg.norm(arr[:3, 3]):.3g}, beyond "
+                f"{MAX_TRANSLATION_MM:g} (px or mm)"
+            )
+        return arr
+    return as_rigid_transform(arr, name)
 
 
 def coordinate_definitions_element(repo: TransformRepository) -> ET.Element:

@@ -22,7 +22,10 @@ from uscal._errors import InputError
 from uscal._validation import check_choice
 from uscal.trackers._rigid import (
     GROSS_ROTATION_DEFECT,
+    MAX_TRANSLATION_MM,
+    SPACING_RANGE_MM_PER_PX,
     _stack,
+    as_image_to_probe,
     as_rigid_transform,
     check_rigid,
     invert,
@@ -35,7 +38,10 @@ from uscal.trackers._rigid import (
 __all__ = [
     "EULER_CONVENTIONS",
     "GROSS_ROTATION_DEFECT",
+    "MAX_TRANSLATION_MM",
     "QUATERNION_ORDERS",
+    "SPACING_RANGE_MM_PER_PX",
+    "as_image_to_probe",
     "as_rigid_transform",
     "average_poses",
     "check_rigid",
