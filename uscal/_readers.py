@@ -43,6 +43,7 @@ __all__ = [
     "MAX_FILE_BYTES",
     "MAX_INT_DIGITS",
     "MAX_NODES",
+    "check_regular_file",
     "check_tree",
     "parse_json",
     "parse_xml",
@@ -70,6 +71,34 @@ _DECLARED_ENCODING = re.compile(
 )
 
 
+def check_regular_file(
+    path: str | os.PathLike[str], *, error: type[UscalError] = InputError
+) -> int:
+    """The size of ``path`` if it is a regular file; refuse anything else before it is opened.
+
+    Used as is for the tables pandas reads (tracker exports can be large, so
+    no size limit): a folder, a device such as ``/dev/zero`` or a FIFO, which
+    would block or never end, is refused with one line.
+
+    Raises
+    ------
+    error
+        No such file, a folder, a device / FIFO / socket, or no permission.
+    """
+    name = str(path)
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{name}: no such file") from None
+    except OSError as exc:
+        raise error(f"{name}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise error(f"{name}: is a folder, not a file")
+    if not stat.S_ISREG(info.st_mode):
+        raise error(f"{name}: not a regular file (a device, FIFO or socket)")
+    return info.st_size
+
+
 def read_bytes(
     path: str | os.PathLike[str],
     *,
@@ -86,20 +115,9 @@ def read_bytes(
         ``max_bytes``; the message starts with the file name.
     """
     name = str(path)
-    try:
-        info = os.stat(path)
-    except FileNotFoundError:
-        raise error(f"{name}: no such file") from None
-    except OSError as exc:
-        raise error(f"{name}: cannot read ({exc.strerror or exc})") from None
-    if stat.S_ISDIR(info.st_mode):
-        raise error(f"{name}: is a folder, not a file")
-    if not stat.S_ISREG(info.st_mode):
-        raise error(f"{name}: not a regular file (a device, FIFO or socket)")
-    if info.st_size > max_bytes:
-        raise error(
-            f"{name}: {_mb(info.st_size)} MB, more than the {_mb(max_bytes)} MB uscal reads"
-        )
+    size = check_regular_file(path, error=error)
+    if size > max_bytes:
+        raise error(f"{name}: {_mb(size)} MB, more than the {_mb(max_bytes)} MB uscal reads")
     try:
         with open(path, "rb") as handle:
             data = handle.read(max_bytes + 1)

@@ -112,7 +112,7 @@ def test_the_rotation_form_must_be_named(tmp_path: Path) -> None:
 
 
 def test_unreadable_tables(tmp_path: Path) -> None:
-    with pytest.raises(SequenceFormatError, match="file not found"):
+    with pytest.raises(SequenceFormatError, match="no such file"):
         read_tracker_csv(
             tmp_path / "none.csv", euler_columns=("a", "b", "c"), euler_convention="rz_ry_rx"
         )

@@ -222,13 +222,12 @@ def _usage(parser: argparse.ArgumentParser):
 
 def _chain_from(path: Path) -> dict[str, Any]:
     """ImageToProbe, PhantomToReference and ReferenceToTracker of a truth.json."""
-    import json
-
     from uscal._errors import InputError
+    from uscal._readers import read_json
     from uscal.calib.validation import read_truth_json
 
     truth = read_truth_json(path)
-    data = json.loads(path.read_text(encoding="utf-8"))
+    data = read_json(path)
     if "ReferenceToTracker" not in data:
         raise InputError(f"{path}: no ReferenceToTracker (not written by uscal simulate)")
     return {

@@ -502,7 +502,10 @@ def read_validation_points(
     """
     import pandas as pd
 
+    from uscal._readers import check_regular_file
+
     name = str(path)
+    check_regular_file(path, error=InputError)  # a FIFO or /dev/zero never ends
     try:
         table = pd.read_csv(path, skipinitialspace=True)
     except FileNotFoundError:

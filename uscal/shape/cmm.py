@@ -73,14 +73,13 @@ def read_cmm_csv(path: str | os.PathLike[str]) -> NDArray[np.float64]:
     InputError
         Missing file, a row without exactly three numeric values, fewer than 2 points.
     """
+    from uscal._readers import read_bytes
+
     name = str(path)
     try:
-        with open(path, encoding="utf-8") as handle:
-            lines = handle.read().splitlines()
-    except FileNotFoundError:
-        raise InputError(f"{name}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{name}: cannot read ({exc})") from None
+        lines = read_bytes(path, error=InputError).decode("utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise InputError(f"{name}: not UTF-8 text") from None
     rows: list[list[float]] = []
     first = True
     for number, line in enumerate(lines, start=1):
@@ -95,7 +94,7 @@ def read_cmm_csv(path: str | os.PathLike[str]) -> NDArray[np.float64]:
             if first:
                 first = False
                 continue  # header
-            raise InputError(f"{name}: line {number} is not numeric: {text!r}") from None
+            raise InputError(f"{name}: line {number} is not numeric: {text[:60]!r}") from None
         first = False
         if len(values) != 3:
             raise InputError(

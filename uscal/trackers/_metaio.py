@@ -370,16 +370,17 @@ def _count_rest(handle: BinaryIO) -> int:
         rest += len(chunk)
 
 
-def check_regular_file(handle: BinaryIO, source: str, what: str = "") -> None:
-    """Refuse a device, FIFO or socket: only a regular file has a size to check against.
+def check_regular_file(path: Path, source: str, what: str = "") -> None:
+    """Refuse a device, FIFO or socket before it is opened: only a regular file has a size.
 
-    ``/dev/zero`` named as a data file would otherwise be read without end.
+    ``/dev/zero`` named as a data file would be read without end, and opening
+    a FIFO blocks; a path that does not exist is left to ``open`` to report.
     """
     try:
-        mode = os.fstat(handle.fileno()).st_mode
-    except (OSError, AttributeError, ValueError):
-        return  # an in-memory file
-    if not stat.S_ISREG(mode):
+        mode = os.stat(path).st_mode
+    except OSError:
+        return
+    if not stat.S_ISREG(mode) and not stat.S_ISDIR(mode):
         raise SequenceFormatError(
             f"{source}: {what or 'the file'} is not a regular file (a device, FIFO or socket)"
         )

@@ -216,12 +216,12 @@ def read_sequence(
     path = Path(path)
     source = str(path)
     kind = sequence_kind(path)
+    _metaio.check_regular_file(path, source)
     try:
         handle = open(path, "rb")
     except OSError as exc:
         raise SequenceFormatError(f"{source}: cannot open: {exc.strerror or exc}") from None
     with handle:
-        _metaio.check_regular_file(handle, source)
         header_bytes, offset = _metaio.read_header_bytes(handle, source, nrrd=kind == "nrrd")
         if kind == "nrrd":
             raw = _metaio.parse_nrrd_header(header_bytes, source)
@@ -251,6 +251,7 @@ def _read_data_file(
     data_path = _metaio.resolve_data_file(
         path, layout.data_file, source, allow_external=allow_external
     )
+    _metaio.check_regular_file(data_path, source, f"the data file {layout.data_file}")
     try:
         data_handle = open(data_path, "rb")
     except OSError as exc:
@@ -261,7 +262,6 @@ def _read_data_file(
             f"{source}: cannot open the data file {layout.data_file} ({exc.strerror or exc})"
         ) from None
     with data_handle:
-        _metaio.check_regular_file(data_handle, source, f"the data file {layout.data_file}")
         return _read_pixels(data_handle, layout, str(path.parent / layout.data_file), notes)
 
 

@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from uscal._errors import InputError, SequenceFormatError
+from uscal._readers import check_regular_file
 from uscal._validation import check_choice
 from uscal.trackers.repository import split_transform_name
 from uscal.trackers.se3 import (
@@ -166,6 +167,7 @@ def read_tracker_csv(
 
     suffix = Path(source).suffix.lower()
     delimiter = sep if sep is not None else ("\t" if suffix in (".tsv", ".tab") else None)
+    check_regular_file(source, error=SequenceFormatError)  # a FIFO or /dev/zero never ends
     try:
         table = pd.read_csv(
             source,
