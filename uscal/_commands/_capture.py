@@ -100,6 +100,25 @@ def add_tracker_table_options(parser: argparse.ArgumentParser) -> None:
         help="Euler angle unit (default: deg)",
     )
     group.add_argument("--sep", metavar="CHAR", help="column delimiter (default: detected)")
+    add_external_data_option(parser)
+
+
+def add_external_data_option(parser: argparse.ArgumentParser) -> None:
+    """``--allow-external-data``, for every command that reads a PLUS sequence."""
+    parser.add_argument(
+        "--allow-external-data",
+        action="store_true",
+        help="read a detached data file (MetaIO ElementDataFile, NRRD data file) outside the "
+        "header's folder; refused by default, since captures are shared between sites",
+    )
+
+
+def sequence_reader(args: argparse.Namespace) -> Callable[[Path], Any]:
+    """:func:`uscal.trackers.io.read_sequence` with the command's ``--allow-external-data``."""
+    from uscal.trackers.io import read_sequence
+
+    allow = bool(getattr(args, "allow_external_data", False))
+    return lambda path: read_sequence(path, allow_external_data=allow)
 
 
 def is_table(path: Path) -> bool:
@@ -139,9 +158,7 @@ def load_capture(path: Path, args: argparse.Namespace) -> Any:
             time_scale=args.time_scale,
             sep=args.sep,
         )
-    from uscal.trackers.io import read_sequence
-
-    return read_sequence(path)
+    return sequence_reader(args)(path)
 
 
 def add_stylus_recording_arguments(parser: argparse.ArgumentParser) -> None:

@@ -7,6 +7,7 @@ import logging
 import shutil
 from pathlib import Path
 
+from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import integer_at_least, speed_of_sound
 
 ORDER = 30
@@ -89,6 +90,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also re-fit N moving-block bootstrap resamples over time: checks the "
         "covariance and gives the calibration reproducibility (CR); nonlinear method only",
     )
+    add_external_data_option(parser)
     parser.set_defaults(run=run)
 
 
@@ -146,10 +148,12 @@ def _cr_text(cr_mm: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from uscal._commands._capture import sequence_reader
     from uscal._files import write_json
     from uscal.calib.config import read_calibration_config
     from uscal.calib.nwire import calibrate_nwire
-    from uscal.trackers.io import read_sequence
+
+    read_sequence = sequence_reader(args)
 
     config = read_calibration_config(args.config)
     sequence = read_sequence(args.capture)

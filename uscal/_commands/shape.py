@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import finite, integer_at_least, non_negative, positive
 
 ORDER = 60
@@ -144,6 +145,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="refuse the sweep when more than this fraction is lost (default 0.5)",
     )
     trk.add_argument("--seed", type=int, default=0, help="seed of the particle filter (default 0)")
+    add_external_data_option(p)
     p.set_defaults(run=run)
 
 
@@ -151,12 +153,14 @@ def run(args: argparse.Namespace) -> int:
     """Reconstruct the centreline and write the CSV (and the report)."""
     import numpy as np
 
+    from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal.calib.result_io import read_calibration_json
     from uscal.shape.cmm import THESIS_CATHETERS, compare, read_cmm_csv, thesis_cmm_points
     from uscal.shape.reconstruct import reconstruct, write_centreline_csv
     from uscal.shape.segmentation import SegmentationOptions
-    from uscal.trackers.io import read_sequence
+
+    read_sequence = sequence_reader(args)
 
     if args.smooth and args.method == "pf":
         raise InputError("--smooth works with --method kf or akf, not pf")

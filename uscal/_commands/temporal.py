@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import integer_at_least, positive
 
 ORDER = 40
@@ -55,6 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="result (uscal.lag/1 JSON)")
     p.add_argument("--report", type=Path, metavar="DIR",
                    help="write the cost curve and the aligned signals as PNG into DIR")
+    add_external_data_option(p)
     p.set_defaults(run=run)
 
 
@@ -62,10 +64,12 @@ def run(args: argparse.Namespace) -> int:
     """Run the temporal calibration and write ``lag.json``."""
     import logging
 
+    from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal._files import write_json
     from uscal.calib.temporal import temporal_calibration, write_temporal_report
-    from uscal.trackers.io import read_sequence
+
+    read_sequence = sequence_reader(args)
 
     log = logging.getLogger("uscal.temporal")
     if not args.max_lag > 0:

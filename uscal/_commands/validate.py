@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import positive
 
 ORDER = 40
@@ -60,6 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="what --tolerance-mm checks: the mean (default) or the max of the mapped-point "
         "error (--truth), PRE3D (--capture) or PRA (--points)",
     )
+    add_external_data_option(parser)
     parser.set_defaults(run=run)
 
 
@@ -90,10 +92,12 @@ def _truth(args: argparse.Namespace, chain: Any) -> tuple[dict[str, Any], list[s
 
 
 def _capture(args: argparse.Namespace, chain: Any) -> tuple[dict[str, Any], list[str], dict]:
+    from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal.calib.config import read_calibration_config
     from uscal.calib.validation import validate_on_sequence
-    from uscal.trackers.io import read_sequence
+
+    read_sequence = sequence_reader(args)
 
     if args.config is None:
         raise InputError("--capture needs --config (the PLUS config of the phantom)")
