@@ -45,7 +45,7 @@ def test_reads_the_chain(tmp_path):
         ({"schema": "uscal.nwire/1", "ImageToProbe": "eye"}, "must be a 4x4 array|shape"),
         ({"schema": "uscal.nwire/1", "ImageToProbe": [*MATRIX[:3], [0, 0, 1, 1]]}, "last row"),
         ({"schema": "uscal.nwire/1", "ImageToProbe": [[1, 0, 0, 0], [2, 0, 0, 0],
-                                                       [3, 0, 0, 0], [0, 0, 0, 1]]}, "spacing sy = 0"),
+                                                       [3, 0, 0, 0], [0, 0, 0, 1]]}, "sy = 0"),
         ({"schema": "uscal.nwire/1", "ImageToProbe": MATRIX, "image_size": [640]}, "image_size"),
         ({"schema": "uscal.nwire/1", "ImageToProbe": MATRIX, "tracker_lag_s": "5 ms"},
          "tracker_lag_s must be a number"),

@@ -131,3 +131,116 @@ def test_truncations_of_the_base_file_are_errors(tmp_path: Path, cut: int) -> No
     path.write_bytes(VALID[:cut])
     with pytest.raises(SequenceFormatError, match=r"cut\.igs\.mha: "):
         read_sequence(path)
+
+
+# ---------------------------------------------------------------- lying sizes, bounded memory
+
+_EYE = "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1"
+_SIZE = st.one_of(st.integers(0, 5), st.integers(10**5, 10**7), st.integers(10**12, 10**19))
+_FRAME_LINES = st.lists(
+    st.tuples(
+        st.one_of(st.integers(0, 3), st.integers(10**6, 10**8)),
+        st.sampled_from(["Timestamp", "ProbeToTrackerTransform", "ImageStatus", "Note"]),
+        st.sampled_from(["1.5", _EYE, "OK", "x", "inf"]),
+    ),
+    max_size=6,
+)
+_DATA_FILE = st.sampled_from(["LOCAL", "d.raw", "../d.raw", "/etc/passwd", "/dev/zero", "none"])
+_PEAK_LIMIT_BYTES = 200e6
+"""Far above what these few hundred bytes can describe; far below what lying sizes would take."""
+
+
+def _lying_file(
+    kind: str,
+    sizes: tuple[int, int, int],
+    compressed: bool,
+    declared: int | None,
+    lines: list[tuple[int, str, str]],
+    data_file: str,
+) -> bytes:
+    w, h, n = sizes
+    if kind == "nrrd":
+        head = ["NRRD0004", "type: uchar", "dimension: 3", f"sizes: {w} {h} {n}"]
+        head.append(f"encoding: {'gz' if compressed else 'raw'}")
+        if data_file != "LOCAL":
+            head.append(f"data file: {data_file}")
+        head += [f"Seq_Frame{i:04d}_{name}:={value}" for i, name, value in lines]
+        return ("\n".join(head) + "\n\n").encode()
+    head = ["ObjectType = Image", "NDims = 3", f"DimSize = {w} {h} {n}"]
+    head += ["ElementType = MET_UCHAR", f"CompressedData = {compressed}"]
+    if declared is not None:
+        head.append(f"CompressedDataSize = {declared}")
+    head += [f"Seq_Frame{i:04d}_{name} = {value}" for i, name, value in lines]
+    head.append(f"ElementDataFile = {data_file}")
+    return ("\n".join(head) + "\n").encode()
+
+
+@settings(
+    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    kind=st.sampled_from(["mha", "nrrd"]),
+    sizes=st.tuples(_SIZE, _SIZE, _SIZE),
+    compressed=st.booleans(),
+    declared=st.one_of(st.none(), st.integers(0, 10**15)),
+    lines=_FRAME_LINES,
+    data_file=_DATA_FILE,
+    payload=st.one_of(st.binary(max_size=200), st.just(zlib.compress(bytes(1 << 20)))),
+    allow=st.booleans(),
+)
+def test_lying_headers_are_refused_in_bounded_memory(
+    tmp_path: Path,
+    kind: str,
+    sizes: tuple[int, int, int],
+    compressed: bool,
+    declared: int | None,
+    lines: list[tuple[int, str, str]],
+    data_file: str,
+    payload: bytes,
+    allow: bool,
+) -> None:
+    import tracemalloc
+
+    folder = tmp_path / "in"
+    folder.mkdir(exist_ok=True)
+    (tmp_path / "d.raw").write_bytes(payload)
+    (folder / "d.raw").write_bytes(payload)
+    header = _lying_file(kind, sizes, compressed, declared, lines, data_file)
+    path = folder / ("lying.igs.nrrd" if kind == "nrrd" else "lying.igs.mha")
+    path.write_bytes(header + (payload if data_file == "LOCAL" else b""))
+    tracemalloc.start()
+    try:
+        seq = read_sequence(path, allow_external_data=allow)
+    except SequenceFormatError as exc:
+        assert str(exc).startswith(f"{path}: ")
+        assert "\n" not in str(exc)
+    else:
+        # what was accepted is what the file holds: frames described by pixels or by fields
+        file_bytes = len(header) + len(payload)
+        if seq.images is not None:
+            assert seq.images.nbytes <= 1032 * file_bytes + 1024
+        else:
+            assert seq.n_frames <= 65536 + 4 * len(lines)
+    finally:
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    assert peak < _PEAK_LIMIT_BYTES, f"{peak / 1e6:.0f} MB for a {len(header)}-byte header"
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(min_size=1, max_size=3000), st.integers(1, 4))
+def test_header_scan_of_any_bytes_in_any_chunking(data: bytes, cut_every: int) -> None:
+    """The scan finds the same end as a plain search, whatever the bytes (chunk seams included)."""
+    import io
+
+    from uscal.trackers import _metaio
+
+    for nrrd in (False, True):
+        handle = io.BytesIO(data)
+        try:
+            header, offset = _metaio.read_header_bytes(handle, "f", nrrd=nrrd)
+        except SequenceFormatError as exc:
+            assert str(exc).startswith("f: ")
+        else:
+            assert data[:offset] == header
+            assert b"\x00" not in header

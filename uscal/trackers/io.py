@@ -262,7 +262,8 @@ def _read_data_file(
             f"{source}: cannot open the data file {layout.data_file} ({exc.strerror or exc})"
         ) from None
     with data_handle:
-        return _read_pixels(data_handle, layout, str(path.parent / layout.data_file), notes)
+        # messages name the header first, then its data file
+        return _read_pixels(data_handle, layout, f"{source}: data file {layout.data_file}", notes)
 
 
 class _Layout:
