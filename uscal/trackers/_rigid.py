@@ -234,7 +234,9 @@ def _matrix(matrix: ArrayLike, name: str) -> NDArray[np.float64]:
 
 
 def _check_translation(matrix: NDArray[np.float64], name: str) -> None:
-    norm = float(np.linalg.norm(matrix[:3, 3]))
+    t = matrix[:3, 3]
+    peak = float(np.max(np.abs(t)))
+    norm = peak * float(np.linalg.norm(t / peak)) if peak > 0 else 0.0  # 1e300 must not overflow
     if norm > MAX_TRANSLATION_MM:
         raise InputError(
             f"{name} has a translation of {norm:.3g} mm, beyond any tracked volume "
@@ -298,7 +300,9 @@ def as_image_to_probe(
         raise InputError(f"{name} must be finite")
     if np.any(np.abs(arr[3] - [0.0, 0.0, 0.0, 1.0]) > 1e-9):
         raise InputError(f"{name} must have last row 0 0 0 1, got {arr[3].tolist()}")
-    lengths = np.linalg.norm(arr[:3, :3], axis=0)
+    block = arr[:3, :3]
+    peak = np.max(np.abs(block), axis=0)  # scaled norms: 1e300 must not overflow to inf
+    lengths = peak * np.linalg.norm(block / np.where(peak > 0, peak, 1.0), axis=0)
     low, high = SPACING_RANGE_MM_PER_PX
     for axis, length in zip("xyz", lengths, strict=True):
         if not low <= length <= high:

@@ -656,10 +656,11 @@ def config_transform(from_frame: str, to_frame: str, matrix: ArrayLike) -> NDArr
     if _is_pixel_frame(from_frame) or _is_pixel_frame(to_frame):
         if abs(np.linalg.det(arr[:3, :3])) < 1e-12:
             raise InputError(f"{name} is singular (its 3x3 part has determinant 0)")
-        if np.linalg.norm(arr[:3, 3]) > MAX_TRANSLATION_MM:  # px or mm: beyond any image
+        largest = float(np.max(np.abs(arr[:3, 3])))
+        if largest > MAX_TRANSLATION_MM:  # px or mm: beyond any image or room
             raise InputError(
-                f"{name} has a translation of {np.linalg.norm(arr[:3, 3]):.3g}, beyond "
-                f"{MAX_TRANSLATION_MM:g} (px or mm)"
+                f"{name} has a translation of {largest:.3g}, beyond {MAX_TRANSLATION_MM:g} "
+                "(px or mm)"
             )
         return arr
     return as_rigid_transform(arr, name)
