@@ -71,7 +71,7 @@ def run_capped(
             capture_output=True,
             text=True,
             env=env,
-            cwd=cwd,
+            cwd=cwd or REPO,  # "-c" puts the working folder first on sys.path
             timeout=timeout_s,
             check=False,
         )
