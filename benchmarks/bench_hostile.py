@@ -4,7 +4,7 @@ Run: ``.venv/bin/python benchmarks/bench_hostile.py [--cap-gb 1.5]``
 
 Writes each hostile file into a temporary folder, runs ``uscal info`` on it in
 a new process whose address space is capped (``RLIMIT_AS``), and prints a
-table: exit code, wall time, the child's peak resident memory (``ru_maxrss``)
+table: exit code, wall time, the child's peak resident memory (Linux ``VmHWM``)
 and the first words of its stderr. A bare ``uscal info --help`` gives the
 start-up cost (Python, imports) to subtract. With ``--repo`` another checkout
 (e.g. the previous version) is measured the same way.
@@ -34,8 +34,9 @@ try:
     code = main(sys.argv[1:])
 except SystemExit as exc:
     code = exc.code
-finally:
-    open(os.environ["RSS"], "w").write(str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss))
+finally:  # VmHWM: this program's peak (ru_maxrss would count the forking parent's)
+    peak = next(x.split()[1] for x in open("/proc/self/status") if x.startswith("VmHWM:"))
+    open(os.environ["RSS"], "w").write(peak)
 sys.exit(code)
 """
 

@@ -3,7 +3,7 @@
 The child sets ``RLIMIT_AS`` before it imports anything, so an input that
 makes a reader allocate without bound fails there (a MemoryError traceback,
 exit 1) instead of taking the machine; the test then sees the broken
-contract. The child also reports its peak resident memory.
+contract. The child also reports its peak resident memory (Linux ``VmHWM``).
 """
 
 from __future__ import annotations
@@ -29,8 +29,11 @@ from uscal.cli import main
 try:
     code = main(sys.argv[1:])
 finally:
+    # VmHWM: the peak of this program's memory (ru_maxrss would include the forking parent's)
+    with open("/proc/self/status") as status:
+        peak = next(line.split()[1] for line in status if line.startswith("VmHWM:"))
     with open(os.environ["USCAL_TEST_RSS_FILE"], "w") as handle:
-        handle.write(str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss))
+        handle.write(peak)
 sys.exit(code)
 """
 
@@ -79,7 +82,7 @@ def run_capped(
         text = Path(rss_file).read_text().strip()
     finally:
         Path(rss_file).unlink(missing_ok=True)
-    peak_mb = int(text) / 1024 if text else float("nan")  # ru_maxrss is in KiB on Linux
+    peak_mb = int(text) / 1024 if text else float("nan")  # VmHWM is in KiB
     return CappedRun(proc.returncode, proc.stdout, proc.stderr, wall, peak_mb)
 
 

@@ -478,5 +478,11 @@ def test_cli_uses_the_configs_stylus_and_keeps_its_axes(plus_dir, fcal20, tmp_pa
     tips = [t for t in written.findall("Transform") if t.get("From") == "StylusTip"]
     assert len(tips) == 1
     matrix = np.array([float(v) for v in tips[0].get("Matrix").split()]).reshape(4, 4)
-    np.testing.assert_allclose(matrix[:3, :3], plus_tip[:3, :3])  # the config's axes kept
+    # the config's axes kept as written (the repository holds them projected to a rotation)
+    raw = next(
+        t for t in ET.parse(source).getroot().iter("Transform") if t.get("From") == "StylusTip"
+    )
+    raw_matrix = np.array([float(v) for v in raw.get("Matrix").split()]).reshape(4, 4)
+    np.testing.assert_array_equal(matrix[:3, :3], raw_matrix[:3, :3])
+    np.testing.assert_allclose(matrix[:3, :3], plus_tip[:3, :3], atol=1e-6)
     np.testing.assert_allclose(matrix[:3, 3], data["stylus"]["tip_mm"])
