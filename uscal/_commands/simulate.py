@@ -225,15 +225,20 @@ def _chain_from(path: Path) -> dict[str, Any]:
     from uscal._errors import InputError
     from uscal._readers import read_json
     from uscal.calib.validation import read_truth_json
+    from uscal.trackers.se3 import as_rigid_transform
 
     truth = read_truth_json(path)
     data = read_json(path)
     if "ReferenceToTracker" not in data:
         raise InputError(f"{path}: no ReferenceToTracker (not written by uscal simulate)")
+    try:
+        reference_to_tracker = as_rigid_transform(data["ReferenceToTracker"], "ReferenceToTracker")
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
     return {
         "image_to_probe": truth.image_to_probe,
         "phantom_to_reference": truth.phantom_to_reference,
-        "reference_to_tracker": data["ReferenceToTracker"],
+        "reference_to_tracker": reference_to_tracker,
     }
 
 
