@@ -227,20 +227,53 @@ def test_lying_headers_are_refused_in_bounded_memory(
     assert peak < _PEAK_LIMIT_BYTES, f"{peak / 1e6:.0f} MB for a {len(header)}-byte header"
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.binary(min_size=1, max_size=3000), st.integers(1, 4))
-def test_header_scan_of_any_bytes_in_any_chunking(data: bytes, cut_every: int) -> None:
-    """The scan finds the same end as a plain search, whatever the bytes (chunk seams included)."""
+def _reference_end(data: bytes, *, nrrd: bool) -> int | None:
+    """Where the header ends, by a plain search over the whole file (None: no end)."""
+    import re
+
+    if nrrd:
+        match = re.search(rb"(?:\A|\n)\r?\n", data)
+        return match.end() if match else len(data)
+    match = re.search(rb"(?m)^[ \t]*ElementDataFile[ \t]*=[^\n]*(?:\n|\Z)", data)
+    return match.end() if match else None
+
+
+_HEADERISH = st.lists(
+    st.sampled_from(
+        [b"ObjectType = Image\n", b"ElementDataFile = LOCAL", b"ElementDataFile = x\n", b"\n",
+         b"\r\n", b"  ElementDataFile\t= y\n", b"A = ElementDataFile = z\n", b"\x00", b"k: v\n",
+         b"NRRD0004\n", b"=", b"\r"]
+    ),
+    max_size=12,
+).map(b"".join)  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(_HEADERISH, st.binary(max_size=300)), st.integers(1, 7))
+def test_header_scan_finds_the_end_a_plain_search_finds(data: bytes, step: int) -> None:
+    """Whatever the bytes and wherever the read steps cut them, the scan ends where it should."""
     import io
 
     from uscal.trackers import _metaio
 
-    for nrrd in (False, True):
-        handle = io.BytesIO(data)
-        try:
-            header, offset = _metaio.read_header_bytes(handle, "f", nrrd=nrrd)
-        except SequenceFormatError as exc:
-            assert str(exc).startswith("f: ")
-        else:
-            assert data[:offset] == header
-            assert b"\x00" not in header
+    saved = _metaio._SCAN_BYTES
+    _metaio._SCAN_BYTES = step  # seams everywhere: lines and markers split across reads
+    try:
+        for nrrd in (False, True):
+            try:
+                header, offset = _metaio.read_header_bytes(io.BytesIO(data), "f", nrrd=nrrd)
+            except SequenceFormatError as exc:
+                assert str(exc).startswith("f: ")
+                end = _reference_end(data, nrrd=nrrd)
+                first = data.split(b"\n", 1)[0].strip()
+                assert (
+                    end is None
+                    or b"\x00" in data[:end]
+                    or (not nrrd and first and b"=" not in first)
+                    or (nrrd and not first.startswith(b"NRRD"))
+                )
+            else:
+                assert offset == _reference_end(data, nrrd=nrrd)
+                assert header == data[:offset] and b"\x00" not in header
+    finally:
+        _metaio._SCAN_BYTES = saved

@@ -12,6 +12,7 @@ import re
 import stat
 import zlib
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 from typing import BinaryIO
 
@@ -442,14 +443,14 @@ def check_frame_table(
     SequenceFormatError
         A frame index beyond ``n_frames``, or a frame table mostly empty.
     """
-    names: set[str] = set()
-    for index, name, _ in frame_fields:
+    if frame_fields:
+        index, name, _ = max(frame_fields, key=itemgetter(0))  # C-level loops: headers are long
         if index >= n_frames:
             raise SequenceFormatError(
                 f"{source}: frame field Seq_Frame{index:04d}_{name} but the header's sizes "
                 f"give {n_frames} frames"
             )
-        names.add(name)
+    names = set(map(itemgetter(1), frame_fields))
     values = len(frame_fields) if given is None else given
     columns = max(len(names), 0 if has_pixels else 1)
     if n_frames * columns > 4 * values + _TABLE_SLACK:
