@@ -7,6 +7,8 @@ import re
 from collections import Counter
 from pathlib import Path
 
+from uscal._commands._capture import add_external_data_option
+
 ORDER = 29
 
 TOP_REASONS = 5
@@ -35,6 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "-o", "--output", type=Path, required=True, metavar="JSON",
         help="dots file (schema uscal.dots/1)",
     )
+    add_external_data_option(parser)
     parser.set_defaults(run=run)
 
 
@@ -75,15 +78,15 @@ def summary_lines(dots: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal._files import write_json
     from uscal.calib.config import read_detection_config
     from uscal.calib.detection import detect_capture
     from uscal.calib.dots_io import dots_to_dict
-    from uscal.trackers.io import read_sequence
 
     config = read_detection_config(args.config)
-    sequence = read_sequence(args.capture)
+    sequence = sequence_reader(args)(args.capture)
     if not sequence.has_images or sequence.n_frames == 0:
         raise InputError(f"{args.capture}: has no images to detect the N-wire dots in")
     detection = detect_capture(sequence.images, config.phantom, config.segmentation)

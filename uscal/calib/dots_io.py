@@ -33,7 +33,6 @@ import math
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -280,13 +279,10 @@ def read_plus_segmentation_baseline(path: str | os.PathLike[str]) -> PlusSegment
         not parse, or the successful frames do not all have the same number of
         points; the message starts with the file name.
     """
+    from uscal._readers import read_xml
+
     source = os.fspath(path)
-    if not Path(source).is_file():
-        raise InputError(f"{source}: no such file")
-    try:
-        root = ET.parse(source).getroot()
-    except ET.ParseError as exc:
-        raise InputError(f"{source}: not a valid XML file: {exc}") from None
+    root = read_xml(source, error=InputError)
     cases = [_test_case(case, source) for case in root.iter("TestCase")]
     if not cases:
         raise InputError(f"{source}: no <TestCase> element (not a PLUS segmentation baseline)")
