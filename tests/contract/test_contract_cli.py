@@ -67,9 +67,9 @@ def test_a_lag_that_leaves_no_frame_is_not_a_result(work: Workspace):
 CLASS_4 = [
     (("nwire", "{small}", "--config", "{config}", "-o", "{in_folder}"), r"in: is a folder"),
     (("nwire", "{ts_nan}", "--config", "{config}", "-o", "{out_file}.json"),
-     r"ts_nan\.igs\.mha: timestamps: 12 non-finite values"),
+     r"ts_nan\.igs\.mha: Seq_Frame0000_Timestamp is not a finite number"),
     (("nwire", "{ts_inf}", "--config", "{config}", "-o", "{out_file}.json"),
-     r"ts_inf\.igs\.mha: timestamps: 1 non-finite values \(first at index 3\)"),
+     r"ts_inf\.igs\.mha: Seq_Frame0003_Timestamp is not a finite number"),
     (("nwire", "{ts_equal}", "--config", "{config}", "-o", "{out_file}.json"),
      r"ts_equal\.igs\.mha: timestamps must be strictly increasing"),
     (("simulate", "nwire", "-o", "{out_dir}", "--seed", "-1"), r"argument --seed"),

@@ -69,7 +69,8 @@ def test_timestamps_nan_inf_or_all_equal(bad, template, refuse, work: Workspace,
 def test_landmark_recording_timestamps(bad, work: Workspace, capsys):
     argv = work.argv(BASE["register-phantom"], landmarks=str(work.input(f"landmarks_{bad}")))
     before = work.snapshot()
-    pattern = r"landmarks_ts_\w+\.igs\.mha: timestamps"
+    # non-finite values are refused by the reader, equal ones by the command
+    pattern = r"landmarks_ts_\w+\.igs\.mha: (timestamps|Seq_Frame\d+_Timestamp is not a finite)"
     assert_contract(run_main(argv, capsys), before, work.root, pattern)
 
 

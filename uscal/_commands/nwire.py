@@ -6,6 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import integer_in, number_in, speed_of_sound
 from uscal._files import Paths
 
@@ -97,6 +98,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also re-fit N moving-block bootstrap resamples over time: checks the "
         "covariance and gives the calibration reproducibility (CR); nonlinear method only",
     )
+    add_external_data_option(parser)
     parser.set_defaults(run=run, paths=paths)
 
 
@@ -191,11 +193,13 @@ def _check_usable(result, args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal._files import write_json
     from uscal.calib.config import read_calibration_config
     from uscal.calib.nwire import calibrate_nwire
-    from uscal.trackers.io import read_sequence
+
+    read_sequence = sequence_reader(args)
 
     if args.bootstrap and args.method != "nonlinear":
         raise InputError(
