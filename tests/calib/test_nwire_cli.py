@@ -222,3 +222,7 @@ def test_nwire_on_a_tracker_with_real_rotation_defects(tmp_path: Path) -> None:
     assert defective["noise_model"] == exact["noise_model"] == "rigid"
     diff = mapped_point_errors(defective["ImageToProbe"], exact["ImageToProbe"], (400, 300))
     assert diff["max_mm"] < 1e-3
+    # the result says how far from orthonormal the tracker wrote its rotations
+    for name in ("ProbeToTracker", "ReferenceToTracker"):
+        assert exact["tracker"]["max_rotation_defect"][name] < 1e-12
+        assert 1e-4 < defective["tracker"]["max_rotation_defect"][name] < 1e-3

@@ -241,8 +241,20 @@ def run(args: argparse.Namespace) -> int:
         from uscal.calib.plus_export import write_plus_config
 
         write_plus_config(result, config, args.plus_xml)
-    write_json(args.output, result.to_dict())
+    write_json(args.output, {**result.to_dict(), "tracker": tracker_summary(sequence, validation)})
     for line in summary_lines(result):
         print(line)
     print(f"wrote {args.output}")
     return 0
+
+
+def tracker_summary(sequence, validation=None) -> dict:
+    """The largest rotation defect per tool as read (projected to the nearest rotation).
+
+    Real trackers write rotations orthonormal only to about 5e-4 (DESIGN.md,
+    "Tracker rotations"); the result says how far this capture's were.
+    """
+    out = {"max_rotation_defect": sequence.largest_rotation_defects()}
+    if validation is not None:
+        out["validation_max_rotation_defect"] = validation.largest_rotation_defects()
+    return out
