@@ -28,48 +28,9 @@ def finite(text: str) -> float:
     return value
 
 
-def non_negative(text: str) -> float:
-    """A finite number >= 0."""
-    value = finite(text)
-    if value < 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
-
-
-def positive(text: str) -> float:
-    """A finite number > 0."""
-    value = finite(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def integer_at_least(
-    minimum: int, what: str = "an integer", unit: str = ""
-) -> Callable[[str], int]:
-    """A whole number >= ``minimum``; ``what`` and ``unit`` name it in the messages."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if value < minimum:
-            counted = f"{minimum} {unit}" if unit else str(minimum)
-            raise argparse.ArgumentTypeError(f"need at least {counted}, got {value}")
-        return value
-
-    parse.__name__ = what
-    return parse
-
-
-positive_int = integer_at_least(1)
-"""A whole number >= 1."""
-
-
 def speed_of_sound(text: str) -> float:
     """A speed of sound in m/s within 300..3000 (water ~1480, soft tissue 1540)."""
-    value = positive(text)
+    value = finite(text)
     if not 300.0 <= value <= 3000.0:
         raise argparse.ArgumentTypeError(f"speed of sound must be within 300..3000 m/s, got {text}")
     return value

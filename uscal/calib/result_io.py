@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -81,6 +82,38 @@ class CalibrationChain:
             )
 
 
+
+def image_size_field(size: Any, name: str) -> tuple[int, int]:
+    """``image_size`` of a result or truth JSON as ``(width, height)`` px, or InputError."""
+    if (
+        not isinstance(size, list | tuple)
+        or len(size) != 2
+        or not all(
+            isinstance(s, int) and not isinstance(s, bool) and 0 < s <= MAX_IMAGE_SIDE_PX
+            for s in size
+        )
+    ):
+        raise InputError(
+            f"{name}: image_size must be [width, height] in px (1..{MAX_IMAGE_SIDE_PX}), "
+            f"got {str(size)[:60]}"
+        )
+    return int(size[0]), int(size[1])
+
+
+def tracker_lag_field(lag: Any, name: str) -> float:
+    """``tracker_lag_s`` of a result or truth JSON, s, within +-MAX_TRACKER_LAG_S, or InputError."""
+    if (
+        not isinstance(lag, int | float)
+        or isinstance(lag, bool)
+        or not math.isfinite(lag)
+        or abs(lag) > MAX_TRACKER_LAG_S
+    ):
+        raise InputError(
+            f"{name}: tracker_lag_s must be a number of seconds within "
+            f"+-{MAX_TRACKER_LAG_S:g} s, got {str(lag)[:40]}"
+        )
+    return float(lag)
+
 def read_calibration_json(path: str | os.PathLike[str]) -> CalibrationChain:
     """Read ``ImageToProbe`` (and ``image_size``, ``tracker_lag_s``) from a result JSON.
 
@@ -120,35 +153,10 @@ def read_calibration_json(path: str | os.PathLike[str]) -> CalibrationChain:
         matrix = as_image_to_probe(data["ImageToProbe"])
     except InputError as exc:
         raise InputError(f"{name}: {exc}") from None
-    image_size = None
-    if data.get("image_size") is not None:
-        size = data["image_size"]
-        if (
-            not isinstance(size, list | tuple)
-            or len(size) != 2
-            or not all(
-                isinstance(s, int) and not isinstance(s, bool) and 0 < s <= MAX_IMAGE_SIDE_PX
-                for s in size
-            )
-        ):
-            raise InputError(
-                f"{name}: image_size must be [width, height] in px (1..{MAX_IMAGE_SIDE_PX}), "
-                f"got {str(size)[:60]}"
-            )
-        image_size = (int(size[0]), int(size[1]))
-    lag = data.get("tracker_lag_s", 0.0)
-    if lag is None:
-        lag = 0.0
-    if (
-        not isinstance(lag, int | float)
-        or isinstance(lag, bool)
-        or not math.isfinite(lag)
-        or abs(lag) > MAX_TRACKER_LAG_S
-    ):
-        raise InputError(
-            f"{name}: tracker_lag_s must be a number of seconds within "
-            f"+-{MAX_TRACKER_LAG_S:g} s, got {str(lag)[:40]}"
-        )
+    size = data.get("image_size")
+    image_size = None if size is None else image_size_field(size, name)
+    lag = data.get("tracker_lag_s")
+    lag = 0.0 if lag is None else tracker_lag_field(lag, name)
     names, covariance = _uncertainty(data.get("uncertainty"), name)
     return CalibrationChain(
         image_to_probe=matrix,

@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from uscal._errors import InputError
 from uscal._validation import as_transform
 from uscal.calib.metrics import SetMetrics, evaluate_set, mapped_point_errors
-from uscal.calib.result_io import MAX_IMAGE_SIDE_PX, MAX_TRACKER_LAG_S
+from uscal.calib.result_io import image_size_field, tracker_lag_field
 from uscal.phantoms.model import PhantomDefinition
 
 __all__ = [
@@ -175,30 +175,8 @@ def read_truth_json(path: str | os.PathLike[str]) -> GroundTruth:
         raise InputError(f"{name}: schema must be {TRUTH_SCHEMA!r}, got {got}")
     image_to_probe = _matrix(data, "ImageToProbe", name)
     phantom_to_reference = _matrix(data, "PhantomToReference", name)
-    size = data.get("image_size")
-    if (
-        not isinstance(size, list)
-        or len(size) != 2
-        or not all(
-            isinstance(s, int) and not isinstance(s, bool) and 0 < s <= MAX_IMAGE_SIDE_PX
-            for s in size
-        )
-    ):
-        raise InputError(
-            f"{name}: image_size must be [width, height] in px (1..{MAX_IMAGE_SIDE_PX}), "
-            f"got {str(size)[:60]}"
-        )
-    lag = data.get("tracker_lag_s", 0.0)
-    if (
-        not isinstance(lag, int | float)
-        or isinstance(lag, bool)
-        or not math.isfinite(lag)
-        or abs(lag) > MAX_TRACKER_LAG_S
-    ):
-        raise InputError(
-            f"{name}: tracker_lag_s must be a number of seconds within "
-            f"+-{MAX_TRACKER_LAG_S:g} s, got {str(lag)[:40]}"
-        )
+    image_size = image_size_field(data.get("image_size"), name)
+    lag = tracker_lag_field(data.get("tracker_lag_s", 0.0), name)
     wires = data.get("wires", [])
     if not isinstance(wires, list) or not all(isinstance(w, str) for w in wires):
         raise InputError(f"{name}: wires must be a list of wire names")
@@ -223,9 +201,9 @@ def read_truth_json(path: str | os.PathLike[str]) -> GroundTruth:
     return GroundTruth(
         image_to_probe=image_to_probe,
         spacing_mm_per_px=(float(spacing[0]), float(spacing[1])),
-        image_size=(int(size[0]), int(size[1])),
+        image_size=image_size,
         phantom_to_reference=phantom_to_reference,
-        tracker_lag_s=float(lag),
+        tracker_lag_s=lag,
         wires=tuple(wires),
         points_px=points,
         source=name,
