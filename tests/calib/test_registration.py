@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from uscal._errors import DegenerateDataError, InputError
+from uscal.calib.phantom_registration import register_phantom
 from uscal.calib.registration import (
     DetectionParameters,
     detect_touches,
     expected_tre_mm,
     match_touches,
     register_landmarks,
-    register_phantom,
 )
 from uscal.calib.rigid import register_rigid
 from uscal.calib.stylus_sim import simulate_landmark_recording
@@ -195,10 +195,15 @@ def test_register_phantom_from_recording(recording, fcal20):
         rec.sequence.timestamps_s,
         fcal20,
         tip_mm=rec.tip_mm + np.array([0.4, -0.3, 0.6]),
-        tip_sd_mm=np.full(3, 0.4),  # combined with the touches by precision
+        tip_sd_mm=np.full(3, 0.4),  # reported with the given tip
     )
     assert res.touch_landmarks == rec.touch_names
-    assert res.tip_source == "refined"
+    # both tips went through the registration; the kept one is named and first
+    assert [c.source for c in res.candidates] == [
+        res.tip_source, "refined" if res.tip_source == "given" else "given"
+    ]
+    given = next(c for c in res.candidates if c.source == "given")
+    np.testing.assert_allclose(given.tip_sd_mm, 0.4)
     reg = res.registration
     assert reg.names == tuple(sorted(rec.touch_names, key=lambda s: int(s[1:])))
     assert reg.flagged.tolist() == [name == "#5" for name in reg.names]
@@ -224,7 +229,10 @@ def test_short_touches_keep_the_given_tip(fcal20):
     )
     assert res.tip_source == "given"
     np.testing.assert_array_equal(res.tip_mm, given)
-    assert any("tip offset not refined from the touches" in w for w in res.warnings)
+    refined = res.candidates[1]
+    assert refined.source == "refined" and np.linalg.norm(refined.tip_mm - given) > 0.1
+    assert res.decision.loo_improvement < 0.2  # not 20 % better held out
+    assert res.decision.reason.startswith("kept the given tip: LOO ")
     assert res.touch_landmarks == rec.touch_names
 
 
@@ -309,7 +317,10 @@ def test_cli_register_phantom_builtin_then_nwire_config(files, recording, tmp_pa
     assert main(argv) == 0
     data = json.loads(out.read_text())
     assert data["schema"] == "uscal.phantom_registration/1"
-    assert data["stylus"]["StylusTipToStylus_source"] == "refined"
+    candidates = data["stylus"]["candidates"]
+    assert sorted(c["source"] for c in candidates) == ["given", "refined"]
+    assert candidates[0]["kept"] and not candidates[1]["kept"]
+    assert data["stylus"]["StylusTipToStylus_source"] == candidates[0]["source"]
     flagged = [lm["name"] for lm in data["landmarks"] if lm["flagged"]]
     assert flagged == ["#5"]
     config = read_calibration_config(xml)  # what uscal nwire --config reads

@@ -13,6 +13,7 @@ ORDER = 26
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``register-phantom`` subcommand."""
     from uscal._commands._capture import add_stylus_recording_arguments, add_tracker_table_options
+    from uscal.calib.landmark_placement import DEFAULT_PLACEMENT, PLACEMENT_METHODS
 
     p = subparsers.add_parser(
         "register-phantom",
@@ -27,7 +28,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "residual), the residual per landmark, a warning for a touch of the wrong divot, "
             "and the expected error at the N-wires. The stylus tip comes from "
             "--stylus-calibration, else from the config's StylusTipToStylus, else from the "
-            "touches' swings; it is refined from the touches unless --no-refine-tip."
+            "touches' swings. A given tip is compared with the touches' own tip by the "
+            "leave-one-landmark-out error of the registration (never by how well either fits "
+            "the swings): the touches' tip is kept only when it predicts left-out landmarks at "
+            "least 20%% better; both are reported."
         ),
     )
     add_stylus_recording_arguments(p)
@@ -50,7 +54,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-refine-tip",
         action="store_true",
-        help="use the given stylus tip as it is (do not refine it from the touches)",
+        help="keep the given stylus tip whatever the held-out comparison says "
+        "(the touches' own tip is still reported)",
+    )
+    p.add_argument(
+        "--landmark-placement",
+        choices=PLACEMENT_METHODS,
+        default=DEFAULT_PLACEMENT,
+        help="where a touch puts its landmark: the pivot point of the whole touch, the tip "
+        "mean over its steadiest 1 s, or a robust (biweight) blend "
+        f"(default {DEFAULT_PLACEMENT}: the lowest error on simulated recordings)",
     )
     p.add_argument(
         "--keep-outliers",
@@ -132,8 +145,9 @@ def run(args: argparse.Namespace) -> int:
     from uscal._commands._capture import load_stylus_poses
     from uscal._errors import InputError
     from uscal._files import write_json
+    from uscal.calib.phantom_registration import RegistrationOptions, register_phantom
     from uscal.calib.pivot import stylus_tip_to_stylus
-    from uscal.calib.registration import DetectionParameters, register_phantom
+    from uscal.calib.registration import DetectionParameters
     from uscal.calib.stylus_io import read_stylus_calibration, write_registration_plus_xml
 
     log = logging.getLogger("uscal.register_phantom")
@@ -162,6 +176,13 @@ def run(args: argparse.Namespace) -> int:
     if calibration is None and args.no_refine_tip:
         raise InputError("--no-refine-tip needs a stylus calibration (--stylus-calibration)")
     sequence, poses, valid = load_stylus_poses(args)
+    options = RegistrationOptions(
+        refine_tip=not args.no_refine_tip,
+        placement=args.landmark_placement,
+        detection=params,
+        fle_mm=args.fle_mm,
+        reject_outliers=not args.keep_outliers,
+    )
     result = register_phantom(
         poses,
         valid,
@@ -169,10 +190,7 @@ def run(args: argparse.Namespace) -> int:
         phantom,
         tip_mm=None if calibration is None else calibration.tip_mm,
         tip_sd_mm=None if calibration is None else calibration.tip_sd_mm,
-        refine_tip=not args.no_refine_tip,
-        params=params,
-        fle_mm=args.fle_mm,
-        reject_outliers=not args.keep_outliers,
+        options=options,
     )
     data = result.to_dict()
     data["stylus"]["calibration_file"] = tip_file
@@ -205,14 +223,11 @@ def run(args: argparse.Namespace) -> int:
         )
     write_json(args.output, data)
     reg = result.registration
-    log.info(
-        "%d touches, %d landmarks used, FRE %.3f mm mean (%.3f max), expected TRE at the "
-        "N-wires <= %.3f mm -> %s",
-        len(result.touches),
-        int(reg.used.sum()),
-        reg.fre_mean_mm,
-        reg.fre_max_mm,
-        reg.tre_max_mm,
-        args.output,
+    print(
+        f"{len(result.touches)} touches, {int(reg.used.sum())} landmarks used, FRE "
+        f"{reg.fre_mean_mm:.3f} mm mean ({reg.fre_max_mm:.3f} max), expected TRE at the "
+        f"N-wires <= {reg.tre_max_mm:.3f} mm"
     )
+    print(f"stylus tip: {result.decision.reason}")
+    log.info("wrote %s", args.output)
     return 0

@@ -6,8 +6,9 @@ stays cheap): :func:`calibrate_nwire` / :class:`NWireCalibration`
 (:mod:`uscal.calib.nwire`), :func:`read_calibration_config`
 (:mod:`uscal.calib.config`), :func:`detect_fiducials` / :class:`FrameFiducials`
 (:mod:`uscal.calib.detection`), :func:`register_rigid` (:mod:`uscal.calib.rigid`),
-:func:`calibrate_pivot` (:mod:`uscal.calib.pivot`), :func:`register_landmarks` /
-:func:`register_phantom` (:mod:`uscal.calib.registration`),
+:func:`calibrate_pivot` (:mod:`uscal.calib.pivot`), :func:`register_landmarks`
+(:mod:`uscal.calib.registration`), :func:`register_phantom`
+(:mod:`uscal.calib.phantom_registration`),
 :func:`validate_against_truth` and the other checks (:mod:`uscal.calib.validation`),
 :func:`read_calibration_json` (:mod:`uscal.calib.result_io`).
 """
@@ -36,11 +37,12 @@ _LAZY = {
     "MultiPivotCalibration": "uscal.calib.pivot",
     "stylus_tip_to_stylus": "uscal.calib.pivot",
     "register_landmarks": "uscal.calib.registration",
-    "register_phantom": "uscal.calib.registration",
+    "register_phantom": "uscal.calib.phantom_registration",
     "detect_touches": "uscal.calib.registration",
     "DetectionParameters": "uscal.calib.registration",
     "LandmarkRegistration": "uscal.calib.registration",
-    "PhantomRegistration": "uscal.calib.registration",
+    "PhantomRegistration": "uscal.calib.phantom_registration",
+    "RegistrationOptions": "uscal.calib.phantom_registration",
     "read_stylus_calibration": "uscal.calib.stylus_io",
     "validate_against_truth": "uscal.calib.validation",
     "validate_on_capture": "uscal.calib.validation",

@@ -9,7 +9,7 @@ Three steps, each usable alone:
    a point 10 cm up the shaft moves more than 30 mm; touches closer than a
    third of the 15 mm landmark spacing are the same landmark). Each touch's
    pivot point comes from :func:`uscal.calib.pivot.calibrate_pivots`, which
-   also refines the tip offset from all touches together when the swings
+   can also estimate the tip offset from all touches together when the swings
    determine it.
 2. :func:`match_touches` assigns touches to the phantom's landmarks by their
    geometry alone (inter-point distances, then a rigid fit), so the landmarks
@@ -22,7 +22,8 @@ Three steps, each usable alone:
    registration error (TRE) at the N-wires from the fiducial localisation
    error (FLE) by Fitzpatrick's formula.
 
-:func:`register_phantom` runs all three on StylusToReference poses.
+:func:`uscal.calib.phantom_registration.register_phantom` runs all three on
+StylusToReference poses, with the choice of the stylus tip by held-out error.
 
 References
 ----------
@@ -55,15 +56,14 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "DetectionParameters",
     "LandmarkRegistration",
-    "PhantomRegistration",
     "Touch",
     "TouchDetection",
     "detect_touches",
     "estimate_tip_from_dwells",
     "expected_tre_mm",
+    "leave_one_out_errors",
     "match_touches",
     "register_landmarks",
-    "register_phantom",
 ]
 
 MIN_LANDMARKS = 4
@@ -234,16 +234,41 @@ def _check_non_coplanar(
         )
 
 
+def leave_one_out_errors(
+    landmarks_mm: ArrayLike, points_mm: ArrayLike, use: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Leave-one-landmark-out prediction error of each used landmark and its expected size.
+
+    Parameters
+    ----------
+    landmarks_mm : (L, 3) array_like of float, mm, ``Phantom`` frame
+    points_mm : (L, 3) array_like of float, mm, ``Reference`` frame (the touched points)
+    use : (L,) array_like of bool
+        The landmarks taking part (at least 4, so that every fit has 3).
+
+    Returns
+    -------
+    errors_mm : (L,) ndarray of float, mm
+        For landmark i: the distance of its touched point from where the
+        rigid fit (Horn) on the other used landmarks puts it: a held-out error,
+        which a change of the touched points (another stylus tip, another way
+        of placing them) cannot lower by fitting them better. NaN where not
+        used (all NaN with fewer than 4 used).
+    expected_mm : (L,) ndarray of float, mm
+        Its expected RMS, ``sqrt(FLE^2 + TRE_i^2)``, with the FLE estimated
+        from the other landmarks' residuals (Fitzpatrick 1998).
+    """
+    return _loo_errors(
+        as_points(landmarks_mm, 3, "landmarks_mm"),
+        as_points(points_mm, 3, "points_mm"),
+        np.asarray(use, dtype=bool),
+    )
+
+
 def _loo_errors(
     landmarks: NDArray[np.float64], points: NDArray[np.float64], use: NDArray[np.bool_]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Leave-one-out prediction error of each used landmark and its expected size.
-
-    For landmark i: the fit on the others predicts its point; the error
-    ``e_i`` of that prediction has an expected RMS of ``sqrt(FLE^2 + TRE_i^2)``
-    with the FLE estimated from the others' residuals (Fitzpatrick 1998). NaN
-    where not computed (fewer than 4 landmarks used).
-    """
+    """:func:`leave_one_out_errors` without the checks."""
     err = np.full(len(landmarks), np.nan)
     expected = np.full(len(landmarks), np.nan)
     idx = np.flatnonzero(use)
@@ -272,6 +297,7 @@ def register_landmarks(
     outlier_ratio: float = 3.0,
     reject_outliers: bool = True,
     min_out_of_plane_mm: float = 1.0,
+    quiet: bool = False,
 ) -> LandmarkRegistration:
     """PhantomToReference from corresponding landmarks (Phantom) and touched points (Reference).
 
@@ -299,6 +325,9 @@ def register_landmarks(
         long as at least 4 non-coplanar landmarks remain.
     min_out_of_plane_mm : float
         The landmarks used must have an RMS distance of at least this from their best plane.
+    quiet : bool
+        Log the warnings at DEBUG level only (they are in the result either
+        way): for a candidate fit that may not be kept.
 
     Returns
     -------
@@ -353,7 +382,7 @@ def register_landmarks(
             f"other landmarks put it (expected about {expected[worst]:.2f} mm): likely the "
             f"wrong divot; {action}"
         )
-        logger.warning("%s", warnings[-1])
+        logger.log(logging.DEBUG if quiet else logging.WARNING, "%s", warnings[-1])
         if not can_drop:
             break
         use = keep
@@ -906,258 +935,3 @@ def match_touches(
                     f"{np.sqrt(cost / k):.2f} mm RMS): touch more landmarks"
                 )
     return best[2]
-
-
-# --------------------------------------------------------------------- workflow
-
-
-@dataclass(frozen=True, slots=True)
-class PhantomRegistration:
-    """Result of :func:`register_phantom`: detection, matching and registration.
-
-    Attributes
-    ----------
-    registration : LandmarkRegistration
-        Over the matched touches (landmark names from the phantom).
-    touches : tuple of Touch
-        Every detected touch, in time order.
-    touch_landmarks : tuple of str or None
-        The landmark each touch matched (None: no landmark).
-    tip_mm : (3,) ndarray of float, mm
-        The tip offset used (Stylus frame).
-    tip_sd_mm : (3,) ndarray of float, mm
-        Standard error of the tip when refined or estimated (zeros otherwise).
-        A tip error moves every touched point by about the same vector when
-        the stylus is held alike at every divot: a common shift of
-        PhantomToReference that the FRE cannot see and the TRE formula leaves out.
-    tip_source : str
-        ``"given"``, ``"refined"`` (given, then refined from the touches) or
-        ``"estimated"`` (from the recording alone).
-    tip_given_mm : (3,) ndarray of float or None
-    n_frames, n_valid : int
-        Frames in the recording and frames with a valid StylusToReference.
-    warnings : tuple of str
-    """
-
-    registration: LandmarkRegistration
-    touches: tuple[Touch, ...]
-    touch_landmarks: tuple[str | None, ...]
-    tip_mm: NDArray[np.float64]
-    tip_sd_mm: NDArray[np.float64]
-    tip_source: str
-    tip_given_mm: NDArray[np.float64] | None
-    n_frames: int
-    n_valid: int
-    warnings: tuple[str, ...]
-
-    @property
-    def phantom_to_reference(self) -> NDArray[np.float64]:
-        """The registered PhantomToReference (4, 4)."""
-        return self.registration.phantom_to_reference
-
-    def to_dict(self) -> dict[str, Any]:
-        """The ``uscal.phantom_registration/1`` JSON content (without provenance)."""
-        reg = self.registration.to_dict()
-        return {
-            "schema": "uscal.phantom_registration/1",
-            "PhantomToReference": reg.pop("PhantomToReference"),
-            "error_mm": reg.pop("error_mm"),
-            **reg,
-            "stylus": {
-                "tip_mm": self.tip_mm.tolist(),
-                "tip_sd_mm": self.tip_sd_mm.tolist(),
-                "StylusTipToStylus_source": self.tip_source,
-                "tip_given_mm": None if self.tip_given_mm is None else self.tip_given_mm.tolist(),
-            },
-            "frames": {"total": self.n_frames, "valid": self.n_valid},
-            "touches": [
-                {**t.to_dict(), "landmark": name}
-                for t, name in zip(self.touches, self.touch_landmarks)
-            ],
-            "warnings": list(self.warnings),
-        }
-
-
-def register_phantom(
-    stylus_to_reference: ArrayLike,
-    valid: ArrayLike,
-    times_s: ArrayLike,
-    phantom: Any,
-    *,
-    tip_mm: ArrayLike | None = None,
-    tip_sd_mm: ArrayLike | None = None,
-    refine_tip: bool = True,
-    max_refined_tip_sd_mm: float = 0.15,
-    params: DetectionParameters | None = None,
-    fle_mm: float | None = None,
-    reject_outliers: bool = True,
-    outlier_threshold_mm: float = 2.0,
-    pair_tolerance_mm: float = 3.0,
-    match_tolerance_mm: float = 7.0,
-) -> PhantomRegistration:
-    """PhantomToReference from a continuous recording of landmark touches.
-
-    Parameters
-    ----------
-    stylus_to_reference : (N, 4, 4) array_like of float
-        StylusToReference per frame (e.g. from
-        ``uscal.trackers.repository.frame_transforms(sequence, "StylusToReference")``).
-    valid : (N,) array_like of bool
-        Frames whose StylusToReference is valid.
-    times_s : (N,) array_like of float, s
-    phantom : PhantomDefinition
-        Its landmarks (Phantom frame) and wires (TRE targets: each wire's
-        midpoint and end points).
-    tip_mm : (3,) array_like, optional
-        Stylus tip (StylusTipToStylus translation); estimated from the
-        recording when omitted.
-    tip_sd_mm : (3,) array_like, optional
-        Standard error of ``tip_mm`` (``tip_sd_mm`` of ``uscal pivot``).
-    refine_tip : bool
-        Refine the tip from the touches when their swings allow: with
-        ``tip_sd_mm``, combined by precision; without it, the touches' tip
-        replaces ``tip_mm`` only when its standard error is at most
-        ``max_refined_tip_sd_mm`` (otherwise the given tip is kept).
-    max_refined_tip_sd_mm : float, mm
-        See ``refine_tip``.
-    params : DetectionParameters, optional
-    fle_mm, reject_outliers, outlier_threshold_mm : see :func:`register_landmarks`.
-    pair_tolerance_mm, match_tolerance_mm : see :func:`match_touches`.
-
-    Returns
-    -------
-    PhantomRegistration
-
-    Raises
-    ------
-    DegenerateDataError
-        Fewer than 4 touches found, touches that match no landmark geometry,
-        coplanar landmarks, no stylus tip obtainable.
-    InputError
-        Bad shapes; a phantom without landmarks.
-    """
-    poses_all = np.asarray(stylus_to_reference, dtype=np.float64)
-    valid_arr = np.asarray(valid, dtype=bool)
-    times_all = np.asarray(times_s, dtype=np.float64)
-    n = len(poses_all)
-    if valid_arr.shape != (n,) or times_all.shape != (n,):
-        raise InputError(f"valid and times_s must have shape ({n},)")
-    landmarks = phantom.landmark_positions_mm
-    lm_names = tuple(lm.name for lm in phantom.landmarks)
-    if len(landmarks) < MIN_LANDMARKS:
-        raise InputError(
-            f"the phantom has {len(landmarks)} landmarks; a registration needs at least "
-            f"{MIN_LANDMARKS}"
-        )
-    idx = np.flatnonzero(valid_arr & np.all(np.isfinite(poses_all), axis=(1, 2)))
-    poses, times = poses_all[idx], times_all[idx]
-    warnings: list[str] = []
-    if tip_mm is None:
-        if len(poses) < 10:
-            raise DegenerateDataError(f"only {len(poses)} frames with a valid StylusToReference")
-        tip0 = estimate_tip_from_dwells(poses, times)
-        source = "estimated"
-        tip_given = None
-        refine = True
-    else:
-        tip0 = np.asarray(tip_mm, dtype=np.float64)
-        if tip0.shape != (3,) or not np.all(np.isfinite(tip0)) or np.linalg.norm(tip0) == 0:
-            raise InputError("tip_mm must be a finite, non-zero (3,) vector")
-        source = "given"
-        tip_given = tip0.copy()
-        refine = refine_tip
-    detection = detect_touches(
-        poses,
-        times,
-        tip0,
-        params=params,
-        refine_tip=refine,
-        tip_sd_mm=tip_sd_mm if tip_mm is not None else None,
-        max_tip_sd_mm=max_refined_tip_sd_mm if tip_mm is not None else None,
-    )
-    warnings.extend(detection.warnings)
-    tip, refined = detection.tip_mm, detection.tip_refined
-    if source == "given" and refined:
-        source = "refined"
-    if source == "estimated" and not refined:
-        raise DegenerateDataError(
-            "no stylus calibration given and the touches' swings do not determine the tip: "
-            "give --stylus-calibration"
-        )
-    if len(detection.touches) < MIN_LANDMARKS:
-        raise DegenerateDataError(
-            f"found {len(detection.touches)} landmark touches in the recording, need at least "
-            f"{MIN_LANDMARKS} non-coplanar ones (rest the tip in each divot for more than "
-            f"{(params or DetectionParameters()).detection_time_s:g} s while swinging the shaft"
-            + (
-                "; is the stylus calibration the one of this stylus? without one the tip is "
-                "estimated from the recording)"
-                if tip_mm is not None
-                else ")"
-            )
-        )
-    # frames indices back to the caller's numbering
-    touches = [
-        Touch(
-            frames=idx[t.frames],
-            start_s=t.start_s,
-            end_s=t.end_s,
-            pivot_mm=t.pivot_mm,
-            pivot_sd_mm=t.pivot_sd_mm,
-            residual_rms_mm=t.residual_rms_mm,
-            shaft_motion_mm=t.shaft_motion_mm,
-        )
-        for t in detection.touches
-    ]
-    points = np.array([t.pivot_mm for t in touches])
-    assignment = match_touches(
-        points,
-        landmarks,
-        pair_tolerance_mm=pair_tolerance_mm,
-        match_tolerance_mm=match_tolerance_mm,
-    )
-    matched = np.flatnonzero(assignment >= 0)
-    for i in np.flatnonzero(assignment < 0):
-        warnings.append(
-            f"touch {i + 1} at {touches[i].start_s:.1f}-{touches[i].end_s:.1f} s matches no "
-            "landmark of the phantom; not used"
-        )
-        logger.warning("%s", warnings[-1])
-    if len(matched) < MIN_LANDMARKS:
-        raise DegenerateDataError(
-            f"only {len(matched)} of the {len(touches)} touches match the phantom's landmark "
-            f"geometry, need at least {MIN_LANDMARKS}"
-        )
-    order = matched[np.argsort(assignment[matched])]
-    wires = phantom.wires
-    targets = np.array(
-        [p for w in wires for p in (w.front_mm, 0.5 * (w.front_mm + w.back_mm), w.back_mm)]
-    )
-    target_names = tuple(f"{w.name}:{part}" for w in wires for part in ("front", "middle", "back"))
-    registration = register_landmarks(
-        landmarks[assignment[order]],
-        points[order],
-        names=[lm_names[j] for j in assignment[order]],
-        fle_mm=fle_mm,
-        targets_mm=targets if len(targets) else None,
-        target_names=target_names if len(targets) else None,
-        outlier_threshold_mm=outlier_threshold_mm,
-        reject_outliers=reject_outliers,
-    )
-    missing = [lm_names[j] for j in range(len(lm_names)) if j not in set(assignment.tolist())]
-    if missing:
-        warnings.append(f"landmarks not touched: {', '.join(missing)}")
-        logger.info("%s", warnings[-1])
-    touch_landmarks = tuple(lm_names[j] if j >= 0 else None for j in assignment)
-    return PhantomRegistration(
-        registration=registration,
-        touches=tuple(touches),
-        touch_landmarks=touch_landmarks,
-        tip_mm=tip,
-        tip_sd_mm=detection.tip_sd_mm,
-        tip_source=source,
-        tip_given_mm=tip_given,
-        n_frames=n,
-        n_valid=len(idx),
-        warnings=tuple(warnings) + registration.warnings,
-    )

@@ -23,6 +23,18 @@ origin (default ``position_noise_mm / 250 mm`` rad: the orientation error moves
 a point 250 mm from the marker origin as much as the position error does).
 The reference marker is noisy too. Each touch's resting point differs from the
 landmark by ``divot_error_mm`` per axis (divot and ball-tip tolerance: the FLE).
+
+Divot model (optional, :class:`DivotWander`): a divot is a cone, and a tip
+that slides or rolls in it while the shaft swings does not pivot about one
+point. The tip leaves the cone's apex along the wall, by a random,
+time-correlated amount (an Ornstein-Uhlenbeck process) and, optionally, by a
+part that follows the shaft's tilt. A tilt-following slide is what a pivot fit
+cannot tell from a different tip: the stylus then turns about a point off the
+tip, and the fitted tip moves along the shaft by about ``coupling x
+wall_rms / rms tilt``. ``lean_deg`` tilts the axis the shaft swings about
+(the divot's axis) differently at each landmark, as when a user reaches the
+divots of a phantom from different sides; only then does an error of the tip
+change the touched points' geometry instead of shifting them all alike.
 """
 
 from __future__ import annotations
@@ -41,6 +53,7 @@ from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
     "DEFAULT_TIP_MM",
+    "DivotWander",
     "StylusRecording",
     "simulate_landmark_recording",
     "simulate_pivot_recording",
@@ -50,6 +63,56 @@ DEFAULT_TIP_MM = np.array([-3.2, 7.5, 187.0])
 """Default simulated tip offset in the Stylus marker frame, mm (a 19 cm stylus)."""
 
 _UP = np.array([0.0, 0.0, 1.0])  # towards the tracker, Tracker frame
+
+
+@dataclass(frozen=True, slots=True)
+class DivotWander:
+    """A tip that slides or rolls along the wall of a conical divot while the shaft swings.
+
+    Attributes
+    ----------
+    wall_rms_mm : float, mm
+        RMS distance of the tip from the cone's apex, measured along the wall
+        (a few tenths of a mm for a real stylus in a printed divot).
+    correlation_s : float, s
+        Correlation time of the random part (Ornstein-Uhlenbeck, ``exp(-dt /
+        correlation_s)`` from frame to frame); 0 makes every frame independent.
+    tilt_coupling : float
+        In [-1, 1]: the share (correlation) of the displacement that follows
+        the shaft's tilt, towards the side the shaft is tilted to (negative:
+        away from it); the rest is random.
+    half_angle_deg : float, degrees
+        Half-angle of the cone (45: a 90-degree countersink, as uscal's
+        printed phantoms have). A tip ``w`` mm along the wall is ``w
+        sin(half_angle)`` off the axis and ``w cos(half_angle)`` above the apex.
+    settle_mm, settle_s : float, mm and s
+        A touch begins with the tip ``settle_mm`` up the wall (it lands on
+        the wall and slides down into the apex) and ends the same way (it
+        climbs out as the user lifts it), with a time constant of
+        ``settle_s``; the direction is random per touch and per end. Default
+        0: the tip lands in the apex.
+    """
+
+    wall_rms_mm: float = 0.3
+    correlation_s: float = 0.5
+    tilt_coupling: float = 0.0
+    half_angle_deg: float = 45.0
+    settle_mm: float = 0.0
+    settle_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.wall_rms_mm) or self.wall_rms_mm < 0:
+            raise InputError(f"wall_rms_mm must be >= 0, got {self.wall_rms_mm}")
+        if not np.isfinite(self.correlation_s) or self.correlation_s < 0:
+            raise InputError(f"correlation_s must be >= 0, got {self.correlation_s}")
+        if not -1.0 <= self.tilt_coupling <= 1.0:
+            raise InputError(f"tilt_coupling must be in [-1, 1], got {self.tilt_coupling}")
+        if not 0.0 < self.half_angle_deg < 90.0:
+            raise InputError(f"half_angle_deg must be in (0, 90), got {self.half_angle_deg}")
+        if not np.isfinite(self.settle_mm) or self.settle_mm < 0:
+            raise InputError(f"settle_mm must be >= 0, got {self.settle_mm}")
+        if not np.isfinite(self.settle_s) or self.settle_s <= 0:
+            raise InputError(f"settle_s must be positive, got {self.settle_s}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,16 +203,87 @@ def _marker_poses(
     spin_rad: NDArray[np.float64],
     base: NDArray[np.float64],
     tip_mm: NDArray[np.float64],
+    lean: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """StylusToTracker for tip positions (N, 3), tilts (N, 2) about Tracker x/y, spins (N,)."""
+    """StylusToTracker for tip positions (N, 3), tilts (N, 2) about Tracker x/y, spins (N,).
+
+    ``lean`` (N, 3, 3), optional: a rotation applied after the tilt and spin
+    (the axis the shaft swings about is ``lean @ up``).
+    """
     tilt = Rotation.from_rotvec(np.c_[tilt_rad, np.zeros(len(tilt_rad))])
     shaft = tilt.apply(_UP)
     spin = Rotation.from_rotvec(shaft * spin_rad[:, None])
     rot = (spin * tilt).as_matrix() @ base
+    if lean is not None:
+        rot = lean @ rot
     poses = np.tile(np.eye(4), (len(tip_points), 1, 1))
     poses[:, :3, :3] = rot
     poses[:, :3, 3] = tip_points - rot @ tip_mm
     return poses
+
+
+def _ou_2d(n: int, dt_s: float, correlation_s: float, rng: np.random.Generator) -> NDArray:
+    """A stationary 2D Ornstein-Uhlenbeck series (n, 2) with E|u|^2 = 1."""
+    phi = float(np.exp(-dt_s / correlation_s)) if correlation_s > 0 else 0.0
+    shocks = rng.normal(0.0, np.sqrt(0.5), (n, 2))
+    out = np.empty((n, 2))
+    out[0] = shocks[0]
+    gain = np.sqrt(1.0 - phi * phi)
+    for i in range(1, n):  # u_i = phi u_(i-1) + sqrt(1 - phi^2) e_i
+        out[i] = phi * out[i - 1] + gain * shocks[i]
+    return out
+
+
+def _wander_mm(
+    shafts: NDArray[np.float64],
+    axis: NDArray[np.float64],
+    envelope: NDArray[np.float64],
+    dt_s: float,
+    wander: DivotWander,
+    rng: np.random.Generator,
+) -> NDArray[np.float64]:
+    """Displacement (n, 3) of the tip from the apex of a divot whose axis is ``axis``.
+
+    ``shafts`` (n, 3): unit shaft directions (tip to marker) of the dwell's
+    frames; ``envelope`` (n,) in [0, 1] scales the random part (the tip sits in
+    the apex when the swing starts and stops). The wall vector ``w`` (in the
+    plane normal to the axis; its length is the distance along the wall) is
+    ``wall_rms (c lateral / rms|lateral| + sqrt(1 - c^2) u)``, with ``lateral``
+    the shaft's tilt away from the axis and ``u`` the OU process, plus the
+    settling slides at both ends; the tip then sits at ``sin(a) w + cos(a)
+    |w| axis`` from the apex (``a`` the half-angle).
+    """
+    n = len(shafts)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    lateral = shafts - np.outer(shafts @ axis, axis)
+    rms = float(np.sqrt(np.mean(np.sum(lateral**2, axis=1))))
+    c = wander.tilt_coupling
+    wall = np.zeros((n, 3))
+    if c != 0.0 and rms > 0:
+        wall += c * lateral / rms
+    if abs(c) < 1.0:
+        u = _ou_2d(n, dt_s, wander.correlation_s, rng) * envelope[:, None]
+        wall += np.sqrt(1.0 - c * c) * (u[:, :1] * e1 + u[:, 1:] * e2)
+    wall *= wander.wall_rms_mm
+    if wander.settle_mm > 0:
+        t_s = np.arange(n) * dt_s
+        for profile in (np.exp(-t_s / wander.settle_s), np.exp(-(t_s[-1] - t_s) / wander.settle_s)):
+            angle = rng.uniform(0.0, 2.0 * np.pi)
+            direction = np.cos(angle) * e1 + np.sin(angle) * e2
+            wall += wander.settle_mm * profile[:, None] * direction
+    half = np.radians(wander.half_angle_deg)
+    return np.sin(half) * wall + np.cos(half) * np.linalg.norm(wall, axis=1)[:, None] * axis
+
+
+def _lean_axes(count: int, lean_deg: float, rng: np.random.Generator) -> NDArray[np.float64]:
+    """Rotation vectors (count, 3) tilting ``up`` by ``lean_deg`` towards random azimuths."""
+    azimuth = rng.uniform(0.0, 2.0 * np.pi, count)
+    # about the horizontal axis perpendicular to the azimuth
+    axes = np.c_[-np.sin(azimuth), np.cos(azimuth), np.zeros(count)]
+    return np.radians(lean_deg) * axes
 
 
 def _add_noise(
@@ -245,6 +379,7 @@ def simulate_pivot_recording(
     position_noise_mm: float = 0.2,
     rotation_noise_deg: float | None = None,
     outlier_fraction: float = 0.0,
+    wander: DivotWander | None = None,
     seed: int | np.random.Generator | None = 0,
 ) -> StylusRecording:
     """A stylus pivoting about a divot fixed to the reference, with tracker noise.
@@ -263,13 +398,17 @@ def simulate_pivot_recording(
         Tracker noise per tool (see the module notes).
     outlier_fraction : float
         Fraction of frames whose stylus position gets a 5-20 mm glitch.
+    wander : DivotWander, optional
+        The tip slides in the (conical) divot instead of resting at its apex;
+        the divot's axis is the swing's axis. Default: a fixed pivot.
     seed : int or Generator
-        Randomness (scene, phases, noise).
+        Randomness (scene, phases, noise; the wander draws from a child
+        generator, so the rest of the recording is the same with and without it).
 
     Returns
     -------
     StylusRecording
-        One touch (the pivot point, ``Reference`` frame) spanning all frames.
+        One touch (the pivot point: the divot's apex, ``Reference`` frame) spanning all frames.
     """
     rng = np.random.default_rng(seed)
     tip = np.asarray(tip_mm, dtype=np.float64)
@@ -288,6 +427,11 @@ def simulate_pivot_recording(
     tilt, spin = _swing(t_s, swing_deg, rng.uniform(0, 2 * np.pi))
     base = _base_rotation(tip, rng.uniform(0, 2 * np.pi))
     stylus = _marker_poses(np.tile(pivot_tracker, (n, 1)), tilt, spin, base, tip)
+    if wander is not None:
+        shafts = -stylus[:, :3, :3] @ (tip / np.linalg.norm(tip))
+        stylus[:, :3, 3] += _wander_mm(
+            shafts, _UP, np.ones(n), 1.0 / rate_hz, wander, rng.spawn(1)[0]
+        )
     stylus = _add_noise(stylus, position_noise_mm, rot_noise, rng)
     outliers = _inject_outliers(stylus, outlier_fraction, rng)
     reference = _add_noise(
@@ -326,6 +470,8 @@ def simulate_landmark_recording(
     divot_error_mm: float = 0.1,
     wrong_touch: int | None = None,
     wrong_offset_mm: float = 6.0,
+    lean_deg: float = 0.0,
+    wander: DivotWander | None = None,
     seed: int | np.random.Generator | None = 0,
 ) -> StylusRecording:
     """A continuous recording of the stylus touching phantom landmarks one by one.
@@ -351,7 +497,18 @@ def simulate_landmark_recording(
     wrong_touch : int, optional
         Index (in touching order) of a touch put into the wrong divot,
         ``wrong_offset_mm`` from the landmark in a random direction.
+    lean_deg : float, degrees
+        Each divot's axis (the direction the shaft swings about) leans this
+        far from the tracker's line of sight, towards a random azimuth (0: the
+        same at every landmark), as when the divots of a phantom's two end
+        faces are reached from different sides; the shaft turns smoothly
+        between divots.
+    wander : DivotWander, optional
+        The tip slides along the divot's wall while swinging (default: it
+        rests at the apex, the touched point).
     seed : int or Generator
+        Randomness; lean and wander draw from a child generator, so the rest
+        of the recording is the same with and without them.
 
     Returns
     -------
@@ -384,6 +541,8 @@ def simulate_landmark_recording(
         raise InputError(f"wrong_touch must be in 0..{len(indices) - 1}, got {wrong_touch}")
     if dwell_s <= 0 or transit_s <= 0 or rate_hz <= 0:
         raise InputError("dwell_s, transit_s and rate_hz must be positive")
+    if not 0.0 <= lean_deg < 90.0:
+        raise InputError(f"lean_deg must be in [0, 90), got {lean_deg}")
 
     reference_to_tracker = _scene(rng)
     if phantom_to_reference is None:
@@ -403,11 +562,17 @@ def simulate_landmark_recording(
 
     n_dwell = round(dwell_s * rate_hz)
     n_transit = round(transit_s * rate_hz)
-    tips, tilts, spins, frames = [], [], [], []
+    extra = rng.spawn(1)[0] if (lean_deg > 0 or wander is not None) else None
+    leans = (
+        Rotation.from_rotvec(_lean_axes(len(touch_tracker), lean_deg, extra))
+        if lean_deg > 0 and extra is not None
+        else None
+    )
+    tips, tilts, spins, frames, lean_rv, envelopes = [], [], [], [], [], []
     start = touch_tracker[0] + 60.0 * _UP + rng.normal(0, 20, 3)
     previous = start
     count = 0
-    for target in touch_tracker:
+    for k, target in enumerate(touch_tracker):
         # transit: lift, move, lower (tip height follows a sine bump)
         s = (np.arange(n_transit) + 1) / n_transit
         ease = _smoothstep(s)[:, None]
@@ -416,6 +581,11 @@ def simulate_landmark_recording(
         tilts.append(np.zeros((n_transit, 2)))
         spins.append(np.zeros(n_transit))
         count += n_transit
+        if leans is not None:  # turn the shaft from the last divot's axis to this one's
+            step = (leans[max(k - 1, 0)].inv() * leans[k]).as_rotvec()
+            lean_rv.append(
+                (leans[max(k - 1, 0)] * Rotation.from_rotvec(ease * step)).as_rotvec()
+            )
         # dwell: tip still, shaft swings with a smooth envelope
         t_s = np.arange(n_dwell) / rate_hz
         tilt, spin = _swing(t_s, swing_deg, rng.uniform(0, 2 * np.pi))
@@ -423,13 +593,24 @@ def simulate_landmark_recording(
         tips.append(np.tile(target, (n_dwell, 1)))
         tilts.append(tilt * envelope)
         spins.append(spin * envelope[:, 0])
+        envelopes.append(envelope[:, 0])
+        if leans is not None:
+            lean_rv.append(np.tile(leans[k].as_rotvec(), (n_dwell, 1)))
         frames.append((count, count + n_dwell))
         count += n_dwell
         previous = target
     base = _base_rotation(tip, rng.uniform(0, 2 * np.pi))
+    lean = Rotation.from_rotvec(np.concatenate(lean_rv)).as_matrix() if lean_rv else None
     stylus = _marker_poses(
-        np.concatenate(tips), np.concatenate(tilts), np.concatenate(spins), base, tip
+        np.concatenate(tips), np.concatenate(tilts), np.concatenate(spins), base, tip, lean
     )
+    if wander is not None and extra is not None:
+        for k, (a, b) in enumerate(frames):
+            axis = _UP if leans is None else leans[k].apply(_UP)
+            shafts = -stylus[a:b, :3, :3] @ (tip / np.linalg.norm(tip))
+            stylus[a:b, :3, 3] += _wander_mm(
+                shafts, axis, envelopes[k], 1.0 / rate_hz, wander, extra
+            )
     stylus = _add_noise(stylus, position_noise_mm, rot_noise, rng)
     n = len(stylus)
     reference = _add_noise(np.tile(r2t, (n, 1, 1)), position_noise_mm, rot_noise, rng)
