@@ -71,6 +71,7 @@ from uscal.calib.registration import (
     match_touches,
     register_landmarks,
 )
+from uscal.trackers.se3 import project_rigid
 
 logger = logging.getLogger(__name__)
 
@@ -463,8 +464,15 @@ def _session(
             f"the phantom has {len(landmarks)} landmarks; a registration needs at least "
             f"{MIN_LANDMARKS}"
         )
-    idx = np.flatnonzero(valid_arr & np.all(np.isfinite(poses_all), axis=(1, 2)))
-    poses, times = poses_all[idx], times_all[idx]
+    # every computation uses rigid poses: rounding defects projected, gross ones left out
+    projected, _, rigid, _ = project_rigid(poses_all)
+    idx = np.flatnonzero(valid_arr & rigid)
+    if not len(idx):
+        raise DegenerateDataError(
+            f"none of the {n} frames has a valid StylusToReference (a tool not seen, or "
+            "matrices that are not rotations)"
+        )
+    poses, times = projected[idx], times_all[idx]
     tip0, given = _first_tip(poses, times, tip_mm)
     detection = detect_touches(poses, times, tip0, params=options.detection, refine_tip=False)
     warnings.extend(detection.warnings)

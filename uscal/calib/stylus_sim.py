@@ -309,9 +309,17 @@ def _sequence(
     stylus_to_tracker: NDArray[np.float64],
     reference_to_tracker: NDArray[np.float64],
     rate_hz: float,
-    valid: NDArray[np.bool_],
+    rotation_defect: float,
+    rng: np.random.Generator,
 ) -> TrackedSequence:
+    """The tracker-only sequence; rotation defects (if any) drawn from a child of ``rng``."""
     n = len(stylus_to_tracker)
+    if rotation_defect > 0:
+        from uscal.phantoms.simulate import with_rotation_defects
+
+        child = rng.spawn(1)[0]
+        stylus_to_tracker = with_rotation_defects(stylus_to_tracker, rotation_defect, child)
+        reference_to_tracker = with_rotation_defects(reference_to_tracker, rotation_defect, child)
     return TrackedSequence(
         timestamps_s=np.arange(n) / rate_hz,
         images=None,
@@ -320,7 +328,7 @@ def _sequence(
             "ReferenceToTracker": reference_to_tracker,
         },
         transform_valid={
-            "StylusToTracker": valid.copy(),
+            "StylusToTracker": np.ones(n, dtype=bool),
             "ReferenceToTracker": np.ones(n, dtype=bool),
         },
         source="simulated",
@@ -380,6 +388,7 @@ def simulate_pivot_recording(
     rotation_noise_deg: float | None = None,
     outlier_fraction: float = 0.0,
     wander: DivotWander | None = None,
+    rotation_defect: float = 0.0,
     seed: int | np.random.Generator | None = 0,
 ) -> StylusRecording:
     """A stylus pivoting about a divot fixed to the reference, with tracker noise.
@@ -401,9 +410,15 @@ def simulate_pivot_recording(
     wander : DivotWander, optional
         The tip slides in the (conical) divot instead of resting at its apex;
         the divot's axis is the swing's axis. Default: a fixed pivot.
+    rotation_defect : float
+        Write the tracker matrices of both tools orthonormal only to about
+        this much, as real trackers do (e.g. 5e-4;
+        :func:`uscal.phantoms.simulate.with_rotation_defects`); the poses they
+        stand for are unchanged. Default 0: exact.
     seed : int or Generator
-        Randomness (scene, phases, noise; the wander draws from a child
-        generator, so the rest of the recording is the same with and without it).
+        Randomness (scene, phases, noise; the wander and the rotation defects
+        draw from child generators, so the rest of the recording is the same
+        with and without them).
 
     Returns
     -------
@@ -438,7 +453,7 @@ def simulate_pivot_recording(
         np.tile(reference_to_tracker, (n, 1, 1)), position_noise_mm, rot_noise, rng
     )
     return StylusRecording(
-        sequence=_sequence(stylus, reference, rate_hz, np.ones(n, dtype=bool)),
+        sequence=_sequence(stylus, reference, rate_hz, rotation_defect, rng),
         tip_mm=tip.copy(),
         reference_to_tracker=reference_to_tracker,
         phantom_to_reference=None,
@@ -472,6 +487,7 @@ def simulate_landmark_recording(
     wrong_offset_mm: float = 6.0,
     lean_deg: float = 0.0,
     wander: DivotWander | None = None,
+    rotation_defect: float = 0.0,
     seed: int | np.random.Generator | None = 0,
 ) -> StylusRecording:
     """A continuous recording of the stylus touching phantom landmarks one by one.
@@ -506,9 +522,11 @@ def simulate_landmark_recording(
     wander : DivotWander, optional
         The tip slides along the divot's wall while swinging (default: it
         rests at the apex, the touched point).
+    rotation_defect : float
+        As :func:`simulate_pivot_recording`.
     seed : int or Generator
-        Randomness; lean and wander draw from a child generator, so the rest
-        of the recording is the same with and without them.
+        Randomness; lean, wander and rotation defects draw from child
+        generators, so the rest of the recording is the same with and without them.
 
     Returns
     -------
@@ -615,7 +633,7 @@ def simulate_landmark_recording(
     n = len(stylus)
     reference = _add_noise(np.tile(r2t, (n, 1, 1)), position_noise_mm, rot_noise, rng)
     return StylusRecording(
-        sequence=_sequence(stylus, reference, rate_hz, np.ones(n, dtype=bool)),
+        sequence=_sequence(stylus, reference, rate_hz, rotation_defect, rng),
         tip_mm=tip.copy(),
         reference_to_tracker=r2t,
         phantom_to_reference=p2r,
