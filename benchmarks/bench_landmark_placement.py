@@ -26,7 +26,7 @@ Tables:
    registration within 0.3 mm over the phantom; with a correct given tip,
    refinement never kept.
 
-Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_landmark_placement.py [--seeds 20]
+Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_landmark_placement.py [--seeds 12]
 """
 
 from __future__ import annotations
@@ -62,15 +62,21 @@ tilt-coupled: 70 % of it follows the shaft's tilt; settling: lands and leaves
 
 
 def session(
-    phantom_name: str, seed: int, noise_mm: float, lean_deg: float, wander: DivotWander | None
+    phantom_name: str,
+    seed: int,
+    noise_mm: float,
+    lean_deg: float,
+    wander: DivotWander | None,
+    protocol: tuple[float, float] = (4.0, 40.0),
 ) -> StylusRecording:
+    """A simulated session; ``protocol`` = (seconds per touch, swing cone in degrees)."""
     return simulate_landmark_recording(
         builtin_phantom(phantom_name).definition,
         seed=seed,
         lean_deg=lean_deg,
         wander=wander,
-        swing_deg=40.0,
-        dwell_s=4.0,
+        dwell_s=protocol[0],
+        swing_deg=protocol[1],
         position_noise_mm=noise_mm,
     )
 
@@ -134,11 +140,11 @@ def placement_table(seeds: int, lean_deg: float) -> None:
 
 def choice_row(
     phantom_name: str, seeds: int, noise: float, lean: float, wander: DivotWander | None,
-    offset: float,
+    offset: float, protocol: tuple[float, float] = (4.0, 40.0),
 ) -> dict[str, list[float]]:
     out: dict[str, list[float]] = {"kept": [], "given": [], "refined": [], "gain": [], "chosen": []}
     for seed in range(seeds):
-        rec = session(phantom_name, seed, noise, lean, wander)
+        rec = session(phantom_name, seed, noise, lean, wander, protocol)
         res = register(rec, phantom_name, given_tip(rec, offset, seed), DEFAULT_PLACEMENT)
         by = {c.source: c for c in res.candidates}
         out["kept"].append(error_mm(phantom_name, res.phantom_to_reference, rec))
@@ -169,23 +175,25 @@ def choice_table(seeds: int) -> None:
 
 def target_table(seeds: int) -> None:
     print(f"\n3. Targets: lean 30 deg, random wander 0.2 mm (0.5 s), placement "
-          f"{DEFAULT_PLACEMENT}, "
-          f"{seeds} seeds")
-    print(f"{'phantom':>8} {'noise':>5} | given 1 mm off: {'kept within 0.3 mm':>18} "
-          f"{'max':>6} | correct given tip: {'refined kept':>12} {'kept max':>8}")
-    cells = [(p, n) for p in ("fcal-2.0", "fcal-3.1") for n in (0.1, 0.2)]
-    for phantom_name, noise in progress(cells, desc="targets"):
-        off = choice_row(phantom_name, seeds, noise, 30.0, WANDERS["random 0.2 mm"], 1.0)
-        ok = choice_row(phantom_name, seeds, noise, 30.0, WANDERS["random 0.2 mm"], 0.0)
+          f"{DEFAULT_PLACEMENT}, {seeds} seeds; touches of 4 s in a 40 deg cone, or 6 s in 50 deg")
+    print(f"{'phantom':>8} {'noise':>5} {'touch':>9} | given 1 mm off: kept within 0.3 mm "
+          f"{'median':>6} {'max':>6} | correct given tip: refined kept {'kept max':>8}")
+    cells = [(p, n, t) for p in ("fcal-2.0", "fcal-3.1") for n in (0.1, 0.2)
+             for t in ((4.0, 40.0), (6.0, 50.0))]
+    for phantom_name, noise, protocol in progress(cells, desc="targets"):
+        wander = WANDERS["random 0.2 mm"]
+        off = choice_row(phantom_name, seeds, noise, 30.0, wander, 1.0, protocol)
+        ok = choice_row(phantom_name, seeds, noise, 30.0, wander, 0.0, protocol)
         within = int(np.sum(np.asarray(off["kept"]) <= 0.3))
-        print(f"{phantom_name:>8} {noise:5.2f} | {within:>27d} of {seeds:<4d} "
-              f"{max(off['kept']):6.3f} | {int(sum(ok['chosen'])):>25d} of {seeds:<4d} "
-              f"{max(ok['kept']):8.3f}")
+        touch = f"{protocol[0]:g} s {protocol[1]:g}"
+        print(f"{phantom_name:>8} {noise:5.2f} {touch:>9} | {within:>15d} of {seeds:<4d} "
+              f"{np.median(off['kept']):6.3f} {max(off['kept']):6.3f} | "
+              f"{int(sum(ok['chosen'])):>16d} of {seeds:<4d} {max(ok['kept']):8.3f}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", type=int, default=20, help="sessions per cell")
+    parser.add_argument("--seeds", type=int, default=12, help="sessions per cell")
     parser.add_argument("--lean", type=float, default=30.0, help="lean of table 1, degrees")
     parser.add_argument("--tables", default="123", help="which tables to print (e.g. 13)")
     args = parser.parse_args()

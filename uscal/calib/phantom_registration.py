@@ -57,7 +57,6 @@ from uscal._validation import check_choice
 from uscal.calib.landmark_placement import (
     DEFAULT_PLACEMENT,
     PLACEMENT_METHODS,
-    TouchPoints,
     place_touch_points,
 )
 from uscal.calib.registration import (
@@ -67,16 +66,14 @@ from uscal.calib.registration import (
     Touch,
     detect_touches,
     estimate_tip_from_dwells,
-    leave_one_out_errors,
     match_touches,
     register_landmarks,
 )
+from uscal.calib.tip_choice import TipCandidate, TipDecision, choose_tip, sole_tip
 from uscal.trackers.se3 import project_rigid
 
 logger = logging.getLogger(__name__)
 
-MIN_LOO_GAIN_MM = 0.01
-"""A refined tip must lower the leave-one-out RMS by at least this much (mm), whatever the ratio."""
 
 __all__ = [
     "PhantomRegistration",
@@ -85,7 +82,7 @@ __all__ = [
     "TipDecision",
     "choose_tip",
     "register_phantom",
-]
+]  # TipCandidate, TipDecision and choose_tip are uscal.calib.tip_choice's
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,192 +126,6 @@ class RegistrationOptions:
             raise InputError(
                 f"min_loo_improvement must be in [0, 1), got {self.min_loo_improvement}"
             )
-
-
-@dataclass(frozen=True, slots=True)
-class TipCandidate:
-    """One stylus tip carried through the registration.
-
-    Attributes
-    ----------
-    source : str
-        ``"given"``, ``"refined"`` (the touches' own tip) or ``"estimated"``
-        (no tip given: the touches' tip is the only one).
-    tip_mm, tip_sd_mm : (3,) ndarray of float, mm
-        The tip (``Stylus`` frame) and its standard error per axis (zeros when unknown).
-    points : TouchPoints
-        The landmark point of every matched touch (landmark order) with this tip.
-    registration : LandmarkRegistration
-        PhantomToReference fitted with these points.
-    loo_errors_mm : (L,) ndarray of float, mm
-        Leave-one-out error of each landmark over the landmarks compared
-        (:attr:`TipDecision.compared`; NaN elsewhere).
-    """
-
-    source: str
-    tip_mm: NDArray[np.float64]
-    tip_sd_mm: NDArray[np.float64]
-    points: TouchPoints
-    registration: LandmarkRegistration
-    loo_errors_mm: NDArray[np.float64]
-
-    def loo_summary_mm(self) -> dict[str, float | None]:
-        """RMS, mean and max of the leave-one-out errors (None when not computed)."""
-        e = self.loo_errors_mm[np.isfinite(self.loo_errors_mm)]
-        if not e.size:
-            return {"rms": None, "mean": None, "max": None}
-        return {"rms": _rms(e), "mean": float(e.mean()), "max": float(e.max())}
-
-    def to_dict(self, kept: bool) -> dict[str, Any]:
-        """One entry of ``stylus.candidates`` in ``uscal.phantom_registration/1``."""
-        reg = self.registration
-        return {
-            "source": self.source,
-            "kept": kept,
-            "tip_mm": self.tip_mm.tolist(),
-            "tip_sd_mm": self.tip_sd_mm.tolist(),
-            "fre_mm": {"mean": reg.fre_mean_mm, "rms": reg.fre_rms_mm, "max": reg.fre_max_mm},
-            "loo_error_mm": self.loo_summary_mm(),
-            "landmarks_used": int(reg.used.sum()),
-            "touch_spread_rms_mm": float(np.sqrt(np.mean(self.points.spread_rms_mm**2))),
-        }
-
-
-@dataclass(frozen=True, slots=True)
-class TipDecision:
-    """Which tip was kept, and why.
-
-    Attributes
-    ----------
-    kept : str
-        The source of the tip kept.
-    reason : str
-        One line, with both leave-one-out figures.
-    compared : tuple of str
-        Landmarks of the comparison (used in the fits of every candidate).
-    loo_improvement : float
-        ``1 - LOO_rms(refined) / LOO_rms(given)`` over the compared landmarks
-        (NaN without a comparison).
-    tip_change_mm : float, mm
-        Distance between the refined and the given tip (NaN without both).
-    shape_change_mm : float, mm
-        RMS residual of the rigid fit of one candidate's touched points onto
-        the other's: how much the tip difference changes the points' shape,
-        the only part the landmarks can see (NaN without both).
-    """
-
-    kept: str
-    reason: str
-    compared: tuple[str, ...] = ()
-    loo_improvement: float = float("nan")
-    tip_change_mm: float = float("nan")
-    shape_change_mm: float = float("nan")
-
-    def to_dict(self) -> dict[str, Any]:
-        def num(v: float) -> float | None:
-            return None if not np.isfinite(v) else float(v)
-
-        return {
-            "kept": self.kept,
-            "reason": self.reason,
-            "compared_landmarks": list(self.compared),
-            "loo_improvement": num(self.loo_improvement),
-            "tip_change_mm": num(self.tip_change_mm),
-            "shape_change_mm": num(self.shape_change_mm),
-        }
-
-
-def _rms(e: NDArray[np.float64]) -> float:
-    return float(np.sqrt(np.mean(e**2)))
-
-
-def choose_tip(
-    given: TipCandidate,
-    refined: TipCandidate | None,
-    *,
-    min_loo_improvement: float = 0.2,
-    refine: bool = True,
-    why_not_refined: str = "",
-) -> tuple[TipCandidate, TipCandidate | None, TipDecision]:
-    """Keep the given or the refined tip by their leave-one-landmark-out errors.
-
-    Parameters
-    ----------
-    given, refined : TipCandidate
-        Same touches, same landmarks, in the same order; ``refined`` may be None
-        (the swings do not determine a tip: ``why_not_refined`` says why).
-    min_loo_improvement : float
-        The refined tip must lower the LOO RMS by this fraction (and by
-        :data:`MIN_LOO_GAIN_MM`).
-    refine : bool
-        False: compare and report, but keep the given tip.
-
-    Returns
-    -------
-    (given, refined, decision)
-        The candidates with their ``loo_errors_mm`` over the compared
-        landmarks, and the decision.
-
-    Notes
-    -----
-    Compared landmarks: those used in both fits (a landmark one tip flags as
-    a wrong divot is left out of both), at least 4. The refined tip is kept
-    when ``rms(e_r) <= (1 - min_loo_improvement) rms(e_g)`` and ``rms(e_g) -
-    rms(e_r) >= 0.01 mm``.
-    """
-    from uscal.calib.rigid import register_rigid
-
-    lm = given.registration.landmarks_mm
-    names = given.registration.names
-    common = given.registration.used.copy()
-    if refined is not None:
-        common &= refined.registration.used
-    compared = tuple(n for n, c in zip(names, common) if c)
-    e_g, _ = leave_one_out_errors(lm, given.registration.points_mm, common)
-    given = replace(given, loo_errors_mm=e_g)
-    if refined is None:
-        reason = f"kept the given tip (LOO {_loo_text(e_g)}); not refined: {why_not_refined}"
-        return given, None, TipDecision("given", reason, compared)
-    e_r, _ = leave_one_out_errors(lm, refined.registration.points_mm, common)
-    refined = replace(refined, loo_errors_mm=e_r)
-    change = float(np.linalg.norm(refined.tip_mm - given.tip_mm))
-    pts_g, pts_r = given.registration.points_mm[common], refined.registration.points_mm[common]
-    n = int(common.sum())
-    shape = register_rigid(pts_r, pts_g).rms_mm if n >= 3 else float("nan")
-    if n < MIN_LANDMARKS:
-        reason = (
-            f"kept the given tip: only {n} landmarks are used by both tips, too few to "
-            "compare them held out"
-        )
-        decision = TipDecision(
-            "given", reason, compared, tip_change_mm=change, shape_change_mm=shape
-        )
-        return given, refined, decision
-    rms_g, rms_r = _rms(e_g[common]), _rms(e_r[common])
-    gain = 1.0 - rms_r / rms_g if rms_g > 0 else 0.0
-    figures = (
-        f"LOO {rms_r:.3f} mm RMS with the refined tip ({change:.2f} mm from the given one), "
-        f"{rms_g:.3f} mm with the given tip, over {n} landmarks"
-    )
-    better = gain >= min_loo_improvement and rms_g - rms_r >= MIN_LOO_GAIN_MM
-    if better and refine:
-        kept, reason = "refined", f"kept the refined tip: {figures}"
-    elif better:
-        kept, reason = "given", f"kept the given tip (refinement turned off): {figures}"
-    elif gain > 0:
-        kept = "given"
-        reason = (
-            f"kept the given tip: {figures}; {100 * gain:.0f} % lower is not enough "
-            f"(needs {100 * min_loo_improvement:.0f} %)"
-        )
-    else:
-        kept, reason = "given", f"kept the given tip: {figures}"
-    return given, refined, TipDecision(kept, reason, compared, gain, change, shape)
-
-
-def _loo_text(e: NDArray[np.float64]) -> str:
-    e = e[np.isfinite(e)]
-    return f"{_rms(e):.3f} mm RMS" if e.size else "not computed"
 
 
 # --------------------------------------------------------------------- result
@@ -639,62 +450,74 @@ def register_phantom(
     session, tip0, given = _session(
         stylus_to_reference, valid, times_s, phantom, tip_mm, options, warnings
     )
-    if not given:
-        try:
-            tip_e, sd_e = _refined_tip(session)
-        except DegenerateDataError as exc:
-            raise DegenerateDataError(
-                "no stylus calibration given and the touches' swings do not determine the "
-                f"tip ({exc}): give --stylus-calibration"
-            ) from None
-        only = _candidate("estimated", tip_e, sd_e, session, options)
-        reg = only.registration
-        only = replace(
-            only, loo_errors_mm=leave_one_out_errors(reg.landmarks_mm, reg.points_mm, reg.used)[0]
-        )
-        decision = TipDecision(
-            "estimated",
-            "estimated the tip from the touches' swings (no stylus calibration given; LOO "
-            f"{_loo_text(only.loo_errors_mm)})",
-            tuple(n for n, u in zip(reg.names, reg.used) if u),
-        )
-        candidates: tuple[TipCandidate, ...] = (only,)
-    else:
+    if given:
         sd0 = np.zeros(3) if tip_sd_mm is None else np.asarray(tip_sd_mm, dtype=np.float64)
-        given_c = _candidate("given", tip0, sd0 * np.ones(3), session, options)
-        refined_c, why = None, ""
-        try:
-            tip_r, sd_r = _refined_tip(session)
-            refined_c = _candidate("refined", tip_r, sd_r, session, options)
-        except DegenerateDataError as exc:
-            why = f"the touches do not determine a tip ({exc})"
-        given_c, refined_c, decision = choose_tip(
-            given_c,
-            refined_c,
-            min_loo_improvement=options.min_loo_improvement,
-            refine=options.refine_tip,
-            why_not_refined=why,
-        )
-        pair = (given_c, refined_c) if refined_c is not None else (given_c,)
-        candidates = tuple(sorted(pair, key=lambda c: c.source != decision.kept))
+        candidates, decision = _given_and_refined(session, tip0, sd0 * np.ones(3), options)
+    else:
+        candidates, decision = _estimated(session, options)
     logger.debug("stylus tip: %s", decision.reason)
     for text in candidates[0].registration.warnings:  # the kept fit's (the others' stay quiet)
         logger.warning("%s", text)
-    if decision.kept == "given" and np.isfinite(decision.tip_change_mm):
-        _warn_unseen_tip_change(decision, warnings)
+    if np.isfinite(decision.tip_change_mm):
+        _warn_tip_change(decision, warnings)
     tip_given = tip0 if given else None
     n_frames = len(np.asarray(valid))
     return _result(session, candidates, decision, options, tip_given, warnings, n_frames)
 
 
-def _warn_unseen_tip_change(decision: TipDecision, warnings: list[str]) -> None:
-    """Warn when the tips differ a lot but the touches cannot tell which is right."""
-    if decision.tip_change_mm > 0.5 and decision.shape_change_mm < 0.1:
+def _given_and_refined(
+    session: _Session, tip: NDArray[np.float64], tip_sd: NDArray[np.float64],
+    options: RegistrationOptions,
+) -> tuple[tuple[TipCandidate, ...], TipDecision]:
+    """Both candidates (the refined one when the swings determine it), the kept one first."""
+    given = _candidate("given", tip, tip_sd, session, options)
+    refined, why = None, ""
+    try:
+        tip_r, sd_r = _refined_tip(session)
+        refined = _candidate("refined", tip_r, sd_r, session, options)
+    except DegenerateDataError as exc:
+        why = f"the touches do not determine a tip ({exc})"
+    given, refined, decision = choose_tip(
+        given,
+        refined,
+        min_loo_improvement=options.min_loo_improvement,
+        refine=options.refine_tip,
+        why_not_refined=why,
+    )
+    pair = (given, refined) if refined is not None else (given,)
+    return tuple(sorted(pair, key=lambda c: c.source != decision.kept)), decision
+
+
+def _estimated(
+    session: _Session, options: RegistrationOptions
+) -> tuple[tuple[TipCandidate, ...], TipDecision]:
+    """No tip given: the touches' own tip is the only candidate."""
+    try:
+        tip, tip_sd = _refined_tip(session)
+    except DegenerateDataError as exc:
+        raise DegenerateDataError(
+            "no stylus calibration given and the touches' swings do not determine the "
+            f"tip ({exc}): give --stylus-calibration"
+        ) from None
+    only, decision = sole_tip(_candidate("estimated", tip, tip_sd, session, options))
+    return (only,), decision
+
+
+def _warn_tip_change(decision: TipDecision, warnings: list[str]) -> None:
+    """Warn when the two tips differ a lot: a bad calibration, or touches that cannot tell."""
+    change = decision.tip_change_mm
+    if change > 2.0:
         warnings.append(
-            f"the touches' own tip is {decision.tip_change_mm:.1f} mm from the given one, but "
-            f"it changes the touched points' shape by only {decision.shape_change_mm:.2f} mm: "
-            "the stylus was held alike at every divot, so the landmarks cannot tell which tip "
-            "is right (lean the stylus differently at different divots, or recalibrate it)"
+            f"the touches put the tip {change:.1f} mm from the stylus calibration "
+            "(a different stylus, or a bent tip?)"
+        )
+        logger.warning("%s", warnings[-1])
+    if decision.kept == "given" and change > 0.5 and decision.shape_change_mm < 0.1:
+        warnings.append(
+            f"the touches' own tip is {change:.1f} mm from the given one, but it changes the "
+            f"touched points' shape by only {decision.shape_change_mm:.2f} mm: the stylus was "
+            "held alike at every divot, so the landmarks cannot tell which tip is right (lean "
+            "the stylus differently at different divots, or recalibrate it)"
         )
         logger.warning("%s", warnings[-1])
 

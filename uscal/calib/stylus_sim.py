@@ -465,6 +465,77 @@ def simulate_pivot_recording(
     )
 
 
+def _touch_order(
+    names: list[str], order: Sequence[int | str] | None, rng: np.random.Generator
+) -> list[int]:
+    """Landmark indices in touching order (all, shuffled, when ``order`` is None)."""
+    if not names:
+        raise InputError("the phantom has no landmarks")
+    if order is None:
+        return [int(i) for i in rng.permutation(len(names))]
+    indices = []
+    for item in order:
+        if isinstance(item, str):
+            if item not in names:
+                raise InputError(f"unknown landmark {item!r}; the phantom has {', '.join(names)}")
+            indices.append(names.index(item))
+        else:
+            if not 0 <= int(item) < len(names):
+                raise InputError(f"landmark index {item} out of range 0..{len(names) - 1}")
+            indices.append(int(item))
+    return indices
+
+
+def _touch_motion(
+    touch_tracker: NDArray[np.float64],
+    leans: Rotation | None,
+    dwell_s: float,
+    transit_s: float,
+    swing_deg: float,
+    rate_hz: float,
+    rng: np.random.Generator,
+) -> tuple[list, list, list, list, list, list]:
+    """Tip path, tilts, spins, dwell frames, lean rotation vectors and envelopes of a session.
+
+    Per touch: a transit (lift, move, lower) then a dwell (tip still, shaft
+    swinging with a smooth envelope); the lean turns smoothly during the transit.
+    """
+    n_dwell = round(dwell_s * rate_hz)
+    n_transit = round(transit_s * rate_hz)
+    tips, tilts, spins, frames, lean_rv, envelopes = [], [], [], [], [], []
+    start = touch_tracker[0] + 60.0 * _UP + rng.normal(0, 20, 3)
+    previous = start
+    count = 0
+    for k, target in enumerate(touch_tracker):
+        # transit: lift, move, lower (tip height follows a sine bump)
+        s = (np.arange(n_transit) + 1) / n_transit
+        ease = _smoothstep(s)[:, None]
+        path = previous + ease * (target - previous) + (40.0 * np.sin(np.pi * s))[:, None] * _UP
+        tips.append(path)
+        tilts.append(np.zeros((n_transit, 2)))
+        spins.append(np.zeros(n_transit))
+        count += n_transit
+        if leans is not None:  # turn the shaft from the last divot's axis to this one's
+            step = (leans[max(k - 1, 0)].inv() * leans[k]).as_rotvec()
+            lean_rv.append(
+                (leans[max(k - 1, 0)] * Rotation.from_rotvec(ease * step)).as_rotvec()
+            )
+        # dwell: tip still, shaft swings with a smooth envelope
+        t_s = np.arange(n_dwell) / rate_hz
+        tilt, spin = _swing(t_s, swing_deg, rng.uniform(0, 2 * np.pi))
+        envelope = _smoothstep(np.minimum(t_s, dwell_s - t_s) / 0.4)[:, None]
+        tips.append(np.tile(target, (n_dwell, 1)))
+        tilts.append(tilt * envelope)
+        spins.append(spin * envelope[:, 0])
+        envelopes.append(envelope[:, 0])
+        if leans is not None:
+            lean_rv.append(np.tile(leans[k].as_rotvec(), (n_dwell, 1)))
+        frames.append((count, count + n_dwell))
+        count += n_dwell
+        previous = target
+    return tips, tilts, spins, frames, lean_rv, envelopes
+
+
 def _smoothstep(x: NDArray[np.float64]) -> NDArray[np.float64]:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
@@ -538,23 +609,7 @@ def simulate_landmark_recording(
         raise InputError("tip_mm must be a (3,) vector at least 1 mm long")
     rot_noise = _check_noise(position_noise_mm, rotation_noise_deg)
     names = [lm.name for lm in phantom.landmarks]
-    if not names:
-        raise InputError("the phantom has no landmarks")
-    if order is None:
-        indices = list(rng.permutation(len(names)))
-    else:
-        indices = []
-        for item in order:
-            if isinstance(item, str):
-                if item not in names:
-                    raise InputError(
-                        f"unknown landmark {item!r}; the phantom has {', '.join(names)}"
-                    )
-                indices.append(names.index(item))
-            else:
-                if not 0 <= int(item) < len(names):
-                    raise InputError(f"landmark index {item} out of range 0..{len(names) - 1}")
-                indices.append(int(item))
+    indices = _touch_order(names, order, rng)
     if wrong_touch is not None and not 0 <= wrong_touch < len(indices):
         raise InputError(f"wrong_touch must be in 0..{len(indices) - 1}, got {wrong_touch}")
     if dwell_s <= 0 or transit_s <= 0 or rate_hz <= 0:
@@ -578,45 +633,14 @@ def simulate_landmark_recording(
     r2t = reference_to_tracker
     touch_tracker = touch_ref @ r2t[:3, :3].T + r2t[:3, 3]
 
-    n_dwell = round(dwell_s * rate_hz)
-    n_transit = round(transit_s * rate_hz)
     extra = rng.spawn(1)[0] if (lean_deg > 0 or wander is not None) else None
     leans = (
         Rotation.from_rotvec(_lean_axes(len(touch_tracker), lean_deg, extra))
         if lean_deg > 0 and extra is not None
         else None
     )
-    tips, tilts, spins, frames, lean_rv, envelopes = [], [], [], [], [], []
-    start = touch_tracker[0] + 60.0 * _UP + rng.normal(0, 20, 3)
-    previous = start
-    count = 0
-    for k, target in enumerate(touch_tracker):
-        # transit: lift, move, lower (tip height follows a sine bump)
-        s = (np.arange(n_transit) + 1) / n_transit
-        ease = _smoothstep(s)[:, None]
-        path = previous + ease * (target - previous) + (40.0 * np.sin(np.pi * s))[:, None] * _UP
-        tips.append(path)
-        tilts.append(np.zeros((n_transit, 2)))
-        spins.append(np.zeros(n_transit))
-        count += n_transit
-        if leans is not None:  # turn the shaft from the last divot's axis to this one's
-            step = (leans[max(k - 1, 0)].inv() * leans[k]).as_rotvec()
-            lean_rv.append(
-                (leans[max(k - 1, 0)] * Rotation.from_rotvec(ease * step)).as_rotvec()
-            )
-        # dwell: tip still, shaft swings with a smooth envelope
-        t_s = np.arange(n_dwell) / rate_hz
-        tilt, spin = _swing(t_s, swing_deg, rng.uniform(0, 2 * np.pi))
-        envelope = _smoothstep(np.minimum(t_s, dwell_s - t_s) / 0.4)[:, None]
-        tips.append(np.tile(target, (n_dwell, 1)))
-        tilts.append(tilt * envelope)
-        spins.append(spin * envelope[:, 0])
-        envelopes.append(envelope[:, 0])
-        if leans is not None:
-            lean_rv.append(np.tile(leans[k].as_rotvec(), (n_dwell, 1)))
-        frames.append((count, count + n_dwell))
-        count += n_dwell
-        previous = target
+    motion = _touch_motion(touch_tracker, leans, dwell_s, transit_s, swing_deg, rate_hz, rng)
+    tips, tilts, spins, frames, lean_rv, envelopes = motion
     base = _base_rotation(tip, rng.uniform(0, 2 * np.pi))
     lean = Rotation.from_rotvec(np.concatenate(lean_rv)).as_matrix() if lean_rv else None
     stylus = _marker_poses(
