@@ -166,11 +166,21 @@ def choice_table(seeds: int) -> None:
           f"{'LOO gain med':>12}")
     cells = [(lean, name, off) for lean in (0.0, 15.0, 30.0, 45.0)
              for name in ("random 0.2 mm", "tilt-coupled 0.3 mm") for off in (0.0, 0.5, 1.0)]
+    null_gains: list[float] = []
+    off_gains: list[float] = []
     for lean, name, off in progress(cells, desc="tip choice"):
         r = choice_row("fcal-2.0", seeds, 0.2, lean, WANDERS[name], off)
+        if off == 0.0:
+            null_gains += r["gain"]
+        elif off == 1.0 and lean >= 30.0 and name.startswith("random"):
+            off_gains += r["gain"]
         print(f"{lean:4.0f} {name:>20} {off:9.1f} | {int(sum(r['chosen'])):5d} of {seeds:<4d} | "
               f"{stats(r['kept']):>23} | {np.median(r['given']):9.3f} | "
               f"{np.median(r['refined']):11.3f} | {100 * np.median(r['gain']):11.0f}%")
+    print(f"correct given tip: largest LOO gain of the refined tip {100 * max(null_gains):.0f}% "
+          f"over {len(null_gains)} sessions (the refined tip needs 20%); given 1 mm off, lean "
+          f">= 30 deg, random wander: smallest gain {100 * min(off_gains):.0f}% over "
+          f"{len(off_gains)} sessions")
 
 
 def target_table(seeds: int) -> None:

@@ -71,9 +71,9 @@ def test_correct_given_tip_is_kept(fcal20, seed, wander):
     assert [c.source for c in res.candidates] == ["given", "refined"]
     assert res.decision.loo_improvement < 0.2  # the margin the refined tip must clear
     assert res.decision.reason.startswith("kept the given tip: LOO ")
-    # over 240 simulated sessions (bench_landmark_placement.py) the refined tip never
-    # lowered the LOO RMS of a correct given tip by more than 16 %
-    assert res.decision.loo_improvement < 0.16
+    # over the 96 sessions with a correct given tip of bench_landmark_placement.py (table 2)
+    # the refined tip lowered the LOO RMS by at most 8 %
+    assert res.decision.loo_improvement < 0.1
 
 
 def test_a_slide_that_fits_the_swings_better_is_rejected(fcal20):

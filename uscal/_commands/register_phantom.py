@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "touches' swings. A given tip is compared with the touches' own tip by the "
             "leave-one-landmark-out error of the registration (never by how well either fits "
             "the swings): the touches' tip is kept only when it predicts left-out landmarks at "
-            "least 20%% better; both are reported."
+            "least 20% better; both are reported."
         ),
     )
     add_stylus_recording_arguments(p)

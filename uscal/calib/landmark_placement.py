@@ -57,12 +57,13 @@ PLACEMENT_METHODS = ("pivot", "steady", "robust")
 
 DEFAULT_PLACEMENT = "robust"
 """The default placement, by the truth error of the registration on simulated
-touches (``benchmarks/bench_landmark_placement.py``, table 1): the robust blend
-had the lowest error over the phantom in nearly every row (tip at the apex,
+touches (``benchmarks/bench_landmark_placement.py``, table 1: tip at the apex,
 random or tilt-coupled wander of 0.2-0.3 mm along the wall, settling slides;
-0.1 and 0.2 mm tracker noise), the pivot point a few per cent more; the
-steadiest 1 s averages 3-4 times fewer frames and loses more to the tracker
-noise than it gains from a steadier tip (10-20 % more error)."""
+0.1 and 0.2 mm tracker noise): the robust blend had the lowest p95 error over
+the phantom in every row and the lowest median in 8 of 12 (within 0.003 mm in
+the others), 1-2 % below the pivot point on average; the steadiest 1 s
+averages 3-4 times fewer frames and loses more to the tracker noise than it
+gains from a steadier tip (17 % more error on average)."""
 
 _BIWEIGHT_C = 4.685  # 95 % efficiency at the normal (per axis)
 _CHI2_3_MEDIAN = 2.365974  # median of chi-square with 3 degrees of freedom

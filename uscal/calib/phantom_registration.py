@@ -23,11 +23,11 @@ is kept:
   given tip's; otherwise the given tip stays. The given tip is the hypothesis
   to beat: with a correct one, refinement only adds the swings' noise, and
   picking the lower of two nearly equal figures would take it half the
-  time. On simulated sessions with a correct given tip the refined tip's LOO
-  RMS was never more than 16 % lower (noise of the comparison); a given tip
-  1 mm off raises its LOO RMS by 30-80 % over the refined one's when the
-  stylus leans 30-45 degrees differently at different divots
-  (``benchmarks/bench_landmark_placement.py``).
+  time. Over 96 simulated sessions with a correct given tip the refined
+  tip's LOO RMS was at most 8 % lower (the noise of the comparison); with a
+  given tip 1 mm off it was at least 33 % lower (24 sessions, the stylus
+  leaning 30-45 degrees differently at different divots;
+  ``benchmarks/bench_landmark_placement.py``, table 2).
 
 The in-sample FRE and the swing residuals of both tips are reported, never
 used to choose. The comparison is only as strong as the touches are varied:
