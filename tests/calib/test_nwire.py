@@ -157,6 +157,39 @@ def test_estimate_lag_weights_by_the_frame_pose_noise(phantom):
     assert sds["pose"] < 0.7 * sds["independent"]  # more efficient (1.1 vs 2.5 ms), and says so
 
 
+def test_estimate_lag_combines_with_the_rigid_model(phantom):
+    """``--estimate-lag --noise-model rigid``: the lag is recovered and its sd covers the error."""
+    from uscal.calib.uncertainty import nwire_uncertainty
+
+    sim = simulate_nwire_geometry(phantom, n_frames=160, seed=35, tracker_lag_s=0.05,
+                                  tracker_noise_mm=0.2, timestamp_jitter_s=0.001)
+    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
+                          fiducials=noisy_points(sim, 0.3, seed=35), estimate_lag=True,
+                          noise_model="rigid")
+    assert res.noise_model == "rigid"
+    sd = float(nwire_uncertainty(res, grid=(2, 2)).sd[-1])
+    assert abs(res.tracker_lag_s - 0.05) < max(3.0 * sd, 0.002) < 0.005
+    err = mapped_point_errors(res.image_to_probe, sim.image_to_probe, sim.image_size_px)
+    assert err["mean_mm"] < 0.1
+
+
+def test_few_frames_fall_back_to_plain_least_squares(sim, phantom):
+    """A per-frame error model cannot be estimated on a handful of frames."""
+    pts = noisy_points(sim, 1.0)
+    few = np.full_like(pts, np.nan)
+    keep = np.flatnonzero(sim.all_visible)
+    few[keep[:5]] = pts[keep[:5]]
+    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=few)
+    assert res.noise_model == "independent"
+    asked = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=few,
+                            noise_model="rigid")
+    assert asked.noise_model == "rigid"
+    more = np.full_like(pts, np.nan)
+    more[keep[:10]] = pts[keep[:10]]
+    assert calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
+                           fiducials=more).noise_model == "rigid"
+
+
 def test_refine_phantom_corrects_a_perturbed_registration(phantom):
     from uscal.trackers.se3 import pose_from_rotvec
 
@@ -165,6 +198,7 @@ def test_refine_phantom_corrects_a_perturbed_registration(phantom):
     pts = noisy_points(sim, 0.5)
     plain = calibrate_nwire(sequence_of(sim), phantom, wrong, fiducials=pts)
     refined = calibrate_nwire(sequence_of(sim), phantom, wrong, fiducials=pts, refine_phantom=True)
+    assert refined.noise_model == plain.noise_model == "rigid"  # the default model, combined
     assert refined.calibration.reprojection.rms_mm < 0.7 * plain.calibration.reprojection.rms_mm
     assert np.abs(refined.phantom_to_reference[:3, 3] - sim.phantom_to_reference[:3, 3]).max() < 0.3
 
@@ -200,19 +234,52 @@ def test_single_image_besl_takes_the_spacing_of_its_all_wire_fit(sim, phantom):
     np.testing.assert_allclose(res.spacing_mm_per_px, sim.spacing_mm_per_px, rtol=0.02)
 
 
+def _tilt_deg(image_to_probe: np.ndarray) -> float:
+    """Angle between the image plane's normal and the probe's z axis, degrees."""
+    normal = image_to_probe[:3, 2] / np.linalg.norm(image_to_probe[:3, 2])
+    return float(np.degrees(np.arccos(abs(normal[2]))))
+
+
 def test_real_capture_default_method(real):
+    """The default (GLS, one rigid pose error per frame) on the shared capture.
+
+    In-sample figures are reported, not targeted (docs/nwire.md). What the
+    model must do: keep the image plane near the probe's z axis instead of
+    tilting it to absorb the phantom registration error (the all-wire least
+    squares tilts it 6.6 deg; PLUS's affine fit and every fit that models the
+    per-frame error stay within 1.5 deg), and keep the spacing of PLUS.
+    """
     _, _, res = real
     cal = res.calibration
+    assert res.noise_model == "rigid" and res.to_dict()["noise_model"] == "rigid"
     assert cal.frames == 190
     assert cal.segmented >= 184  # PLUS: 184
-    # issue targets: 2D RMS <= 0.40 mm, PRE3D <= 0.58 mm; looser here
-    assert cal.reprojection.rms_mm < 0.42
-    assert cal.pre3d.mean_mm < 0.62
     assert cal.used >= 0.9 * cal.segmented
+    assert _tilt_deg(res.image_to_probe) < 2.0
     rot = res.image_to_probe[:3, :3] / np.r_[res.spacing_mm_per_px, 1.0]
     np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-9)
     # PLUS's spacing on this capture: 0.0803 x 0.0745 mm/px
     np.testing.assert_allclose(res.spacing_mm_per_px, [0.0803, 0.0745], rtol=0.03)
+
+
+def test_real_capture_default_predicts_held_out_2d_better_than_linear(real):
+    """Block cross-validation (K = 5): the default's held-out 2D beats PLUS's linear fit.
+
+    Measured (benchmarks/bench_estimators.py): 0.497 mm against 0.558 mm. Its
+    held-out PRE3D is not better (0.600 against 0.557 mm): PRE3D is what the
+    affine fit minimises, and on this capture both figures are dominated by the
+    session's phantom registration error (docs/nwire.md), so it is not asserted.
+    """
+    config, sequence, default = real
+    kw = dict(fiducials=default.fiducials, cross_validate=5)
+    ours = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference, **kw)
+    linear = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
+                             method="linear", **kw)
+    held = ours.cross_validation["reprojection2d_mm"]["rms"]
+    assert held < linear.cross_validation["reprojection2d_mm"]["rms"] - 0.03
+    # held-out PRE3D within 10 % of linear's (0.600 vs 0.557 mm)
+    assert ours.cross_validation["pre3d_mm"]["mean"] < 1.1 * linear.cross_validation[
+        "pre3d_mm"]["mean"]
 
 
 def test_real_capture_linear_matches_plus(real):
@@ -260,3 +327,36 @@ def test_plus_export_takes_the_validation_error(sim, phantom, tmp_path, plus_dir
     assert float(item[0].get("Error")) == pytest.approx(res.validation.pre3d.mean_mm, rel=1e-5)
     m = np.array(item[0].get("Matrix").split(), dtype=float).reshape(4, 4)
     np.testing.assert_allclose(m, plus_image_to_probe(res.image_to_probe), rtol=1e-9, atol=1e-12)
+
+
+def test_default_truth_error_is_what_the_tracker_noise_allows(phantom):
+    """Polaris-like marker noise (0.15 mm on both tools), 120 frames, 0.5 px dot noise.
+
+    Every frame carries one pose error (both tools' noise, levered to the
+    wires), seen in the residuals as the per-frame common shift. No estimator
+    can do better than averaging it over the frames: with a common shift of
+    ``c`` mm RMS (in-plane, two axes) over N frames the calibration's error has
+    about ``c / sqrt(2 N)`` sd per axis, i.e. a mean 3D error of
+    ``sqrt(8 / pi) c / sqrt(2 N)``. The default must reach that within a factor
+    of 1.5, beat the all-wire least squares (the old default, which tilts the
+    plane to fit the shifts) and keep the plane's rotation within 0.25 deg.
+    """
+    from uscal.calib.validation import validate_against_truth
+
+    sim = simulate_nwire_geometry(phantom, n_frames=120, seed=3, tracker_noise_mm=0.15)
+    pts = noisy_points(sim, 0.5, seed=3)
+    results = {
+        model: calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
+                               fiducials=pts, noise_model=model)
+        for model in (None, "independent")
+    }
+    default = results[None]
+    assert default.noise_model == "rigid"
+    check = {m: validate_against_truth(r.image_to_probe, sim.image_to_probe, sim.image_size_px)
+             for m, r in results.items()}
+    shift = default.calibration.reprojection.common_shift_rms_mm
+    expected = np.sqrt(8.0 / np.pi) * shift / np.sqrt(2.0 * default.calibration.used)
+    assert 0.2 < shift < 0.6  # the simulated tracker noise is there
+    assert check[None].mapped_mean_mm < 1.5 * expected
+    assert check[None].mapped_mean_mm < check["independent"].mapped_mean_mm
+    assert check[None].rotation_error_deg < 0.25

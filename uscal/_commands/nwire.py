@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import argparse
 import logging
-import shutil
 from pathlib import Path
 
-from uscal._commands._types import integer_at_least, speed_of_sound
+from uscal._commands._types import integer_in, number_in, speed_of_sound
+from uscal._files import Paths
 
 ORDER = 30
 
 logger = logging.getLogger(__name__)
+
+MAX_BOOTSTRAP = 2000
+"""Most --bootstrap resamples (each one re-fits the whole capture)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,8 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Detect the N-wire dots in every frame, compute ImageToProbe (default: the "
             "in-plane reprojection of every wire minimised over rotation, translation and "
-            "pixel spacing, seeded by PLUS's affine fit) and report PRE3D (as PLUS) and the "
-            "2D reprojection error over all segmented frames and over the frames used."
+            "pixel spacing by generalised least squares with one pose error per frame, seeded "
+            "by PLUS's affine fit) and report PRE3D (as PLUS) and the 2D reprojection error "
+            "over all segmented frames and over the frames used."
         ),
     )
     parser.add_argument("capture", type=Path, help="tracked capture (.igs.mha / .mha / .igs.nrrd)")
@@ -48,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--validation", type=Path, metavar="CAPTURE2", help="independent capture to evaluate on"
     )
     parser.add_argument(
-        "--cross-validate", type=integer_at_least(2, "a number of blocks", "blocks"), metavar="K",
+        "--cross-validate", type=integer_in(2, 100, "a number of blocks", "blocks"), metavar="K",
         help="K-fold cross-validation over contiguous time blocks",
     )
     parser.add_argument(
@@ -56,7 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also estimate the tracker lag (the sweep must move back and forth)",
     )
     parser.add_argument(
-        "--tracker-lag", type=float, default=0.0, metavar="S",
+        "--tracker-lag", type=number_in(-5.0, 5.0, unit="s"), default=0.0, metavar="S",
         help="known tracker lag in s (start value with --estimate-lag; default 0)",
     )
     parser.add_argument(
@@ -65,10 +69,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--isotropic", action="store_true", help="one pixel spacing for u and v")
     parser.add_argument(
-        "--noise-model", choices=("independent", "frame", "pose"), default=None,
-        help="residual model of the nonlinear fit: every residual alike (default), or "
-        "generalised least squares with a per-frame in-plane shift or 3D pose error "
-        "(default with --estimate-lag: pose)",
+        "--noise-model", choices=("rigid", "pose", "frame", "independent"), default=None,
+        help="residual model of the nonlinear fit: generalised least squares with one random "
+        "rigid pose error per frame (rigid, the default), a per-frame 3D translation (pose, "
+        "the default with --estimate-lag) or in-plane shift (frame), or every residual alike "
+        "(independent: plain least squares, the default before uscal chose by held-out and "
+        "simulated evidence)",
     )
     parser.add_argument(
         "--speed-of-sound", type=speed_of_sound, default=1540.0, metavar="M_PER_S",
@@ -79,17 +85,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="speed of sound the scanner assumes (default 1540)",
     )
     parser.add_argument(
-        "--tracker-rms", type=float, nargs=2, metavar=("PROBE_MM", "REFERENCE_MM"),
+        "--tracker-rms", type=number_in(0.0, 10.0, unit="mm"), nargs=2,
+        metavar=("PROBE_MM", "REFERENCE_MM"),
         help="the tracker's per-tool marker-fit RMS, added to the uncertainty as a pose "
         "error of each tool (4-marker passive layout, constant over the capture)",
     )
     parser.add_argument(
-        "--bootstrap", type=integer_at_least(20, "a number of resamples", "resamples"), default=0,
+        "--bootstrap", type=integer_in(20, MAX_BOOTSTRAP, "a number of resamples", "resamples"),
+        default=0,
         metavar="N",
         help="also re-fit N moving-block bootstrap resamples over time: checks the "
         "covariance and gives the calibration reproducibility (CR); nonlinear method only",
     )
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, paths=paths)
+
+
+def paths(args: argparse.Namespace) -> Paths:
+    """Inputs and outputs of ``run``, checked before the work (uscal._files)."""
+    return Paths(
+        inputs=(args.capture, args.config, args.validation),
+        files=(args.output, args.plus_xml),
+        folders=(args.report,),
+    )
 
 
 def _line(label: str, metrics) -> list[str]:
@@ -108,7 +125,9 @@ def summary_lines(result) -> list[str]:
     """Text summary of an :class:`NWireCalibration` (what the command prints)."""
     sx, sy = result.spacing_mm_per_px
     lines = [
-        f"ImageToProbe ({result.method}): spacing {sx:.5f} x {sy:.5f} mm/px"
+        f"ImageToProbe ({result.method}"
+        + (f", noise model {result.noise_model}" if result.noise_model else "")
+        + f"): spacing {sx:.5f} x {sy:.5f} mm/px"
         + (f", tracker lag {result.tracker_lag_s * 1000:.1f} ms" if result.tracker_lag_s else ""),
     ]
     lines += _line("calibration", result.calibration)
@@ -145,12 +164,43 @@ def _cr_text(cr_mm: dict) -> str:
     )
 
 
+def _check_usable(result, args: argparse.Namespace) -> None:
+    """DegenerateDataError unless the fit used frames and its figures are finite."""
+    import math
+
+    from uscal._errors import DegenerateDataError
+
+    cal = result.calibration
+    if cal.used == 0 or not math.isfinite(cal.reprojection_used.rms_mm):
+        lag = (
+            f"; --tracker-lag {args.tracker_lag:g} s needs a pose at each image time + lag"
+            if args.tracker_lag
+            else ""
+        )
+        raise DegenerateDataError(
+            f"{args.capture}: the fit used no frame ({cal.segmented} of {cal.frames} "
+            f"segmented{lag}): no result written"
+        )
+    val = result.validation
+    if val is not None and (val.segmented == 0 or not math.isfinite(val.reprojection.rms_mm)):
+        lag = args.tracker_lag and f", none with a pose at image time + {args.tracker_lag:g} s"
+        raise DegenerateDataError(
+            f"{args.validation}: no frame of the validation capture could be evaluated "
+            f"({val.segmented} of {val.frames} segmented{lag or ''})"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
+    from uscal._errors import InputError
     from uscal._files import write_json
     from uscal.calib.config import read_calibration_config
     from uscal.calib.nwire import calibrate_nwire
     from uscal.trackers.io import read_sequence
 
+    if args.bootstrap and args.method != "nonlinear":
+        raise InputError(
+            f"--bootstrap re-fits the nonlinear method only, not --method {args.method}"
+        )
     config = read_calibration_config(args.config)
     sequence = read_sequence(args.capture)
     validation = read_sequence(args.validation) if args.validation is not None else None
@@ -177,26 +227,17 @@ def run(args: argparse.Namespace) -> int:
         tools=default_tools(*args.tracker_rms) if args.tracker_rms else (),
         n_bootstrap=args.bootstrap,
     )
-    # the result JSON comes last; a refusal on the way removes what this run wrote
-    written: list[Path] = []
-    new_report = args.report is not None and not args.report.exists()
-    try:
-        if args.report is not None:
-            from uscal.calib.report import write_report
+    _check_usable(result, args)
+    # all three are committed together when the run succeeds (uscal._files)
+    if args.report is not None:
+        from uscal.calib.report import write_report
 
-            write_report(result, args.report, images=sequence.images, title=args.capture.name)
-        if args.plus_xml is not None:
-            from uscal.calib.plus_export import write_plus_config
+        write_report(result, args.report, images=sequence.images, title=args.capture.name)
+    if args.plus_xml is not None:
+        from uscal.calib.plus_export import write_plus_config
 
-            write_plus_config(result, config, args.plus_xml)
-            written.append(args.plus_xml)
-        write_json(args.output, result.to_dict())
-    except BaseException:
-        for path in written:
-            path.unlink(missing_ok=True)
-        if new_report:
-            shutil.rmtree(args.report, ignore_errors=True)
-        raise
+        write_plus_config(result, config, args.plus_xml)
+    write_json(args.output, result.to_dict())
     for line in summary_lines(result):
         print(line)
     print(f"wrote {args.output}")

@@ -81,6 +81,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError, UscalError
+from uscal._files import all_or_nothing
 from uscal.calib._resampling import default_block_length, moving_block_indices
 
 logger = logging.getLogger(__name__)
@@ -1271,7 +1272,7 @@ def _nwire_bootstrap(
             kwargs = {"estimate_lag": True, "timestamps_s": result.timestamps_s[frames],
                       "pose_track": track, "tracker_lag_s": float(result.tracker_lag_s)}
         if sol.noise is not None:  # a GLS fit: re-estimate its variance components too
-            kwargs["noise_model"] = "frame" if sol.noise.pose_cov_mm2 is None else "pose"
+            kwargs["noise_model"] = sol.noise.model
         s = refine_nonlinear(
             result.points_px[frames], p2r, ph2r_input, origins, directions, m0,
             isotropic=isotropic, refine_phantom=refine_phantom, n_sigma=np.inf,
@@ -1291,6 +1292,7 @@ def _nwire_bootstrap(
     return boot, np.stack(matrices)
 
 
+@all_or_nothing
 def write_uncertainty_report(unc: NWireUncertainty, directory: str | Path) -> list[Path]:
     """Write ``error_map.png`` (the 95% radius over the image) into ``directory``."""
     from uscal._files import output_folder
