@@ -31,7 +31,10 @@ correction ``X <- exp([phi]x) X + rho``: ``Pi R^T G_rot (-[exp([phi]x) X]x J_l(p
 lag: ``Pi R^T (dG_f/dt) X_c`` with dG_f/dt the central difference (1 ms) of
 the interpolated pose (the interpolant is piecewise smooth in time). These are
 the exact derivatives of the cost, used by a Levenberg-Marquardt solver of the
-Huber-reweighted normal equations (IRLS; bounds only on the lag).
+Huber-reweighted normal equations (IRLS; bounds only on the lag). casadi's
+automatic differentiation of the same residuals agrees with them to 1e-11
+relative but makes the fit slower (``benchmarks/bench_casadi.py``,
+``docs/nwire.md``), so they stay hand-derived.
 
 Noise model (option ``noise_model``, :mod:`uscal.calib._noise`). With
 ``"independent"`` every residual counts alike. The residuals of one frame's
