@@ -8,6 +8,7 @@ from pathlib import Path
 from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import integer_in, number_in, seed
 from uscal._files import Paths
+from uscal.shape.registry import SHAPE_FILTERS, smoothable_names
 
 ORDER = 60
 
@@ -24,10 +25,11 @@ def _threshold(text: str) -> float | str:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``shape`` subcommand."""
+    """Add the ``shape`` subcommand (its ``--method`` choices: the shape-filter registry)."""
+    methods = " / ".join(name.upper() for name in SHAPE_FILTERS)
     p = subparsers.add_parser(
         "shape",
-        help="catheter 3D centreline from a tracked transverse sweep (KF / AKF / PF)",
+        help=f"catheter 3D centreline from a tracked transverse sweep ({methods})",
         description=(
             "Track the catheter's cross-section through a tracked transverse sweep (threshold, "
             "largest blob near the prediction; Kalman, adaptive Kalman or particle filter) and "
@@ -53,15 +55,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--method",
-        choices=("kf", "akf", "pf"),
+        choices=tuple(SHAPE_FILTERS),
         default="akf",
-        help="tracker: kf (thesis Algorithm 3.1), akf (adaptive, Myers-Tapley), "
-        "pf (condensation with ellipse fit); default akf",
+        help="tracker: "
+        + ", ".join(f"{name} ({entry.description})" for name, entry in SHAPE_FILTERS.items())
+        + "; default akf",
     )
     p.add_argument(
         "--smooth",
         action="store_true",
-        help="Rauch-Tung-Striebel smoothing of the kf/akf track (offline)",
+        help=f"Rauch-Tung-Striebel smoothing of the {'/'.join(smoothable_names())} track "
+        "(offline)",
     )
     p.add_argument(
         "-o",
@@ -176,8 +180,10 @@ def run(args: argparse.Namespace) -> int:
 
     read_sequence = sequence_reader(args)
 
-    if args.smooth and args.method == "pf":
-        raise InputError("--smooth works with --method kf or akf, not pf")
+    if args.smooth and not SHAPE_FILTERS[args.method].smoothable:
+        raise InputError(
+            f"--smooth works with --method {' or '.join(smoothable_names())}, not {args.method}"
+        )
     if args.max_gap_frames < 0:
         raise InputError(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
     if not 0.0 <= args.max_lost_fraction <= 1.0:

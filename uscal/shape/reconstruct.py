@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from uscal._errors import DegenerateDataError, InputError
 from uscal._files import atomic_output
 from uscal.calib.result_io import CalibrationChain
+from uscal.shape.registry import ShapeFilterName
 from uscal.shape.segmentation import SegmentationOptions
 from uscal.shape.tracking import ImageTrack, describe_frames, track_images
 from uscal.trackers.sequence import TrackedSequence
@@ -112,7 +113,7 @@ def map_to_reference(
 def reconstruct(
     sequence: TrackedSequence,
     calibration: CalibrationChain,
-    method: Literal["kf", "akf", "pf"] = "akf",
+    method: ShapeFilterName = "akf",
     *,
     segmentation: SegmentationOptions | None = None,
     smooth: bool = False,
@@ -134,8 +135,8 @@ def reconstruct(
     calibration : CalibrationChain
         ``ImageToProbe`` (+ ``image_size``, ``tracker_lag_s``), from
         :func:`uscal.calib.result_io.read_calibration_json`.
-    method : "kf", "akf" or "pf"
-        The tracker (:mod:`uscal.shape.filters`).
+    method : str
+        A tracker of :data:`uscal.shape.registry.SHAPE_FILTERS`: "kf", "akf" or "pf".
     segmentation : SegmentationOptions, optional
         Threshold, opening, sizes, gate.
     smooth : bool

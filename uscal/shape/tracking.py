@@ -15,38 +15,23 @@ from __future__ import annotations
 import dataclasses
 import logging
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import InputError
 from uscal._progress import progress
-from uscal._validation import check_choice
-from uscal.shape.filters import (
-    AdaptiveKalmanFilter,
-    KalmanFilter,
-    ParticleFilter,
-    Track,
-    rts_smooth,
-)
+from uscal.shape.filters import Track, rts_smooth
+from uscal.shape.registry import ShapeFilterName, make_tracker, shape_filter, smoothable_names
 from uscal.shape.segmentation import CrossSection, SegmentationOptions, measure_cross_section
 
 log = logging.getLogger(__name__)
 
-METHODS = ("kf", "akf", "pf")
+__all__ = ["STATUSES", "ImageTrack", "describe_frames", "make_tracker", "measure_all",
+           "track_images"]
+
 STATUSES = ("measured", "bridged", "lost")
-
-
-def make_tracker(method: str, *, seed: int | None = 0, **options: Any) -> Any:
-    """A fresh tracker: ``"kf"`` :class:`KalmanFilter`, ``"akf"``
-    :class:`AdaptiveKalmanFilter`, ``"pf"`` :class:`ParticleFilter` (``seed`` used)."""
-    check_choice(method, METHODS, "method")
-    if method == "kf":
-        return KalmanFilter(**options)
-    if method == "akf":
-        return AdaptiveKalmanFilter(**options)
-    return ParticleFilter(seed=seed, **options)
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,7 +87,7 @@ def describe_frames(frames: ArrayLike) -> str:
 def track_images(
     images: ArrayLike,
     *,
-    method: Literal["kf", "akf", "pf"] = "akf",
+    method: ShapeFilterName = "akf",
     segmentation: SegmentationOptions | None = None,
     initial_px: ArrayLike | None = None,
     max_gap_frames: int = 10,
@@ -118,8 +103,8 @@ def track_images(
     ----------
     images : (N, H, W) array_like, uint8 or float
         The transverse frames (MF: u = column, v = row).
-    method : "kf", "akf" or "pf"
-        The tracker (:mod:`uscal.shape.filters`).
+    method : str
+        A tracker of :data:`uscal.shape.registry.SHAPE_FILTERS`: "kf", "akf" or "pf".
     segmentation : SegmentationOptions, optional
         Threshold etc.; its ``gate_px`` limits the search around the prediction
         once the tracker runs (None: the largest blob anywhere, as the thesis). The first frame of a
@@ -148,9 +133,12 @@ def track_images(
     InputError
         Unknown method, smoothing a pf track, bad shapes.
     """
-    check_choice(method, METHODS, "method")
-    if smooth and method == "pf":
-        raise InputError("smoothing (RTS) works with the kf and akf trackers, not pf")
+    entry = shape_filter(method)  # an unknown name is refused first, listing the registered ones
+    if smooth and not entry.smoothable:
+        raise InputError(
+            f"smoothing (RTS) works with the {_listing(smoothable_names(), 'and')} trackers, "
+            f"not {method}"
+        )
     if int(max_gap_frames) != max_gap_frames or max_gap_frames < 0:
         raise InputError(f"max_gap_frames must be an integer >= 0, got {max_gap_frames}")
     imgs = np.asarray(images)
@@ -163,7 +151,7 @@ def track_images(
     seg = segmentation or SegmentationOptions()
     gated = seg
     search = dataclasses.replace(seg, gate_px=None)
-    tracker = make_tracker(method, seed=seed, **(tracker_options or {}))
+    tracker = entry.factory(seed=seed, **(tracker_options or {}))
 
     measurements = np.full((n, 2), np.nan)
     positions = np.full((n, 2), np.nan)
@@ -234,6 +222,13 @@ def track_images(
         method=method + ("+rts" if smooth else ""),
         segments=tuple(segments),
     )
+
+
+def _listing(names: tuple[str, ...], conjunction: str) -> str:
+    """``("a", "b", "c")`` -> ``"a, b and c"``."""
+    if len(names) < 2:
+        return "".join(names)
+    return f"{', '.join(names[:-1])} {conjunction} {names[-1]}"
 
 
 def _track_of(states: list, noises: list, tracker: Any, method: str) -> Track:
