@@ -1,8 +1,9 @@
 """Shared options of the commands that read a capture: PLUS sequences or tracker tables.
 
-A capture whose name ends with ``.csv``/``.tsv``/``.txt``/``.tab`` is read as a
-tracker table (:func:`uscal.trackers.tracker_csv.read_tracker_csv`) with the
-column options below; anything else as a PLUS sequence file.
+A capture whose name ends with a tracker-table suffix of
+:data:`uscal.trackers.formats.SEQUENCE_FORMATS` (``.csv``/``.tsv``/``.txt``/``.tab``) is read
+by that entry's reader (:func:`uscal.trackers.tracker_csv.read_tracker_csv`) with the column
+options below; anything else as a PLUS sequence file.
 """
 
 from __future__ import annotations
@@ -13,8 +14,6 @@ from pathlib import Path
 from typing import Any
 
 from uscal._commands._types import number_in
-
-TABLE_SUFFIXES = (".csv", ".tsv", ".txt", ".tab")
 
 
 def column_list(count: int) -> Callable[[str], tuple[str, ...]]:
@@ -140,14 +139,17 @@ def sequence_reader(args: argparse.Namespace) -> Callable[[Path], Any]:
 
 
 def is_table(path: Path) -> bool:
-    return path.suffix.lower() in TABLE_SUFFIXES
+    """Whether the format registry reads ``path`` as a tracker table."""
+    from uscal.trackers.formats import is_tracker_table
+
+    return is_tracker_table(path)
 
 
 def load_capture(path: Path, args: argparse.Namespace) -> Any:
     """Read ``path`` as a tracker table or a PLUS sequence (library imported lazily)."""
     if is_table(path):
         from uscal._errors import InputError
-        from uscal.trackers.tracker_csv import read_tracker_csv
+        from uscal.trackers.formats import table_format
 
         if (args.quaternion_columns is None) == (args.euler_columns is None):
             raise InputError(
@@ -162,7 +164,8 @@ def load_capture(path: Path, args: argparse.Namespace) -> Any:
         if args.quaternion_columns is not None and args.quaternion_order is None:
             raise InputError(f"{path}: --quaternion-columns needs --quaternion-order wxyz or xyzw")
 
-        return read_tracker_csv(
+        read_table = table_format(path).load_reader()
+        return read_table(
             path,
             name=args.transform_name,
             time_column=None if args.no_time_column else args.time_column,

@@ -5,14 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uscal._commands._capture import add_external_data_option
+from uscal._commands._capture import add_external_data_option, is_table
 from uscal._commands._types import integer_in, number_in, seed
 from uscal._files import Paths
 
 ORDER = 40
-
-_TRACKER_TABLES = (".csv", ".tsv", ".txt")
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``temporal`` subcommand."""
@@ -101,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     video = read_sequence(args.video)
     tracker = None
     if args.tracker is not None:
-        if args.tracker.suffix.lower() in _TRACKER_TABLES:
+        if is_table(args.tracker):
             raise InputError(
                 f"{args.tracker}: a tracker table needs its columns named; convert it first "
                 f"(uscal convert {args.tracker.name} tracker.igs.mha --quaternion-columns ... "

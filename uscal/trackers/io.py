@@ -57,6 +57,7 @@ from uscal._errors import SequenceFormatError
 from uscal._files import all_or_nothing, atomic_output
 from uscal.trackers import _metaio
 from uscal.trackers._rigid import project_rigid
+from uscal.trackers.formats import sequence_format, sequence_suffixes
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
@@ -71,7 +72,7 @@ logger = logging.getLogger(__name__)
 _TEXT_ROUNDING_DEFECT = 1e-5
 """A rotation defect below this is the file's text rounding (PLUS writes 6 digits): no note."""
 
-SEQUENCE_SUFFIXES = (".igs.mha", ".seq.mha", ".mha", ".mhd", ".igs.nrrd", ".seq.nrrd", ".nrrd")
+SEQUENCE_SUFFIXES = sequence_suffixes()
 """File name endings :func:`read_sequence` and :func:`write_sequence` understand."""
 
 _METAIO_ELEMENT_BYTES = {
@@ -149,23 +150,15 @@ _ORIENTATION = re.compile(r"^([MU])([FN])([AD]?)$")
 
 
 def sequence_kind(path: str | os.PathLike[str]) -> str:
-    """The format of a sequence file from its name: ``"mha"``, ``"mhd"`` or ``"nrrd"``.
+    """The format of a sequence file from its name: ``"mha"``, ``"mhd"`` or ``"nrrd"``
+    (the ``kind`` of its :data:`uscal.trackers.formats.SEQUENCE_FORMATS` entry).
 
     Raises
     ------
     SequenceFormatError
         The name does not end with one of :data:`SEQUENCE_SUFFIXES`.
     """
-    name = Path(path).name.lower()
-    if name.endswith(".mha"):
-        return "mha"
-    if name.endswith(".mhd"):
-        return "mhd"
-    if name.endswith(".nrrd") or name.endswith(".nhdr"):
-        return "nrrd"
-    raise SequenceFormatError(
-        f"{path}: unknown sequence file type; expected one of {', '.join(SEQUENCE_SUFFIXES)}"
-    )
+    return sequence_format(path).kind
 
 
 # --------------------------------------------------------------------------- reading
@@ -213,17 +206,29 @@ def read_sequence(
     >>> seq.images.shape, seq.transform_names  # doctest: +SKIP
     ((190, 616, 820), ('ProbeToTracker', 'ReferenceToTracker', 'StylusToTracker'))
     """
-    path = Path(path)
+    return sequence_format(path).load_reader()(Path(path), allow_external_data=allow_external_data)
+
+
+def read_metaio_sequence(path: Path, *, allow_external_data: bool = False) -> TrackedSequence:
+    """:func:`read_sequence` of a MetaIO file (``.mha``, or ``.mhd`` + its data file)."""
+    return _read_plus(path, allow_external_data=allow_external_data, nrrd=False)
+
+
+def read_nrrd_sequence(path: Path, *, allow_external_data: bool = False) -> TrackedSequence:
+    """:func:`read_sequence` of an NRRD file (``.nrrd``, or ``.nhdr`` + its data file)."""
+    return _read_plus(path, allow_external_data=allow_external_data, nrrd=True)
+
+
+def _read_plus(path: Path, *, allow_external_data: bool, nrrd: bool) -> TrackedSequence:
     source = str(path)
-    kind = sequence_kind(path)
     _metaio.check_regular_file(path, source)
     try:
         handle = open(path, "rb")
     except OSError as exc:
         raise SequenceFormatError(f"{source}: cannot open: {exc.strerror or exc}") from None
     with handle:
-        header_bytes, offset = _metaio.read_header_bytes(handle, source, nrrd=kind == "nrrd")
-        if kind == "nrrd":
+        header_bytes, offset = _metaio.read_header_bytes(handle, source, nrrd=nrrd)
+        if nrrd:
             raw = _metaio.parse_nrrd_header(header_bytes, source)
             layout = _nrrd_layout(raw.fields, source)
         else:
@@ -240,7 +245,7 @@ def read_sequence(
     _metaio.check_frame_table(
         raw.frame_fields, layout.n_frames, has_pixels=layout.n_bytes > 0, source=source
     )
-    return _assemble(raw, layout, pixels, notes, source, nrrd=kind == "nrrd")
+    return _assemble(raw, layout, pixels, notes, source, nrrd=nrrd)
 
 
 def _read_data_file(
@@ -933,21 +938,42 @@ def write_sequence(
         Unknown file type, non-uint8 images, a field with a line break.
     """
     path = Path(path)
-    kind = sequence_kind(path)
-    if path.name.lower().endswith(".nhdr"):
-        raise SequenceFormatError(
-            f"{path}: writing detached NRRD headers is not supported; use .nrrd"
-        )
-    _check_writable(sequence, path, nrrd=kind == "nrrd")
+    writer = sequence_format(path, write=True).load_writer()
+    assert writer is not None  # sequence_format(write=True) refuses a format without one
+    writer(sequence, path, compress=compress, compression_level=compression_level)
+
+
+def write_mha_sequence(
+    sequence: TrackedSequence, path: Path, *, compress: bool = True, compression_level: int = 1
+) -> None:
+    """:func:`write_sequence` as one MetaIO file (``.mha``: header and pixels)."""
+    _check_before_writing(sequence, path, nrrd=False, compression_level=compression_level)
+    _write_metaio(sequence, path, compress=compress, level=compression_level, detached=False)
+
+
+def write_mhd_sequence(
+    sequence: TrackedSequence, path: Path, *, compress: bool = True, compression_level: int = 1
+) -> None:
+    """:func:`write_sequence` as a MetaIO header ``.mhd`` + ``<stem>.zraw``/``.raw``."""
+    _check_before_writing(sequence, path, nrrd=False, compression_level=compression_level)
+    _write_metaio(sequence, path, compress=compress, level=compression_level, detached=True)
+
+
+def write_nrrd_sequence(
+    sequence: TrackedSequence, path: Path, *, compress: bool = True, compression_level: int = 1
+) -> None:
+    """:func:`write_sequence` as one NRRD file (``.nrrd``)."""
+    _check_before_writing(sequence, path, nrrd=True, compression_level=compression_level)
+    _write_nrrd(sequence, path, compress=compress, level=compression_level)
+
+
+def _check_before_writing(
+    sequence: TrackedSequence, path: Path, *, nrrd: bool, compression_level: int
+) -> None:
+    _check_writable(sequence, path, nrrd=nrrd)
     if not 0 <= compression_level <= 9:
         raise SequenceFormatError(
             f"{path}: compression_level must be 0..9, got {compression_level}"
-        )
-    if kind == "nrrd":
-        _write_nrrd(sequence, path, compress=compress, level=compression_level)
-    else:
-        _write_metaio(
-            sequence, path, compress=compress, level=compression_level, detached=kind == "mhd"
         )
 
 

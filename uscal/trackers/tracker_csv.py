@@ -33,6 +33,7 @@ import pandas as pd
 from uscal._errors import InputError, SequenceFormatError
 from uscal._readers import check_regular_file
 from uscal._validation import check_choice
+from uscal.trackers.formats import table_suffixes
 from uscal.trackers.repository import split_transform_name
 from uscal.trackers.se3 import (
     EULER_CONVENTIONS,
@@ -47,7 +48,7 @@ __all__ = ["TRACKER_TABLE_SUFFIXES", "read_tracker_csv"]
 
 logger = logging.getLogger(__name__)
 
-TRACKER_TABLE_SUFFIXES = (".csv", ".tsv", ".txt", ".tab")
+TRACKER_TABLE_SUFFIXES = table_suffixes()
 """File name endings read as tracker tables."""
 
 
