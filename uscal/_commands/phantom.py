@@ -72,10 +72,11 @@ def paths(args: argparse.Namespace) -> Paths:
 
 def run(args: argparse.Namespace) -> int:
     from uscal._errors import InputError
-    from uscal.phantoms.builtin import BUILTIN_NAMES, builtin_phantom
+    from uscal.phantoms.builtin import builtin_phantom
+    from uscal.phantoms.registry import builtin_names
 
     if args.list:
-        for name in BUILTIN_NAMES:
+        for name in builtin_names():
             geometry = builtin_phantom(name)
             size = geometry.body.size_mm
             holes = sum(len(w.holes()) for w in geometry.walls)
@@ -86,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
             )
         return 0
     if not args.phantom:
-        raise InputError("give a phantom (fcal-2.0, fcal-3.1 or SPEC.json), or --list")
+        raise InputError(f"give a phantom ({', '.join(builtin_names())} or SPEC.json), or --list")
     if not args.output:
         raise InputError("give the output STL with -o OUT.stl")
     from uscal.phantoms.cad import check_hole_diameter

@@ -15,18 +15,19 @@ ORDER = 70
 
 def phantom_input(text: str) -> Path | None:
     """The file a ``--phantom`` value names (None for a built-in name)."""
-    from uscal.phantoms.builtin import BUILTIN_NAMES
+    from uscal.phantoms.registry import builtin_names
 
-    return None if text in BUILTIN_NAMES else Path(text)
+    return None if text in builtin_names() else Path(text)
 
 
 def load_phantom(text: str) -> Any:
     """A built-in name, a phantom spec (.json/.yaml) or a PLUS XML file, as a definition."""
     from uscal._errors import InputError
-    from uscal.phantoms.builtin import BUILTIN_NAMES, builtin_phantom
+    from uscal.phantoms.builtin import builtin_phantom
     from uscal.phantoms.plus_xml import read_phantom_definition
+    from uscal.phantoms.registry import builtin_names
 
-    if text in BUILTIN_NAMES:
+    if text in builtin_names():
         return builtin_phantom(text).definition
     path = Path(text)
     if path.is_file():
@@ -36,7 +37,7 @@ def load_phantom(text: str) -> Any:
             return read_phantom_spec(path).definition
         return read_phantom_definition(path)
     raise InputError(
-        f"{text}: not a built-in phantom ({', '.join(BUILTIN_NAMES)}), a phantom spec "
+        f"{text}: not a built-in phantom ({', '.join(builtin_names())}), a phantom spec "
         "(.json, .yaml) nor a PLUS XML file"
     )
 

@@ -37,13 +37,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from uscal._errors import InputError
 from uscal.phantoms.geometry import FrameBody, HoleGrid, LandmarkSpec, PhantomGeometry, Wall
+from uscal.phantoms.registry import builtin_factory, builtin_names
 
 __all__ = ["BUILTIN_NAMES", "builtin_phantom"]
 
-BUILTIN_NAMES = ("fcal-2.0", "fcal-3.1")
-"""Names accepted by :func:`builtin_phantom`."""
+BUILTIN_NAMES = builtin_names()
+"""Names accepted by :func:`builtin_phantom` (the registry's built-ins when this module was
+imported; :func:`uscal.phantoms.registry.builtin_names` is the current list)."""
 
 COLUMNS_A_Q = "ABCDEFGHIJKLMNOPQ"
 
@@ -197,11 +198,9 @@ def fcal31() -> PhantomGeometry:
     )
 
 
-_BUILDERS = {"fcal-2.0": fcal20, "fcal-3.1": fcal31}
-
-
 def builtin_phantom(name: str) -> PhantomGeometry:
-    """The built-in phantom ``name`` (``"fcal-2.0"`` or ``"fcal-3.1"``).
+    """The built-in phantom ``name`` (``"fcal-2.0"``, ``"fcal-3.1"``: the ``builtins`` of
+    :data:`uscal.phantoms.registry.PHANTOM_STYLES`).
 
     Returns
     -------
@@ -222,10 +221,4 @@ def builtin_phantom(name: str) -> PhantomGeometry:
     >>> phantom.definition.wires[1].front_mm.tolist()
     [55.0, 0.0, 20.0]
     """
-    try:
-        builder = _BUILDERS[name]
-    except KeyError:
-        raise InputError(
-            f"unknown built-in phantom {name!r}; choose one of {', '.join(BUILTIN_NAMES)}"
-        ) from None
-    return builder()
+    return builtin_factory(name)()

@@ -46,6 +46,7 @@ from uscal._errors import InputError
 from uscal._files import atomic_path
 from uscal.phantoms import _fcal31 as F
 from uscal.phantoms.geometry import HoleGrid, PhantomGeometry, Wall
+from uscal.phantoms.registry import parts_builder
 
 if TYPE_CHECKING:  # pragma: no cover
     import cadquery as cq
@@ -57,6 +58,8 @@ __all__ = [
     "build_solids",
     "export_step",
     "export_stl",
+    "fcal31_parts",
+    "frame_parts",
 ]
 
 logger = logging.getLogger(__name__)
@@ -343,7 +346,9 @@ def _label_positions(wall: Wall, grid: HoleGrid) -> list[tuple[str, NDArray[np.f
     return out
 
 
-def _frame_body(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
+def frame_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
+    """The ``"frame"`` style: one part ``"body"`` (the frame with both walls' wire holes of
+    ``diameter_mm``, landmark divots and, when ``labels``, engraved labels), Phantom frame, mm."""
     import cadquery as cq
 
     body = geometry.body
@@ -538,7 +543,9 @@ def _fcal31_plate(geometry: PhantomGeometry, wall: Wall, diameter_mm: float, lab
     return solids[0]
 
 
-def _fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
+def fcal31_parts(geometry: PhantomGeometry, diameter_mm: float, labels: bool) -> dict[str, Any]:
+    """The ``"fcal-3.1"`` style: the eight printable parts of the published fCal 3.1 model
+    (two wire plates, six end blocks) with wire holes of ``diameter_mm``, Phantom frame, mm."""
     import cadquery as cq
 
     parts: dict[str, Any] = {}
@@ -597,20 +604,20 @@ def build_solids(
     Returns
     -------
     PhantomSolids
-        One part ``"body"`` for a frame phantom; for ``fcal-3.1`` the eight
+        The parts of the geometry's style (:data:`uscal.phantoms.registry.PHANTOM_STYLES`):
+        one part ``"body"`` for a frame phantom; for ``fcal-3.1`` the eight
         printable parts of the published model (two plates, six end blocks).
 
     Raises
     ------
     InputError
-        Hole diameter out of range.
+        Hole diameter out of range, a style missing from
+        :data:`uscal.phantoms.registry.PHANTOM_STYLES`.
     """
     diameter = check_hole_diameter(hole_diameter_mm)
+    build_parts = parts_builder(geometry.style)
     start = time.perf_counter()
-    if geometry.style == "fcal-3.1":
-        parts = _fcal31_parts(geometry, diameter, labels)
-    else:
-        parts = _frame_body(geometry, diameter, labels)
+    parts = build_parts(geometry, diameter, labels)
     elapsed = time.perf_counter() - start
     logger.info("built %s (%d parts) in %.1f s", geometry.name, len(parts), elapsed)
     return PhantomSolids(

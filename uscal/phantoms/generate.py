@@ -59,16 +59,17 @@ def load_phantom(name_or_path: str | os.PathLike[str]) -> PhantomGeometry:
         The spec is bad (the message starts with the file name).
     """
     from uscal._errors import InputError
-    from uscal.phantoms.builtin import BUILTIN_NAMES, builtin_phantom
+    from uscal.phantoms.builtin import builtin_phantom
+    from uscal.phantoms.registry import builtin_names
     from uscal.phantoms.spec import read_phantom_spec
 
     text = os.fspath(name_or_path)
-    if text in BUILTIN_NAMES:
+    if text in builtin_names():
         return builtin_phantom(text)
     if Path(text).suffix.lower() in (".json", ".yaml", ".yml"):
         return read_phantom_spec(text)
     raise InputError(
-        f"{text}: not a built-in phantom ({', '.join(BUILTIN_NAMES)}) "
+        f"{text}: not a built-in phantom ({', '.join(builtin_names())}) "
         "nor a .json / .yaml phantom spec"
     )
 
