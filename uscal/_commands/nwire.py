@@ -64,8 +64,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="known tracker lag in s (start value with --estimate-lag; default 0)",
     )
     parser.add_argument(
+        "--phantom-correction", choices=("auto", "on", "off"), default=None,
+        help="a small rigid correction of PhantomToReference (nonlinear method): auto fits "
+        "with and without it and keeps it only when it predicts held-out contiguous blocks "
+        "better on both 2D and PRE3D; on: always; off: never (default: "
+        "uscal.calib.nwire.DEFAULT_PHANTOM_CORRECTION, chosen by benchmarks/bench_estimators.py)",
+    )
+    parser.add_argument(
         "--refine-phantom", action="store_true",
-        help="also estimate a small correction of PhantomToReference",
+        help="the same as --phantom-correction on",
     )
     parser.add_argument("--isotropic", action="store_true", help="one pixel spacing for u and v")
     parser.add_argument(
@@ -130,6 +137,7 @@ def summary_lines(result) -> list[str]:
         + f"): spacing {sx:.5f} x {sy:.5f} mm/px"
         + (f", tracker lag {result.tracker_lag_s * 1000:.1f} ms" if result.tracker_lag_s else ""),
     ]
+    lines += _refinement_line(result)
     lines += _line("calibration", result.calibration)
     used = result.calibration
     lines.append(
@@ -141,7 +149,9 @@ def summary_lines(result) -> list[str]:
     cv = result.cross_validation
     if cv is not None:
         lines.append(
-            f"cross-validation ({cv['blocks']} contiguous blocks, held out): 2D RMS "
+            f"cross-validation ({cv['blocks']} contiguous blocks, held out"
+            + ("; correction decided in each training fold" if cv.get("nested") else "")
+            + "): 2D RMS "
             f"{cv['reprojection2d_mm']['rms']:.3f} mm, PRE3D {cv['pre3d_mm']['mean']:.3f} mm"
         )
     unc = result.uncertainty
@@ -190,6 +200,32 @@ def _check_usable(result, args: argparse.Namespace) -> None:
         )
 
 
+def _phantom_correction(args: argparse.Namespace) -> str:
+    """``--phantom-correction`` mode, with ``--refine-phantom`` as ``on``."""
+    from uscal._errors import InputError
+    from uscal.calib.nwire import DEFAULT_PHANTOM_CORRECTION
+
+    if args.refine_phantom:
+        if args.phantom_correction not in (None, "on"):
+            raise InputError(
+                f"--refine-phantom means --phantom-correction on, not {args.phantom_correction}"
+            )
+        return "on"
+    if args.phantom_correction is None:
+        return "off" if args.method != "nonlinear" else DEFAULT_PHANTOM_CORRECTION
+    return args.phantom_correction
+
+
+def _refinement_line(result) -> list[str]:
+    """One line on the PhantomToReference correction: which fit was kept and why."""
+    if not result.refinement:
+        return []
+    d = result.refinement["phantom_correction"]
+    if d["mode"] != "auto":
+        return [f"phantom correction {d['mode']}: {d['reason']}"]
+    return [f"phantom correction auto: kept the {d['kept']} fit: {d['reason']}"]
+
+
 def run(args: argparse.Namespace) -> int:
     from uscal._errors import InputError
     from uscal._files import write_json
@@ -212,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
         segmentation=config.segmentation,
         isotropic=args.isotropic,
         estimate_lag=args.estimate_lag,
-        refine_phantom=args.refine_phantom,
+        refine_phantom=_phantom_correction(args),
         tracker_lag_s=args.tracker_lag,
         noise_model=args.noise_model,
         speed_of_sound_m_per_s=args.speed_of_sound,

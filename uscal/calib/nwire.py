@@ -54,7 +54,9 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "DEFAULT_NOISE_MODEL",
+    "DEFAULT_PHANTOM_CORRECTION",
     "METHODS",
+    "PHANTOM_CORRECTION_MODES",
     "NWireCalibration",
     "calibrate_nwire",
     "probe_to_reference_of",
@@ -78,6 +80,29 @@ held-out figures on the shared capture (``benchmarks/bench_estimators.py``,
 LAG_NOISE_MODEL = "pose"
 """Residual model of the nonlinear fit when the lag is estimated (``noise_model`` of
 :func:`uscal.calib.nonlinear.refine_nonlinear`; see ``docs/temporal-uncertainty.md``)."""
+
+
+PHANTOM_CORRECTION_MODES = ("auto", "on", "off")
+"""``refine_phantom`` of :func:`calibrate_nwire`: decide by held-out data, always, never."""
+
+DEFAULT_PHANTOM_CORRECTION = "off"
+"""Default ``refine_phantom``, chosen by ``benchmarks/bench_estimators.py`` (truth on
+simulations with an exact and a 0.66 mm-off PhantomToReference, held out on the shared
+capture against PLUS's linear fit; ``docs/nwire.md``)."""
+
+DECISION_BLOCKS = 5
+"""Contiguous time blocks of the cross-validation that decides ``refine_phantom="auto"``."""
+
+DECISION_MARGIN = 0.05
+"""Relative margin of ``refine_phantom="auto"``: the correction is kept only when it
+lowers both the held-out 2D RMS and the held-out PRE3D mean by more than this fraction.
+On simulations with the exact PhantomToReference the two candidates' held-out figures
+differ by -4 % to +9 % (the correction only fits noise); with it 0.66 mm off, by -20 %
+to -40 % (``benchmarks/bench_estimators.py``, ``docs/nwire.md``)."""
+
+MIN_DECISION_FRAMES = 30
+"""Fewest segmented frames on which ``refine_phantom="auto"`` cross-validates (6 per block
+of :data:`DECISION_BLOCKS`); on fewer it keeps the uncorrected fit and says so."""
 
 
 MIN_GLS_FRAMES = 10
@@ -175,6 +200,10 @@ class NWireCalibration:
     fiducials : tuple or None
         The detector's per-frame results (dots, candidates) when it ran.
     notes : tuple of str
+    refinement : dict or None
+        The PhantomToReference correction decision (nonlinear method):
+        ``{"phantom_correction": {"mode", "kept", "reason", "blocks", "margin",
+        "candidates": {"uncorrected" | "corrected": held-out figures or "refused"}}}``.
     """
 
     image_to_probe: NDArray[np.float64]
@@ -202,6 +231,7 @@ class NWireCalibration:
     fiducials: tuple[Any, ...] | None = field(default=None, repr=False)
     uncertainty: dict[str, Any] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    refinement: dict[str, Any] | None = None
 
     @property
     def residual_capture_frame(self) -> NDArray[np.int64] | None:
@@ -267,6 +297,7 @@ class NWireCalibration:
             "calibration": self.calibration.to_dict(),
             "validation": self.validation.to_dict() if self.validation is not None else None,
             "cross_validation": self.cross_validation,
+            "refinement": self.refinement,
             "uncertainty": dict(self.uncertainty),
             "notes": list(self.notes),
             "frames": self._frames(),
@@ -558,22 +589,34 @@ def _cross_validate(
     k: int,
     reference_image_to_probe: NDArray[np.float64],
     pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+    *,
+    mask: NDArray[np.bool_] | None = None,
+    quiet: bool = False,
     **options: Any,
 ) -> dict[str, Any]:
-    """K-fold cross-validation over contiguous time blocks (pooled held-out figures)."""
+    """K-fold cross-validation over contiguous time blocks (pooled held-out figures).
+
+    The blocks split the frames selected by ``mask`` (default all), in time order;
+    each is predicted by a fit on the others. With ``refine_phantom="auto"`` the
+    decision is made again inside every training fold (nested cross-validation), so
+    the figures are those of the whole procedure, not of its choice on all frames.
+    """
     names = phantom.wire_names
     origins, directions = wire_lines(phantom)
     errors, along, residuals, per_block = [], [], [], []
-    blocks = contiguous_blocks(capture.segmented.size, k)
-    for b, block in enumerate(progress(blocks, total=len(blocks), desc="cross-validation")):
-        train = np.ones(capture.segmented.size, dtype=bool)
+    frames = np.flatnonzero(np.ones(capture.segmented.size, bool) if mask is None else mask)
+    blocks = [frames[b] for b in contiguous_blocks(frames.size, k)]
+    pieces = blocks if quiet else progress(blocks, total=len(blocks), desc="cross-validation")
+    for b, block in enumerate(pieces):
+        train = np.zeros(capture.segmented.size, dtype=bool)
+        train[frames] = True
         train[block] = False
         test = np.zeros_like(train)
         test[block] = True
         test &= capture.segmented
         if not test.any():
             continue
-        fit = _solve(
+        fit, decision = _fit(
             capture, train, phantom, phantom_to_reference, pose_track=pose_track, **options
         )
         p2r, ok = _poses_at_lag(capture, fit.tracker_lag_s, pose_track)
@@ -603,6 +646,8 @@ def _cross_validate(
                 "tracker_lag_s": fit.tracker_lag_s,
             }
         )
+        if decision is not None and decision["mode"] == "auto":
+            per_block[-1]["phantom_correction"] = decision["kept"]
     if not errors:
         raise DegenerateDataError("cross-validation: no block has segmented frames")
     pre = pre3d_statistics(np.concatenate(errors), np.concatenate(along))
@@ -612,7 +657,108 @@ def _cross_validate(
     out["reprojection2d_mm"] = rep_d["reprojection2d_mm"]
     out["reprojection2d_px"] = rep_d["reprojection2d_px"]
     out["per_block"] = per_block
+    if options.get("refine_phantom") == "auto":
+        out["nested"] = True  # the correction decided inside each training fold
     return out
+
+
+def _fit(
+    capture: _Capture,
+    mask: NDArray[np.bool_],
+    phantom: PhantomDefinition,
+    phantom_to_reference: NDArray[np.float64],
+    *,
+    refine_phantom: str,
+    pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+    **options: Any,
+) -> tuple[_Fit, dict[str, Any] | None]:
+    """The calibration on ``mask``'s frames with the phantom-correction mode resolved.
+
+    Returns the fit and, for the nonlinear method, the decision record
+    (``NWireCalibration.refinement["phantom_correction"]``).
+    """
+    if options["method"] != "nonlinear" or refine_phantom != "auto":
+        on = refine_phantom == "on"
+        fit = _solve(capture, mask, phantom, phantom_to_reference, pose_track=pose_track,
+                     refine_phantom=on, **options)
+        if options["method"] != "nonlinear":
+            return fit, None
+        kept, reason = ("corrected", "estimated as asked") if on else ("uncorrected",
+                                                                        "not estimated")
+        return fit, {"mode": refine_phantom, "kept": kept, "reason": reason}
+    return _decide_phantom_correction(capture, mask, phantom, phantom_to_reference,
+                                      pose_track=pose_track, **options)
+
+
+def _held_out(cv: dict[str, Any]) -> dict[str, Any]:
+    """The figures of a cross-validation that the phantom-correction decision compares."""
+    return {
+        "reprojection2d_rms_mm": float(cv["reprojection2d_mm"]["rms"]),
+        "pre3d_mean_mm": float(cv["pre3d_mm"]["mean"]),
+        "per_block_reprojection2d_rms_mm": [b["reprojection2d_rms_mm"] for b in cv["per_block"]],
+        "per_block_pre3d_mean_mm": [b["pre3d_mean_mm"] for b in cv["per_block"]],
+    }
+
+
+def _decide_phantom_correction(
+    capture: _Capture,
+    mask: NDArray[np.bool_],
+    phantom: PhantomDefinition,
+    phantom_to_reference: NDArray[np.float64],
+    *,
+    pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+    **options: Any,
+) -> tuple[_Fit, dict[str, Any]]:
+    """``refine_phantom="auto"``: keep the PhantomToReference correction only if it predicts.
+
+    Both candidates (without and with the correction) are cross-validated over
+    :data:`DECISION_BLOCKS` contiguous blocks of ``mask``'s frames; the corrected
+    one is kept only when it lowers both the held-out 2D RMS and the held-out PRE3D
+    mean by more than :data:`DECISION_MARGIN` (relative). A correction the frames
+    do not determine (the solver's conditioning check refuses it, on all frames or
+    in a fold) keeps the uncorrected fit, with that reason.
+    """
+    args = (capture, mask, phantom, phantom_to_reference)
+    plain = _solve(*args, pose_track=pose_track, refine_phantom=False, **options)
+    record: dict[str, Any] = {"mode": "auto", "kept": "uncorrected",
+                              "blocks": DECISION_BLOCKS, "margin": DECISION_MARGIN}
+    n_frames = int((mask & capture.segmented).sum())
+    if n_frames < MIN_DECISION_FRAMES:
+        record["reason"] = (f"{n_frames} segmented frames, too few to cross-validate the "
+                            f"correction (needs {MIN_DECISION_FRAMES})")
+        return plain, record
+    cv_args = (capture, phantom, phantom_to_reference, DECISION_BLOCKS)
+    try:
+        corrected = _solve(*args, pose_track=pose_track, refine_phantom=True, **options)
+        cv_on = _cross_validate(*cv_args, corrected.image_to_probe, pose_track, mask=mask,
+                                quiet=True, refine_phantom="on", **options)
+    except DegenerateDataError as exc:
+        record["candidates"] = {"corrected": {"refused": str(exc)}}
+        record["reason"] = f"the correction is not determined by these frames: {exc}"
+        return plain, record
+    cv_off = _cross_validate(*cv_args, plain.image_to_probe, pose_track, mask=mask,
+                             quiet=True, refine_phantom="off", **options)
+    off, on = _held_out(cv_off), _held_out(cv_on)
+    record["candidates"] = {"uncorrected": off, "corrected": on}
+    gain_2d = 1.0 - on["reprojection2d_rms_mm"] / off["reprojection2d_rms_mm"]
+    gain_3d = 1.0 - on["pre3d_mean_mm"] / off["pre3d_mean_mm"]
+    figures = (f"held-out 2D {off['reprojection2d_rms_mm']:.3f} -> "
+               f"{on['reprojection2d_rms_mm']:.3f} mm, PRE3D {off['pre3d_mean_mm']:.3f} -> "
+               f"{on['pre3d_mean_mm']:.3f} mm")
+    # paired over the blocks too: a pooled gain that one block carries is not kept
+    wins = [int(np.sum(np.array(on[f"per_block_{f}"]) < np.array(off[f"per_block_{f}"])))
+            for f in ("reprojection2d_rms_mm", "pre3d_mean_mm")]
+    tested = len(off["per_block_pre3d_mean_mm"])
+    figures += f"; lower in {wins[0]} and {wins[1]} of {tested} blocks"
+    if min(gain_2d, gain_3d) > DECISION_MARGIN and 2 * min(wins) > tested:
+        record["kept"] = "corrected"
+        record["reason"] = (f"the correction predicts better on held-out blocks ({figures}, "
+                            f"both lower by more than {DECISION_MARGIN:.0%} and in most blocks)")
+        return corrected, record
+    record["reason"] = (f"the correction does not predict better on held-out blocks (needs "
+                        f"both figures lower by more than {DECISION_MARGIN:.0%} and in most "
+                        f"blocks; {figures})")
+    return plain, record
 
 
 def calibrate_nwire(
@@ -625,7 +771,7 @@ def calibrate_nwire(
     fiducials: Any = None,
     isotropic: bool = False,
     estimate_lag: bool = False,
-    refine_phantom: bool = False,
+    refine_phantom: bool | Literal["auto", "on", "off"] = DEFAULT_PHANTOM_CORRECTION,
     tracker_lag_s: float = 0.0,
     noise_model: Literal["rigid", "pose", "frame", "independent"] | None = None,
     speed_of_sound_m_per_s: float = 1540.0,
@@ -657,8 +803,17 @@ def calibrate_nwire(
     estimate_lag : bool
         Also estimate the tracker lag (nonlinear); refuses a sweep whose
         velocity never reverses.
-    refine_phantom : bool
-        Also estimate a small rigid correction of PhantomToReference (nonlinear).
+    refine_phantom : {"auto", "on", "off"} or bool
+        A small rigid correction of PhantomToReference (nonlinear): ``"on"``
+        (or True) always estimates it, ``"off"`` (or False) never, ``"auto"``
+        fits both and keeps the correction only when it predicts held-out
+        contiguous blocks better on both the 2D and the PRE3D figure by more than
+        :data:`DECISION_MARGIN` (:data:`DECISION_BLOCKS` blocks; a correction the
+        frames do not determine keeps the uncorrected fit). The decision, with
+        both candidates' held-out figures, is in ``refinement``; with
+        ``cross_validate`` it is made again inside each training fold (nested).
+        Default :data:`DEFAULT_PHANTOM_CORRECTION`. Other methods: ``"auto"``
+        means ``"off"``.
     tracker_lag_s : float
         Known lag (or the starting value when estimating it), s.
     noise_model : {"rigid", "pose", "frame", "independent"}, optional
@@ -697,6 +852,9 @@ def calibrate_nwire(
         too ill-conditioned for the method (with the condition number).
     """
     check_choice(method, METHODS, "method")
+    if isinstance(refine_phantom, (bool, np.bool_)):
+        refine_phantom = "on" if refine_phantom else "off"
+    check_choice(refine_phantom, PHANTOM_CORRECTION_MODES, "refine_phantom")
     ph2r = as_transform(phantom_to_reference, "phantom_to_reference")
     for name, value in (
         ("speed_of_sound_m_per_s", speed_of_sound_m_per_s),
@@ -704,7 +862,7 @@ def calibrate_nwire(
     ):
         if not np.isfinite(value) or not 300.0 <= value <= 3000.0:
             raise InputError(f"{name} must be within 300..3000 m/s, got {value}")
-    if method != "nonlinear" and (estimate_lag or refine_phantom):
+    if method != "nonlinear" and (estimate_lag or refine_phantom == "on"):
         raise InputError(
             f"--estimate-lag and --refine-phantom need the nonlinear method, not {method}"
         )
@@ -722,7 +880,8 @@ def calibrate_nwire(
         tracker_lag_s=float(tracker_lag_s),
         noise_model=noise_model,
     )
-    fit = _solve(capture, capture.segmented, phantom, ph2r, pose_track=pose_track, **options)
+    fit, decision = _fit(capture, capture.segmented, phantom, ph2r, pose_track=pose_track,
+                         **options)
     calibration, p2r_used = _evaluate(fit, capture, phantom, pose_track, used=fit.used)
 
     validation_metrics = validation_frames = None
@@ -785,4 +944,5 @@ def calibrate_nwire(
         validation_frames=validation_frames,
         fiducials=capture.fiducials,
         notes=tuple(notes),
+        refinement=None if decision is None else {"phantom_correction": decision},
     )
