@@ -15,20 +15,31 @@ B. the shared real PLUS capture (fCal 2.0, 190 frames) with its config:
    errors), next to PLUS's linear calibration (``--method linear`` reproduces
    it). In-sample figures are printed for reference only.
 
-The default is then derived from the printed numbers (see :func:`choose`):
-the estimators whose simulated truth error is not distinguishable from the
-best one's (paired bootstrap over the simulations) are kept; among them the
-one that is no worse than PLUS's linear fit on both held-out figures, else
-the one nearest to it. The run says whether that is the library's default.
+Every simulated capture is calibrated twice: with its exact PhantomToReference
+and with one off by the config's stated error (0.66 mm; the estimators of
+REGISTRATION_ESTIMATORS, all of them with ``--full``). The phantom correction
+of the default fit is compared off / on (always) / auto (kept only when it
+predicts held-out blocks better; on the real capture its held-out figures are
+nested: the decision is made again inside each training fold).
+
+The default is then derived from the printed numbers (see :func:`choose` and
+:func:`choose_phantom_correction`): the estimators whose simulated truth error
+is not distinguishable from the best one's (paired bootstrap over the
+simulations) are kept; among them the one that is no worse than PLUS's linear
+fit on both held-out figures, else the one nearest to it. The phantom
+correction ``auto`` (or ``on``) is the default only if its truth error is not
+distinguishably worse than ``off`` on both simulation families and its real
+held-out 2D and PRE3D are both no worse than linear. The run says whether
+that is the library's default.
 
     .venv/bin/python benchmarks/bench_estimators.py [--quick | --full] [--blocks 5]
-        [--registration-error] [--shared DIR]
+        [--shared DIR]
 
-``--quick`` (1 simulation per setting, about 1 min), default (3, about 3 min),
-``--full`` (6 per setting, with the registration-error column). Exit code 1
-when the library's default is not the estimator this run's evidence chooses;
-the per-simulation target of the default (mean error <= 0.04 mm) is reported
-with the simulations where it is missed.
+``--quick`` (1 simulation per setting, about 3 min), default (3, about 8 min),
+``--full`` (6 per setting, every estimator with the wrong registration). Exit code 1
+when the library's default (noise model or phantom correction) is not what this
+run's evidence chooses; the per-simulation target of the default (mean error
+<= 0.04 mm) is reported with the simulations where it is missed.
 """
 
 from __future__ import annotations
@@ -49,7 +60,7 @@ from uscal.calib.config import read_calibration_config
 from uscal.calib.detection import detect_sequence, segmentation_parameters_from_element
 from uscal.calib.metrics import mapped_point_errors
 from uscal.calib.nonlinear import split_image_to_probe
-from uscal.calib.nwire import DEFAULT_NOISE_MODEL, calibrate_nwire
+from uscal.calib.nwire import DEFAULT_NOISE_MODEL, DEFAULT_PHANTOM_CORRECTION, calibrate_nwire
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.phantoms.simulate import (
     perturbed_phantom_to_reference,
@@ -65,13 +76,27 @@ CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"
 ESTIMATORS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("linear", "PLUS affine fit (--method linear)", dict(method="linear")),
     ("besl", "Besl/Horn, seed thesis (--method besl)", dict(method="besl")),
-    ("independent", "all-wire LS (old default)", dict(noise_model="independent")),
-    ("frame", "GLS, per-frame in-plane shift", dict(noise_model="frame")),
-    ("pose", "GLS, per-frame 3D translation", dict(noise_model="pose")),
-    ("rigid", "GLS, per-frame rigid motion", dict(noise_model="rigid")),
-    ("rigid+phantom", "rigid, --refine-phantom", dict(noise_model="rigid", refine_phantom=True)),
+    ("independent", "all-wire LS (old default)", dict(noise_model="independent",
+                                                      refine_phantom="off")),
+    ("frame", "GLS, per-frame in-plane shift", dict(noise_model="frame", refine_phantom="off")),
+    ("pose", "GLS, per-frame 3D translation", dict(noise_model="pose", refine_phantom="off")),
+    ("rigid", "GLS, per-frame rigid motion", dict(noise_model="rigid", refine_phantom="off")),
+    ("rigid+phantom", "rigid, --phantom-correction on (always)",
+     dict(noise_model="rigid", refine_phantom="on")),
+    ("rigid+auto", "rigid, --phantom-correction auto (kept when it predicts held-out blocks)",
+     dict(noise_model="rigid", refine_phantom="auto")),
 )
 """(key, description, calibrate_nwire options) of every estimator compared."""
+
+PHANTOM_MODES = {"off": "rigid", "on": "rigid+phantom", "auto": "rigid+auto"}
+"""``refine_phantom`` mode of the default noise model -> its row in ESTIMATORS."""
+
+NOISE_CANDIDATES = ("linear", "besl", "independent", "frame", "pose", "rigid")
+"""The 8-parameter estimators (no phantom correction) among which the noise model is chosen."""
+
+REGISTRATION_ESTIMATORS = ("linear", "rigid", "rigid+phantom", "rigid+auto")
+"""Estimators also run with the stated PhantomToReference off by the config's error
+(all of them with ``--full``)."""
 
 Setting = tuple[str, tuple[int, int], tuple[float, float], tuple[float, float] | None]
 
@@ -114,6 +139,7 @@ class SimRun:
     errors_mm: dict[str, float] = field(default_factory=dict)
     registration_errors_mm: dict[str, float] = field(default_factory=dict)
     floor_mm: float = float("nan")
+    auto_kept: dict[str, str] = field(default_factory=dict)  # family -> fit auto kept
 
 
 def _calibrate(sequence, phantom, ph2r, fiducials, options) -> Any | None:
@@ -135,7 +161,7 @@ def _noise_free(capture) -> Any:
 
 
 def simulate_one(
-    setting_index: int, seed: int, registration_error_mm: float | None
+    setting_index: int, seed: int, registration_error_mm: float | None, every: bool = False
 ) -> SimRun:
     """Simulate, detect once, and calibrate with every estimator (truth error of each)."""
     label, size, spacing, fan = SETTINGS[setting_index]
@@ -157,13 +183,16 @@ def simulate_one(
     if registration_error_mm:
         wrong = perturbed_phantom_to_reference(g, error_mm=registration_error_mm, seed=seed)
     for key, _, options in ESTIMATORS:
-        for ph2r, out in ((g.phantom_to_reference, run.errors_mm),
-                          (wrong, run.registration_errors_mm)):
-            if ph2r is None:
+        for family, ph2r, out in (("exact", g.phantom_to_reference, run.errors_mm),
+                                  ("off", wrong, run.registration_errors_mm)):
+            if ph2r is None or (family == "off" and not every
+                                and key not in REGISTRATION_ESTIMATORS):
                 continue
             res = _calibrate(sequence, phantom, ph2r, fiducials, options)
             out[key] = (np.nan if res is None else
                         mapped_point_errors(res.image_to_probe, g.image_to_probe, size)["mean_mm"])
+            if key == "rigid+auto" and res is not None:
+                run.auto_kept[family] = res.refinement["phantom_correction"]["kept"]
     res = _calibrate(_noise_free(capture), phantom, g.phantom_to_reference, fiducials,
                      dict(noise_model=DEFAULT_NOISE_MODEL))
     if res is not None:
@@ -171,9 +200,11 @@ def simulate_one(
     return run
 
 
-def simulations(per_setting: int, registration_error_mm: float | None) -> list[SimRun]:
+def simulations(
+    per_setting: int, registration_error_mm: float | None, every: bool = False
+) -> list[SimRun]:
     jobs = [(i, k) for i in range(len(SETTINGS)) for k in range(per_setting)]
-    return [simulate_one(s, k, registration_error_mm)
+    return [simulate_one(s, k, registration_error_mm, every)
             for s, k in progress(jobs, total=len(jobs), desc="simulations")]
 
 
@@ -209,7 +240,12 @@ def print_truth_table(runs: list[SimRun]) -> None:
         print("  " + "; ".join(
             f"{k} {np.nanmean([r.registration_errors_mm[k] for r in runs]):.3f} "
             f"({np.nanmax([r.registration_errors_mm[k] for r in runs]):.3f})"
-            for k, _, _ in ESTIMATORS))
+            for k, _, _ in ESTIMATORS if k in runs[0].registration_errors_mm))
+    for family, what in (("exact", "exact PhantomToReference"), ("off", "PhantomToReference off")):
+        kept = [r.auto_kept[family] for r in runs if family in r.auto_kept]
+        if kept:
+            print(f"rigid+auto kept the correction in {kept.count('corrected')} of {len(kept)} "
+                  f"simulations with the {what}")
 
 
 def default_distribution(runs: list[SimRun], key: str) -> None:
@@ -257,6 +293,13 @@ def real_capture(plus: Path, blocks: int) -> dict[str, dict[str, float]]:
             "tilt": tilt_about_v_deg(res.fitted_image_to_probe),
             "time_s": time.perf_counter() - t,
         }
+        if key == "rigid+auto":
+            decision = res.refinement["phantom_correction"]
+            folds = [b.get("phantom_correction") for b in cv["per_block"]]
+            print(f"\nrigid+auto on all frames: kept the {decision['kept']} fit: "
+                  f"{decision['reason']}; held out (nested: decided again in each training "
+                  f"fold) the correction was kept in {folds.count('corrected')} of "
+                  f"{len(folds)} folds")
     print(f"\nB. real capture {CAPTURE} ({sequence.n_frames} frames), {blocks}-block contiguous "
           "cross-validation (held out); in-sample figures for reference only")
     head = (f"{'estimator':14s} {'used':>4s} | {'2D mm':>6s} {'px':>5s} {'PRE3D':>6s} | "
@@ -293,7 +336,7 @@ def choose(runs: list[SimRun], real: dict[str, dict[str, float]]) -> str:
        over linear (worst of the two figures). Ties: lower truth error.
     """
     rng = np.random.default_rng(0)
-    truth = {k: np.array([r.errors_mm[k] for r in runs]) for k, _, _ in ESTIMATORS}
+    truth = {k: np.array([r.errors_mm[k] for r in runs]) for k in NOISE_CANDIDATES}
     ok = np.all([np.isfinite(v) for v in truth.values()], axis=0)
     means = {k: float(v[ok].mean()) for k, v in truth.items()}
     best = min(means, key=means.get)
@@ -322,11 +365,58 @@ def choose(runs: list[SimRun], real: dict[str, dict[str, float]]) -> str:
           f"{lin['cv_2d_mm']:.3f} mm, PRE3D {r['cv_pre3d']:.3f} vs {lin['cv_pre3d']:.3f} mm: "
           + ("no worse than linear on both" if both else
              f"NOT no worse than linear on both (worst excess {excess(chosen):+.1%})"))
-    passing = [k for k in real if excess(k) <= 0.0 and k != "linear"]
+    passing = [k for k in NOISE_CANDIDATES if excess(k) <= 0.0 and k != "linear"]
     print("  estimators no worse than linear on both held-out figures: "
           + (", ".join(f"{k} (truth {means[k]:.3f} mm)" for k in passing) or "none"))
     library = DEFAULT_NOISE_MODEL
     print(f"library default (uscal nwire): noise model {library!r} -> "
+          + ("matches" if chosen == library else "DIFFERS from this run's choice"))
+    return chosen
+
+
+def choose_phantom_correction(runs: list[SimRun], real: dict[str, dict[str, float]]) -> str:
+    """The default ``refine_phantom`` mode of the default fit, derived from the figures above.
+
+    ``auto`` or ``on`` is the default only when, against ``off`` (the same noise
+    model without the correction), its truth error is not distinguishably worse
+    (the 95% paired-bootstrap interval of the difference includes or lies below 0)
+    on the simulations with the exact PhantomToReference and on those with it off
+    by the stated error, and its held-out 2D and PRE3D on the real capture (nested
+    for ``auto``) are both no worse than PLUS's linear fit. ``auto`` is tried first
+    (it reduces to ``off`` when the correction does not predict); else ``off``.
+    """
+    rng = np.random.default_rng(1)
+    lin, base = real["linear"], PHANTOM_MODES["off"]
+    print(f"\nD. phantom correction of the default fit ({base}): off / on / auto")
+    chosen = "off"
+    for mode in ("auto", "on"):
+        key, reasons = PHANTOM_MODES[mode], []
+        for family, what in (("errors_mm", "exact"), ("registration_errors_mm", "off")):
+            a = np.array([getattr(r, family).get(key, np.nan) for r in runs])
+            b = np.array([getattr(r, family).get(base, np.nan) for r in runs])
+            ok = np.isfinite(a) & np.isfinite(b)
+            if not ok.any():
+                reasons.append(f"no simulations with the PhantomToReference {what}")
+                continue
+            lo, hi = _paired_ci(a[ok] - b[ok], rng)
+            worse = lo > 0.0
+            print(f"  {mode:4s} truth, PhantomToReference {what:5s}: mean {a[ok].mean():.4f} mm "
+                  f"vs off {b[ok].mean():.4f}, difference 95% interval [{lo:+.4f}, {hi:+.4f}]"
+                  f" -> {'WORSE' if worse else 'no worse'}")
+            reasons += [f"truth worse with the PhantomToReference {what}"] if worse else []
+        r = real[key]
+        for fig, name in (("cv_2d_mm", "2D"), ("cv_pre3d", "PRE3D")):
+            if r[fig] > lin[fig]:
+                reasons.append(f"held-out {name} {r[fig]:.3f} > linear {lin[fig]:.3f} mm")
+        print(f"  {mode:4s} real held out 2D {r['cv_2d_mm']:.3f} / PRE3D {r['cv_pre3d']:.3f} mm "
+              f"(linear {lin['cv_2d_mm']:.3f} / {lin['cv_pre3d']:.3f}); off "
+              f"{real[base]['cv_2d_mm']:.3f} / {real[base]['cv_pre3d']:.3f} -> "
+              + ("; ".join(reasons) if reasons else "meets every condition"))
+        if not reasons:
+            chosen = mode
+            break
+    library = DEFAULT_PHANTOM_CORRECTION
+    print(f"default phantom correction: {chosen}; library default (uscal nwire): {library!r} -> "
           + ("matches" if chosen == library else "DIFFERS from this run's choice"))
     return chosen
 
@@ -341,26 +431,23 @@ def main() -> int:
     size.add_argument("--full", action="store_true",
                       help="6 simulations per setting, with the registration-error column")
     parser.add_argument("--blocks", type=int, default=5, help="cross-validation blocks (K)")
-    parser.add_argument("--registration-error", action="store_true",
-                        help="also calibrate every capture with a PhantomToReference off by the "
-                             "config's stated error")
     parser.add_argument("--shared", type=Path, help="the shared data folder (default ../shared)")
     args = parser.parse_args()
     logging.getLogger("uscal").setLevel(logging.ERROR)  # the affine fit's shear warnings
     plus = PLUS_DIR if args.shared is None else args.shared / "data" / "plus"
     per_setting = 1 if args.quick else 6 if args.full else 3
-    reg = None
-    if args.registration_error or args.full:
-        reg = float(read_calibration_config(plus / CONFIG).phantom_to_reference_error_mm or 0.66)
+    reg = float(read_calibration_config(plus / CONFIG).phantom_to_reference_error_mm or 0.66)
     start = time.perf_counter()
-    runs = simulations(per_setting, reg)
+    runs = simulations(per_setting, reg, every=args.full)
     print_truth_table(runs)
     real = real_capture(plus, args.blocks)
     chosen = choose(runs, real)
+    correction = choose_phantom_correction(runs, real)
     for key in dict.fromkeys((DEFAULT_NOISE_MODEL, chosen)):
         default_distribution(runs, key)
     print(f"({time.perf_counter() - start:.0f} s)")
-    return 0 if chosen == DEFAULT_NOISE_MODEL else 1
+    agree = chosen == DEFAULT_NOISE_MODEL and correction == DEFAULT_PHANTOM_CORRECTION
+    return 0 if agree else 1
 
 
 if __name__ == "__main__":
