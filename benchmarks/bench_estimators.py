@@ -124,6 +124,9 @@ poses of the same captures, the part of the error that comes from the dots alone
 is the tracker's marker noise, which every frame carries once and which averages out only
 as 1 / sqrt(frames)."""
 
+STATED_ERROR_MM = 0.66
+"""The shared config's PhantomToReference Error (0.660751 mm), as the simulations state it."""
+
 TARGET_MM = 0.04
 """Target of the default: mean mapped-point error per simulation (issue "Field robustness")."""
 
@@ -140,6 +143,7 @@ class SimRun:
     registration_errors_mm: dict[str, float] = field(default_factory=dict)
     floor_mm: float = float("nan")
     auto_kept: dict[str, str] = field(default_factory=dict)  # family -> fit auto kept
+    correction_mm: dict[str, float] = field(default_factory=dict)  # family -> size it estimated
 
 
 def _calibrate(sequence, phantom, ph2r, fiducials, options) -> Any | None:
@@ -188,11 +192,16 @@ def simulate_one(
             if ph2r is None or (family == "off" and not every
                                 and key not in REGISTRATION_ESTIMATORS):
                 continue
-            res = _calibrate(sequence, phantom, ph2r, fiducials, options)
+            stated = {} if key != "rigid+auto" else dict(
+                phantom_to_reference_error_mm=registration_error_mm or STATED_ERROR_MM)
+            res = _calibrate(sequence, phantom, ph2r, fiducials, {**options, **stated})
             out[key] = (np.nan if res is None else
                         mapped_point_errors(res.image_to_probe, g.image_to_probe, size)["mean_mm"])
             if key == "rigid+auto" and res is not None:
-                run.auto_kept[family] = res.refinement["phantom_correction"]["kept"]
+                decision = res.refinement["phantom_correction"]
+                run.auto_kept[family] = decision["kept"]
+                corrected = decision.get("candidates", {}).get("corrected", {})
+                run.correction_mm[family] = corrected.get("correction_rms_mm", np.nan)
     res = _calibrate(_noise_free(capture), phantom, g.phantom_to_reference, fiducials,
                      dict(noise_model=DEFAULT_NOISE_MODEL))
     if res is not None:
@@ -243,9 +252,11 @@ def print_truth_table(runs: list[SimRun]) -> None:
             for k, _, _ in ESTIMATORS if k in runs[0].registration_errors_mm))
     for family, what in (("exact", "exact PhantomToReference"), ("off", "PhantomToReference off")):
         kept = [r.auto_kept[family] for r in runs if family in r.auto_kept]
+        size = np.array([r.correction_mm.get(family, np.nan) for r in runs])
         if kept:
             print(f"rigid+auto kept the correction in {kept.count('corrected')} of {len(kept)} "
-                  f"simulations with the {what}")
+                  f"simulations with the {what}; the correction it estimated moves the wires "
+                  f"by {np.nanmedian(size):.2f} mm RMS (median), {np.nanmax(size):.2f} max")
 
 
 def default_distribution(runs: list[SimRun], key: str) -> None:
@@ -283,8 +294,10 @@ def real_capture(plus: Path, blocks: int) -> dict[str, dict[str, float]]:
     rows: dict[str, dict[str, float]] = {}
     for key, _, options in progress(ESTIMATORS, total=len(ESTIMATORS), desc="real capture"):
         t = time.perf_counter()
+        stated = {} if key != "rigid+auto" else dict(
+            phantom_to_reference_error_mm=config.phantom_to_reference_error_mm)
         res = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
-                              fiducials=fiducials, cross_validate=blocks, **options)
+                              fiducials=fiducials, cross_validate=blocks, **options, **stated)
         c, cv = res.calibration, res.cross_validation
         rows[key] = {
             "used": c.used, "2d_mm": c.reprojection.rms_mm, "2d_px": c.reprojection.rms_px,

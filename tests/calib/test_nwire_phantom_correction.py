@@ -17,7 +17,12 @@ from calib_helpers import sequence_of
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.metrics import mapped_point_errors
-from uscal.calib.nwire import DECISION_MARGIN, MIN_DECISION_FRAMES, calibrate_nwire
+from uscal.calib.nwire import (
+    DECISION_MARGIN,
+    MAX_CORRECTION_RATIO,
+    MIN_DECISION_FRAMES,
+    calibrate_nwire,
+)
 from uscal.cli import main
 from uscal.phantoms.simulate import perturbed_phantom_to_reference, simulate_nwire_geometry
 from uscal.trackers.io import write_sequence
@@ -69,7 +74,8 @@ def test_auto_keeps_the_uncorrected_fit_when_the_phantom_is_exact(sim, fcal20_de
 def test_auto_keeps_the_correction_when_the_phantom_is_off(sim, fcal20_definition):
     wrong = perturbed_phantom_to_reference(sim, error_mm=STATED_ERROR_MM, seed=3)
     seq, pts = sequence_of(sim), _points(sim)
-    auto = calibrate_nwire(seq, fcal20_definition, wrong, fiducials=pts, refine_phantom="auto")
+    auto = calibrate_nwire(seq, fcal20_definition, wrong, fiducials=pts, refine_phantom="auto",
+                           phantom_to_reference_error_mm=STATED_ERROR_MM)
     off = calibrate_nwire(seq, fcal20_definition, wrong, fiducials=pts, refine_phantom="off")
     d = auto.refinement["phantom_correction"]
     assert d["kept"] == "corrected", d["reason"]
@@ -86,6 +92,37 @@ def test_auto_keeps_the_correction_when_the_phantom_is_off(sim, fcal20_definitio
     assert block["kept"] == "corrected" and block["blocks"] == 5
     assert set(block["candidates"]) == {"uncorrected", "corrected"}
     assert len(block["candidates"]["corrected"]["per_block_pre3d_mean_mm"]) == 5
+    # the correction it found is of the size of the simulated error, within the 3x bound
+    size = block["candidates"]["corrected"]["correction_rms_mm"]
+    assert 0.3 < size < MAX_CORRECTION_RATIO * STATED_ERROR_MM
+    assert block["stated_error_mm"] == STATED_ERROR_MM
+    # stated 10x smaller, the same correction is not a registration error the config could have
+    strict = calibrate_nwire(seq, fcal20_definition, wrong, fiducials=pts, refine_phantom="auto",
+                             phantom_to_reference_error_mm=size / (MAX_CORRECTION_RATIO + 1))
+    d = strict.refinement["phantom_correction"]
+    assert d["kept"] == "uncorrected" and "trades with ImageToProbe" in d["reason"]
+    np.testing.assert_array_equal(strict.image_to_probe, off.image_to_probe)
+
+
+def test_auto_on_the_real_capture_refuses_an_implausible_correction(plus_dir):
+    # held out, the correction lowers both figures (0.497 -> 0.398 mm 2D, 0.600 -> 0.451 mm
+    # PRE3D), but only by moving PhantomToReference ~7 mm against 0.66 mm stated, and
+    # ImageToProbe with it (docs/nwire.md): auto keeps the uncorrected fit, and says why
+    from uscal.calib.config import read_calibration_config
+    from uscal.trackers.io import read_sequence
+
+    config = read_calibration_config(plus_dir / "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml")
+    sequence = read_sequence(plus_dir / "fCal_Test_Calibration_3NWires_fCal2.0.igs.mha")
+    res = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
+                          segmentation=config.segmentation, refine_phantom="auto",
+                          phantom_to_reference_error_mm=config.phantom_to_reference_error_mm)
+    d = res.refinement["phantom_correction"]
+    assert d["kept"] == "uncorrected" and "trades with ImageToProbe" in d["reason"]
+    on, off = d["candidates"]["corrected"], d["candidates"]["uncorrected"]
+    assert on["correction_rms_mm"] > MAX_CORRECTION_RATIO * config.phantom_to_reference_error_mm
+    for figure in ("reprojection2d_rms_mm", "pre3d_mean_mm"):  # what the held-out test alone sees
+        assert on[figure] < (1.0 - DECISION_MARGIN) * off[figure]
+    np.testing.assert_array_equal(res.phantom_to_reference, config.phantom_to_reference)
 
 
 def test_nested_cross_validation_decides_in_each_fold(sim, fcal20_definition):
@@ -130,6 +167,8 @@ def test_modes_and_other_methods(sim, fcal20_definition):
     assert linear.refinement is None and linear.to_dict()["refinement"] is None
     with pytest.raises(InputError, match="need the nonlinear method"):
         calibrate_nwire(*args, fiducials=sim.points_px, method="linear", refine_phantom="on")
+    with pytest.raises(InputError, match="phantom_to_reference_error_mm must be > 0"):
+        calibrate_nwire(*args, fiducials=sim.points_px, phantom_to_reference_error_mm=-1.0)
     legacy = calibrate_nwire(*args, fiducials=sim.points_px, refine_phantom=True)
     assert legacy.refinement["phantom_correction"]["mode"] == "on"
 

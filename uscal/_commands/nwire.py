@@ -249,6 +249,7 @@ def run(args: argparse.Namespace) -> int:
         isotropic=args.isotropic,
         estimate_lag=args.estimate_lag,
         refine_phantom=_phantom_correction(args),
+        phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
         tracker_lag_s=args.tracker_lag,
         noise_model=args.noise_model,
         speed_of_sound_m_per_s=args.speed_of_sound,

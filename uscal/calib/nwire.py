@@ -100,6 +100,13 @@ On simulations with the exact PhantomToReference the two candidates' held-out fi
 differ by -4 % to +9 % (the correction only fits noise); with it 0.66 mm off, by -20 %
 to -40 % (``benchmarks/bench_estimators.py``, ``docs/nwire.md``)."""
 
+MAX_CORRECTION_RATIO = 3.0
+"""Largest PhantomToReference correction ``refine_phantom="auto"`` accepts, as a multiple of
+the stated registration error (RMS displacement of the wire end points, the measure of
+:func:`uscal.phantoms.simulate.perturbed_phantom_to_reference`). A larger one is not a
+registration error the config could have: the correction is trading with ImageToProbe
+(the held-out blocks of one session cannot see that trade), so the uncorrected fit is kept."""
+
 MIN_DECISION_FRAMES = 30
 """Fewest segmented frames on which ``refine_phantom="auto"`` cross-validates (6 per block
 of :data:`DECISION_BLOCKS`); on fewer it keeps the uncorrected fit and says so."""
@@ -670,6 +677,7 @@ def _fit(
     *,
     refine_phantom: str,
     pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+    stated_error_mm: float | None = None,
     **options: Any,
 ) -> tuple[_Fit, dict[str, Any] | None]:
     """The calibration on ``mask``'s frames with the phantom-correction mode resolved.
@@ -687,7 +695,8 @@ def _fit(
                                                                         "not estimated")
         return fit, {"mode": refine_phantom, "kept": kept, "reason": reason}
     return _decide_phantom_correction(capture, mask, phantom, phantom_to_reference,
-                                      pose_track=pose_track, **options)
+                                      pose_track=pose_track, stated_error_mm=stated_error_mm,
+                                      **options)
 
 
 def _held_out(cv: dict[str, Any]) -> dict[str, Any]:
@@ -700,6 +709,17 @@ def _held_out(cv: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def correction_rms_mm(correction: NDArray[np.float64], phantom: PhantomDefinition) -> float:
+    """RMS displacement (mm) of the phantom's wire end points by a rigid correction.
+
+    ``correction`` acts in the Phantom frame (PhantomToReference @ correction), as
+    the ``phantom_correction`` of :class:`uscal.calib.nonlinear.NonlinearSolution`.
+    """
+    ends = np.array([p for w in phantom.wires for p in (w.front_mm, w.back_mm)])
+    moved = ends @ correction[:3, :3].T + correction[:3, 3]
+    return float(np.sqrt(np.mean(np.sum((moved - ends) ** 2, axis=1))))
+
+
 def _decide_phantom_correction(
     capture: _Capture,
     mask: NDArray[np.bool_],
@@ -707,6 +727,7 @@ def _decide_phantom_correction(
     phantom_to_reference: NDArray[np.float64],
     *,
     pose_track: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]],
+    stated_error_mm: float | None = None,
     **options: Any,
 ) -> tuple[_Fit, dict[str, Any]]:
     """``refine_phantom="auto"``: keep the PhantomToReference correction only if it predicts.
@@ -714,9 +735,11 @@ def _decide_phantom_correction(
     Both candidates (without and with the correction) are cross-validated over
     :data:`DECISION_BLOCKS` contiguous blocks of ``mask``'s frames; the corrected
     one is kept only when it lowers both the held-out 2D RMS and the held-out PRE3D
-    mean by more than :data:`DECISION_MARGIN` (relative). A correction the frames
+    mean by more than :data:`DECISION_MARGIN` (relative), lower in most blocks on
+    both, and no larger than :data:`MAX_CORRECTION_RATIO` times ``stated_error_mm``
+    (the config's PhantomToReference Error, when known). A correction the frames
     do not determine (the solver's conditioning check refuses it, on all frames or
-    in a fold) keeps the uncorrected fit, with that reason.
+    in a fold, or it is implausibly large) keeps the uncorrected fit, with that reason.
     """
     args = (capture, mask, phantom, phantom_to_reference)
     plain = _solve(*args, pose_track=pose_track, refine_phantom=False, **options)
@@ -739,7 +762,11 @@ def _decide_phantom_correction(
     cv_off = _cross_validate(*cv_args, plain.image_to_probe, pose_track, mask=mask,
                              quiet=True, refine_phantom="off", **options)
     off, on = _held_out(cv_off), _held_out(cv_on)
+    assert corrected.solution is not None
+    size_mm = correction_rms_mm(corrected.solution.phantom_correction, phantom)
+    on["correction_rms_mm"] = size_mm
     record["candidates"] = {"uncorrected": off, "corrected": on}
+    record["stated_error_mm"] = stated_error_mm
     gain_2d = 1.0 - on["reprojection2d_rms_mm"] / off["reprojection2d_rms_mm"]
     gain_3d = 1.0 - on["pre3d_mean_mm"] / off["pre3d_mean_mm"]
     figures = (f"held-out 2D {off['reprojection2d_rms_mm']:.3f} -> "
@@ -750,6 +777,12 @@ def _decide_phantom_correction(
             for f in ("reprojection2d_rms_mm", "pre3d_mean_mm")]
     tested = len(off["per_block_pre3d_mean_mm"])
     figures += f"; lower in {wins[0]} and {wins[1]} of {tested} blocks"
+    if stated_error_mm is not None and size_mm > MAX_CORRECTION_RATIO * stated_error_mm:
+        record["reason"] = (
+            f"the correction moves the wires by {size_mm:.2f} mm RMS, more than "
+            f"{MAX_CORRECTION_RATIO:g} x the stated registration error ({stated_error_mm:.2f} "
+            f"mm): it trades with ImageToProbe, which held-out blocks cannot see ({figures})")
+        return plain, record
     if min(gain_2d, gain_3d) > DECISION_MARGIN and 2 * min(wins) > tested:
         record["kept"] = "corrected"
         record["reason"] = (f"the correction predicts better on held-out blocks ({figures}, "
@@ -772,6 +805,7 @@ def calibrate_nwire(
     isotropic: bool = False,
     estimate_lag: bool = False,
     refine_phantom: bool | Literal["auto", "on", "off"] = DEFAULT_PHANTOM_CORRECTION,
+    phantom_to_reference_error_mm: float | None = None,
     tracker_lag_s: float = 0.0,
     noise_model: Literal["rigid", "pose", "frame", "independent"] | None = None,
     speed_of_sound_m_per_s: float = 1540.0,
@@ -814,6 +848,10 @@ def calibrate_nwire(
         ``cross_validate`` it is made again inside each training fold (nested).
         Default :data:`DEFAULT_PHANTOM_CORRECTION`. Other methods: ``"auto"``
         means ``"off"``.
+    phantom_to_reference_error_mm : float, optional
+        The stated error of PhantomToReference (the config's ``Error``), mm:
+        ``"auto"`` refuses a correction larger than :data:`MAX_CORRECTION_RATIO`
+        times it (RMS displacement of the wire end points).
     tracker_lag_s : float
         Known lag (or the starting value when estimating it), s.
     noise_model : {"rigid", "pose", "frame", "independent"}, optional
@@ -866,6 +904,9 @@ def calibrate_nwire(
         raise InputError(
             f"--estimate-lag and --refine-phantom need the nonlinear method, not {method}"
         )
+    err = phantom_to_reference_error_mm
+    if err is not None and not (np.isfinite(err) and err > 0.0):
+        raise InputError(f"phantom_to_reference_error_mm must be > 0 mm, got {err}")
     if cross_validate is not None and cross_validate < 2:
         raise InputError(f"cross_validate must be at least 2 blocks, got {cross_validate}")
     where = sequence.source or "calibration capture"
@@ -879,6 +920,7 @@ def calibrate_nwire(
         refine_phantom=refine_phantom,
         tracker_lag_s=float(tracker_lag_s),
         noise_model=noise_model,
+        stated_error_mm=phantom_to_reference_error_mm,
     )
     fit, decision = _fit(capture, capture.segmented, phantom, ph2r, pose_track=pose_track,
                          **options)
