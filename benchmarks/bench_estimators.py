@@ -144,6 +144,7 @@ class SimRun:
     floor_mm: float = float("nan")
     auto_kept: dict[str, str] = field(default_factory=dict)  # family -> fit auto kept
     correction_mm: dict[str, float] = field(default_factory=dict)  # family -> size it estimated
+    auto_reason: dict[str, str] = field(default_factory=dict)
 
 
 def _calibrate(sequence, phantom, ph2r, fiducials, options) -> Any | None:
@@ -200,6 +201,7 @@ def simulate_one(
             if key == "rigid+auto" and res is not None:
                 decision = res.refinement["phantom_correction"]
                 run.auto_kept[family] = decision["kept"]
+                run.auto_reason[family] = decision["reason"]
                 corrected = decision.get("candidates", {}).get("corrected", {})
                 run.correction_mm[family] = corrected.get("correction_rms_mm", np.nan)
     res = _calibrate(_noise_free(capture), phantom, g.phantom_to_reference, fiducials,
@@ -257,6 +259,11 @@ def print_truth_table(runs: list[SimRun]) -> None:
             print(f"rigid+auto kept the correction in {kept.count('corrected')} of {len(kept)} "
                   f"simulations with the {what}; the correction it estimated moves the wires "
                   f"by {np.nanmedian(size):.2f} mm RMS (median), {np.nanmax(size):.2f} max")
+        expected = "uncorrected" if family == "exact" else "corrected"
+        for r in runs:
+            if r.auto_kept.get(family, expected) != expected:
+                print(f"  {r.setting} {r.noise_mm:g} mm {r.frames} fr: kept the "
+                      f"{r.auto_kept[family]} fit: {r.auto_reason[family]}")
 
 
 def default_distribution(runs: list[SimRun], key: str) -> None:
