@@ -95,10 +95,12 @@ DECISION_BLOCKS = 5
 
 DECISION_MARGIN = 0.05
 """Relative margin of ``refine_phantom="auto"``: the correction is kept only when it
-lowers both the held-out 2D RMS and the held-out PRE3D mean by more than this fraction.
-On simulations with the exact PhantomToReference the two candidates' held-out figures
-differ by -4 % to +9 % (the correction only fits noise); with it 0.66 mm off, by -20 %
-to -40 % (``benchmarks/bench_estimators.py``, ``docs/nwire.md``)."""
+lowers both the held-out 2D RMS and the held-out PRE3D mean by more than this fraction
+(and in most blocks). With the exact PhantomToReference the correction only fits noise:
+on 7 simulations its held-out figures changed by -0.8 % to +9 % and it was kept in none
+of 21; with a PhantomToReference 0.66 mm off it lowered them by 15-52 % in 7 of 7 (seed 0),
+but by less than the margin in 9 of 21 (errors ImageToProbe absorbs;
+``benchmarks/bench_estimators.py``, ``docs/nwire.md``)."""
 
 MAX_CORRECTION_RATIO = 3.0
 """Largest PhantomToReference correction ``refine_phantom="auto"`` accepts, as a multiple of
