@@ -181,3 +181,20 @@ def test_info_warns_about_non_monotonic_timestamps(
         "NOT strictly increasing" in out
         and "warning: 1 timestamps go back in time (first at frame 2)" in out
     )
+
+
+def test_convert_never_replaces_the_data_file_it_reads(
+    real_capture_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # a.mhd keeps its pixels in b.zraw: writing b.mhd (+ b.zraw) would replace them
+    assert main(["convert", str(real_capture_path), str(tmp_path / "a.mhd"), "--frames", "0:3"]) == 0
+    (tmp_path / "a.zraw").rename(tmp_path / "b.zraw")
+    header = (tmp_path / "a.mhd").read_text("latin-1").replace(
+        "ElementDataFile = a.zraw", "ElementDataFile = b.zraw"
+    )
+    (tmp_path / "a.mhd").write_text(header, "latin-1")
+    capsys.readouterr()
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    assert main(["convert", str(tmp_path / "a.mhd"), str(tmp_path / "b.mhd")]) == 2
+    _one_line_error(capsys.readouterr().err, f"{tmp_path / 'b.zraw'}: is also an input")
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before

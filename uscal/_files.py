@@ -496,6 +496,18 @@ def all_or_nothing(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def declare_input(path: PathLike) -> None:
+    """Declare a file the run reads beyond its command line (a header's detached data file).
+
+    Inside a transaction no output of the run may then be that file: ``uscal
+    convert a.mhd b.mhd``, whose ``a.mhd`` keeps its pixels in ``b.zraw``, is
+    refused instead of replacing the pixels it reads. Outside one it does nothing.
+    """
+    active = _ACTIVE.get()
+    if active is not None:
+        active.add_input(path)
+
+
 def final_path(path: PathLike) -> Path:
     """``path`` as it will be named once the active transaction commits (for messages)."""
     active = _ACTIVE.get()

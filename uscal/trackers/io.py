@@ -54,7 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import SequenceFormatError
-from uscal._files import all_or_nothing, atomic_output
+from uscal._files import all_or_nothing, atomic_output, declare_input
 from uscal.trackers import _metaio
 from uscal.trackers._rigid import project_rigid
 from uscal.trackers.formats import sequence_format, sequence_suffixes
@@ -257,6 +257,7 @@ def _read_data_file(
         path, layout.data_file, source, allow_external=allow_external
     )
     _metaio.check_regular_file(data_path, source, f"the data file {layout.data_file}")
+    declare_input(data_path)
     try:
         data_handle = open(data_path, "rb")
     except OSError as exc:
