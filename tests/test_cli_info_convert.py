@@ -187,7 +187,8 @@ def test_convert_never_replaces_the_data_file_it_reads(
     real_capture_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     # a.mhd keeps its pixels in b.zraw: writing b.mhd (+ b.zraw) would replace them
-    assert main(["convert", str(real_capture_path), str(tmp_path / "a.mhd"), "--frames", "0:3"]) == 0
+    first = tmp_path / "a.mhd"
+    assert main(["convert", str(real_capture_path), str(first), "--frames", "0:3"]) == 0
     (tmp_path / "a.zraw").rename(tmp_path / "b.zraw")
     header = (tmp_path / "a.mhd").read_text("latin-1").replace(
         "ElementDataFile = a.zraw", "ElementDataFile = b.zraw"
