@@ -20,7 +20,7 @@ Prints three tables:
    PLUS's where both segment (largest and median, px), how the frames were
    labelled, which pixel spacing was kept, with PLUS's rule (the approximate
    spacing only), and what the spacing rule keeps when the estimate is 12 % off.
-3. Simulated captures (``uscal.phantoms.simulate``, B-mode renderer) of
+3. Simulated captures (``uscal.simulate.nwire``, B-mode renderer) of
    other image sizes, spacings and a probe turned round: frames segmented and
    the distance of the detected dots from the true crossings (median, 95th
    percentile, max, px).
@@ -62,7 +62,7 @@ from uscal.calib.detection import (
 from uscal.calib.dots_io import read_plus_segmentation_baseline
 from uscal.calib.nwire import calibrate_nwire
 from uscal.phantoms.plus_xml import read_phantom_definition
-from uscal.phantoms.simulate import segmentation_attributes, simulate_nwire_capture
+from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture
 from uscal.trackers.io import read_sequence
 
 REPO = Path(__file__).resolve().parents[1]

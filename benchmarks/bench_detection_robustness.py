@@ -46,7 +46,7 @@ from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.phantoms.model import PhantomDefinition
 from uscal.phantoms.plus_xml import read_phantom_definition
-from uscal.phantoms.simulate import device_set_config, simulate_nwire_capture
+from uscal.simulate.nwire import device_set_config, simulate_nwire_capture
 
 SIZES = {  # image size -> square spacing (mm/px) that holds the phantom
     (320, 240): 0.2,

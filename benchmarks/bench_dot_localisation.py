@@ -27,7 +27,7 @@ captures (known dots), the dot error against the truth (median / p95 px, mean
 offset, and the median distance once that mean offset is removed: the part
 a calibration cannot absorb) and the calibration's mean mapped-point error
 against the truth. The simulator places each echo so that its processed-image
-centroid is on the wire (``uscal.phantoms._bmode``), so a method that finds
+centroid is on the wire (``uscal.simulate.bmode``), so a method that finds
 the echo elsewhere by a constant offset shows it in the raw error and the
 mapped error, not in the centred one.
 
@@ -54,7 +54,7 @@ from uscal.calib.detection import (
 from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
-from uscal.phantoms.simulate import device_set_config, simulate_nwire_capture
+from uscal.simulate.nwire import device_set_config, simulate_nwire_capture
 from uscal.trackers.io import read_sequence
 
 PLUS = Path(__file__).resolve().parents[2] / "shared" / "data" / "plus"

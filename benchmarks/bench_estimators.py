@@ -2,7 +2,7 @@
 
 Every estimator of ImageToProbe (rotation, translation, sx, sy) is compared on
 
-A. simulated captures with known truth (:func:`uscal.phantoms.simulate.simulate_nwire_capture`:
+A. simulated captures with known truth (:func:`uscal.simulate.nwire.simulate_nwire_capture`:
    rendered B-mode frames, uscal's own detection, marker noise on both tools):
    a grid of image sizes and pixel spacings (square and anisotropic), linear
    probes and convex (curvilinear) fans, marker noise 0.1-0.2 mm and 80-150
@@ -62,7 +62,7 @@ from uscal.calib.metrics import mapped_point_errors
 from uscal.calib.nonlinear import split_image_to_probe
 from uscal.calib.nwire import DEFAULT_NOISE_MODEL, DEFAULT_PHANTOM_CORRECTION, calibrate_nwire
 from uscal.phantoms.builtin import builtin_phantom
-from uscal.phantoms.simulate import (
+from uscal.simulate.nwire import (
     perturbed_phantom_to_reference,
     segmentation_attributes,
     simulate_nwire_capture,

@@ -1,7 +1,7 @@
 """Landmark placement and the choice of the stylus tip, on simulated touches with a wandering tip.
 
 A divot is a cone: a tip that slides or rolls in it while the shaft swings
-does not pivot about one point (``uscal.calib.stylus_sim.DivotWander``). The
+does not pivot about one point (``uscal.simulate.stylus.DivotWander``). The
 simulated sessions touch every landmark of the phantom for 4 s with a 40 degree
 swing, 20 Hz, tracker noise per axis on both markers (orientation noise
 noise / 250 mm rad), each touch 0.1 mm (per axis) from its landmark, and the
@@ -44,9 +44,9 @@ from uscal.calib.phantom_registration import (
     RegistrationOptions,
     register_phantom,
 )
-from uscal.calib.stylus_sim import DivotWander, StylusRecording, simulate_landmark_recording
 from uscal.calib.validation import phantom_to_reference_error
 from uscal.phantoms.builtin import builtin_phantom
+from uscal.simulate.stylus import DivotWander, StylusRecording, simulate_landmark_recording
 
 WANDERS: dict[str, DivotWander | None] = {
     "none (apex)": None,

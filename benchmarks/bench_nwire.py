@@ -10,7 +10,7 @@ along/across-wire split, and the same figures held out by K-fold
 cross-validation over contiguous time blocks. Then the wall time of the
 default command (start-up, reading, detection, solving, JSON).
 
-Simulated captures (B-mode rendered by :mod:`uscal.phantoms.simulate`, other
+Simulated captures (B-mode rendered by :mod:`uscal.simulate.nwire`, other
 image sizes, spacings and poses; tracker noise 0.15 mm): error of mapped image
 points against the truth over the 9 x 9 grid of pixel centres, default method,
 dots from uscal's own detection. The choice of the default estimator (by truth
@@ -36,7 +36,7 @@ from uscal.calib.config import read_calibration_config
 from uscal.calib.detection import detect_sequence, segmentation_parameters_from_element
 from uscal.calib.metrics import mapped_point_errors
 from uscal.calib.nwire import DEFAULT_NOISE_MODEL, calibrate_nwire
-from uscal.phantoms.simulate import segmentation_attributes, simulate_nwire_capture
+from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture
 from uscal.trackers.io import read_sequence
 
 REPO = Path(__file__).resolve().parents[1]

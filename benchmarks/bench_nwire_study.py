@@ -481,7 +481,7 @@ def simulated_truth(plus: Path, seeds: int) -> None:
 
     from uscal.calib.detection import segmentation_parameters_from_element
     from uscal.calib.metrics import mapped_point_errors
-    from uscal.phantoms.simulate import segmentation_attributes, simulate_nwire_capture
+    from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture
 
     config = read_calibration_config(plus / CONFIG)
     error_mm = float(config.phantom_to_reference_error_mm or 0.0)

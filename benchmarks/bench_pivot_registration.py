@@ -30,9 +30,9 @@ import numpy as np
 
 from uscal.calib.phantom_registration import register_phantom
 from uscal.calib.pivot import calibrate_pivot
-from uscal.calib.stylus_sim import simulate_landmark_recording, simulate_pivot_recording
 from uscal.calib.validation import phantom_to_reference_error as volume_error
 from uscal.phantoms.builtin import builtin_phantom
+from uscal.simulate.stylus import simulate_landmark_recording, simulate_pivot_recording
 
 
 def stats(values: list[float]) -> str:

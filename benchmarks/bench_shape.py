@@ -38,13 +38,13 @@ from uscal.calib.result_io import CalibrationChain
 from uscal.shape.cmm import compare, hausdorff, thesis_cmm_points
 from uscal.shape.reconstruct import reconstruct
 from uscal.shape.segmentation import SegmentationOptions, measure_cross_section
-from uscal.shape.simulate import (
+from uscal.shape.tracking import make_tracker, track_images
+from uscal.simulate.catheter import (
     THESIS_INSERTION_PX,
     simulate_tracked_sweep,
     thesis_configuration,
     thesis_noise,
 )
-from uscal.shape.tracking import make_tracker, track_images
 from uscal.trackers.io import write_sequence
 
 THESIS_TABLE3 = {  # (Hausdorff px, RMSE px) per catheter 1..3

@@ -22,7 +22,7 @@ from uscal.calib.detection import segmentation_parameters_from_element
 from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
-from uscal.phantoms.simulate import segmentation_attributes, simulate_nwire_capture
+from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture
 
 NOISES_MM = (0.0, 0.05, 0.1, 0.15, 0.25)
 FRAMES = (25, 50, 100, 150, 200, 300)

@@ -20,7 +20,7 @@ from uscal.calib.detection import detect_sequence, segmentation_parameters_from_
 from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
-from uscal.phantoms.simulate import device_set_config, simulate_nwire_capture
+from uscal.simulate.nwire import device_set_config, simulate_nwire_capture
 
 GEOMETRIES = (
     ((820, 616), (0.0803, 0.0745)),  # the PLUS fCal 2.0 capture

@@ -6,9 +6,9 @@ at three noise levels:
 - `uscal temporal`: a video-only water-tank recording (11.5 frames/s like
   PLUS's test data, 96 x 80 px, 0.6 mm/px, speckle-like image noise) and a
   tracker-only stream (50 Hz, position noise, timestamp jitter on both),
-  :mod:`uscal.calib.temporal_sim`; target: within 2 ms;
+  :mod:`uscal.simulate.water_tank`; target: within 2 ms;
 - `uscal nwire --estimate-lag`: a freehand fCal 2.0 sweep
-  (:mod:`uscal.phantoms.simulate`, 200 frames at 10 frames/s, marker noise,
+  (:mod:`uscal.simulate.nwire`, 200 frames at 10 frames/s, marker noise,
   timestamp jitter, 0.3 px dot noise); target: within 5 ms. The marker noise
   is the 3D RMS of each of the four markers of both tools, white at the frame
   rate: NDI specifies 0.25 mm RMS per marker for Polaris Spectra / Vicra and
@@ -33,10 +33,10 @@ import numpy as np
 
 from uscal.calib.nwire import LAG_NOISE_MODEL, calibrate_nwire
 from uscal.calib.temporal import temporal_calibration
-from uscal.calib.temporal_sim import simulate_line_recording
 from uscal.calib.uncertainty import nwire_uncertainty
 from uscal.phantoms.builtin import builtin_phantom
-from uscal.phantoms.simulate import simulate_nwire_geometry
+from uscal.simulate.nwire import simulate_nwire_geometry
+from uscal.simulate.water_tank import simulate_line_recording
 from uscal.trackers.sequence import TrackedSequence
 
 LAGS_S = (0.010, 0.030, 0.100, 0.200, 0.300)

@@ -1,6 +1,6 @@
 """Does the predicted 95% radius of an N-wire calibration hold 95% of its true error?
 
-Simulated fCal 2.0 captures with known truth (:mod:`uscal.phantoms.simulate`):
+Simulated fCal 2.0 captures with known truth (:mod:`uscal.simulate.nwire`):
 marker noise of both tools correlated over time (first-order autoregressive),
 dot localisation noise, and a PhantomToReference perturbed by a draw from the
 covariance that its stated Error implies. Each capture is calibrated
@@ -41,7 +41,8 @@ from uscal.calib.uncertainty import (
     radius95,
 )
 from uscal.phantoms.builtin import builtin_phantom
-from uscal.phantoms.simulate import MARKER_LAYOUT_MM, simulate_nwire_geometry
+from uscal.simulate.nwire import simulate_nwire_geometry
+from uscal.trackers.markers import MARKER_LAYOUT_MM
 from uscal.trackers.sequence import TrackedSequence
 
 MARKER_NOISE_MM = 0.15  # 3D RMS per marker (Polaris-like)

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from uscal._files import write_json
-from uscal.calib.stylus_sim import (
+from uscal.phantoms.builtin import builtin_phantom
+from uscal.simulate.stylus import (
     DivotWander,
     simulate_landmark_recording,
     simulate_pivot_recording,
 )
-from uscal.phantoms.builtin import builtin_phantom
 from uscal.trackers.io import write_sequence
 
 

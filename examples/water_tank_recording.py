@@ -17,7 +17,7 @@ import argparse
 from pathlib import Path
 
 from uscal._files import write_json
-from uscal.calib.temporal_sim import MOTIONS, simulate_line_recording
+from uscal.simulate.water_tank import MOTIONS, simulate_line_recording
 from uscal.trackers.io import write_sequence
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from uscal.phantoms.simulate import SimulatedNWire
+from uscal.simulate.nwire import SimulatedNWire
 from uscal.trackers.sequence import TrackedSequence
 
 

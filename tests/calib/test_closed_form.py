@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.closed_form import affine_lsq, besl_fit
 from uscal.calib.middle_wire import middle_wire_points
-from uscal.phantoms.simulate import simulate_nwire_geometry
+from uscal.simulate.nwire import simulate_nwire_geometry
 from uscal.trackers.se3 import invert
 
 

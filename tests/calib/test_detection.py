@@ -26,7 +26,7 @@ from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.model import NWirePattern, PhantomDefinition, Wire
 from uscal.phantoms.plus_xml import read_phantom_definition
-from uscal.phantoms.simulate import (
+from uscal.simulate.nwire import (
     segmentation_attributes,
     simulate_nwire_capture,
     simulate_nwire_geometry,

@@ -387,7 +387,7 @@ def test_three_n_phantom_keeps_rejecting_implausible_fits(fcal20_definition):
     # has a clutter dot 19 px off wire 6; its fit stretches u by more than the
     # 15 % guard. Forced to the known spacing it would fit at 0.85 mm, under the
     # 1 mm limit: that fit is not tried, and every labelled dot is a true one.
-    from uscal.phantoms.simulate import device_set_config, simulate_nwire_capture
+    from uscal.simulate.nwire import device_set_config, simulate_nwire_capture
 
     capture = simulate_nwire_capture(
         fcal20_definition, seed=11, n_frames=60, tracker_noise_mm=0.1,

@@ -13,12 +13,12 @@ from uscal.calib.landmark_placement import (
     steadiest_window,
 )
 from uscal.calib.pivot import calibrate_pivot, calibrate_pivots
-from uscal.calib.stylus_sim import (
+from uscal.phantoms.builtin import builtin_phantom
+from uscal.simulate.stylus import (
     DivotWander,
     simulate_landmark_recording,
     simulate_pivot_recording,
 )
-from uscal.phantoms.builtin import builtin_phantom
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from uscal.calib.metrics import (
     pre3d_statistics,
     reprojection_2d_statistics,
 )
-from uscal.phantoms.simulate import simulate_nwire_geometry
+from uscal.simulate.nwire import simulate_nwire_geometry
 from uscal.trackers.se3 import invert
 
 

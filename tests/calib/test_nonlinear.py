@@ -23,7 +23,7 @@ from uscal.calib.nonlinear import (
     solution_whitener,
     split_image_to_probe,
 )
-from uscal.phantoms.simulate import simulate_nwire_geometry
+from uscal.simulate.nwire import simulate_nwire_geometry
 from uscal.trackers.interpolate import interpolate_poses
 from uscal.trackers.se3 import invert
 

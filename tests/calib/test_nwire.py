@@ -12,7 +12,7 @@ from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.config import read_calibration_config
 from uscal.calib.metrics import mapped_point_errors
 from uscal.calib.nwire import calibrate_nwire
-from uscal.phantoms.simulate import SimulatedNWire, simulate_nwire_geometry
+from uscal.simulate.nwire import SimulatedNWire, simulate_nwire_geometry
 from uscal.trackers.io import read_sequence
 
 CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"

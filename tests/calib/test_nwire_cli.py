@@ -13,7 +13,7 @@ import pytest
 from calib_helpers import sequence_of
 
 from uscal.cli import main
-from uscal.phantoms.simulate import simulate_nwire_geometry
+from uscal.simulate.nwire import simulate_nwire_geometry
 from uscal.trackers.io import write_sequence
 
 CONFIG = "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml"

@@ -24,7 +24,7 @@ from uscal.calib.nwire import (
     calibrate_nwire,
 )
 from uscal.cli import main
-from uscal.phantoms.simulate import perturbed_phantom_to_reference, simulate_nwire_geometry
+from uscal.simulate.nwire import perturbed_phantom_to_reference, simulate_nwire_geometry
 from uscal.trackers.io import write_sequence
 
 STATED_ERROR_MM = 0.66

@@ -10,10 +10,10 @@ import pytest
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.phantom_registration import RegistrationOptions, register_phantom
 from uscal.calib.registration import DetectionParameters
-from uscal.calib.stylus_sim import DivotWander, simulate_landmark_recording
 from uscal.calib.validation import phantom_to_reference_error as volume_error
 from uscal.cli import main
 from uscal.phantoms.builtin import builtin_phantom
+from uscal.simulate.stylus import DivotWander, simulate_landmark_recording
 from uscal.trackers.io import read_sequence, write_sequence
 
 

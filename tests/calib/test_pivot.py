@@ -17,8 +17,8 @@ from uscal.calib.pivot import (
     stylus_tip_to_stylus,
 )
 from uscal.calib.stylus_io import read_stylus_calibration
-from uscal.calib.stylus_sim import simulate_pivot_recording
 from uscal.cli import main
+from uscal.simulate.stylus import simulate_pivot_recording
 from uscal.trackers.io import write_sequence
 from uscal.trackers.sequence import TrackedSequence
 

@@ -18,11 +18,11 @@ from uscal.calib.registration import (
     register_landmarks,
 )
 from uscal.calib.rigid import register_rigid
-from uscal.calib.stylus_sim import simulate_landmark_recording
 from uscal.calib.validation import phantom_to_reference_error as volume_error
 from uscal.cli import main
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.phantoms.plus_xml import read_phantom_definition
+from uscal.simulate.stylus import simulate_landmark_recording
 from uscal.trackers.io import write_sequence
 
 LANDMARK_CONFIG = "PlusDeviceSet_fCal_Sim_RecordPhantomLandmarks.xml"

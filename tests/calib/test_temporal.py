@@ -21,8 +21,8 @@ from uscal.calib.temporal import (
     video_line_signal,
     write_temporal_report,
 )
-from uscal.calib.temporal_sim import LineRecording, simulate_line_recording
 from uscal.cli import main
+from uscal.simulate.water_tank import LineRecording, simulate_line_recording
 from uscal.trackers.interpolate import interpolate_poses
 from uscal.trackers.io import write_sequence
 from uscal.trackers.repository import frame_transforms
@@ -335,7 +335,7 @@ def test_refuses_signals_that_do_not_match() -> None:
     """An N-wire sweep along the wires barely moves the mean dot position."""
     from uscal.calib.temporal import video_points_signal
     from uscal.phantoms.builtin import builtin_phantom
-    from uscal.phantoms.simulate import simulate_nwire_geometry
+    from uscal.simulate.nwire import simulate_nwire_geometry
     from uscal.trackers.se3 import invert
 
     sim = simulate_nwire_geometry(builtin_phantom("fcal-2.0").definition, n_frames=200, seed=3,
@@ -373,7 +373,7 @@ def test_cli_on_a_tracker_with_real_rotation_defects(
 ) -> None:
     # real trackers write rotations orthonormal only to ~5e-4 (determinants 1.0001-1.0005):
     # the recording must be read whole and give the same lag as the exact one
-    from uscal.phantoms.simulate import with_rotation_defects
+    from uscal.simulate.nwire import with_rotation_defects
 
     rng = np.random.default_rng(11)
     rounded = dataclasses.replace(

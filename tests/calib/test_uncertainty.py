@@ -267,7 +267,7 @@ def test_calibration_reproducibility() -> None:
 def nwire_result():
     from uscal.calib.nwire import calibrate_nwire
     from uscal.phantoms.builtin import builtin_phantom
-    from uscal.phantoms.simulate import simulate_nwire_geometry
+    from uscal.simulate.nwire import simulate_nwire_geometry
     from uscal.trackers.sequence import TrackedSequence
 
     phantom = builtin_phantom("fcal-2.0").definition
@@ -294,7 +294,7 @@ def test_residual_model_reproduces_the_solver(nwire_result) -> None:
 
 
 def test_nwire_uncertainty_block(nwire_result, tmp_path: Path) -> None:
-    from uscal.phantoms.simulate import MARKER_LAYOUT_MM
+    from uscal.trackers.markers import MARKER_LAYOUT_MM
 
     sim, res = nwire_result
     tools = [ToolError("Probe", MARKER_LAYOUT_MM, 0.106, correlation_s=1.0),

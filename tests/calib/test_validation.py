@@ -22,7 +22,7 @@ from uscal.calib.validation import (
 )
 from uscal.cli import main
 from uscal.phantoms.builtin import builtin_phantom
-from uscal.phantoms.simulate import simulate_nwire_capture, write_simulated_capture
+from uscal.simulate.nwire import simulate_nwire_capture, write_simulated_capture
 from uscal.trackers.io import read_sequence
 
 SMALL = {"image_size_px": (400, 300), "spacing_mm_per_px": (0.16, 0.15)}
@@ -166,7 +166,7 @@ def _calibrate_simulated(phantom: str, seed: int, **options) -> tuple[float, flo
     capture = simulate_nwire_capture(builtin_phantom(phantom), seed=seed, **SMALL, **options)
     g = capture.geometry
     from uscal.calib.detection import segmentation_parameters_from_element
-    from uscal.phantoms.simulate import device_set_config
+    from uscal.simulate.nwire import device_set_config
 
     element = device_set_config(capture).find("Segmentation")
     result = calibrate_nwire(
@@ -413,7 +413,7 @@ def test_cli_bad_input(small_capture, tmp_path: Path, capsys: pytest.CaptureFixt
 def test_simulated_lag_is_recovered_with_its_sign() -> None:
     """The simulator's and the solver's lag conventions agree (DESIGN.md: > 0 = tracker late)."""
     from uscal.calib.detection import segmentation_parameters_from_element
-    from uscal.phantoms.simulate import device_set_config
+    from uscal.simulate.nwire import device_set_config
 
     capture = simulate_nwire_capture(
         builtin_phantom("fcal-2.0"),
@@ -472,7 +472,7 @@ def test_capture_mode_on_the_real_plus_capture(
 def test_speed_of_sound_correction_recovers_the_tissue_calibration() -> None:
     """In water (1480 m/s) the images stretch by 1540/1480; --speed-of-sound undoes it."""
     from uscal.calib.detection import segmentation_parameters_from_element
-    from uscal.phantoms.simulate import device_set_config
+    from uscal.simulate.nwire import device_set_config
 
     capture = simulate_nwire_capture(
         builtin_phantom("fcal-2.0"),

@@ -152,11 +152,11 @@ def _with_timestamps(source: Path, target: Path, fn: Callable[[int, bytes], byte
 @pytest.fixture(scope="session")
 def inputs(tmp_path_factory, real_capture_path: Path, fcal20_config_path: Path) -> dict[str, Path]:
     """Valid inputs of every command (small, simulated or cut from the real capture)."""
-    from uscal.calib.stylus_sim import simulate_landmark_recording, simulate_pivot_recording
-    from uscal.calib.temporal_sim import simulate_line_recording
     from uscal.phantoms.builtin import builtin_phantom
     from uscal.shape.cmm import thesis_cmm_points
-    from uscal.shape.simulate import simulate_tracked_sweep
+    from uscal.simulate.catheter import simulate_tracked_sweep
+    from uscal.simulate.stylus import simulate_landmark_recording, simulate_pivot_recording
+    from uscal.simulate.water_tank import simulate_line_recording
     from uscal.trackers.io import read_sequence, write_sequence
 
     folder = tmp_path_factory.mktemp("contract_valid")

@@ -8,7 +8,7 @@ import pytest
 from shape_helpers import small_sweep
 
 from uscal._files import write_json
-from uscal.shape.simulate import SimulatedSweep
+from uscal.simulate.catheter import SimulatedSweep
 
 
 @pytest.fixture(scope="session")

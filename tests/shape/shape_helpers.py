@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from uscal.shape.cmm import thesis_cmm_points
-from uscal.shape.simulate import SimulatedSweep, simulate_tracked_sweep
+from uscal.simulate.catheter import SimulatedSweep, simulate_tracked_sweep
 
 
 def small_sweep(**kwargs) -> SimulatedSweep:

@@ -7,8 +7,8 @@ import pytest
 
 from uscal.shape.cmm import hausdorff
 from uscal.shape.segmentation import SegmentationOptions
-from uscal.shape.simulate import THESIS_INSERTION_PX, thesis_configuration, thesis_noise
 from uscal.shape.tracking import track_images
+from uscal.simulate.catheter import THESIS_INSERTION_PX, thesis_configuration, thesis_noise
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import pytest
 
 from uscal._errors import InputError
 from uscal.phantoms.builtin import builtin_phantom
-from uscal.phantoms.simulate import FanGeometry, simulate_nwire_capture, simulate_nwire_geometry
+from uscal.simulate.nwire import FanGeometry, simulate_nwire_capture, simulate_nwire_geometry
 
 FAN = {"image_size_px": (640, 480), "spacing_mm_per_px": (0.15, 0.14),
        "fan_radius_mm": 50.0, "fan_angle_deg": 60.0}
@@ -85,7 +85,7 @@ def test_convex_frames_are_black_outside_the_fan(capture) -> None:
 def test_detected_dots_match_the_truth_in_a_convex_fan(capture) -> None:
     """The PSF and its tail follow the fan's scan lines; the centroids stay on the crossings."""
     from uscal.calib.detection import detect_sequence, segmentation_parameters_from_element
-    from uscal.phantoms.simulate import device_set_config
+    from uscal.simulate.nwire import device_set_config
 
     params = segmentation_parameters_from_element(device_set_config(capture).find("Segmentation"))
     fiducials = detect_sequence(capture.images, capture.geometry.phantom, params)

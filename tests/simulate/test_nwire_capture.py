@@ -1,4 +1,4 @@
-"""Tests of the simulated N-wire captures (uscal.phantoms.simulate)."""
+"""Tests of the simulated N-wire captures (uscal.simulate.nwire)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from uscal._errors import InputError
 from uscal.calib.middle_wire import middle_wire_points
 from uscal.phantoms.model import PhantomDefinition
 from uscal.phantoms.plus_xml import read_phantom_definition
-from uscal.phantoms.simulate import (
+from uscal.simulate.nwire import (
     MARKER_LAYOUT_MM,
     simulate_nwire_capture,
     simulate_nwire_geometry,
@@ -279,7 +279,7 @@ def rendered() -> dict:
 
 def _segmentation(capture):
     from uscal.calib.detection import segmentation_parameters_from_element
-    from uscal.phantoms.simulate import device_set_config
+    from uscal.simulate.nwire import device_set_config
 
     return segmentation_parameters_from_element(device_set_config(capture).find("Segmentation"))
 
@@ -326,7 +326,7 @@ def test_rendered_images_look_like_bmode(rendered: dict) -> None:
 
 def test_dropouts_are_flagged_and_dark() -> None:
     from uscal.phantoms.builtin import builtin_phantom
-    from uscal.phantoms.simulate import BModeParameters
+    from uscal.simulate.nwire import BModeParameters
 
     capture = simulate_nwire_capture(
         builtin_phantom("fcal-2.0"),
@@ -359,7 +359,7 @@ def test_rendering_is_fast_enough() -> None:
 def test_written_capture_reads_back(rendered: dict, tmp_path: Path) -> None:
     from uscal.calib.config import read_calibration_config
     from uscal.calib.validation import read_truth_json
-    from uscal.phantoms.simulate import write_simulated_capture
+    from uscal.simulate.nwire import write_simulated_capture
     from uscal.trackers.io import read_sequence
     from uscal.trackers.repository import frame_transforms
 
@@ -383,7 +383,7 @@ def test_written_capture_reads_back(rendered: dict, tmp_path: Path) -> None:
 
 
 def test_writing_leaves_no_partial_set(rendered: dict, tmp_path: Path, monkeypatch) -> None:
-    import uscal.phantoms.simulate as simulate
+    import uscal.simulate.nwire as simulate
 
     def fail(path, data):
         raise OSError("disk full")
@@ -395,7 +395,7 @@ def test_writing_leaves_no_partial_set(rendered: dict, tmp_path: Path, monkeypat
 
 
 def test_phantom_registration_error_is_as_asked(fcal20: PhantomDefinition) -> None:
-    from uscal.phantoms.simulate import perturbed_phantom_to_reference
+    from uscal.simulate.nwire import perturbed_phantom_to_reference
 
     sim = simulate_nwire_geometry(fcal20, n_frames=5, seed=0, **SMALL)
     stated = perturbed_phantom_to_reference(sim, error_mm=0.5, seed=1)

@@ -8,7 +8,7 @@ from shape_helpers import small_sweep
 
 from uscal._errors import InputError
 from uscal.shape.cmm import _Polylines
-from uscal.shape.simulate import thesis_configuration, thesis_noise
+from uscal.simulate.catheter import thesis_configuration, thesis_noise
 
 
 def test_thesis_configuration_1_as_coded():

@@ -302,7 +302,7 @@ def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any
     import numpy as np
 
     from uscal._errors import InputError
-    from uscal.phantoms.simulate import (
+    from uscal.simulate.nwire import (
         BModeParameters,
         perturbed_phantom_to_reference,
         simulate_nwire_capture,

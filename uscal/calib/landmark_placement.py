@@ -4,7 +4,7 @@ While the tip rests in a divot and the shaft swings, each frame gives a tip
 position ``p_i = R_i tip + t_i`` (StylusToReference applied to the tip). A tip
 that stays at the divot's apex makes them scatter about one point by the
 tracker noise alone; a tip that slides or rolls along the divot's conical
-wall (:class:`uscal.calib.stylus_sim.DivotWander`) makes them wander too. Three
+wall (:class:`uscal.simulate.stylus.DivotWander`) makes them wander too. Three
 ways to place the landmark from them (:data:`PLACEMENT_METHODS`):
 
 ``"pivot"``

@@ -105,7 +105,7 @@ but by less than the margin in 9 of 21 (errors ImageToProbe absorbs;
 MAX_CORRECTION_RATIO = 3.0
 """Largest PhantomToReference correction ``refine_phantom="auto"`` accepts, as a multiple of
 the stated registration error (RMS displacement of the wire end points, the measure of
-:func:`uscal.phantoms.simulate.perturbed_phantom_to_reference`). A larger one is not a
+:func:`uscal.simulate.nwire.perturbed_phantom_to_reference`). A larger one is not a
 registration error the config could have: the correction is trading with ImageToProbe
 (the held-out blocks of one session cannot see that trade), so the uncorrected fit is kept."""
 

@@ -1109,7 +1109,7 @@ def temporal_calibration(
 
     Examples
     --------
-    >>> from uscal.calib.temporal_sim import simulate_line_recording
+    >>> from uscal.simulate.water_tank import simulate_line_recording
     >>> rec = simulate_line_recording(tracker_lag_s=0.08, duration_s=12.0, seed=1)
     >>> res = temporal_calibration(rec.video, rec.tracker, n_bootstrap=50)
     >>> round(res.tracker_lag_s * 1e3), res.polarity

@@ -1329,11 +1329,11 @@ def add_uncertainty(
 def default_tools(probe_rms_mm: float, reference_rms_mm: float) -> list[ToolError]:
     """Stated errors of a probe and a reference tool with a common 4-marker passive layout.
 
-    The layout is :data:`uscal.phantoms.simulate.MARKER_LAYOUT_MM` (an NDI
+    The layout is :data:`uscal.trackers.markers.MARKER_LAYOUT_MM` (an NDI
     passive tool, markers spread over ~90 mm, origin at the first marker); the
     error is taken as constant over the capture.
     """
-    from uscal.phantoms.simulate import MARKER_LAYOUT_MM
+    from uscal.trackers.markers import MARKER_LAYOUT_MM
 
     return [ToolError("Probe", MARKER_LAYOUT_MM, float(probe_rms_mm)),
             ToolError("Reference", MARKER_LAYOUT_MM, float(reference_rms_mm))]

@@ -1,11 +1,12 @@
 """Phantom geometry: hole grids, wirings, N-wire patterns, landmarks; built-in
-fCal 2.0 / 3.1; PLUS PhantomDefinition XML; CAD solids; simulated captures.
+fCal 2.0 / 3.1; PLUS PhantomDefinition XML; CAD solids.
 
 Importing this package does not import cadquery: the CAD functions live in
 :mod:`uscal.phantoms.cad` and :mod:`uscal.phantoms.generate`, which load it
-when they run. The simulator's entry points (:func:`simulate_nwire_capture`,
-:func:`simulate_nwire_geometry`, :func:`write_simulated_capture`) are imported
-from :mod:`uscal.phantoms.simulate` on first use.
+when they run. The N-wire simulator moved to :mod:`uscal.simulate.nwire`; its
+entry points (:func:`simulate_nwire_capture`, :func:`simulate_nwire_geometry`,
+:func:`write_simulated_capture`, ...) stay importable from here for one release,
+through the old-path module :mod:`uscal.phantoms.simulate`, on first use.
 """
 
 from importlib import import_module

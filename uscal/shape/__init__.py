@@ -4,7 +4,9 @@ chapters 3 and 5, appendix B).
 
 The public names below are imported from their modules on first use, so that
 importing :mod:`uscal.shape.registry` (the ``uscal shape`` parser's ``--method``
-choices) does not pay for cv2 and scipy.
+choices) does not pay for cv2 and scipy. The sweep simulator moved to
+:mod:`uscal.simulate.catheter`; its names stay importable from here for one
+release, through the old-path module :mod:`uscal.shape.simulate`.
 """
 
 from __future__ import annotations

@@ -45,6 +45,14 @@ from numpy.typing import NDArray
 
 from uscal._progress import progress
 
+__all__ = [
+    "DISPLAY_THRESHOLD",
+    "BModeParameters",
+    "FanGeometry",
+    "compress",
+    "render_frames",
+]
+
 DISPLAY_THRESHOLD = 0.10
 """Fraction of full scale above which a pixel counts for the echo centroid."""
 

@@ -28,6 +28,20 @@ from scipy.spatial.transform import Rotation
 from uscal._errors import InputError
 from uscal.trackers.sequence import TrackedSequence
 
+__all__ = [
+    "THESIS_FRAME_SHAPE",
+    "THESIS_INSERTION_PX",
+    "THESIS_N_FRAMES",
+    "THESIS_RADIUS_PX",
+    "SimulatedSweep",
+    "SweepTruth",
+    "ThesisConfiguration",
+    "default_image_to_probe",
+    "simulate_tracked_sweep",
+    "thesis_configuration",
+    "thesis_noise",
+]
+
 log = logging.getLogger(__name__)
 
 THESIS_FRAME_SHAPE = (231, 447)

@@ -26,9 +26,9 @@ rigid fit of the tool's marker layout to the noisy markers (Arun et al.
 1987, the SVD form of Horn's method), as a tracker does.
 
 Layers: :func:`simulate_nwire_geometry` (truth, motion, poses, exact dots;
-the motion is in :mod:`uscal.phantoms._trajectory`),
+the motion is in :mod:`uscal.simulate.trajectory`),
 :func:`simulate_nwire_capture` (plus B-mode frames rendered by
-:mod:`uscal.phantoms._bmode`) and :func:`write_simulated_capture`
+:mod:`uscal.simulate.bmode`) and :func:`write_simulated_capture`
 (``capture.igs.mha``, a PLUS device-set ``config.xml`` and ``truth.json`` of
 schema ``uscal.truth/1``).
 """
@@ -48,14 +48,15 @@ from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
 from uscal._files import all_or_nothing, atomic_output, output_folder, write_json
-from uscal.phantoms._bmode import BModeParameters, FanGeometry, render_frames
-from uscal.phantoms._trajectory import (
+from uscal.phantoms.model import PhantomDefinition
+from uscal.simulate.bmode import BModeParameters, FanGeometry, render_frames
+from uscal.simulate.trajectory import (
     PlaneTrajectory,
     make_trajectory,
     nominal_image_axes,
     wire_crossings,
 )
-from uscal.phantoms.model import PhantomDefinition
+from uscal.trackers.markers import MARKER_LAYOUT_MM
 from uscal.trackers.se3 import as_image_to_probe, as_rigid_transform, invert
 from uscal.trackers.sequence import TrackedSequence
 
@@ -72,16 +73,11 @@ __all__ = [
     "segmentation_attributes",
     "simulate_nwire_capture",
     "simulate_nwire_geometry",
+    "with_rotation_defects",
     "write_simulated_capture",
 ]
 
 logger = logging.getLogger(__name__)
-
-MARKER_LAYOUT_MM = np.array(
-    [[0.0, 0.0, 0.0], [0.0, 28.59, 41.02], [0.0, 0.0, 88.0], [0.0, -44.32, 40.45]]
-)
-"""(4, 3) marker positions of a passive tool in its own frame, mm (a common NDI layout)."""
-
 
 @dataclass(frozen=True, slots=True)
 class SimulatedNWire:

@@ -315,7 +315,7 @@ def _sequence(
     """The tracker-only sequence; rotation defects (if any) drawn from a child of ``rng``."""
     n = len(stylus_to_tracker)
     if rotation_defect > 0:
-        from uscal.phantoms.simulate import with_rotation_defects
+        from uscal.simulate.nwire import with_rotation_defects
 
         child = rng.spawn(1)[0]
         stylus_to_tracker = with_rotation_defects(stylus_to_tracker, rotation_defect, child)
@@ -413,7 +413,7 @@ def simulate_pivot_recording(
     rotation_defect : float
         Write the tracker matrices of both tools orthonormal only to about
         this much, as real trackers do (e.g. 5e-4;
-        :func:`uscal.phantoms.simulate.with_rotation_defects`); the poses they
+        :func:`uscal.simulate.nwire.with_rotation_defects`); the poses they
         stand for are unchanged. Default 0: exact.
     seed : int or Generator
         Randomness (scene, phases, noise; the wander and the rotation defects

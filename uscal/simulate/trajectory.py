@@ -31,6 +31,13 @@ from scipy.spatial.transform import Rotation
 from uscal._errors import InputError
 from uscal.phantoms.model import PhantomDefinition
 
+__all__ = [
+    "PlaneTrajectory",
+    "make_trajectory",
+    "nominal_image_axes",
+    "wire_crossings",
+]
+
 
 @dataclass(frozen=True, slots=True)
 class _Sinusoids:

@@ -30,6 +30,13 @@ from scipy.spatial.transform import Rotation
 from uscal._errors import InputError
 from uscal.trackers.sequence import TrackedSequence
 
+__all__ = [
+    "MOTIONS",
+    "LineRecording",
+    "Motion",
+    "simulate_line_recording",
+]
+
 Motion = Literal["freehand", "periodic", "drift"]
 MOTIONS: tuple[str, ...] = ("freehand", "periodic", "drift")
 

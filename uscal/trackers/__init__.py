@@ -31,6 +31,7 @@ _EXPORTS = {
     "sequence_repository": "repository",
     "check_increasing": "interpolate",
     "read_tracker_csv": "tracker_csv",
+    "MARKER_LAYOUT_MM": "markers",
     "summarize_sequence": "summary",
     "SequenceSummary": "summary",
     "invert": "se3",
