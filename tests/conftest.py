@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from uscal.phantoms.builtin import builtin_phantom
+from uscal.phantoms.model import PhantomDefinition
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -45,6 +48,23 @@ def fcal20_config_path(plus_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def fcal3_config_path(plus_dir: Path) -> Path:
     return plus_dir / "PlusDeviceSet_fCal_Ultrasonix_C5-2_NDIPolaris_fCal3.xml"
+
+
+@pytest.fixture(scope="session")
+def fcal20_phantom() -> PhantomDefinition:
+    """The fCal 2.0 phantom, built in: equal to the definition of ``fcal20_config_path``.
+
+    Tests that need only the phantom (not a real capture or a PLUS config) use this one, so
+    they run without the shared data; ``tests/phantoms/test_geometry.py`` checks the equality
+    against the shared PLUS config.
+    """
+    return builtin_phantom("fcal-2.0").definition
+
+
+@pytest.fixture(scope="session")
+def fcal3_phantom() -> PhantomDefinition:
+    """The fCal 3.x (Triple-N) phantom, built in: equal to ``fcal3_config_path``'s definition."""
+    return builtin_phantom("fcal-3.1").definition
 
 
 @pytest.fixture

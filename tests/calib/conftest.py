@@ -1,16 +1,18 @@
-"""Fixtures shared by the calibration tests: the fCal 2.0 phantom of the shared PLUS config."""
+"""Fixtures shared by the calibration tests: the fCal 2.0 phantom."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import pytest
 
 from uscal.phantoms.model import PhantomDefinition
-from uscal.phantoms.plus_xml import read_phantom_definition
 
 
 @pytest.fixture(scope="session")
-def fcal20_definition(fcal20_config_path: Path) -> PhantomDefinition:
-    """The fCal 2.0 phantom as the shared PLUS config defines it."""
-    return read_phantom_definition(fcal20_config_path)
+def fcal20_definition(fcal20_phantom: PhantomDefinition) -> PhantomDefinition:
+    """The fCal 2.0 phantom: the built-in one, equal to the shared PLUS config's definition.
+
+    Built in so that the simulation tests run without the shared data; the equality with
+    ``PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml`` is tested in
+    ``tests/phantoms/test_geometry.py``.
+    """
+    return fcal20_phantom

@@ -25,7 +25,6 @@ from uscal.calib.detection import (
 from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.model import NWirePattern, PhantomDefinition, Wire
-from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.phantoms.simulate import (
     segmentation_attributes,
     simulate_nwire_capture,
@@ -40,8 +39,8 @@ FULL_IMAGE = {"clip_rectangle_origin_px": (0, 0), "clip_rectangle_size_px": None
 
 
 @pytest.fixture(scope="module")
-def fcal20(fcal20_config_path: Path) -> PhantomDefinition:
-    return read_phantom_definition(fcal20_config_path)
+def fcal20(fcal20_phantom: PhantomDefinition) -> PhantomDefinition:
+    return fcal20_phantom
 
 
 @pytest.fixture(scope="module")
@@ -310,10 +309,10 @@ def test_simulated_dots_match_truth(fcal20, options):
     assert np.max(error) < 2.5 / max(geometry.spacing_mm_per_px)
 
 
-def test_simulated_fcal3_and_lost_wires(fcal3_config_path):
+def test_simulated_fcal3_and_lost_wires(fcal3_phantom):
     # fCal 3.x Triple-N: the diagonals share holes with the side wires, spans 30/30/20 mm;
     # a third of the capture slides off the wires: frames missing a wire must not be "ok"
-    fcal3 = read_phantom_definition(fcal3_config_path)
+    fcal3 = fcal3_phantom
     capture = simulate_nwire_capture(
         fcal3,
         seed=4,
@@ -336,12 +335,12 @@ def test_simulated_fcal3_and_lost_wires(fcal3_config_path):
     assert all(f.status != "ok" and f.status for f in np.array(found, dtype=object)[~ok])
 
 
-@pytest.mark.parametrize("config", ["fcal20_config_path", "fcal3_config_path"])
+@pytest.mark.parametrize("config", ["fcal20_phantom", "fcal3_phantom"])
 @pytest.mark.parametrize("flip_probe", [False, True])
 def test_geometric_labels_over_many_poses(request, config, flip_probe):
     # exact crossings of many simulated poses (tilt, yaw, roll up to 25 deg), 0.5 px
     # noise, lines handed over in a random order with random end order
-    phantom = read_phantom_definition(request.getfixturevalue(config))
+    phantom = request.getfixturevalue(config)
     geometry = _labelling.WireGeometry.from_phantom(phantom)
     hypotheses = geometry.hypotheses()
     sim = simulate_nwire_geometry(
