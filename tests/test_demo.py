@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+from report_checks import assert_nwire_page
 
 from uscal.cli import main
 
@@ -29,10 +30,34 @@ def test_demo_runs_end_to_end(demo_run: tuple[Path, str, int]) -> None:
     assert code == 0
     for name in ("capture.igs.mha", "config.xml", "truth.json", "result.json", "validation.json"):
         assert (out / name).is_file(), name
-    assert (out / "report" / "index.html").is_file()
+    # the report shows the result's numbers, and every figure it shows decodes
+    assert_nwire_page(out / "report", json.loads((out / "result.json").read_text()))
     for phrase in ("frames segmented:", "2D reprojection RMS:", "PRE3D:", "error vs truth"):
         assert phrase in printed
     assert "within the accuracy target" in printed
+
+
+@pytest.mark.parametrize("change", ["pre3d", "matrix", "validation", "image"])
+def test_the_report_check_sees_a_number_or_a_figure_that_differs(
+    demo_run: tuple[Path, str, int], tmp_path: Path, change: str
+) -> None:
+    """The page check fails when the JSON says other than the page (so it can fail)."""
+    import shutil
+
+    out, _, _ = demo_run
+    result = json.loads((out / "result.json").read_text())
+    report = tmp_path / "report"
+    shutil.copytree(out / "report", report)
+    if change == "pre3d":
+        result["calibration"]["pre3d_mm"]["mean"] += 0.002  # over the 3 decimals shown
+    elif change == "matrix":
+        result["ImageToProbe"][0][3] += 1e-5
+    elif change == "validation":
+        result["validation"] = result["calibration"]  # a row the page does not have
+    else:
+        (report / "frames.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    with pytest.raises(AssertionError):
+        assert_nwire_page(report, result)
 
 
 def test_demo_result_is_within_the_accuracy_target(demo_run: tuple[Path, str, int]) -> None:

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from calib_helpers import sequence_of
+from report_checks import assert_nwire_page
 
 from uscal.cli import main
 from uscal.phantoms.simulate import simulate_nwire_geometry
@@ -110,10 +111,12 @@ def test_real_capture_writes_json_plus_config_and_report(
     unc = d["uncertainty"]
     assert unc["components"]["phantom_registration"]["error_mm"] == pytest.approx(0.660751)
     assert 0.0 < unc["radius95_mm"]["centre"] <= unc["radius95_mm"]["max"]
-    for name in ("index.html", "frames.png", "residuals.png", "histograms.png", "planes3d.png",
-                 "error_map.png"):
-        assert (report / name).stat().st_size > 1000
-    assert "PRE3D" in (report / "index.html").read_text()
+    # the page shows the JSON's numbers (validation and cross-validation rows included when
+    # the run has them), and every figure it shows exists and decodes
+    page = assert_nwire_page(report, d)
+    assert {"frames.png", "residuals.png", "histograms.png", "timeline.png", "planes3d.png",
+            "error_map.png"} == set(page.images)
+    assert "PRE3D" in page.text
 
 
 def _config_without(plus_dir: Path, tmp_path: Path, pattern: str) -> Path:

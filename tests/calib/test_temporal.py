@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from report_checks import assert_figure
 
 from uscal._errors import DegenerateDataError, InputError, TimestampError
 from uscal.calib.temporal import (
@@ -245,8 +247,9 @@ def test_report_figures(recording: LineRecording, tmp_path: Path) -> None:
     res = temporal_calibration(recording.video, recording.tracker, n_bootstrap=N_BOOT)
     files = write_temporal_report(res, tmp_path / "report")
     assert [f.name for f in files] == ["temporal_cost.png", "temporal_signals.png"]
+    assert sorted(p.name for p in (tmp_path / "report").iterdir()) == [f.name for f in files]
     for f in files:
-        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert_figure(f)
 
 
 @pytest.fixture(scope="module")
@@ -257,7 +260,9 @@ def files(tmp_path_factory: pytest.TempPathFactory, recording: LineRecording) ->
     return d
 
 
-def test_cli_writes_lag_json(files: Path, tmp_path: Path) -> None:
+def test_cli_writes_lag_json(
+    files: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "lag.json"
     code = main([
         "temporal", str(files / "video.igs.mha"), str(files / "tracker.igs.mha"),
@@ -267,7 +272,23 @@ def test_cli_writes_lag_json(files: Path, tmp_path: Path) -> None:
     d = json.loads(out.read_text())
     assert d["schema"] == "uscal.lag/1"
     assert abs(d["tracker_lag_s"] - 0.137) < LAG_TOL_S
-    assert (tmp_path / "rep" / "temporal_cost.png").is_file()
+    # the figures printed are the JSON's, at the precision printed
+    shown = re.search(
+        r"tracker lag (\S+) ms \(sd (\S+) ms\), polarity ([-+]\d), (\w+), r = (\S+), "
+        r"residual (\S+) mm RMS over (\d+) frames", capsys.readouterr().out
+    )
+    assert shown is not None
+    assert float(shown[1]) == pytest.approx(1e3 * d["tracker_lag_s"], abs=0.005)
+    assert float(shown[2]) == pytest.approx(1e3 * d["sd_s"], abs=0.005)
+    assert int(shown[3]) == d["polarity"] and shown[4] == d["metric"]
+    assert float(shown[5]) == pytest.approx(d["correlation"], abs=5e-5)
+    assert float(shown[6]) == pytest.approx(d["residual_rms_mm"], abs=5e-4)
+    assert int(shown[7]) == d["samples"]
+    report = tmp_path / "rep"
+    assert sorted(p.name for p in report.iterdir()) == ["temporal_cost.png",
+                                                       "temporal_signals.png"]
+    for figure in report.iterdir():
+        assert_figure(figure)
 
 
 def test_cli_error_leaves_no_output(

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
+from report_checks import assert_figure
 
 from uscal.cli import main
 from uscal.shape.cmm import thesis_cmm_points
@@ -29,10 +31,31 @@ def test_shape_command(sweep_files, sweep, tmp_path, capsys):
     err = np.linalg.norm(np.c_[table["x_mm"], table["y_mm"], table["z_mm"]]
                          - sweep.truth.points_mm, axis=1)
     assert err.max() < 0.1
-    for name in ("centreline_3d.png", "track_uv.png", "residuals.png"):
-        assert (report / name).stat().st_size > 1000
+    names = ["centreline_3d.png", "residuals.png", "shape_report.json", "track_uv.png"]
+    assert sorted(p.name for p in report.iterdir()) == names
+    assert f"report: {', '.join(str(report / n) for n in sorted(names, key=_order))}" in stdout
+    for name in names[:2] + names[3:]:
+        assert_figure(report / name)
     summary = json.loads((report / "shape_report.json").read_text())
     assert summary["cmm"]["directed_max_mm"] < 0.1
+    # the report's numbers are the run's: the counts and CMM figures printed, the CSV's frames
+    assert summary["schema"] == "uscal.shape-report/1" and summary["method"] == "akf+rts"
+    assert summary["sweep"] == str(sweep_files["sweep"]) and summary["frames"] == len(table["x_mm"])
+    assert summary["status"] == {"measured": 60, "bridged": 0, "lost": 0}
+    shown = re.search(r"CMM: directed distance max (\S+) mm, mean (\S+) mm, rms (\S+) mm; "
+                      r"coverage (\S+) mm over (\S+) of (\S+) mm; Hausdorff to the raw points "
+                      r"(\S+) mm \(half the largest CMM gap (\S+) mm\)", stdout)
+    assert shown is not None
+    keys = ["directed_max_mm", "directed_mean_mm", "directed_rms_mm", "coverage_mm",
+            "swept_length_mm", "curve_length_mm", "hausdorff_raw_mm", "half_largest_gap_mm"]
+    decimals = [2, 2, 2, 2, 1, 1, 2, 2]
+    for text, key, places in zip(shown.groups(), keys, decimals, strict=True):
+        assert float(text) == pytest.approx(summary["cmm"][key], abs=0.5 * 10.0**-places), key
+
+
+def _order(name: str) -> int:
+    """The order in which ``write_shape_report`` lists its files."""
+    return ["centreline_3d.png", "track_uv.png", "residuals.png", "shape_report.json"].index(name)
 
 
 @pytest.mark.parametrize(
