@@ -21,6 +21,17 @@ def shared_path() -> Path:
     return Path(os.environ.get("USCAL_SHARED", REPO.parent / "shared"))
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> object:
+    """No doctest collection under ``tests/`` (``--doctest-modules`` is for ``uscal/``).
+
+    The test folders hold several ``conftest.py``: collecting them as doctest modules would
+    import them all under the one name ``conftest``. Test modules carry no examples.
+    """
+    collected = yield
+    return [node for node in collected if type(node).__name__ != "DoctestModule"]
+
+
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
     path = shared_path()

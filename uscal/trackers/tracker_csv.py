@@ -131,9 +131,16 @@ def read_tracker_csv(
 
     Examples
     --------
-    >>> seq = read_tracker_csv("probe.csv", name="ProbeToReference", time_column="t",
+    >>> import pathlib, tempfile
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "probe.csv"
+    >>> _ = path.write_text("t,x,y,z,Rx,Ry,Rz\\n0.0,10,20,30,0,0,90\\n0.1,11,20,30,0,0,90\\n")
+    >>> seq = read_tracker_csv(path, name="ProbeToReference", time_column="t",
     ...                        euler_columns=("Rx", "Ry", "Rz"), euler_convention="rz_ry_rx")
-    ... # doctest: +SKIP
+    >>> seq.timestamps_s, seq.transforms["ProbeToReference"][1].round(6)
+    (array([0. , 0.1]), array([[ 0., -1.,  0., 11.],
+           [ 1.,  0.,  0., 20.],
+           [ 0.,  0.,  1., 30.],
+           [ 0.,  0.,  0.,  1.]]))
     """
     source = str(path)
     split_transform_name(name)
