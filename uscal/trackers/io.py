@@ -202,8 +202,12 @@ def read_sequence(
 
     Examples
     --------
-    >>> seq = read_sequence("fCal_Test_Calibration_3NWires_fCal2.0.igs.mha")  # doctest: +SKIP
-    >>> seq.images.shape, seq.transform_names  # doctest: +SKIP
+    The real PLUS capture shared beside the repository (``$USCAL_SHARED``):
+
+    >>> import os
+    >>> plus = Path(os.environ.get("USCAL_SHARED", "../shared")) / "data" / "plus"
+    >>> seq = read_sequence(plus / "fCal_Test_Calibration_3NWires_fCal2.0.igs.mha")
+    >>> seq.images.shape, seq.transform_names
     ((190, 616, 820), ('ProbeToTracker', 'ReferenceToTracker', 'StylusToTracker'))
     """
     return sequence_format(path).load_reader()(Path(path), allow_external_data=allow_external_data)
