@@ -38,6 +38,16 @@ def test_help_does_not_import_cadquery() -> None:
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+def test_help_imports_no_numerical_library() -> None:
+    # `uscal --help` stays at the interpreter's own start-up: no numpy, scipy or cv2
+    code = (
+        "import sys; from uscal.cli import build_parser; build_parser();"
+        "heavy = sorted({'numpy', 'scipy', 'cv2', 'pandas', 'matplotlib'} & set(sys.modules));"
+        "assert not heavy, heavy"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
 def _patched_info(monkeypatch, body) -> None:
     import uscal._commands.info as info
 

@@ -14,7 +14,7 @@ ORDER = 26
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``register-phantom`` subcommand."""
     from uscal._commands._capture import add_stylus_recording_arguments, add_tracker_table_options
-    from uscal.calib.landmark_placement import DEFAULT_PLACEMENT, PLACEMENT_METHODS
+    from uscal.calib._placement import DEFAULT_PLACEMENT, PLACEMENT_METHODS
 
     p = subparsers.add_parser(
         "register-phantom",

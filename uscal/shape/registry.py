@@ -16,8 +16,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from uscal._validation import check_choice
-
 if TYPE_CHECKING:
     from uscal.shape.filters import Tracker
 
@@ -102,6 +100,8 @@ def shape_filter(name: ShapeFilterName) -> ShapeFilter:
     InputError
         ``name`` is not registered (the message lists the registered names).
     """
+    from uscal._validation import check_choice  # numpy: not at import, for ``uscal --help``
+
     check_choice(name, filter_names(), "method")
     return SHAPE_FILTERS[name]
 
