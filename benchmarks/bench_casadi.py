@@ -2,8 +2,8 @@
 
 DESIGN.md names casadi ("nonlinear least squares, casadi for exact
 derivatives, or scipy.optimize.least_squares") for the nonlinear refinement.
-This benchmark writes the residual of :class:`uscal.calib.nonlinear._Model`
-symbolically in casadi (module notes of :mod:`uscal.calib.nonlinear`; PLUS
+This benchmark writes the residual of :class:`uscal.calib.nwire.nonlinear._Model`
+symbolically in casadi (module notes of :mod:`uscal.calib.nwire.nonlinear`; PLUS
 "2D" cost, Carbajal et al. 2013): for one dot (u, v) of a wire ``a + s d``
 (Phantom frame), ``G = inv(ProbeToReference) @ PhantomToReference``,
 
@@ -22,7 +22,7 @@ DM conversion is element-wise, slower than the evaluation), by casadi's
 virtual machine ("casadi") or compiled by the system C compiler ("casadi-jit",
 compile time included in the fit, as in every fresh ``uscal nwire`` process).
 The GLS noise models whiten the same residuals and Jacobian (linear maps of
-them, :mod:`uscal.calib._noise`), so they are covered by the fits below.
+them, :mod:`uscal.calib.nwire._noise`), so they are covered by the fits below.
 
 On the shared real capture (fCal 2.0, 190 frames) it prints
 
@@ -63,11 +63,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-import uscal.calib.nonlinear as nonlinear
-from uscal.calib.config import read_calibration_config
-from uscal.calib.detection import detect_sequence
-from uscal.calib.nonlinear import LAG_STEP_S, _Model
-from uscal.calib.nwire import DEFAULT_NOISE_MODEL, calibrate_nwire
+import uscal.calib.nwire.nonlinear as nonlinear
+from uscal.calib.nwire.calibrate import DEFAULT_NOISE_MODEL, calibrate_nwire
+from uscal.calib.nwire.capture_detection import detect_sequence
+from uscal.calib.nwire.config import read_calibration_config
+from uscal.calib.nwire.nonlinear import LAG_STEP_S, _Model
 from uscal.trackers.io import read_sequence
 
 REPO = Path(__file__).resolve().parents[1]
@@ -108,7 +108,7 @@ def _rodrigues(w):
 def dot_residual_function(isotropic: bool, refine_phantom: bool, lag: bool):
     """``casadi.Function`` (x, r0, g, dg, lag0, a, d, uv) -> (r (2,), vec(J^T) (2P,)).
 
-    Inputs: x the (P,) parameters in :class:`uscal.calib.nonlinear._Model`
+    Inputs: x the (P,) parameters in :class:`uscal.calib.nwire.nonlinear._Model`
     order; r0 (9,) R0 row-major; g, dg (12,) PhantomToProbe and its time
     derivative (rotation row-major, then translation, mm and mm/s); lag0 (s)
     the lag at which g was evaluated; a (3,) mm and d (3,) the wire (Phantom
@@ -200,7 +200,7 @@ def casadi_evaluate(
     """``model.evaluate`` (residuals mm, Jacobian) computed by the casadi function.
 
     The poses (and their central-difference time derivative with the lag) are
-    computed as in :meth:`uscal.calib.nonlinear._Model.evaluate`; ``jit``
+    computed as in :meth:`uscal.calib.nwire.nonlinear._Model.evaluate`; ``jit``
     compiles the function with the system C compiler.
     """
     lag = float(x[-1]) if model.pose_at_lag is not None else fixed_lag_s

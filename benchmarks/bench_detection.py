@@ -24,7 +24,7 @@ Prints three tables:
    other image sizes, spacings and a probe turned round: frames segmented and
    the distance of the detected dots from the true crossings (median, 95th
    percentile, max, px).
-4. End to end: the default calibration (:func:`uscal.calib.nwire.calibrate_nwire`)
+4. End to end: the default calibration (:func:`uscal.calib.nwire.calibrate.calibrate_nwire`)
    on the capture as recorded and mirrored left-right (the probe turned round),
    with uscal's labels and with PLUS's image-position rule: 2D reprojection
    RMS and PRE3D mean of the calibration set.
@@ -51,16 +51,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uscal.calib import _dots
-from uscal.calib.config import read_calibration_config, read_detection_config
-from uscal.calib.detection import (
-    detect_capture,
-    detect_sequence,
+from uscal.calib.nwire import _dots
+from uscal.calib.nwire.calibrate import calibrate_nwire
+from uscal.calib.nwire.capture_detection import detect_capture, detect_sequence
+from uscal.calib.nwire.config import read_calibration_config, read_detection_config
+from uscal.calib.nwire.dots_io import read_plus_segmentation_baseline
+from uscal.calib.nwire.segmentation import (
     segmentation_parameters_from_config,
     segmentation_parameters_from_element,
 )
-from uscal.calib.dots_io import read_plus_segmentation_baseline
-from uscal.calib.nwire import calibrate_nwire
 from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture
 from uscal.trackers.io import read_sequence

@@ -36,12 +36,9 @@ from collections import Counter
 import numpy as np
 
 from uscal._errors import UscalError
-from uscal.calib.detection import (
-    detect_capture,
-    estimate_pixel_spacing,
-    segmentation_parameters_from_element,
-)
-from uscal.calib.nwire import calibrate_nwire
+from uscal.calib.nwire.calibrate import calibrate_nwire
+from uscal.calib.nwire.capture_detection import detect_capture, estimate_pixel_spacing
+from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.phantoms.model import PhantomDefinition

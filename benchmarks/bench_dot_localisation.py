@@ -44,14 +44,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal.calib import _dots
-from uscal.calib.config import read_calibration_config
-from uscal.calib.detection import (
+from uscal.calib.nwire import _dots
+from uscal.calib.nwire.calibrate import calibrate_nwire
+from uscal.calib.nwire.capture_detection import detect_sequence
+from uscal.calib.nwire.config import read_calibration_config
+from uscal.calib.nwire.segmentation import (
     SegmentationParameters,
-    detect_sequence,
     segmentation_parameters_from_element,
 )
-from uscal.calib.nwire import calibrate_nwire
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import device_set_config, simulate_nwire_capture

@@ -56,11 +56,16 @@ from typing import Any
 import numpy as np
 
 from uscal._progress import progress
-from uscal.calib.config import read_calibration_config
-from uscal.calib.detection import detect_sequence, segmentation_parameters_from_element
-from uscal.calib.metrics import mapped_point_errors
-from uscal.calib.nonlinear import split_image_to_probe
-from uscal.calib.nwire import DEFAULT_NOISE_MODEL, DEFAULT_PHANTOM_CORRECTION, calibrate_nwire
+from uscal.calib.nwire.calibrate import (
+    DEFAULT_NOISE_MODEL,
+    DEFAULT_PHANTOM_CORRECTION,
+    calibrate_nwire,
+)
+from uscal.calib.nwire.capture_detection import detect_sequence
+from uscal.calib.nwire.config import read_calibration_config
+from uscal.calib.nwire.metrics import mapped_point_errors
+from uscal.calib.nwire.nonlinear import split_image_to_probe
+from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import (
     perturbed_phantom_to_reference,

@@ -38,8 +38,8 @@ import time
 import numpy as np
 
 from uscal._progress import progress
-from uscal.calib.landmark_placement import DEFAULT_PLACEMENT, PLACEMENT_METHODS
-from uscal.calib.phantom_registration import (
+from uscal.calib.stylus._placement import DEFAULT_PLACEMENT, PLACEMENT_METHODS
+from uscal.calib.stylus.phantom_registration import (
     PhantomRegistration,
     RegistrationOptions,
     register_phantom,

@@ -32,10 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from uscal.calib.config import read_calibration_config
-from uscal.calib.detection import detect_sequence, segmentation_parameters_from_element
-from uscal.calib.metrics import mapped_point_errors
-from uscal.calib.nwire import DEFAULT_NOISE_MODEL, calibrate_nwire
+from uscal.calib.nwire.calibrate import DEFAULT_NOISE_MODEL, calibrate_nwire
+from uscal.calib.nwire.capture_detection import detect_sequence
+from uscal.calib.nwire.config import read_calibration_config
+from uscal.calib.nwire.metrics import mapped_point_errors
+from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
 from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture
 from uscal.trackers.io import read_sequence
 

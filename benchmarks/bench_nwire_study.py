@@ -49,18 +49,18 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from uscal.calib.closed_form import affine_lsq, complete_image_to_probe
-from uscal.calib.config import read_calibration_config
-from uscal.calib.detection import detect_sequence
-from uscal.calib.metrics import (
+from uscal.calib.nwire.calibrate import probe_to_reference_of
+from uscal.calib.nwire.capture_detection import detect_sequence
+from uscal.calib.nwire.closed_form import affine_lsq, complete_image_to_probe
+from uscal.calib.nwire.config import read_calibration_config
+from uscal.calib.nwire.metrics import (
     contiguous_blocks,
     evaluate_set,
     pre3d_statistics,
     reprojection_2d_statistics,
 )
-from uscal.calib.middle_wire import middle_wire_points, wire_image_points, wire_lines
-from uscal.calib.nonlinear import refine_nonlinear, split_image_to_probe
-from uscal.calib.nwire import probe_to_reference_of
+from uscal.calib.nwire.middle_wire import middle_wire_points, wire_image_points, wire_lines
+from uscal.calib.nwire.nonlinear import refine_nonlinear, split_image_to_probe
 from uscal.trackers.io import read_sequence
 from uscal.trackers.se3 import invert
 
@@ -390,8 +390,8 @@ def compare_calibrations(data: Data, plus: Path) -> None:
     by their rotation only: their translation trades with the phantom
     correction's (a shift of ImageToProbe that the correction compensates).
     """
-    from uscal.calib.metrics import mapped_point_errors
-    from uscal.calib.nwire import calibrate_nwire
+    from uscal.calib.nwire.calibrate import calibrate_nwire
+    from uscal.calib.nwire.metrics import mapped_point_errors
 
     idx = np.flatnonzero(data.segmented)
     fits: dict[str, np.ndarray] = {"linear (PLUS affine)": affine_seed(data, idx)}
@@ -479,8 +479,8 @@ def simulated_truth(plus: Path, seeds: int) -> None:
     """
     import xml.etree.ElementTree as ET
 
-    from uscal.calib.detection import segmentation_parameters_from_element
-    from uscal.calib.metrics import mapped_point_errors
+    from uscal.calib.nwire.metrics import mapped_point_errors
+    from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
     from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture
 
     config = read_calibration_config(plus / CONFIG)

@@ -28,8 +28,8 @@ import time
 
 import numpy as np
 
-from uscal.calib.phantom_registration import register_phantom
-from uscal.calib.pivot import calibrate_pivot
+from uscal.calib.stylus.phantom_registration import register_phantom
+from uscal.calib.stylus.pivot import calibrate_pivot
 from uscal.calib.validation import phantom_to_reference_error as volume_error
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.stylus import simulate_landmark_recording, simulate_pivot_recording

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from uscal._files import write_json
-from uscal.calib.result_io import CalibrationChain
+from uscal.calib.nwire.result_io import CalibrationChain
 from uscal.shape.cmm import compare, hausdorff, thesis_cmm_points
 from uscal.shape.reconstruct import reconstruct
 from uscal.shape.segmentation import SegmentationOptions, measure_cross_section

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uscal.calib.detection import segmentation_parameters_from_element
-from uscal.calib.nwire import calibrate_nwire
+from uscal.calib.nwire.calibrate import calibrate_nwire
+from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture

@@ -16,8 +16,9 @@ import time
 
 import numpy as np
 
-from uscal.calib.detection import detect_sequence, segmentation_parameters_from_element
-from uscal.calib.nwire import calibrate_nwire
+from uscal.calib.nwire.calibrate import calibrate_nwire
+from uscal.calib.nwire.capture_detection import detect_sequence
+from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import device_set_config, simulate_nwire_capture

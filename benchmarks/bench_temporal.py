@@ -15,8 +15,8 @@ at three noise levels:
   0.12 mm for Vega, so "high" (0.3 mm) is beyond a tracker's specification.
 
 Each cell is the largest |error| over the seeds. Both go through the library
-functions that the commands wrap (:func:`uscal.calib.temporal.temporal_calibration`,
-:func:`uscal.calib.nwire.calibrate_nwire`).
+functions that the commands wrap (:func:`uscal.calib.temporal.lag.temporal_calibration`,
+:func:`uscal.calib.nwire.calibrate.calibrate_nwire`).
 
 Usage: python benchmarks/bench_temporal.py [--seeds 3] [--nwire-seeds 2]
        [--lag-noise-model pose|frame|independent]   (the fit's residual model with the lag)
@@ -31,9 +31,9 @@ import time
 
 import numpy as np
 
-from uscal.calib.nwire import LAG_NOISE_MODEL, calibrate_nwire
-from uscal.calib.temporal import temporal_calibration
-from uscal.calib.uncertainty import nwire_uncertainty
+from uscal.calib.nwire.calibrate import LAG_NOISE_MODEL, calibrate_nwire
+from uscal.calib.nwire.uncertainty import nwire_uncertainty
+from uscal.calib.temporal.lag import temporal_calibration
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import simulate_nwire_geometry
 from uscal.simulate.water_tank import simulate_line_recording

@@ -4,8 +4,8 @@ Simulated fCal 2.0 captures with known truth (:mod:`uscal.simulate.nwire`):
 marker noise of both tools correlated over time (first-order autoregressive),
 dot localisation noise, and a PhantomToReference perturbed by a draw from the
 covariance that its stated Error implies. Each capture is calibrated
-(:func:`uscal.calib.nwire.calibrate_nwire`, nonlinear) and its uncertainty
-computed with the same stated inputs (:func:`uscal.calib.uncertainty.nwire_uncertainty`).
+(:func:`uscal.calib.nwire.calibrate.calibrate_nwire`, nonlinear) and its uncertainty
+computed with the same stated inputs (:func:`uscal.calib.nwire.uncertainty.nwire_uncertainty`).
 
 A. Coverage over repeated simulations (a new truth chain and motion each
    time): the fraction of image points (centre, four corners, a 9 x 9 grid)
@@ -30,16 +30,10 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from uscal.calib.nwire import calibrate_nwire
+from uscal.calib.covariance import ToolError, image_grid_px, image_landmarks_px, radius95
+from uscal.calib.nwire.calibrate import calibrate_nwire
+from uscal.calib.nwire.uncertainty import nwire_uncertainty, phantom_registration_covariance
 from uscal.calib.rigid import register_rigid
-from uscal.calib.uncertainty import (
-    ToolError,
-    image_grid_px,
-    image_landmarks_px,
-    nwire_uncertainty,
-    phantom_registration_covariance,
-    radius95,
-)
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import simulate_nwire_geometry
 from uscal.trackers.markers import MARKER_LAYOUT_MM

@@ -1,7 +1,7 @@
 """Checks of the report folders: the numbers a page shows are the result JSON's, its images decode.
 
 Imported by the report tests under this name (``tests`` is on ``sys.path`` through its
-conftest). The N-wire page (``uscal.calib.report.write_report``) is parsed with the standard
+conftest). The N-wire page (``uscal.calib.nwire.report.write_report``) is parsed with the standard
 library's ``html.parser``; its numbers are compared with the ``uscal.nwire/1`` result at the
 precision the page prints them (half a unit of the last printed digit).
 """

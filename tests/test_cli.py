@@ -32,7 +32,7 @@ def test_unknown_command_exits_2() -> None:
 
 def test_help_does_not_import_cadquery() -> None:
     code = (
-        "import sys; from uscal.cli import build_parser; build_parser();"
+        "import sys; from uscal.cli import build_parser; build_parser(['--help']);"
         "assert 'cadquery' not in sys.modules, 'cadquery imported by the CLI parser'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -41,7 +41,7 @@ def test_help_does_not_import_cadquery() -> None:
 def test_help_imports_no_numerical_library() -> None:
     # `uscal --help` stays at the interpreter's own start-up: no numpy, scipy or cv2
     code = (
-        "import sys; from uscal.cli import build_parser; build_parser();"
+        "import sys; from uscal.cli import build_parser; build_parser(['--help']);"
         "heavy = sorted({'numpy', 'scipy', 'cv2', 'pandas', 'matplotlib'} & set(sys.modules));"
         "assert not heavy, heavy"
     )

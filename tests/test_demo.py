@@ -106,13 +106,13 @@ def test_demo_bad_input_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFix
 def test_demo_refusal_after_the_simulation_removes_its_files(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import uscal.calib.report
+    import uscal.calib.nwire.report
     from uscal._errors import DegenerateDataError
 
     def refuse(*args, **kwargs):
         raise DegenerateDataError("too few frames segmented")
 
-    monkeypatch.setattr(uscal.calib.report, "write_report", refuse)
+    monkeypatch.setattr(uscal.calib.nwire.report, "write_report", refuse)
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("kept\n", encoding="utf-8")  # not written by the demo

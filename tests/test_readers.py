@@ -33,9 +33,9 @@ from uscal._readers import (
     read_xml,
     read_yaml,
 )
-from uscal.calib.config import read_calibration_config
-from uscal.calib.result_io import read_calibration_json
-from uscal.calib.stylus_io import read_stylus_calibration
+from uscal.calib.nwire.config import read_calibration_config
+from uscal.calib.nwire.result_io import read_calibration_json
+from uscal.calib.stylus.io import read_stylus_calibration
 from uscal.cli import main
 from uscal.phantoms.spec import read_phantom_spec
 from uscal.trackers.repository import read_coordinate_definitions

@@ -65,8 +65,15 @@ def _usage_error(command: str, message: str) -> NoReturn:
     sys.exit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand of :mod:`uscal._commands`."""
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand of :mod:`uscal._commands`.
+
+    Without ``argv`` every subcommand gets its full options (tests, documentation).
+    With ``argv`` only the subcommand it names does; the others are listed with their
+    one-line ``HELP``, so that ``uscal --help`` imports no library module and a
+    command's parser imports only the modules its options need (e.g. the shape-filter
+    registry for ``uscal shape``).
+    """
     parser = _Parser(
         prog="uscal",
         description="Calibration of tracked freehand ultrasound (N-wire phantoms, PLUS formats).",
@@ -81,8 +88,13 @@ def build_parser() -> argparse.ArgumentParser:
     for info in pkgutil.iter_modules(_commands.__path__):
         if not info.name.startswith("_"):
             modules.append(importlib.import_module(f"uscal._commands.{info.name}"))
+    # the global options take no value: the first other word names the command
+    chosen = next((word for word in argv if not word.startswith("-")), None) if argv else None
     for module in sorted(modules, key=lambda m: (getattr(m, "ORDER", 100), m.__name__)):
-        module.register(subparsers)
+        if argv is None or module.NAME == chosen:
+            module.register(subparsers)
+        else:
+            subparsers.add_parser(module.NAME, help=module.HELP)
     return parser
 
 
@@ -156,7 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Usage errors raise ``SystemExit(2)`` after their one line (as argparse does).
     """
     try:
-        parser = build_parser()
+        parser = build_parser(sys.argv[1:] if argv is None else list(argv))
         args = parser.parse_args(argv)
         if getattr(args, "run", None) is None:
             sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

@@ -10,8 +10,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
-from uscal.calib.config import read_calibration_config
-from uscal.calib.nwire import calibrate_nwire
+from uscal.calib.nwire.calibrate import calibrate_nwire
+from uscal.calib.nwire.config import read_calibration_config
 from uscal.calib.validation import (
     phantom_to_reference_error,
     read_truth_json,
@@ -165,7 +165,7 @@ def test_read_truth_json_bad_points(small_capture, tmp_path: Path) -> None:
 def _calibrate_simulated(phantom: str, seed: int, **options) -> tuple[float, float, float]:
     capture = simulate_nwire_capture(builtin_phantom(phantom), seed=seed, **SMALL, **options)
     g = capture.geometry
-    from uscal.calib.detection import segmentation_parameters_from_element
+    from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
     from uscal.simulate.nwire import device_set_config
 
     element = device_set_config(capture).find("Segmentation")
@@ -412,7 +412,7 @@ def test_cli_bad_input(small_capture, tmp_path: Path, capsys: pytest.CaptureFixt
 
 def test_simulated_lag_is_recovered_with_its_sign() -> None:
     """The simulator's and the solver's lag conventions agree (DESIGN.md: > 0 = tracker late)."""
-    from uscal.calib.detection import segmentation_parameters_from_element
+    from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
     from uscal.simulate.nwire import device_set_config
 
     capture = simulate_nwire_capture(
@@ -471,7 +471,7 @@ def test_capture_mode_on_the_real_plus_capture(
 
 def test_speed_of_sound_correction_recovers_the_tissue_calibration() -> None:
     """In water (1480 m/s) the images stretch by 1540/1480; --speed-of-sound undoes it."""
-    from uscal.calib.detection import segmentation_parameters_from_element
+    from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
     from uscal.simulate.nwire import device_set_config
 
     capture = simulate_nwire_capture(

@@ -174,7 +174,7 @@ def inputs(tmp_path_factory, real_capture_path: Path, fcal20_config_path: Path) 
     )
     landmarks = folder / "landmarks.igs.mha"
     write_sequence(landmark.sequence, landmarks)
-    from uscal.calib.pivot import stylus_tip_to_stylus
+    from uscal.calib.stylus.pivot import stylus_tip_to_stylus
 
     stylus = folder / "stylus.json"
     stylus.write_text(json.dumps({

@@ -157,7 +157,7 @@ def test_a_calibration_that_uses_no_frame_writes_nothing(work: Workspace, capsys
 
 def test_a_result_that_is_not_finite_is_refused_naming_the_field(work: Workspace, capsys,
                                                                  monkeypatch):
-    import uscal.calib.pivot as pivot
+    import uscal.calib.stylus.pivot as pivot
 
     real = pivot.PivotCalibration.to_dict
 

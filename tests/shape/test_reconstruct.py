@@ -9,7 +9,7 @@ import pytest
 from shape_helpers import small_sweep
 
 from uscal._errors import DegenerateDataError, InputError
-from uscal.calib.result_io import CalibrationChain
+from uscal.calib.nwire.result_io import CalibrationChain
 from uscal.shape.cmm import compare
 from uscal.shape.reconstruct import (
     CSV_COLUMNS,

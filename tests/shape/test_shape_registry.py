@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from uscal._errors import InputError
-from uscal.calib.result_io import CalibrationChain
+from uscal.calib.nwire.result_io import CalibrationChain
 from uscal.cli import build_parser, main
 from uscal.shape import registry
 from uscal.shape.filters import KalmanFilter

@@ -84,7 +84,8 @@ def test_convex_frames_are_black_outside_the_fan(capture) -> None:
 
 def test_detected_dots_match_the_truth_in_a_convex_fan(capture) -> None:
     """The PSF and its tail follow the fan's scan lines; the centroids stay on the crossings."""
-    from uscal.calib.detection import detect_sequence, segmentation_parameters_from_element
+    from uscal.calib.nwire.capture_detection import detect_sequence
+    from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
     from uscal.simulate.nwire import device_set_config
 
     params = segmentation_parameters_from_element(device_set_config(capture).find("Segmentation"))

@@ -17,8 +17,6 @@ SHIMS = {
     "uscal.phantoms.simulate": "uscal.simulate.nwire",
     "uscal.phantoms._bmode": "uscal.simulate.bmode",
     "uscal.phantoms._trajectory": "uscal.simulate.trajectory",
-    "uscal.calib.stylus_sim": "uscal.simulate.stylus",
-    "uscal.calib.temporal_sim": "uscal.simulate.water_tank",
     "uscal.shape.simulate": "uscal.simulate.catheter",
 }
 

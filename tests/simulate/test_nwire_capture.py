@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from uscal._errors import InputError
-from uscal.calib.middle_wire import middle_wire_points
+from uscal.calib.nwire.middle_wire import middle_wire_points
 from uscal.phantoms.model import PhantomDefinition
 from uscal.phantoms.plus_xml import read_phantom_definition
 from uscal.simulate.nwire import (
@@ -278,7 +278,7 @@ def rendered() -> dict:
 
 
 def _segmentation(capture):
-    from uscal.calib.detection import segmentation_parameters_from_element
+    from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
     from uscal.simulate.nwire import device_set_config
 
     return segmentation_parameters_from_element(device_set_config(capture).find("Segmentation"))
@@ -287,7 +287,7 @@ def _segmentation(capture):
 @pytest.mark.parametrize("name", ["fcal-2.0", "fcal-3.1"])
 def test_detected_dots_match_the_truth_dots(rendered: dict, name: str) -> None:
     """The detector tuned on real PLUS frames finds the rendered dots within 0.5 px (median)."""
-    from uscal.calib.detection import detect_sequence
+    from uscal.calib.nwire.capture_detection import detect_sequence
 
     capture = rendered[name]
     fiducials = detect_sequence(capture.images, capture.geometry.phantom, _segmentation(capture))
@@ -357,7 +357,7 @@ def test_rendering_is_fast_enough() -> None:
 
 
 def test_written_capture_reads_back(rendered: dict, tmp_path: Path) -> None:
-    from uscal.calib.config import read_calibration_config
+    from uscal.calib.nwire.config import read_calibration_config
     from uscal.calib.validation import read_truth_json
     from uscal.simulate.nwire import write_simulated_capture
     from uscal.trackers.io import read_sequence

@@ -35,7 +35,7 @@ def delimiter(text: str) -> str:
     """argparse type: one column delimiter character (``\\t`` or ``tab`` for a tab)."""
     if text in ("\\t", "tab", "TAB"):
         return "\t"
-    if len(text) != 1 or text in "\"\r\n" or text.isalnum():
+    if len(text) != 1 or text in '"\r\n' or text.isalnum():
         raise argparse.ArgumentTypeError(
             f"expected one delimiter character such as , ; | or \\t (tab), got {text!r}"
         )
@@ -208,7 +208,7 @@ def add_stylus_recording_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_stylus_poses(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     """Read ``args.recording``; return (sequence, StylusToReference (N, 4, 4), valid (N,))."""
-    from uscal.calib.stylus_io import stylus_poses
+    from uscal.calib.stylus.io import stylus_poses
 
     sequence = load_capture(args.recording, args)
     poses, valid = stylus_poses(sequence, stylus=args.stylus, reference=args.reference)

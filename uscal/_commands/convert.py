@@ -10,6 +10,8 @@ from uscal._commands._capture import add_tracker_table_options, load_capture
 from uscal._files import Paths
 
 ORDER = 11
+NAME = "convert"
+HELP = "convert between .igs.mha, .mhd and .igs.nrrd, or from a tracker CSV"
 
 logger = logging.getLogger(__name__)
 
@@ -27,8 +29,8 @@ def frame_range(text: str) -> slice:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "convert",
-        help="convert between .igs.mha, .mhd and .igs.nrrd, or from a tracker CSV",
+        NAME,
+        help=HELP,
         description=(
             "Read a PLUS sequence (.igs.mha/.mha/.mhd/.igs.nrrd) or a tracker table "
             "(.csv/.tsv) and write it in the format given by OUT's name. Pixels are copied "

@@ -15,6 +15,8 @@ from uscal._commands.simulate import (
 from uscal._files import Paths
 
 ORDER = 1
+NAME = "demo"
+HELP = "simulate an N-wire capture, calibrate it and check the result against the truth"
 
 MEAN_BOUND_MM = 0.04
 """Mean mapped-point error vs truth the demo expects: the default estimator's target on
@@ -32,8 +34,8 @@ DEMO_NOISE_MM = 0.1
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "demo",
-        help="simulate an N-wire capture, calibrate it and check the result against the truth",
+        NAME,
+        help=HELP,
         description=(
             "The main job end to end on a simulated capture (no data needed): simulate a "
             "tracked freehand sweep over an fCal phantom with known truth (uscal simulate "
@@ -65,8 +67,8 @@ def paths(args: argparse.Namespace) -> Paths:
 
 def run(args: argparse.Namespace) -> int:
     from uscal._files import final_path, write_json
-    from uscal.calib.config import read_calibration_config
-    from uscal.calib.nwire import calibrate_nwire
+    from uscal.calib.nwire.calibrate import calibrate_nwire
+    from uscal.calib.nwire.config import read_calibration_config
     from uscal.calib.validation import read_truth_json, validate_against_truth
     from uscal.trackers.io import read_sequence
 
@@ -111,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     )
     report_path = None
     if not args.no_report:
-        from uscal.calib.report import write_report
+        from uscal.calib.nwire.report import write_report
 
         report_path = write_report(
             result, out / "report", images=sequence.images, title="uscal demo (simulated)"

@@ -11,6 +11,8 @@ from uscal._commands._capture import add_external_data_option
 from uscal._files import Paths
 
 ORDER = 29
+NAME = "detect"
+HELP = "find and label the N-wire dots of every frame (no tracking needed)"
 
 TOP_REASONS = 5
 """Failure reasons printed (the most frequent first)."""
@@ -18,8 +20,8 @@ TOP_REASONS = 5
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "detect",
-        help="find and label the N-wire dots of every frame (no tracking needed)",
+        NAME,
+        help=HELP,
         description=(
             "Detect the N-wire dots in every frame of a capture and name each by its wire, "
             "from the PhantomDefinition and Segmentation of a PLUS config (no transform is "
@@ -31,11 +33,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("capture", type=Path, help="capture with images (.igs.mha / .mha / .nrrd)")
     parser.add_argument(
-        "--config", type=Path, required=True, metavar="XML",
+        "--config",
+        type=Path,
+        required=True,
+        metavar="XML",
         help="PLUS device-set config: PhantomDefinition and Segmentation",
     )
     parser.add_argument(
-        "-o", "--output", type=Path, required=True, metavar="JSON",
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        metavar="JSON",
         help="dots file (schema uscal.dots/1)",
     )
     add_external_data_option(parser)
@@ -70,9 +79,7 @@ def summary_lines(dots: dict) -> list[str]:
     ]
     labelled = Counter(f["labelled_by"] for f in frames if f["status"] == "ok")
     if labelled:
-        lines.append(
-            "labelled by: " + ", ".join(f"{how} {n}" for how, n in labelled.most_common())
-        )
+        lines.append("labelled by: " + ", ".join(f"{how} {n}" for how, n in labelled.most_common()))
     failures = Counter(reason_kind(f["status"]) for f in frames if f["status"] != "ok")
     if failures:
         lines.append("failure reasons (most frequent first):")
@@ -87,9 +94,9 @@ def run(args: argparse.Namespace) -> int:
     from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal._files import final_path, write_json
-    from uscal.calib.config import read_detection_config
-    from uscal.calib.detection import detect_capture
-    from uscal.calib.dots_io import dots_to_dict
+    from uscal.calib.nwire.capture_detection import detect_capture
+    from uscal.calib.nwire.config import read_detection_config
+    from uscal.calib.nwire.dots_io import dots_to_dict
 
     config = read_detection_config(args.config)
     sequence = sequence_reader(args)(args.capture)

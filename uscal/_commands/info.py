@@ -10,12 +10,14 @@ from uscal._commands._capture import add_tracker_table_options, load_capture
 from uscal._files import Paths
 
 ORDER = 10
+NAME = "info"
+HELP = "summarise a PLUS sequence file or tracker table"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "info",
-        help="summarise a PLUS sequence file or tracker table",
+        NAME,
+        help=HELP,
         description=(
             "Print the number of frames, image size, duration, mean frame rate and jitter, "
             "the transforms present with the fraction of valid frames, and timestamp warnings "

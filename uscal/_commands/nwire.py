@@ -11,6 +11,8 @@ from uscal._commands._types import integer_in, number_in, speed_of_sound
 from uscal._files import Paths
 
 ORDER = 30
+NAME = "nwire"
+HELP = "calibrate ImageToProbe from a tracked N-wire phantom capture"
 
 logger = logging.getLogger(__name__)
 
@@ -20,8 +22,8 @@ MAX_BOOTSTRAP = 2000
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "nwire",
-        help="calibrate ImageToProbe from a tracked N-wire phantom capture",
+        NAME,
+        help=HELP,
         description=(
             "Detect the N-wire dots in every frame, compute ImageToProbe (default: the "
             "in-plane reprojection of every wire minimised over rotation, translation and "
@@ -32,20 +34,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("capture", type=Path, help="tracked capture (.igs.mha / .mha / .igs.nrrd)")
     parser.add_argument(
-        "--config", type=Path, required=True, metavar="XML",
+        "--config",
+        type=Path,
+        required=True,
+        metavar="XML",
         help="PLUS device-set config: PhantomDefinition, PhantomToReference, Segmentation",
     )
     parser.add_argument(
-        "-o", "--output", type=Path, required=True, metavar="JSON",
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        metavar="JSON",
         help="result file (schema uscal.nwire/1)",
     )
     parser.add_argument("--report", type=Path, metavar="DIR", help="write an HTML report here")
     parser.add_argument(
-        "--plus-xml", type=Path, metavar="OUT",
+        "--plus-xml",
+        type=Path,
+        metavar="OUT",
         help="write the PLUS config with the new ImageToProbe in CoordinateDefinitions",
     )
     parser.add_argument(
-        "--method", choices=("nonlinear", "linear", "besl"), default="nonlinear",
+        "--method",
+        choices=("nonlinear", "linear", "besl"),
+        default="nonlinear",
         help="nonlinear (default): all-wire 2D refinement; linear: PLUS's affine fit; "
         "besl: rigid Besl/Horn fit of the middle-wire points",
     )
@@ -53,31 +66,43 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--validation", type=Path, metavar="CAPTURE2", help="independent capture to evaluate on"
     )
     parser.add_argument(
-        "--cross-validate", type=integer_in(2, 100, "a number of blocks", "blocks"), metavar="K",
+        "--cross-validate",
+        type=integer_in(2, 100, "a number of blocks", "blocks"),
+        metavar="K",
         help="K-fold cross-validation over contiguous time blocks",
     )
     parser.add_argument(
-        "--estimate-lag", action="store_true",
+        "--estimate-lag",
+        action="store_true",
         help="also estimate the tracker lag (the sweep must move back and forth)",
     )
     parser.add_argument(
-        "--tracker-lag", type=number_in(-5.0, 5.0, unit="s"), default=0.0, metavar="S",
+        "--tracker-lag",
+        type=number_in(-5.0, 5.0, unit="s"),
+        default=0.0,
+        metavar="S",
         help="known tracker lag in s (start value with --estimate-lag; default 0)",
     )
     parser.add_argument(
-        "--phantom-correction", choices=("auto", "on", "off"), default=None,
+        "--phantom-correction",
+        choices=("auto", "on", "off"),
+        default=None,
         help="a small rigid correction of PhantomToReference (nonlinear method): auto fits "
         "with and without it and keeps it only when it predicts held-out contiguous blocks "
         "better on both 2D and PRE3D; on: always; off: never (default: "
-        "uscal.calib.nwire.DEFAULT_PHANTOM_CORRECTION, chosen by benchmarks/bench_estimators.py)",
+        "uscal.calib.nwire.calibrate.DEFAULT_PHANTOM_CORRECTION, "
+        "chosen by benchmarks/bench_estimators.py)",
     )
     parser.add_argument(
-        "--refine-phantom", action="store_true",
+        "--refine-phantom",
+        action="store_true",
         help="the same as --phantom-correction on",
     )
     parser.add_argument("--isotropic", action="store_true", help="one pixel spacing for u and v")
     parser.add_argument(
-        "--noise-model", choices=("rigid", "pose", "frame", "independent"), default=None,
+        "--noise-model",
+        choices=("rigid", "pose", "frame", "independent"),
+        default=None,
         help="residual model of the nonlinear fit: generalised least squares with one random "
         "rigid pose error per frame (rigid, the default), a per-frame 3D translation (pose, "
         "the default with --estimate-lag) or in-plane shift (frame), or every residual alike "
@@ -85,21 +110,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "simulated evidence)",
     )
     parser.add_argument(
-        "--speed-of-sound", type=speed_of_sound, default=1540.0, metavar="M_PER_S",
+        "--speed-of-sound",
+        type=speed_of_sound,
+        default=1540.0,
+        metavar="M_PER_S",
         help="speed of sound in the phantom's medium (e.g. 1480 in water at 20 C; default 1540)",
     )
     parser.add_argument(
-        "--scanner-speed-of-sound", type=speed_of_sound, default=1540.0, metavar="M_PER_S",
+        "--scanner-speed-of-sound",
+        type=speed_of_sound,
+        default=1540.0,
+        metavar="M_PER_S",
         help="speed of sound the scanner assumes (default 1540)",
     )
     parser.add_argument(
-        "--tracker-rms", type=number_in(0.0, 10.0, unit="mm"), nargs=2,
+        "--tracker-rms",
+        type=number_in(0.0, 10.0, unit="mm"),
+        nargs=2,
         metavar=("PROBE_MM", "REFERENCE_MM"),
         help="the tracker's per-tool marker-fit RMS, added to the uncertainty as a pose "
         "error of each tool (4-marker passive layout, constant over the capture)",
     )
     parser.add_argument(
-        "--bootstrap", type=integer_in(20, MAX_BOOTSTRAP, "a number of resamples", "resamples"),
+        "--bootstrap",
+        type=integer_in(20, MAX_BOOTSTRAP, "a number of resamples", "resamples"),
         default=0,
         metavar="N",
         help="also re-fit N moving-block bootstrap resamples over time: checks the "
@@ -205,7 +239,7 @@ def _check_usable(result, args: argparse.Namespace) -> None:
 def _phantom_correction(args: argparse.Namespace) -> str:
     """``--phantom-correction`` mode, with ``--refine-phantom`` as ``on``."""
     from uscal._errors import InputError
-    from uscal.calib.nwire import DEFAULT_PHANTOM_CORRECTION
+    from uscal.calib.nwire.calibrate import DEFAULT_PHANTOM_CORRECTION
 
     if args.refine_phantom:
         if args.phantom_correction not in (None, "on"):
@@ -232,8 +266,8 @@ def run(args: argparse.Namespace) -> int:
     from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal._files import write_json
-    from uscal.calib.config import read_calibration_config
-    from uscal.calib.nwire import calibrate_nwire
+    from uscal.calib.nwire.calibrate import calibrate_nwire
+    from uscal.calib.nwire.config import read_calibration_config
 
     read_sequence = sequence_reader(args)
 
@@ -261,21 +295,22 @@ def run(args: argparse.Namespace) -> int:
         validation=validation,
         cross_validate=args.cross_validate,
     )
-    from uscal.calib.uncertainty import add_uncertainty, default_tools
+    from uscal.calib.nwire.uncertainty import add_uncertainty, default_tools
 
     result = add_uncertainty(
-        result, phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
+        result,
+        phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
         tools=default_tools(*args.tracker_rms) if args.tracker_rms else (),
         n_bootstrap=args.bootstrap,
     )
     _check_usable(result, args)
     # all three are committed together when the run succeeds (uscal._files)
     if args.report is not None:
-        from uscal.calib.report import write_report
+        from uscal.calib.nwire.report import write_report
 
         write_report(result, args.report, images=sequence.images, title=args.capture.name)
     if args.plus_xml is not None:
-        from uscal.calib.plus_export import write_plus_config
+        from uscal.calib.nwire.plus_export import write_plus_config
 
         write_plus_config(result, config, args.plus_xml)
     write_json(args.output, {**result.to_dict(), "tracker": tracker_summary(sequence, validation)})

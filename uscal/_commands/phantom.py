@@ -10,6 +10,8 @@ from uscal._commands._types import number_in
 from uscal._files import Paths
 
 ORDER = 20
+NAME = "phantom"
+HELP = "generate a printable N-wire phantom (STL/STEP) and its PLUS PhantomDefinition"
 
 MIN_STL_TOLERANCE_MM = 0.005
 """Finest STL tessellation tolerance, mm: a tenth of the default (a finer one only makes
@@ -18,8 +20,8 @@ the file larger and the tessellation slower)."""
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "phantom",
-        help="generate a printable N-wire phantom (STL/STEP) and its PLUS PhantomDefinition",
+        NAME,
+        help=HELP,
         description=(
             "Generate a phantom from a built-in name (fcal-2.0, fcal-3.1) or a JSON/YAML spec: "
             "the assembled STL (Phantom frame, mm), optionally STEP, the printable parts and "

@@ -9,6 +9,8 @@ from uscal._commands._types import number_in
 from uscal._files import Paths
 
 ORDER = 25
+NAME = "pivot"
+HELP = "calibrate a stylus tip by pivoting (StylusTipToStylus)"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -16,8 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from uscal._commands._capture import add_stylus_recording_arguments, add_tracker_table_options
 
     p = subparsers.add_parser(
-        "pivot",
-        help="calibrate a stylus tip by pivoting (StylusTipToStylus)",
+        NAME,
+        help=HELP,
         description=(
             "Pivot calibration: rest the stylus tip in a divot and swing the shaft in a cone "
             "(two directions, 30-60 degrees) while recording. Computes the tip offset in the "
@@ -80,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
 
     from uscal._commands._capture import load_stylus_poses
     from uscal._files import write_json
-    from uscal.calib.pivot import calibrate_pivot
-    from uscal.calib.stylus_io import write_pivot_plus_xml
+    from uscal.calib.stylus.io import write_pivot_plus_xml
+    from uscal.calib.stylus.pivot import calibrate_pivot
 
     log = logging.getLogger("uscal.pivot")
     sequence, poses, valid = load_stylus_poses(args)

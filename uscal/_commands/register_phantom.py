@@ -9,16 +9,18 @@ from uscal._commands._types import number_in
 from uscal._files import Paths
 
 ORDER = 26
+NAME = "register-phantom"
+HELP = "register the phantom to the reference from landmark touches (PhantomToReference)"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``register-phantom`` subcommand."""
     from uscal._commands._capture import add_stylus_recording_arguments, add_tracker_table_options
-    from uscal.calib._placement import DEFAULT_PLACEMENT, PLACEMENT_METHODS
+    from uscal.calib.stylus._placement import DEFAULT_PLACEMENT, PLACEMENT_METHODS
 
     p = subparsers.add_parser(
-        "register-phantom",
-        help="register the phantom to the reference from landmark touches (PhantomToReference)",
+        NAME,
+        help=HELP,
         description=(
             "Landmark registration: record while touching the phantom's landmark divots with "
             "the calibrated stylus, in any order; at each divot rest the tip for 2-4 s while "
@@ -136,7 +138,7 @@ def paths(args: argparse.Namespace) -> Paths:
 def _tip_from_config(config: Path, stylus: str) -> tuple[object | None, str | None]:
     """The config's ``<stylus>Tip`` <-> ``<stylus>`` transform, if it has one."""
     from uscal._readers import read_xml
-    from uscal.calib.stylus_io import read_stylus_calibration
+    from uscal.calib.stylus.io import read_stylus_calibration
 
     frames = {(f"{stylus}Tip", stylus), (stylus, f"{stylus}Tip")}
     root = read_xml(config)  # already read once as the phantom definition
@@ -153,10 +155,10 @@ def run(args: argparse.Namespace) -> int:
     from uscal._commands._capture import load_stylus_poses
     from uscal._errors import InputError
     from uscal._files import write_json
-    from uscal.calib.phantom_registration import RegistrationOptions, register_phantom
-    from uscal.calib.pivot import stylus_tip_to_stylus
-    from uscal.calib.registration import DetectionParameters
-    from uscal.calib.stylus_io import read_stylus_calibration, write_registration_plus_xml
+    from uscal.calib.stylus.io import read_stylus_calibration, write_registration_plus_xml
+    from uscal.calib.stylus.landmarks import DetectionParameters
+    from uscal.calib.stylus.phantom_registration import RegistrationOptions, register_phantom
+    from uscal.calib.stylus.pivot import stylus_tip_to_stylus
     from uscal.trackers.interpolate import check_increasing
 
     log = logging.getLogger("uscal.register_phantom")

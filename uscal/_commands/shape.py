@@ -8,9 +8,10 @@ from pathlib import Path
 from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import integer_in, number_in, seed
 from uscal._files import Paths
-from uscal.shape.registry import SHAPE_FILTERS, smoothable_names
 
 ORDER = 60
+NAME = "shape"
+HELP = "catheter 3D centreline from a tracked transverse sweep (KF, AKF or PF)"
 
 
 def _threshold(text: str) -> float | str:
@@ -26,10 +27,11 @@ def _threshold(text: str) -> float | str:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``shape`` subcommand (its ``--method`` choices: the shape-filter registry)."""
-    methods = " / ".join(name.upper() for name in SHAPE_FILTERS)
+    from uscal.shape.registry import SHAPE_FILTERS, smoothable_names
+
     p = subparsers.add_parser(
-        "shape",
-        help=f"catheter 3D centreline from a tracked transverse sweep ({methods})",
+        NAME,
+        help=HELP,
         description=(
             "Track the catheter's cross-section through a tracked transverse sweep (threshold, "
             "largest blob near the prediction; Kalman, adaptive Kalman or particle filter) and "
@@ -64,8 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--smooth",
         action="store_true",
-        help=f"Rauch-Tung-Striebel smoothing of the {'/'.join(smoothable_names())} track "
-        "(offline)",
+        help=f"Rauch-Tung-Striebel smoothing of the {'/'.join(smoothable_names())} track (offline)",
     )
     p.add_argument(
         "-o",
@@ -173,9 +174,10 @@ def run(args: argparse.Namespace) -> int:
     from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal._files import final_path
-    from uscal.calib.result_io import read_calibration_json
+    from uscal.calib.nwire.result_io import read_calibration_json
     from uscal.shape.cmm import THESIS_CATHETERS, compare, read_cmm_csv, thesis_cmm_points
     from uscal.shape.reconstruct import reconstruct, write_centreline_csv
+    from uscal.shape.registry import SHAPE_FILTERS, smoothable_names
     from uscal.shape.segmentation import SegmentationOptions
 
     read_sequence = sequence_reader(args)

@@ -11,6 +11,8 @@ from uscal._commands._types import integer_in, number_in, seed, speed_of_sound
 from uscal._files import Paths
 
 ORDER = 70
+NAME = "simulate"
+HELP = "simulate tracked captures with known truth"
 
 
 def phantom_input(text: str) -> Path | None:
@@ -149,7 +151,10 @@ def add_simulation_options(
         "--flip-probe", action="store_true", help="probe turned round (image u reversed)"
     )
     parser.add_argument(
-        "--convex", type=number_in(1.0, 1000.0), nargs=2, metavar=("RADIUS_MM", "ANGLE_DEG"),
+        "--convex",
+        type=number_in(1.0, 1000.0),
+        nargs=2,
+        metavar=("RADIUS_MM", "ANGLE_DEG"),
         help="a convex (curvilinear) probe: images show only the fan of a transducer face of "
         "this radius (mm) and opening angle (10..150 degrees; e.g. 50 60), black outside it",
     )
@@ -195,8 +200,8 @@ def add_simulation_options(
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "simulate",
-        help="simulate tracked captures with known truth",
+        NAME,
+        help=HELP,
         description="Simulate tracked ultrasound captures whose every transform is known.",
     )
     kinds = parser.add_subparsers(dest="kind", metavar="KIND")
@@ -335,8 +340,11 @@ def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any
         lose_wires_fraction=args.lose_wires,
         flip_probe=args.flip_probe,
         speed_of_sound_m_per_s=args.speed_of_sound,
-        **({} if args.convex is None else
-           {"fan_radius_mm": args.convex[0], "fan_angle_deg": args.convex[1]}),
+        **(
+            {}
+            if args.convex is None
+            else {"fan_radius_mm": args.convex[0], "fan_angle_deg": args.convex[1]}
+        ),
         **chain,
     )
     stated = None

@@ -10,12 +10,15 @@ from uscal._commands._types import integer_in, number_in, seed
 from uscal._files import Paths
 
 ORDER = 40
+NAME = "temporal"
+HELP = "measure the tracker-to-video lag (water-tank line or N-wire dots)"
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``temporal`` subcommand."""
     p = subparsers.add_parser(
-        "temporal",
-        help="measure the tracker-to-video lag (water-tank line or N-wire dots)",
+        NAME,
+        help=HELP,
         description=(
             "Temporal calibration: the lag that aligns a video signal (a line such as a "
             "water-tank bottom, or the N-wire dots) with the probe's motion along its principal "
@@ -24,38 +27,88 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "down several times (>= 8 mm, >= 30 px, >= 3 reversals), not at a constant rhythm."
         ),
     )
-    p.add_argument("video", type=Path, metavar="VIDEO",
-                   help="video sequence (.igs.mha/.mhd/.igs.nrrd), or one combined capture")
-    p.add_argument("tracker", type=Path, nargs="?", metavar="TRACKER",
-                   help="tracker-only sequence (.igs.mha/.mhd/.igs.nrrd; a tracker CSV "
-                        "converted by uscal convert); omit for a combined capture")
-    p.add_argument("--probe-transform", default="ProbeToReference", metavar="NAME",
-                   help="pose of the probe, derived through the transform repository "
-                        "(default: ProbeToReference)")
-    p.add_argument("--max-lag", type=number_in(0.0, 10.0, unit="s", low_open=True), default=0.5,
-                   metavar="S",
-                   help="search the lag in [-S, +S] seconds (default 0.5)")
-    p.add_argument("--metric", choices=("ssd", "correlation"), default="ssd",
-                   help="cost of the normalised signals (default ssd; same minimiser)")
-    p.add_argument("--signal", choices=("line", "nwire"), default="line",
-                   help="video signal: a bright line (water-tank bottom) or the N-wire dots "
-                        "(needs --config)")
-    p.add_argument("--roi", type=integer_in(0, 100_000, "a pixel index", "px"), nargs=4,
-                   metavar=("U_MIN", "V_MIN", "U_MAX", "V_MAX"),
-                   help="region of interest of the line, px, inclusive (default: whole image)")
-    p.add_argument("--background", choices=("auto", "none", "median"), default="auto",
-                   help="line signal: remove each pixel's median over time first (median), "
-                        "never (none, as PLUS), or when the raw line hardly moves (auto)")
-    p.add_argument("--config", type=Path, metavar="PLUSCONFIG.xml",
-                   help="PLUS device set with the phantom and Segmentation (for --signal nwire)")
-    p.add_argument("--bootstrap", type=integer_in(20, 10_000, "a number of resamples", "resamples"),
-                   default=200, metavar="B",
-                   help="block-bootstrap resamples for the lag's sd (default 200)")
+    p.add_argument(
+        "video",
+        type=Path,
+        metavar="VIDEO",
+        help="video sequence (.igs.mha/.mhd/.igs.nrrd), or one combined capture",
+    )
+    p.add_argument(
+        "tracker",
+        type=Path,
+        nargs="?",
+        metavar="TRACKER",
+        help="tracker-only sequence (.igs.mha/.mhd/.igs.nrrd; a tracker CSV "
+        "converted by uscal convert); omit for a combined capture",
+    )
+    p.add_argument(
+        "--probe-transform",
+        default="ProbeToReference",
+        metavar="NAME",
+        help="pose of the probe, derived through the transform repository "
+        "(default: ProbeToReference)",
+    )
+    p.add_argument(
+        "--max-lag",
+        type=number_in(0.0, 10.0, unit="s", low_open=True),
+        default=0.5,
+        metavar="S",
+        help="search the lag in [-S, +S] seconds (default 0.5)",
+    )
+    p.add_argument(
+        "--metric",
+        choices=("ssd", "correlation"),
+        default="ssd",
+        help="cost of the normalised signals (default ssd; same minimiser)",
+    )
+    p.add_argument(
+        "--signal",
+        choices=("line", "nwire"),
+        default="line",
+        help="video signal: a bright line (water-tank bottom) or the N-wire dots (needs --config)",
+    )
+    p.add_argument(
+        "--roi",
+        type=integer_in(0, 100_000, "a pixel index", "px"),
+        nargs=4,
+        metavar=("U_MIN", "V_MIN", "U_MAX", "V_MAX"),
+        help="region of interest of the line, px, inclusive (default: whole image)",
+    )
+    p.add_argument(
+        "--background",
+        choices=("auto", "none", "median"),
+        default="auto",
+        help="line signal: remove each pixel's median over time first (median), "
+        "never (none, as PLUS), or when the raw line hardly moves (auto)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="PLUSCONFIG.xml",
+        help="PLUS device set with the phantom and Segmentation (for --signal nwire)",
+    )
+    p.add_argument(
+        "--bootstrap",
+        type=integer_in(20, 10_000, "a number of resamples", "resamples"),
+        default=200,
+        metavar="B",
+        help="block-bootstrap resamples for the lag's sd (default 200)",
+    )
     p.add_argument("--seed", type=seed, default=0, help="seed of the bootstrap (default 0)")
-    p.add_argument("-o", "--output", type=Path, required=True, metavar="lag.json",
-                   help="result (uscal.lag/1 JSON)")
-    p.add_argument("--report", type=Path, metavar="DIR",
-                   help="write the cost curve and the aligned signals as PNG into DIR")
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        metavar="lag.json",
+        help="result (uscal.lag/1 JSON)",
+    )
+    p.add_argument(
+        "--report",
+        type=Path,
+        metavar="DIR",
+        help="write the cost curve and the aligned signals as PNG into DIR",
+    )
     add_external_data_option(p)
     p.set_defaults(run=run, paths=paths)
 
@@ -76,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
     from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
     from uscal._files import final_path, write_json
-    from uscal.calib.temporal import temporal_calibration, write_temporal_report
+    from uscal.calib.temporal.lag import temporal_calibration
+    from uscal.calib.temporal.report import write_temporal_report
 
     read_sequence = sequence_reader(args)
 
@@ -91,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     if args.signal == "nwire":
         if args.config is None:
             raise InputError("--signal nwire needs --config PLUSCONFIG.xml (phantom, Segmentation)")
-        from uscal.calib.config import read_calibration_config
+        from uscal.calib.nwire.config import read_calibration_config
 
         config = read_calibration_config(args.config)
         phantom, segmentation = config.phantom, config.segmentation

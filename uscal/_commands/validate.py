@@ -12,14 +12,16 @@ from uscal._commands._types import number_in
 from uscal._files import Paths
 
 ORDER = 40
+NAME = "validate"
+HELP = "check a calibration against ground truth, an independent capture or known points"
 
 SCHEMA = "uscal.validation/1"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "validate",
-        help="check a calibration against ground truth, an independent capture or known points",
+        NAME,
+        help=HELP,
         description=(
             "Check an ImageToProbe (a uscal.nwire/1 result) in one of three ways: "
             "--truth: error of mapped image points over a 9x9 grid of pixel centres against a "
@@ -99,7 +101,7 @@ def _truth(args: argparse.Namespace, chain: Any) -> tuple[dict[str, Any], list[s
 def _capture(args: argparse.Namespace, chain: Any) -> tuple[dict[str, Any], list[str], dict]:
     from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
-    from uscal.calib.config import read_calibration_config
+    from uscal.calib.nwire.config import read_calibration_config
     from uscal.calib.validation import validate_on_sequence
 
     read_sequence = sequence_reader(args)
@@ -149,7 +151,7 @@ def _points(args: argparse.Namespace, chain: Any) -> tuple[dict[str, Any], list[
 
 def run(args: argparse.Namespace) -> int:
     from uscal._files import json_text
-    from uscal.calib.result_io import read_calibration_json
+    from uscal.calib.nwire.result_io import read_calibration_json
 
     chain = read_calibration_json(args.result)
     if args.truth is not None:

@@ -1,78 +1,116 @@
-"""N-fiducial detection, ImageToProbe calibration, temporal calibration,
-uncertainty, metrics, validation and reports.
+"""Calibration, by workflow: N-wire ImageToProbe (:mod:`uscal.calib.nwire`), stylus
+pivot and phantom registration (:mod:`uscal.calib.stylus`) and the tracker-to-video
+lag (:mod:`uscal.calib.temporal`); shared by them, rigid point registration
+(:mod:`uscal.calib.rigid`), the generic covariance machinery
+(:mod:`uscal.calib.covariance`) and validation against a truth
+(:mod:`uscal.calib.validation`).
 
-The main entry points are re-exported lazily (importing :mod:`uscal.calib`
-stays cheap): :func:`calibrate_nwire` / :class:`NWireCalibration`
-(:mod:`uscal.calib.nwire`), :func:`read_calibration_config`
-(:mod:`uscal.calib.config`), :func:`detect_fiducials` / :class:`FrameFiducials`
-(:mod:`uscal.calib.detection`), :func:`register_rigid` (:mod:`uscal.calib.rigid`),
-:func:`calibrate_pivot` (:mod:`uscal.calib.pivot`), :func:`register_landmarks`
-(:mod:`uscal.calib.registration`), :func:`register_phantom`
-(:mod:`uscal.calib.phantom_registration`),
-:func:`validate_against_truth` and the other checks (:mod:`uscal.calib.validation`),
-:func:`read_calibration_json` (:mod:`uscal.calib.result_io`).
+Dependencies point one way: ``nwire`` and ``stylus`` use the shared modules and not
+each other (the stylus files read a config through :mod:`uscal.calib.nwire.config`);
+``temporal`` uses N-wire detection; ``validation`` uses ``nwire``.
 """
 
-from importlib import import_module
-from typing import Any
+from uscal.calib.nwire import (
+    CalibrationChain,
+    CalibrationConfig,
+    CaptureDetection,
+    FrameFiducials,
+    NWireCalibration,
+    NWireUncertainty,
+    SegmentationParameters,
+    calibrate_nwire,
+    detect_capture,
+    detect_fiducials,
+    detect_sequence,
+    nwire_uncertainty,
+    read_calibration_config,
+    read_calibration_json,
+    read_detection_config,
+    read_plus_segmentation_baseline,
+    write_plus_config,
+    write_report,
+)
+from uscal.calib.rigid import RigidRegistration, register_rigid
+from uscal.calib.stylus import (
+    DetectionParameters,
+    LandmarkRegistration,
+    MultiPivotCalibration,
+    PhantomRegistration,
+    PivotCalibration,
+    RegistrationOptions,
+    calibrate_pivot,
+    calibrate_pivots,
+    detect_touches,
+    read_stylus_calibration,
+    register_landmarks,
+    register_phantom,
+    stylus_tip_to_stylus,
+)
+from uscal.calib.temporal import (
+    TemporalCalibration,
+    estimate_lag,
+    lag_from_dict,
+    temporal_calibration,
+    write_temporal_report,
+)
+from uscal.calib.validation import (
+    CaptureValidation,
+    PointsValidation,
+    TruthValidation,
+    phantom_to_reference_error,
+    read_truth_json,
+    validate_against_truth,
+    validate_on_capture,
+    validate_on_sequence,
+    validate_points,
+)
 
-_LAZY = {
-    "calibrate_nwire": "uscal.calib.nwire",
-    "NWireCalibration": "uscal.calib.nwire",
-    "read_calibration_config": "uscal.calib.config",
-    "CalibrationConfig": "uscal.calib.config",
-    "detect_fiducials": "uscal.calib.detection",
-    "detect_sequence": "uscal.calib.detection",
-    "detect_capture": "uscal.calib.detection",
-    "CaptureDetection": "uscal.calib.detection",
-    "read_detection_config": "uscal.calib.config",
-    "read_plus_segmentation_baseline": "uscal.calib.dots_io",
-    "FrameFiducials": "uscal.calib.detection",
-    "SegmentationParameters": "uscal.calib.detection",
-    "temporal_calibration": "uscal.calib.temporal",
-    "TemporalCalibration": "uscal.calib.temporal",
-    "nwire_uncertainty": "uscal.calib.uncertainty",
-    "NWireUncertainty": "uscal.calib.uncertainty",
-    "register_rigid": "uscal.calib.rigid",
-    "RigidRegistration": "uscal.calib.rigid",
-    "calibrate_pivot": "uscal.calib.pivot",
-    "calibrate_pivots": "uscal.calib.pivot",
-    "PivotCalibration": "uscal.calib.pivot",
-    "MultiPivotCalibration": "uscal.calib.pivot",
-    "stylus_tip_to_stylus": "uscal.calib.pivot",
-    "register_landmarks": "uscal.calib.registration",
-    "register_phantom": "uscal.calib.phantom_registration",
-    "detect_touches": "uscal.calib.registration",
-    "DetectionParameters": "uscal.calib.registration",
-    "LandmarkRegistration": "uscal.calib.registration",
-    "PhantomRegistration": "uscal.calib.phantom_registration",
-    "RegistrationOptions": "uscal.calib.phantom_registration",
-    "read_stylus_calibration": "uscal.calib.stylus_io",
-    "validate_against_truth": "uscal.calib.validation",
-    "validate_on_capture": "uscal.calib.validation",
-    "validate_on_sequence": "uscal.calib.validation",
-    "validate_points": "uscal.calib.validation",
-    "phantom_to_reference_error": "uscal.calib.validation",
-    "read_truth_json": "uscal.calib.validation",
-    "TruthValidation": "uscal.calib.validation",
-    "CaptureValidation": "uscal.calib.validation",
-    "PointsValidation": "uscal.calib.validation",
-    "read_calibration_json": "uscal.calib.result_io",
-    "CalibrationChain": "uscal.calib.result_io",
-    "write_plus_config": "uscal.calib.plus_export",
-    "write_report": "uscal.calib.report",
-}
-
-__all__: list[str] = sorted(_LAZY)
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'uscal.calib' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__all__ = [
+    "CalibrationChain",
+    "CalibrationConfig",
+    "CaptureDetection",
+    "CaptureValidation",
+    "DetectionParameters",
+    "FrameFiducials",
+    "LandmarkRegistration",
+    "MultiPivotCalibration",
+    "NWireCalibration",
+    "NWireUncertainty",
+    "PhantomRegistration",
+    "PivotCalibration",
+    "PointsValidation",
+    "RegistrationOptions",
+    "RigidRegistration",
+    "SegmentationParameters",
+    "TemporalCalibration",
+    "TruthValidation",
+    "calibrate_nwire",
+    "calibrate_pivot",
+    "calibrate_pivots",
+    "detect_capture",
+    "detect_fiducials",
+    "detect_sequence",
+    "detect_touches",
+    "estimate_lag",
+    "lag_from_dict",
+    "nwire_uncertainty",
+    "phantom_to_reference_error",
+    "read_calibration_config",
+    "read_calibration_json",
+    "read_detection_config",
+    "read_plus_segmentation_baseline",
+    "read_stylus_calibration",
+    "read_truth_json",
+    "register_landmarks",
+    "register_phantom",
+    "register_rigid",
+    "stylus_tip_to_stylus",
+    "temporal_calibration",
+    "validate_against_truth",
+    "validate_on_capture",
+    "validate_on_sequence",
+    "validate_points",
+    "write_plus_config",
+    "write_report",
+    "write_temporal_report",
+]

@@ -8,7 +8,7 @@ Three ways to judge an ``ImageToProbe`` (DESIGN.md step 6):
   rotation (deg), translation (mm) and spacing (%) errors of the matrix;
 - **on an independent capture** of the phantom: PRE3D (PLUS-compatible) and
   the 2D in-plane reprojection of every wire, with the dots detected as for a
-  calibration (:mod:`uscal.calib.metrics`, :mod:`uscal.calib.detection`);
+  calibration (:mod:`uscal.calib.nwire.metrics`, :mod:`uscal.calib.nwire.detection`);
 - **point reconstruction accuracy** (PRA): image points ``(u, v)`` of a target
   whose position in the Reference frame is known independently (a stylus tip,
   a CMM point), each with its tracked ProbeToReference;
@@ -27,8 +27,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import InputError
 from uscal._validation import as_transform
-from uscal.calib.metrics import SetMetrics, evaluate_set, mapped_point_errors
-from uscal.calib.result_io import image_size_field, tracker_lag_field
+from uscal.calib.nwire.metrics import SetMetrics, evaluate_set, mapped_point_errors
+from uscal.calib.nwire.result_io import image_size_field, tracker_lag_field
 from uscal.phantoms.model import PhantomDefinition
 
 __all__ = [
@@ -567,8 +567,8 @@ def validate_on_sequence(
     InputError
         No images, or no chain from Probe to Reference in the capture.
     """
-    from uscal.calib.detection import detect_sequence
-    from uscal.calib.nwire import probe_to_reference_of
+    from uscal.calib.nwire.calibrate import probe_to_reference_of
+    from uscal.calib.nwire.capture_detection import detect_sequence
 
     if not sequence.has_images:
         raise InputError(f"{sequence.source or 'capture'}: has no images to detect the dots in")

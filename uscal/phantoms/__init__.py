@@ -3,14 +3,9 @@ fCal 2.0 / 3.1; PLUS PhantomDefinition XML; CAD solids.
 
 Importing this package does not import cadquery: the CAD functions live in
 :mod:`uscal.phantoms.cad` and :mod:`uscal.phantoms.generate`, which load it
-when they run. The N-wire simulator moved to :mod:`uscal.simulate.nwire`; its
-entry points (:func:`simulate_nwire_capture`, :func:`simulate_nwire_geometry`,
-:func:`write_simulated_capture`, ...) stay importable from here for one release,
-through the old-path module :mod:`uscal.phantoms.simulate`, on first use.
+when they run. The N-wire simulator is :mod:`uscal.simulate.nwire` (old path
+:mod:`uscal.phantoms.simulate`, kept for one release).
 """
-
-from importlib import import_module
-from typing import Any
 
 from uscal.phantoms.builtin import BUILTIN_NAMES, builtin_phantom
 from uscal.phantoms.geometry import FrameBody, HoleGrid, LandmarkSpec, PhantomGeometry, Wall
@@ -35,26 +30,3 @@ __all__ = [
     "read_phantom_spec",
     "write_phantom_definition",
 ]
-
-_LAZY = {
-    "simulate_nwire_capture": "uscal.phantoms.simulate",
-    "simulate_nwire_geometry": "uscal.phantoms.simulate",
-    "write_simulated_capture": "uscal.phantoms.simulate",
-    "SimulatedCapture": "uscal.phantoms.simulate",
-    "SimulatedNWire": "uscal.phantoms.simulate",
-    "BModeParameters": "uscal.phantoms.simulate",
-    "CaptureFiles": "uscal.phantoms.simulate",
-}
-__all__ += sorted(_LAZY)
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'uscal.phantoms' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))

@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal._files import atomic_output
-from uscal.calib.result_io import CalibrationChain
+from uscal.calib.nwire.result_io import CalibrationChain
 from uscal.shape.registry import ShapeFilterName
 from uscal.shape.segmentation import SegmentationOptions
 from uscal.shape.tracking import ImageTrack, describe_frames, track_images
@@ -51,7 +51,7 @@ class Centreline:
         through the chain (``J Sigma_uv J^T`` with ``J`` the first two columns of
         ImageToReference, in-plane), plus — when the calibration file carries an
         uncertainty block — the calibration's parameter covariance mapped to the
-        point (``uscal.calib.uncertainty.image_point_jacobian``) and rotated into
+        point (``uscal.calib.covariance.image_point_jacobian``) and rotated into
         Reference. The calibration's share is the same error in every frame
         (systematic), so it does not average out along the centreline. The
         tracker's own pose error is not included. NaN where lost.
@@ -134,7 +134,7 @@ def reconstruct(
         (``ProbeToTracker`` + ``ReferenceToTracker``, or ``ProbeToReference`` itself).
     calibration : CalibrationChain
         ``ImageToProbe`` (+ ``image_size``, ``tracker_lag_s``), from
-        :func:`uscal.calib.result_io.read_calibration_json`.
+        :func:`uscal.calib.nwire.result_io.read_calibration_json`.
     method : str
         A tracker of :data:`uscal.shape.registry.SHAPE_FILTERS`: "kf", "akf" or "pf".
     segmentation : SegmentationOptions, optional
@@ -238,7 +238,7 @@ def reconstruct(
     covs = np.full((n, 3, 3), np.nan)
     covs[ok] = np.einsum("nij,njk,nlk->nil", jac[ok], track.covariances_px2[ok], jac[ok])
     if calibration.parameter_covariance is not None and np.any(ok):
-        from uscal.calib.uncertainty import image_point_jacobian, point_covariance
+        from uscal.calib.covariance import image_point_jacobian, point_covariance
 
         g = image_point_jacobian(image_to_probe, track.positions_px[ok],
                                  calibration.parameter_names)

@@ -1,67 +1,81 @@
 """Tracked data in and out: PLUS sequence files, tracker exports, SE(3) maths,
 the named transform repository and pose interpolation at image times.
 
-The public names below are imported from their modules on first use, so that
-reading a sequence (``uscal info``) does not pay for scipy.
+Importing this package is cheap: scipy (rotations, interpolation) and pandas
+(tracker tables) are imported inside the functions that use them, so reading a
+sequence (``uscal info``) pays only for numpy.
 """
 
-from __future__ import annotations
-
-import importlib
-from typing import Any
-
+from uscal.trackers.formats import SEQUENCE_FORMATS, SequenceFormat, is_tracker_table
+from uscal.trackers.interpolate import check_increasing, frame_transforms_at, interpolate_poses
+from uscal.trackers.io import SEQUENCE_SUFFIXES, read_sequence, sequence_kind, write_sequence
+from uscal.trackers.markers import MARKER_LAYOUT_MM
+from uscal.trackers.repository import (
+    TransformRepository,
+    coordinate_definitions_element,
+    frame_transforms,
+    read_coordinate_definitions,
+    sequence_repository,
+    split_transform_name,
+    write_coordinate_definitions,
+)
+from uscal.trackers.se3 import (
+    GROSS_ROTATION_DEFECT,
+    as_rigid_transform,
+    average_poses,
+    check_rigid,
+    euler_from_pose,
+    invert,
+    nearest_rigid,
+    orthonormalize,
+    pose_from_euler,
+    pose_from_quaternion,
+    pose_from_rotvec,
+    project_rigid,
+    quaternion_from_pose,
+    rotation_defect,
+    rotvec_from_pose,
+)
 from uscal.trackers.sequence import TrackedSequence
+from uscal.trackers.summary import SequenceSummary, summarize_sequence
+from uscal.trackers.tracker_csv import read_tracker_csv
 
-_EXPORTS = {
-    "read_sequence": "io",
-    "write_sequence": "io",
-    "sequence_kind": "io",
-    "SEQUENCE_SUFFIXES": "io",
-    "SEQUENCE_FORMATS": "formats",
-    "SequenceFormat": "formats",
-    "is_tracker_table": "formats",
-    "TransformRepository": "repository",
-    "frame_transforms": "repository",
-    "read_coordinate_definitions": "repository",
-    "write_coordinate_definitions": "repository",
-    "coordinate_definitions_element": "repository",
-    "split_transform_name": "repository",
-    "interpolate_poses": "interpolate",
-    "frame_transforms_at": "interpolate",
-    "sequence_repository": "repository",
-    "check_increasing": "interpolate",
-    "read_tracker_csv": "tracker_csv",
-    "MARKER_LAYOUT_MM": "markers",
-    "summarize_sequence": "summary",
-    "SequenceSummary": "summary",
-    "invert": "se3",
-    "check_rigid": "se3",
-    "project_rigid": "se3",
-    "nearest_rigid": "se3",
-    "rotation_defect": "se3",
-    "as_rigid_transform": "se3",
-    "GROSS_ROTATION_DEFECT": "se3",
-    "orthonormalize": "se3",
-    "average_poses": "se3",
-    "pose_from_quaternion": "se3",
-    "quaternion_from_pose": "se3",
-    "pose_from_euler": "se3",
-    "euler_from_pose": "se3",
-    "pose_from_rotvec": "se3",
-    "rotvec_from_pose": "se3",
-}
-
-__all__ = ["TrackedSequence", *sorted(_EXPORTS)]
-
-
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'uscal.trackers' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"uscal.trackers.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__all__ = [
+    "GROSS_ROTATION_DEFECT",
+    "MARKER_LAYOUT_MM",
+    "SEQUENCE_FORMATS",
+    "SEQUENCE_SUFFIXES",
+    "SequenceFormat",
+    "SequenceSummary",
+    "TrackedSequence",
+    "TransformRepository",
+    "as_rigid_transform",
+    "average_poses",
+    "check_increasing",
+    "check_rigid",
+    "coordinate_definitions_element",
+    "euler_from_pose",
+    "frame_transforms",
+    "frame_transforms_at",
+    "interpolate_poses",
+    "invert",
+    "is_tracker_table",
+    "nearest_rigid",
+    "orthonormalize",
+    "pose_from_euler",
+    "pose_from_quaternion",
+    "pose_from_rotvec",
+    "project_rigid",
+    "quaternion_from_pose",
+    "read_coordinate_definitions",
+    "read_sequence",
+    "read_tracker_csv",
+    "rotation_defect",
+    "rotvec_from_pose",
+    "sequence_kind",
+    "sequence_repository",
+    "split_transform_name",
+    "summarize_sequence",
+    "write_coordinate_definitions",
+    "write_sequence",
+]

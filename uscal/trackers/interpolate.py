@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation, Slerp
 
 from uscal._errors import InputError, TimestampError
 from uscal.trackers.repository import TransformRepository, sequence_repository
@@ -109,6 +108,8 @@ def interpolate_poses(
     >>> float(round(out[0, 0, 3], 9)), bool(ok[0])
     (2.5, True)
     """
+    from scipy.spatial.transform import Rotation, Slerp
+
     t = check_increasing(times_s, name="tracker timestamps")
     stack = np.asarray(poses, dtype=np.float64)
     if stack.shape != (len(t), 4, 4):

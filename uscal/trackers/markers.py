@@ -3,7 +3,7 @@
 A passive optical tool carries retro-reflective markers at fixed positions in
 its own frame; the tracker reports the least-squares rigid fit of that layout
 to the measured markers (Arun et al. 1987). The tool-error model of
-:mod:`uscal.calib.uncertainty` and the simulators of :mod:`uscal.simulate`
+:mod:`uscal.calib.covariance` and the simulators of :mod:`uscal.simulate`
 use the same layout, so it lives here, with the tracked data.
 """
 

@@ -14,9 +14,13 @@ because a wrong guess gives plausible-looking, wrong poses.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
 from uscal._validation import check_choice
@@ -89,6 +93,8 @@ def _poses(rotation: Rotation, positions_mm: ArrayLike) -> NDArray[np.float64]:
 
 
 def _rotation_of(transforms: ArrayLike) -> tuple[Rotation, NDArray[np.float64], bool]:
+    from scipy.spatial.transform import Rotation
+
     stack, single = _stack(transforms, "transforms")
     return Rotation.from_matrix(stack[:, :3, :3]), stack[:, :3, 3], single
 
@@ -119,6 +125,8 @@ def pose_from_quaternion(
     -------
     (4, 4) or (N, 4, 4) ndarray of float
     """
+    from scipy.spatial.transform import Rotation
+
     q = _quat_to_scipy(quaternions, order)
     norms = np.linalg.norm(q, axis=-1)
     if np.any(~np.isfinite(norms)) or np.any(norms < 1e-12):
@@ -170,6 +178,8 @@ def pose_from_euler(
     >>> np.round(t[:3, :3] @ [1.0, 0.0, 0.0], 12).tolist()
     [0.0, 1.0, 0.0]
     """
+    from scipy.spatial.transform import Rotation
+
     seq = _euler_sequence(convention)
     angles = np.asarray(angles_rad, dtype=np.float64)
     if angles.shape[-1] != 3:
@@ -187,6 +197,8 @@ def euler_from_pose(transforms: ArrayLike, *, convention: str) -> NDArray[np.flo
 
 def pose_from_rotvec(rotvecs_rad: ArrayLike, positions_mm: ArrayLike) -> NDArray[np.float64]:
     """Rigid transforms from axis-angle vectors (axis * angle, rad) and positions (mm)."""
+    from scipy.spatial.transform import Rotation
+
     r = np.asarray(rotvecs_rad, dtype=np.float64)
     if r.shape[-1] != 3:
         raise InputError(f"rotation vectors must have shape (3,) or (N, 3), got {r.shape}")
@@ -231,6 +243,8 @@ def average_poses(
     The rotation is :meth:`scipy.spatial.transform.Rotation.mean` (Markley et
     al. 2007, "Averaging quaternions", doi:10.2514/1.28949).
     """
+    from scipy.spatial.transform import Rotation
+
     stack, _ = _stack(transforms, "transforms")
     if len(stack) == 0:
         raise InputError("cannot average zero poses")

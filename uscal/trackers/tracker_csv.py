@@ -28,7 +28,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from uscal._errors import InputError, SequenceFormatError
 from uscal._readers import check_regular_file
@@ -142,6 +141,8 @@ def read_tracker_csv(
            [ 0.,  0.,  1., 30.],
            [ 0.,  0.,  0.,  1.]]))
     """
+    import pandas as pd
+
     source = str(path)
     split_transform_name(name)
     if (quaternion_columns is None) == (euler_columns is None):

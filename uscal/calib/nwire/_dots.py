@@ -1,0 +1,215 @@
+"""Candidate dots of an N-wire image: line top-hats, disk opening, threshold, clusters.
+
+This is the first stage of N-fiducial detection (PLUS ``PlusFidSegmentation``):
+
+1. four directional grey openings with a line of ``2 b + 1`` pixels at 0, 45, 90
+   and 135 degrees, each subtracted from the working image (clamped at 0), so
+   that anything longer than the bar in any direction (a wire seen lengthwise,
+   reverberations, the skin line) disappears and the short wire echoes survive;
+2. a grey opening with a disk of radius ``r`` that removes speckle;
+3. a threshold at ``min + round((max - min) p / 100)`` of the processed image;
+4. 8-connected clusters; each cluster is one dot at its centroid weighted by
+   the processed intensity / 255, with the sum of those weights as its score.
+
+Everything here works in pixels; :mod:`uscal.calib.nwire.detection` converts the
+millimetre parameters. Pixel centres are at integer coordinates (the first
+pixel's centre is (0, 0)), ``x`` = column, ``y`` = row.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+EDGE_MARGIN_PX = 8
+"""Dots closer than this to the border of the region of interest are dropped (as PLUS)."""
+
+ORIGINAL_SCORE_RADIUS_PX = 3
+"""Radius of the disc of raw intensities summed when the original-intensity score is asked for."""
+
+
+@dataclass(frozen=True, slots=True)
+class DotCandidates:
+    """Dots found in one image, strongest first.
+
+    Attributes
+    ----------
+    centres_px : (M, 2) ndarray of float, px
+        Intensity-weighted centroids (x = column, y = row).
+    scores : (M,) ndarray of float
+        Sum of processed intensity / 255 over the cluster (or of the raw
+        intensity within 3 px when the original-intensity score is used).
+    found : int
+        Number of dots before the cap on the number of candidates.
+    """
+
+    centres_px: NDArray[np.float64]
+    scores: NDArray[np.float64]
+    found: int
+
+
+@lru_cache(maxsize=16)
+def _line_kernels(half_length_px: int) -> tuple[NDArray[np.uint8], ...]:
+    """Flat line structuring elements of 2 b + 1 pixels at 0, 45, 90 and 135 degrees."""
+    n = 2 * half_length_px + 1
+    horizontal = np.ones((1, n), np.uint8)
+    vertical = np.ones((n, 1), np.uint8)
+    diagonal = np.eye(n, dtype=np.uint8)  # 135 deg in image axes (y down)
+    anti_diagonal = np.ascontiguousarray(diagonal[:, ::-1])  # 45 deg
+    return horizontal, anti_diagonal, vertical, diagonal
+
+
+@lru_cache(maxsize=16)
+def _disk_kernel(radius_px: int) -> NDArray[np.uint8]:
+    """Flat disk structuring element: the pixels within ``radius_px`` of the centre (as PLUS)."""
+    dy, dx = np.mgrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
+    return (dx * dx + dy * dy <= radius_px * radius_px).astype(np.uint8)
+
+
+def roi_bounds(
+    shape: tuple[int, int], origin_px: tuple[int, int], size_px: tuple[int, int] | None
+) -> tuple[int, int, int, int]:
+    """Region of interest ``(x0, y0, x1, y1)`` (half open) clipped to an image of ``shape`` (H, W).
+
+    ``size_px=None`` means "up to the image border".
+    """
+    height, width = shape
+    x0 = min(max(int(origin_px[0]), 0), width)
+    y0 = min(max(int(origin_px[1]), 0), height)
+    if size_px is None:
+        x1, y1 = width, height
+    else:
+        x1 = min(max(int(origin_px[0]) + int(size_px[0]), x0), width)
+        y1 = min(max(int(origin_px[1]) + int(size_px[1]), y0), height)
+    return x0, y0, x1, y1
+
+
+def enhance_dots(
+    image: NDArray[np.uint8],
+    *,
+    bar_half_length_px: int,
+    disk_radius_px: int,
+    roi: tuple[int, int, int, int],
+) -> NDArray[np.uint8]:
+    """Dot-enhanced copy of ``image``: line top-hats then a disk opening, 0 outside ``roi``.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray of uint8
+        B-mode image, MF orientation.
+    bar_half_length_px : int
+        b: the line elements cover pixels -b..+b (PLUS MorphologicalOpeningBarSizeMm / spacing).
+    disk_radius_px : int
+        Radius of the speckle-removing disk, round(MorphologicalOpeningCircleRadiusMm / spacing);
+        the disk holds the pixels within that radius (PLUS ``UpdateParameters``).
+    roi : (x0, y0, x1, y1)
+        Half-open region of interest, already clipped to the image.
+
+    Returns
+    -------
+    (H, W) ndarray of uint8
+        The processed image; the openings see the image up to ``b`` pixels
+        beyond the region of interest so that its edge is not an artificial border.
+    """
+    height, width = image.shape
+    x0, y0, x1, y1 = roi
+    out = np.zeros_like(image)
+    if x1 <= x0 or y1 <= y0:
+        return out
+    margin = bar_half_length_px + disk_radius_px
+    cx0, cy0 = max(x0 - margin, 0), max(y0 - margin, 0)
+    cx1, cy1 = min(x1 + margin, width), min(y1 + margin, height)
+    # Openings are anti-extensive, so nothing outside the bounding box of the
+    # non-zero pixels ever becomes non-zero, and a box grown by the structuring
+    # elements' reach gives exactly the result of the whole image: process only that.
+    bx, by, bw, bh = cv2.boundingRect(image[cy0:cy1, cx0:cx1])
+    if bw == 0 or bh == 0:
+        return out
+    cx0, cy0, cx1, cy1 = (
+        max(cx0 + bx - margin - 1, cx0),
+        max(cy0 + by - margin - 1, cy0),
+        min(cx0 + bx + bw + margin + 1, cx1),
+        min(cy0 + by + bh + margin + 1, cy1),
+    )
+    work = image[cy0:cy1, cx0:cx1]
+    if bar_half_length_px > 0:
+        for kernel in _line_kernels(bar_half_length_px):
+            opened = cv2.morphologyEx(work, cv2.MORPH_OPEN, kernel)
+            work = cv2.subtract(work, opened)  # saturating: clamped at 0
+    if disk_radius_px > 0:
+        work = cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px))
+    px0, py0 = max(x0, cx0), max(y0, cy0)
+    px1, py1 = min(x1, cx1), min(y1, cy1)
+    if px1 > px0 and py1 > py0:
+        out[py0:py1, px0:px1] = work[py0 - cy0 : py1 - cy0, px0 - cx0 : px1 - cx0]
+    return out
+
+
+def find_dots(
+    image: NDArray[np.uint8],
+    *,
+    bar_half_length_px: int,
+    disk_radius_px: int,
+    roi: tuple[int, int, int, int],
+    threshold_percent: float,
+    max_candidates: int,
+    use_original_intensity: bool = False,
+) -> DotCandidates:
+    """Candidate dots of one image (PLUS ``PlusFidSegmentation``), strongest first.
+
+    Parameters are those of :func:`enhance_dots` plus ``threshold_percent``
+    (PLUS ThresholdImagePercent), ``max_candidates`` (NumberOfMaximumFiducialPointCandidates)
+    and ``use_original_intensity`` (UseOriginalImageIntensityForDotIntensityScore).
+    """
+    processed = enhance_dots(
+        image, bar_half_length_px=bar_half_length_px, disk_radius_px=disk_radius_px, roi=roi
+    )
+    low, high, _, _ = cv2.minMaxLoc(processed)
+    threshold = low + round((high - low) * threshold_percent / 100.0)
+    # keep pixels >= threshold (and non-zero: zero pixels never form a dot)
+    _, thresholded = cv2.threshold(processed, max(threshold, 1) - 1, 255, cv2.THRESH_TOZERO)
+    count, labels = cv2.connectedComponents(thresholded, connectivity=8, ltype=cv2.CV_32S)
+    if count <= 1:
+        return DotCandidates(np.zeros((0, 2)), np.zeros(0), 0)
+    xy = cv2.findNonZero(thresholded).reshape(-1, 2)
+    xs, ys = xy[:, 0], xy[:, 1]
+    label_of = labels[ys, xs]
+    weight = thresholded[ys, xs].astype(np.float64) / 255.0
+    total = np.bincount(label_of, weights=weight, minlength=count)[1:]
+    cx = np.bincount(label_of, weights=weight * xs, minlength=count)[1:] / total
+    cy = np.bincount(label_of, weights=weight * ys, minlength=count)[1:] / total
+    centres = np.column_stack([cx, cy])
+    x0, y0, x1, y1 = roi
+    inside = (
+        (cx >= x0 + EDGE_MARGIN_PX)
+        & (cx <= x1 - 1 - EDGE_MARGIN_PX)
+        & (cy >= y0 + EDGE_MARGIN_PX)
+        & (cy <= y1 - 1 - EDGE_MARGIN_PX)
+    )
+    centres = centres[inside]
+    scores = total[inside]
+    if use_original_intensity and len(centres):
+        scores = _original_intensity_scores(image, centres)
+    order = np.argsort(-scores, kind="stable")
+    found = len(order)
+    order = order[:max_candidates]
+    return DotCandidates(centres[order], scores[order], found)
+
+
+def _original_intensity_scores(
+    image: NDArray[np.uint8], centres_px: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Sum of raw intensity / 255 within ORIGINAL_SCORE_RADIUS_PX of each centre."""
+    r = ORIGINAL_SCORE_RADIUS_PX
+    dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+    inside = dx * dx + dy * dy <= r * r
+    offsets = np.column_stack([dx[inside], dy[inside]])
+    pix = np.rint(centres_px).astype(np.int64)[:, None, :] + offsets[None]
+    height, width = image.shape
+    valid = (pix[..., 0] >= 0) & (pix[..., 0] < width) & (pix[..., 1] >= 0) & (pix[..., 1] < height)
+    values = image[np.clip(pix[..., 1], 0, height - 1), np.clip(pix[..., 0], 0, width - 1)]
+    return np.where(valid, values, 0).sum(axis=1) / 255.0
