@@ -31,6 +31,7 @@ REPO = Path(__file__).resolve().parents[2]
 BASE: dict[str, tuple[str, ...]] = {
     "info": ("info", "{small}"),
     "convert": ("convert", "{small}", "{out_file}.igs.mha"),
+    "export": ("export", "{result}", "-o", "{out_file}.h5"),
     "nwire": ("nwire", "{small}", "--config", "{config}", "-o", "{out_file}.json",
               "--plus-xml", "{out_file2}.xml", "--report", "{out_dir}"),
     "detect": ("detect", "{small}", "--config", "{config}", "-o", "{out_file}.json"),

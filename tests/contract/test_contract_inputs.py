@@ -155,6 +155,27 @@ def test_a_calibration_that_uses_no_frame_writes_nothing(work: Workspace, capsys
     assert_contract(run_main(argv, capsys), before, work.root, r"the fit used no frame")
 
 
+EXPORT_CASES = [  # a result that cannot give the transform asked for, on the capture given
+    (("export", "{result}", "-o", "{out_file}.h5", "--transform", "ImageToReference",
+      "--capture", "{small}", "--frame", "12"), r"--frame 12 is out of range: .* has 12 frames"),
+    (("export", "{truth}", "-o", "{out_file}.h5"), r"truth\.json: schema must be one of"),
+    (("export", "{stylus}", "-o", "{out_file}.h5", "--transform", "ImageToProbe"),
+     r"stylus\.json \(uscal\.pivot/1\) has no transform ImageToProbe"),
+    (("export", "{result}", "-o", "{out_file}.nii"), r"must end in \.h5, \.tfm, \.txt"),
+    (("convert", "{small}", "{out_file}.igs.mha", "--calibration", "{calibration}"),
+     r"image_size is 240x200 px but the images of .* are 820x616 px"),
+    (("convert", "{small}", "{out_file}.igs.mha", "--calibration", "{truth}"),
+     r"truth\.json: schema must be 'uscal\.nwire/1'"),
+]
+
+
+@pytest.mark.parametrize(("template", "pattern"), EXPORT_CASES, ids=lambda t: str(t)[:40])
+def test_export_and_calibrated_convert_refusals(template, pattern, work: Workspace, capsys):
+    argv = work.argv(template)
+    before = work.snapshot()
+    assert_contract(run_main(argv, capsys), before, work.root, pattern)
+
+
 def test_a_result_that_is_not_finite_is_refused_naming_the_field(work: Workspace, capsys,
                                                                  monkeypatch):
     import uscal.calib.pivot as pivot

@@ -124,6 +124,9 @@ NAMED = [  # the audit's cases, refused by the parser or before the work
     ("simulate", ["--frames", "100000000"], r"100000000 frames of 400x300 px would need about"),
     ("simulate", ["--frames", "1000000", "--image-size", "100000", "100000"],
      r"1000000 frames of 100000x100000 px would need about 30 PB of memory"),
+    ("export", ["--frame", "99999999999"], r"argument --frame: at most 10000000"),
+    ("export", ["--transform", "Nope"], r"result\.json \(uscal\.nwire/1\) has no transform Nope"),
+    ("export", ["--transform", "ImageToReference"], r"needs --capture and --frame"),
     ("nwire", ["--no-such-option"], r"^uscal: error: nwire: unrecognized arguments"),
     ("nwire", ["--method", "magic"], r"argument --method: invalid choice: 'magic'"),
 ]

@@ -373,3 +373,55 @@ def check_rigid(
         else:
             reasons[i] = f"rotation not orthonormal (|R^T R - I| = {ortho[i]:.3g} > {tolerance:g})"
     return ok, reasons
+
+
+def project_scaled_rigid(
+    transforms: ArrayLike, *, tolerance: float = GROSS_ROTATION_DEFECT
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], list[str]]:
+    """:func:`project_rigid` for per-frame transforms from a pixel frame (``ImageToReference``).
+
+    Such a matrix is a rotation times ``diag(sx, sy, sz)`` (its columns carry
+    the pixel spacings, DESIGN.md "Conventions"): the columns divided by their
+    lengths are checked and projected with the tracker matrices' rule, and the
+    lengths are put back. A zero or non-finite column makes the frame invalid.
+
+    Returns
+    -------
+    projected, defect, ok, reasons
+        As :func:`project_rigid`; ``defect`` is that of the unscaled rotation.
+    """
+    stack, _ = _stack(transforms, "transforms")
+    finite = np.all(np.isfinite(stack), axis=(1, 2))
+    safe = np.where(finite[:, None, None], stack, np.eye(4))
+    lengths = np.linalg.norm(safe[:, :3, :3], axis=1)  # (N, 3) column lengths
+    scaled = np.all(lengths > 0, axis=1)
+    unscaled = safe.copy()
+    unscaled[:, :3, :3] /= np.where(scaled[:, None], lengths, 1.0)[:, None, :]
+    projected, defect, ok, reasons = project_rigid(unscaled, tolerance=tolerance)
+    for i in np.flatnonzero(~(finite & scaled)):
+        reasons[i] = "matrix has non-finite entries" if not finite[i] else "a zero column"
+    ok = ok & finite & scaled
+    out = stack.copy()
+    moved = ok & np.any(projected != unscaled, axis=(1, 2))  # exact stays bit for bit
+    out[moved, :3, :3] = projected[moved, :3, :3] * lengths[moved, None, :]
+    return out, np.where(finite, defect, np.nan), ok, reasons
+
+
+def project_tracked(
+    name: str, transforms: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], list[str]]:
+    """The rule for the per-frame transform ``name`` of a sequence, by its frames.
+
+    A transform from a pixel frame (``ImageToProbe``, ``ImageToReference`` of a
+    calibrated sequence) carries the spacing: :func:`project_scaled_rigid`;
+    every other one maps mm to mm: :func:`project_rigid`.
+    """
+    from uscal.trackers.repository import _is_pixel_frame, split_transform_name
+
+    try:
+        from_frame, to_frame = split_transform_name(name)
+    except InputError:
+        from_frame = to_frame = ""
+    if _is_pixel_frame(from_frame) and not _is_pixel_frame(to_frame):
+        return project_scaled_rigid(transforms)
+    return project_rigid(transforms)

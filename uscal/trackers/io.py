@@ -56,7 +56,7 @@ from numpy.typing import NDArray
 from uscal._errors import SequenceFormatError
 from uscal._files import all_or_nothing, atomic_output, declare_input
 from uscal.trackers import _metaio
-from uscal.trackers._rigid import project_rigid
+from uscal.trackers._rigid import project_tracked
 from uscal.trackers.formats import sequence_format, sequence_suffixes
 from uscal.trackers.sequence import TrackedSequence
 
@@ -764,7 +764,7 @@ def _assemble(
         missing = int(np.sum(~present))
         if missing:
             notes.append(f"{name}: missing in {missing} frames (marked invalid)")
-        projected, defect, rigid_ok, reasons = project_rigid(matrices)
+        projected, defect, rigid_ok, reasons = project_tracked(name, matrices)
         bad = np.flatnonzero(status_ok & ~rigid_ok)
         if len(bad):
             shown = "; ".join(f"frame {i}: {reasons[i]}" for i in bad[:3])
