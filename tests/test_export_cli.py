@@ -60,10 +60,11 @@ def results(tmp_path_factory) -> dict[str, Path]:
         ["simulate", "nwire", "-o", paths["sim"], "--frames", "16", "--image-size", "400",
          "300", "--spacing", "0.16", "0.15", "--seed", "3"],
         ["nwire", paths["sim"] / "capture.igs.mha", "--config", paths["sim"] / "config.xml",
-         "-o", paths["result"]],
+         "-o", paths["result"], "--plus-xml", folder / "calibrated_config.xml"],
     ):
         assert main([str(a) for a in argv]) == 0
     paths["capture"] = paths["sim"] / "capture.igs.mha"
+    paths["plus_xml"] = folder / "calibrated_config.xml"
     data = json.loads(paths["result"].read_text())
     data["tracker_lag_s"] = LAG_S
     paths["lagged"] = folder / "lagged.json"
@@ -112,6 +113,34 @@ def test_image_to_probe_maps_pixels_as_the_result_does(suffix, results, tmp_path
     assert text.startswith(f"{out}: ImageToProbe as a 3D Slicer linear transform")
     i2p = np.array(json.loads(results["result"].read_text())["ImageToProbe"])
     _assert_slicer_file_maps(out, i2p, _points(rng))
+
+
+def test_image_to_probe_of_a_plus_config(results, tmp_path, capsys, rng):
+    """The config uscal nwire --plus-xml writes (PLUS's 10 significant digits) exports too."""
+    import xml.etree.ElementTree as ET
+
+    from uscal.trackers.repository import read_coordinate_definitions
+
+    out = tmp_path / "ImageToProbe.h5"
+    assert "ImageToProbe as" in _run(capsys, ["export", results["plus_xml"], "-o", out])
+    matrix, _ = read_coordinate_definitions(results["plus_xml"]).get_transform("ImageToProbe")
+    _assert_slicer_file_maps(out, matrix, _points(rng))
+    item = next(t for t in ET.parse(results["plus_xml"]).iter("Transform")
+                if (t.get("From"), t.get("To")) == ("Image", "Probe"))
+    as_written = np.array(item.get("Matrix").split(), dtype=float).reshape(4, 4)
+    back = np.linalg.inv(C @ np.array(_file_matrix(out)) @ C)
+    pixels = _points(rng)
+    np.testing.assert_allclose(pixels @ back.T, pixels @ as_written.T, rtol=0, atol=1e-6)
+
+
+def _file_matrix(path: Path) -> np.ndarray:
+    """The (4, 4) matrix of the file's AffineTransform (centre 0), as SimpleITK reads it."""
+    affine = sitk.AffineTransform(sitk.ReadTransform(str(path)))
+    out = np.eye(4)
+    out[:3, :3] = np.reshape(affine.GetMatrix(), (3, 3))
+    out[:3, 3] = affine.GetTranslation()
+    assert affine.GetCenter() == (0.0, 0.0, 0.0)
+    return out
 
 
 def test_phantom_to_reference_of_the_nwire_result(results, tmp_path, capsys, rng):

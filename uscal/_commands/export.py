@@ -13,7 +13,7 @@ from uscal._files import Paths
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-    from uscal.calib.stored_transforms import StoredTransforms
+    from uscal.calib import StoredTransforms
 
 ORDER = 12
 
@@ -39,7 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("result", type=Path, metavar="RESULT.json",
-                   help="uscal nwire, register-phantom or pivot result (JSON)")
+                   help="uscal nwire, register-phantom or pivot result (JSON), or a PLUS "
+                   "config (.xml: its CoordinateDefinitions, e.g. fCal's ImageToProbe)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT",
                    help="ITK transform file: .h5 (Slicer's default), .tfm or .txt")
     p.add_argument("--transform", metavar="AToB",
@@ -99,7 +100,7 @@ def _image_to_reference(args: argparse.Namespace, stored: StoredTransforms) -> N
 
 def run(args: argparse.Namespace) -> int:
     from uscal._errors import InputError
-    from uscal.calib.stored_transforms import read_stored_transforms
+    from uscal.calib import read_stored_transforms
     from uscal.trackers.repository import split_transform_name
     from uscal.trackers.slicer_transform import slicer_transform_suffix, write_slicer_transform
 
@@ -109,17 +110,17 @@ def run(args: argparse.Namespace) -> int:
     offered = list(stored.transforms)
     if stored.calibration is not None:
         offered.append("ImageToReference")
-    if name not in offered:
+    matrix = stored.get(name) if name != "ImageToReference" else None
+    if matrix is None and not (name == "ImageToReference" and stored.calibration is not None):
         extra = " (with --capture and --frame)" if stored.calibration is not None else ""
+        extra = " and the chains of them" if stored.repository is not None else extra
         raise InputError(
             f"{args.result} ({stored.schema}) has no transform {name}; it has: "
             f"{', '.join(offered)}{extra}"
         )
     _check_options(args, name)
-    matrix = (
-        _image_to_reference(args, stored) if name == "ImageToReference"
-        else stored.transforms[name]
-    )
+    if matrix is None:
+        matrix = _image_to_reference(args, stored)
     write_slicer_transform(args.output, matrix)
     frm, to = split_transform_name(name)
     where = f" at frame {args.frame}" if name == "ImageToReference" else ""

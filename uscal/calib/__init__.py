@@ -59,6 +59,8 @@ _LAZY = {
     "PointsValidation": "uscal.calib.validation",
     "read_calibration_json": "uscal.calib.result_io",
     "CalibrationChain": "uscal.calib.result_io",
+    "read_stored_transforms": "uscal.calib.stored_transforms",
+    "StoredTransforms": "uscal.calib.stored_transforms",
     "write_plus_config": "uscal.calib.plus_export",
     "write_report": "uscal.calib.report",
 }

@@ -8,7 +8,10 @@
   ``PhantomToReference`` and the stylus tip it kept as ``StylusTipToStylus``
   (:func:`uscal.calib.pivot.stylus_tip_to_stylus`, PLUS's axis convention);
 - ``uscal.pivot/1`` (``uscal pivot``): ``<Stylus>TipTo<Stylus>`` as recorded
-  (``StylusTipToStylus`` unless ``--stylus`` named the tool otherwise).
+  (``StylusTipToStylus`` unless ``--stylus`` named the tool otherwise);
+- a PLUS config (``.xml``, fCal's or ``uscal nwire --plus-xml``'s): every
+  transform of its ``CoordinateDefinitions``, and any chain of them
+  (``ImageToProbe`` through ``TransducerOriginPixel``, for instance).
 
 Each matrix is checked by its kind as when it is read elsewhere: ``ImageToProbe``
 through :func:`uscal.calib.read_calibration_json`, the others as rigid
@@ -29,6 +32,9 @@ from uscal._errors import InputError
 
 __all__ = ["StoredTransforms", "read_stored_transforms"]
 
+PLUS_CONFIG = "PLUS CoordinateDefinitions"
+"""What :attr:`StoredTransforms.schema` says for a PLUS config."""
+_CONFIG_FIRST = ("ImageToProbe", "PhantomToReference", "StylusTipToStylus")
 NWIRE_SCHEMA = "uscal.nwire/1"
 PHANTOM_SCHEMA = "uscal.phantom_registration/1"
 PIVOT_SCHEMA = "uscal.pivot/1"
@@ -50,12 +56,29 @@ class StoredTransforms:
         The calibrated chain of a ``uscal.nwire/1`` result (lag, image size).
     source : str
         The file name, for messages.
+    repository : TransformRepository or None
+        A PLUS config's transforms, for the chains :meth:`get` derives.
     """
 
     schema: str
     transforms: dict[str, NDArray[np.float64]] = field(default_factory=dict)
     calibration: Any = None
     source: str = ""
+    repository: Any = None
+
+    def get(self, name: str) -> NDArray[np.float64] | None:
+        """Transform ``name`` as stored, or derived through a config's repository; else None."""
+        if name in self.transforms:
+            return self.transforms[name]
+        if self.repository is None:
+            return None
+        from uscal._errors import NoTransformPathError
+
+        try:
+            matrix, _ = self.repository.get_transform(name)
+        except (NoTransformPathError, InputError):
+            return None
+        return np.asarray(matrix, dtype=np.float64)
 
     @property
     def default_name(self) -> str:
@@ -84,6 +107,8 @@ def read_stored_transforms(path: str | os.PathLike[str]) -> StoredTransforms:
     from uscal._readers import read_json, shown
 
     name = str(path)
+    if str(path).lower().endswith(".xml"):
+        return _plus_config(path)
     data = read_json(path, error=InputError)
     if not isinstance(data, dict):
         raise InputError(f"{name}: expected a JSON object, got {type(data).__name__}")
@@ -111,7 +136,8 @@ def read_stored_transforms(path: str | os.PathLike[str]) -> StoredTransforms:
     else:
         raise InputError(
             f"{name}: schema must be one of {NWIRE_SCHEMA}, {PHANTOM_SCHEMA}, {PIVOT_SCHEMA} "
-            f"(a uscal nwire, register-phantom or pivot result), got {shown(schema)}"
+            f"(a uscal nwire, register-phantom or pivot result; or give a PLUS config .xml), "
+            f"got {shown(schema)}"
         )
     return StoredTransforms(schema=schema, transforms=out, calibration=chain, source=name)
 
@@ -128,3 +154,17 @@ def _stylus_tip(tip: Any, name: str) -> NDArray[np.float64]:
     if arr.shape != (3,) or not np.all(np.isfinite(arr)) or not np.any(arr):
         raise InputError(f"{name}: stylus.tip_mm must be three finite numbers, not all 0")
     return as_rigid_transform(stylus_tip_to_stylus(arr), "StylusTipToStylus")
+
+
+def _plus_config(path: str | os.PathLike[str]) -> StoredTransforms:
+    """The ``CoordinateDefinitions`` of a PLUS config; ImageToProbe first when it is derivable."""
+    from uscal.trackers.repository import read_coordinate_definitions
+
+    repo = read_coordinate_definitions(path)
+    recorded = {record.name: np.asarray(record.matrix, dtype=np.float64) for record in repo}
+    stored = StoredTransforms(schema=PLUS_CONFIG, source=str(path), repository=repo)
+    first = {n: m for n in _CONFIG_FIRST if (m := stored.get(n)) is not None}
+    if not first and not recorded:
+        raise InputError(f"{path}: its CoordinateDefinitions hold no transform")
+    return StoredTransforms(schema=PLUS_CONFIG, transforms={**first, **recorded},
+                            source=str(path), repository=repo)

@@ -1,5 +1,6 @@
 """Tracked data in and out: PLUS sequence files, tracker exports, SE(3) maths,
-the named transform repository and pose interpolation at image times.
+the named transform repository, pose interpolation at image times, calibrated
+sequences and ITK transform files for 3D Slicer.
 
 The public names below are imported from their modules on first use, so that
 reading a sequence (``uscal info``) does not pay for scipy.
@@ -31,6 +32,10 @@ _EXPORTS = {
     "sequence_repository": "repository",
     "check_increasing": "interpolate",
     "read_tracker_csv": "tracker_csv",
+    "write_slicer_transform": "slicer_transform",
+    "read_slicer_transform": "slicer_transform",
+    "with_calibration": "calibrated",
+    "image_to_reference": "calibrated",
     "MARKER_LAYOUT_MM": "markers",
     "summarize_sequence": "summary",
     "SequenceSummary": "summary",
