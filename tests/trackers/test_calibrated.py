@@ -123,3 +123,30 @@ def test_no_probe_to_reference_is_one_clear_error(make_sequence):
         with_calibration(seq, I2P)
     with pytest.raises(InputError, match="last row"):
         with_calibration(make_sequence(), np.ones((4, 4)))
+
+
+def test_a_transform_from_the_image_frame_reads_as_rotation_times_spacing(make_sequence,
+                                                                        tmp_path):
+    """Read back, a per-frame ImageToX keeps its spacing; a shear or NaN is invalid."""
+    seq = make_sequence(n_frames=4)
+    stack = np.broadcast_to(I2P, (4, 4, 4)).copy()
+    stack[1, :3, :3] = (np.eye(3) + np.diag([0.0, 1e-4, 0.0])) @ stack[1, :3, :3]  # rounding
+    stack[2, 0, 1] += 0.05  # a shear: not a rotation times the spacings
+    stack[3, 1, 1] = np.nan
+    path = tmp_path / "image_to_tracker.igs.mha"
+    write_sequence(TrackedSequence(
+        timestamps_s=seq.timestamps_s, images=seq.images,
+        transforms={"ImageToTracker": stack},
+        transform_valid={"ImageToTracker": np.ones(4, dtype=bool)},
+    ), path)
+    back = read_sequence(path)
+    assert back.transform_valid["ImageToTracker"].tolist() == [True, True, False, False]
+    got = back.transforms["ImageToTracker"]
+    np.testing.assert_array_equal(got[0], I2P)  # exact stays bit for bit
+    # the rounding is projected away, the column lengths (spacings) kept
+    np.testing.assert_allclose(np.linalg.norm(got[1, :3, :3], axis=0),
+                               np.linalg.norm(stack[1, :3, :3], axis=0), rtol=1e-15)
+    unscaled = got[1, :3, :3] / np.linalg.norm(got[1, :3, :3], axis=0)
+    np.testing.assert_allclose(unscaled.T @ unscaled, np.eye(3), atol=1e-12)
+    np.testing.assert_array_equal(back.raw_transforms["ImageToTracker"][1], stack[1])
+    assert any("ImageToTracker: 2 frames marked invalid" in note for note in back.notes)
