@@ -131,3 +131,38 @@ def test_two_transforms_in_one_file_are_refused(tmp_path):
     sitk.WriteTransform(composite, str(path))
     with pytest.raises(InputError, match="holds 2 transforms"):
         read_slicer_transform(path)
+
+
+# Slicer's own worked example (Slicer/Slicer, Docs/developer_guide/script_repository/
+# transforms.md, "Convert between ITK and Slicer linear transforms"): this file, loaded in
+# Slicer, shows the ToParent matrix below in the Transforms module (6 decimals).
+SLICER_DOC_FILE = """#Insight Transform File V1.0
+#Transform 0
+Transform: AffineTransform_double_3_3
+Parameters: 0.929794207512361 0.03834792453582355 -0.3660767246906854 -0.2694570325150706 \
+0.7484457003494506 -0.6059884002657121 0.2507501531497781 0.6620864522947292 \
+0.7062335947709847 -46.99999999999999 49 17.00000000000002
+FixedParameters: 0 0 0
+"""
+SLICER_DOC_TO_PARENT = np.array([
+    [0.929794, -0.269457, -0.25075, -52.64097],
+    [0.038348, 0.748446, -0.662086, 46.126957],
+    [0.366077, 0.605988, 0.706234, 0.481854],
+    [0.0, 0.0, 0.0, 1.0],
+])
+
+
+def test_slicers_documented_example_reads_as_slicer_shows_it(tmp_path):
+    path = tmp_path / "LinearTransform.tfm"
+    path.write_text(SLICER_DOC_FILE)
+    np.testing.assert_allclose(read_slicer_transform(path), SLICER_DOC_TO_PARENT, atol=1e-6)
+
+
+def test_writing_slicers_displayed_matrix_gives_its_documented_file(tmp_path):
+    path = tmp_path / "LinearTransform.tfm"
+    write_slicer_transform(path, SLICER_DOC_TO_PARENT)
+    params = np.array(SLICER_DOC_FILE.split("Parameters: ")[1].split("\n")[0].split(),
+                      dtype=float)
+    written = sitk.AffineTransform(sitk.ReadTransform(str(path)))
+    np.testing.assert_allclose(written.GetMatrix(), params[:9], atol=2e-6)
+    np.testing.assert_allclose(written.GetTranslation(), params[9:], atol=1e-4)  # 6 decimals
