@@ -3,7 +3,8 @@ pivot and phantom registration (:mod:`uscal.calib.stylus`) and the tracker-to-vi
 lag (:mod:`uscal.calib.temporal`); shared by them, rigid point registration
 (:mod:`uscal.calib.rigid`), the generic covariance machinery
 (:mod:`uscal.calib.covariance`) and validation against a truth
-(:mod:`uscal.calib.validation`).
+(:mod:`uscal.calib.validation`), and the transforms stored in any result file
+(:mod:`uscal.calib.stored_transforms`, for ``uscal export``).
 
 Dependencies point one way: ``nwire`` and ``stylus`` use the shared modules and not
 each other (the stylus files read a config through :mod:`uscal.calib.nwire.config`);
@@ -31,6 +32,7 @@ from uscal.calib.nwire import (
     write_report,
 )
 from uscal.calib.rigid import RigidRegistration, register_rigid
+from uscal.calib.stored_transforms import StoredTransforms, read_stored_transforms
 from uscal.calib.stylus import (
     DetectionParameters,
     LandmarkRegistration,
@@ -82,6 +84,7 @@ __all__ = [
     "RegistrationOptions",
     "RigidRegistration",
     "SegmentationParameters",
+    "StoredTransforms",
     "TemporalCalibration",
     "TruthValidation",
     "calibrate_nwire",
@@ -99,6 +102,7 @@ __all__ = [
     "read_calibration_json",
     "read_detection_config",
     "read_plus_segmentation_baseline",
+    "read_stored_transforms",
     "read_stylus_calibration",
     "read_truth_json",
     "register_landmarks",

@@ -6,6 +6,7 @@ Importing this package is cheap: scipy (rotations, interpolation) and pandas
 sequence (``uscal info``) pays only for numpy.
 """
 
+from uscal.trackers.calibrated import image_to_reference, with_calibration
 from uscal.trackers.formats import SEQUENCE_FORMATS, SequenceFormat, is_tracker_table
 from uscal.trackers.interpolate import check_increasing, frame_transforms_at, interpolate_poses
 from uscal.trackers.io import SEQUENCE_SUFFIXES, read_sequence, sequence_kind, write_sequence
@@ -37,6 +38,7 @@ from uscal.trackers.se3 import (
     rotvec_from_pose,
 )
 from uscal.trackers.sequence import TrackedSequence
+from uscal.trackers.slicer_transform import read_slicer_transform, write_slicer_transform
 from uscal.trackers.summary import SequenceSummary, summarize_sequence
 from uscal.trackers.tracker_csv import read_tracker_csv
 
@@ -57,6 +59,7 @@ __all__ = [
     "euler_from_pose",
     "frame_transforms",
     "frame_transforms_at",
+    "image_to_reference",
     "interpolate_poses",
     "invert",
     "is_tracker_table",
@@ -69,6 +72,7 @@ __all__ = [
     "quaternion_from_pose",
     "read_coordinate_definitions",
     "read_sequence",
+    "read_slicer_transform",
     "read_tracker_csv",
     "rotation_defect",
     "rotvec_from_pose",
@@ -76,6 +80,8 @@ __all__ = [
     "sequence_repository",
     "split_transform_name",
     "summarize_sequence",
+    "with_calibration",
     "write_coordinate_definitions",
     "write_sequence",
+    "write_slicer_transform",
 ]
