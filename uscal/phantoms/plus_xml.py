@@ -38,9 +38,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import ConfigError, PhantomGeometryError
-from uscal._files import atomic_output
 from uscal.phantoms._checks import check_definition
 from uscal.phantoms.model import Landmark, NWirePattern, PhantomDefinition, Wire
+from uscal.trackers.plus_config import write_plus_xml
 
 __all__ = [
     "DESCRIPTION_ATTRIBUTES",
@@ -262,11 +262,4 @@ def write_phantom_definition(
         ``definition`` breaks PLUS's geometry rules (nothing is written).
     """
     check_definition(definition)
-    root = phantom_definition_to_xml(definition)
-    text = ET.tostring(root, encoding="unicode")
-    with atomic_output(path) as handle:
-        handle.write('<?xml version="1.0" encoding="utf-8"?>\n')
-        for line in comments:
-            handle.write(f"<!-- {line.replace('--', '- -')} -->\n")
-        handle.write(text)
-        handle.write("\n")
+    write_plus_xml(phantom_definition_to_xml(definition), path, comments=comments)

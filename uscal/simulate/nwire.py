@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
-from uscal._files import all_or_nothing, atomic_output, output_folder, write_json
+from uscal._files import all_or_nothing, output_folder, write_json
 from uscal.phantoms.model import PhantomDefinition
 from uscal.simulate.bmode import BModeParameters, FanGeometry, render_frames
 from uscal.simulate.trajectory import (
@@ -836,11 +836,12 @@ def device_set_config(
         File name of the capture, relative to the config.
     """
     from uscal.phantoms.plus_xml import phantom_definition_to_xml
+    from uscal.trackers.plus_config import plus_configuration
     from uscal.trackers.repository import TransformRepository, coordinate_definitions_element
 
     g = capture.geometry
     matrix = g.phantom_to_reference if phantom_to_reference is None else phantom_to_reference
-    root = ET.Element("PlusConfiguration", {"version": "2.1"})
+    root = plus_configuration()
     collection = ET.SubElement(root, "DataCollection", {"StartupDelaySec": "1.0"})
     ET.SubElement(
         collection,
@@ -955,15 +956,13 @@ def write_simulated_capture(
     CaptureFiles
     """
     from uscal.trackers.io import write_sequence
+    from uscal.trackers.plus_config import write_plus_xml
 
     folder = output_folder(directory)
     files = CaptureFiles(folder / CAPTURE_FILE, folder / CONFIG_FILE, folder / TRUTH_FILE)
     write_sequence(capture.to_sequence(rotation_defect=rotation_defect), files.capture)
-    root = device_set_config(capture, phantom_to_reference=phantom_to_reference)
-    ET.indent(root)
-    with atomic_output(files.config) as handle:
-        handle.write('<?xml version="1.0" encoding="utf-8"?>\n')
-        handle.write(ET.tostring(root, encoding="unicode") + "\n")
+    config = device_set_config(capture, phantom_to_reference=phantom_to_reference)
+    write_plus_xml(config, files.config)
     write_json(files.truth, capture.truth_dict())
     logger.info("wrote %s, %s, %s", *(p.name for p in (files.capture, files.config, files.truth)))
     return files

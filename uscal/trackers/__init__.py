@@ -1,5 +1,7 @@
 """Tracked data in and out: PLUS sequence files, tracker exports, SE(3) maths,
-the named transform repository and pose interpolation at image times.
+the named transform repository, pose interpolation at image times and PLUS
+config XML writing (:mod:`uscal.trackers.plus_config`, the one writer every PLUS
+XML file of uscal goes through).
 
 Importing this package is cheap: scipy (rotations, interpolation) and pandas
 (tracker tables) are imported inside the functions that use them, so reading a
@@ -10,6 +12,7 @@ from uscal.trackers.formats import SEQUENCE_FORMATS, SequenceFormat, is_tracker_
 from uscal.trackers.interpolate import check_increasing, frame_transforms_at, interpolate_poses
 from uscal.trackers.io import SEQUENCE_SUFFIXES, read_sequence, sequence_kind, write_sequence
 from uscal.trackers.markers import MARKER_LAYOUT_MM
+from uscal.trackers.plus_config import write_plus_xml
 from uscal.trackers.repository import (
     TransformRepository,
     coordinate_definitions_element,
@@ -77,5 +80,6 @@ __all__ = [
     "split_transform_name",
     "summarize_sequence",
     "write_coordinate_definitions",
+    "write_plus_xml",
     "write_sequence",
 ]

@@ -28,7 +28,6 @@ import xml.etree.ElementTree as ET
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,7 +38,6 @@ from uscal._errors import (
     NoTransformPathError,
     TransformCycleError,
 )
-from uscal._files import atomic_output
 from uscal._validation import as_transform
 from uscal.trackers._rigid import MAX_TRANSLATION_MM, invert
 from uscal.trackers.sequence import TrackedSequence
@@ -673,30 +671,25 @@ def coordinate_definitions_element(repo: TransformRepository) -> ET.Element:
     ``Error`` and ``Date`` are written when known. Per-frame (stack) and
     non-persistent edges are left out.
     """
-    from uscal.trackers.io import format_number
+    from uscal.trackers.plus_config import transform_element
 
     element = ET.Element("CoordinateDefinitions")
     for rec in repo:
-        if rec.matrix.ndim != 2 or not rec.persistent:
-            continue
-        attrs = {
-            "From": rec.from_frame,
-            "To": rec.to_frame,
-            "Matrix": " ".join(format_number(v) for v in rec.matrix.ravel()),
-        }
-        if rec.error is not None:
-            attrs["Error"] = format_number(rec.error)
-        if rec.date is not None:
-            attrs["Date"] = rec.date
-        ET.SubElement(element, "Transform", attrs)
+        if rec.matrix.ndim == 2 and rec.persistent:
+            element.append(
+                transform_element(
+                    rec.from_frame, rec.to_frame, rec.matrix, error=rec.error, date=rec.date
+                )
+            )
     return element
 
 
 def write_coordinate_definitions(repo: TransformRepository, path: str | os.PathLike[str]) -> None:
-    """Write ``<CoordinateDefinitions>`` (:func:`coordinate_definitions_element`) to ``path``."""
-    element = coordinate_definitions_element(repo)
-    ET.indent(element)
-    text = ET.tostring(element, encoding="unicode")
-    with atomic_output(Path(path)) as handle:
-        handle.write('<?xml version="1.0" encoding="utf-8"?>\n')
-        handle.write(text + "\n")
+    """Write ``<CoordinateDefinitions>`` (:func:`coordinate_definitions_element`) to ``path``.
+
+    The file is laid out and written atomically as every PLUS XML uscal writes
+    (:func:`uscal.trackers.plus_config.write_plus_xml`).
+    """
+    from uscal.trackers.plus_config import write_plus_xml
+
+    write_plus_xml(coordinate_definitions_element(repo), path)

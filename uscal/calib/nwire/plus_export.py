@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import ConfigError
-from uscal._files import atomic_output
+from uscal.trackers.plus_config import write_plus_xml
 
 if TYPE_CHECKING:
     from uscal.calib.nwire.calibrate import NWireCalibration
@@ -85,7 +85,6 @@ def write_plus_config(
     from uscal._readers import read_xml
 
     root = read_xml(config.source, error=ConfigError)
-    tree = ET.ElementTree(root)
     coords = root.find(".//CoordinateDefinitions")
     if coords is None:
         coords = ET.SubElement(root, "CoordinateDefinitions")
@@ -98,8 +97,4 @@ def write_plus_config(
     _set_transform(coords, "Image", "Probe", plus_image_to_probe(result.image_to_probe), **attrs)
     if not np.allclose(result.phantom_to_reference, config.phantom_to_reference, atol=0.0):
         _set_transform(coords, "Phantom", "Reference", result.phantom_to_reference, Date=date)
-    ET.indent(tree)
-    with atomic_output(path) as handle:
-        handle.write('<?xml version="1.0" encoding="utf-8"?>\n')
-        handle.write(ET.tostring(root, encoding="unicode"))
-        handle.write("\n")
+    write_plus_xml(root, path)

@@ -24,8 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import ConfigError, InputError, NoTransformPathError
-from uscal._files import atomic_output
 from uscal._readers import read_json, read_xml, shown
+from uscal.trackers.plus_config import (
+    drop_blank_text,
+    plus_configuration,
+    transform_element,
+    write_plus_xml,
+)
 from uscal.trackers.se3 import check_rigid
 
 __all__ = [
@@ -174,25 +179,8 @@ def read_stylus_calibration(
 def _transform_element(
     from_frame: str, to_frame: str, matrix: NDArray[np.float64], error_mm: float | None
 ) -> ET.Element:
-    from uscal.trackers.io import format_number
-
-    attrs = {
-        "From": from_frame,
-        "To": to_frame,
-        "Matrix": " ".join(format_number(float(v)) for v in np.asarray(matrix).ravel()),
-    }
-    if error_mm is not None:
-        attrs["Error"] = format_number(float(error_mm))
-    attrs["Date"] = plus_date()
-    return ET.Element("Transform", attrs)
-
-
-def _write_xml(root: ET.Element, path: str | os.PathLike[str]) -> None:
-    ET.indent(root, space="  ")
-    text = ET.tostring(root, encoding="unicode")
-    with atomic_output(Path(path)) as handle:
-        handle.write('<?xml version="1.0" encoding="utf-8"?>\n')
-        handle.write(text + "\n")
+    """A dated ``<Transform>`` (:func:`uscal.trackers.plus_config.transform_element`)."""
+    return transform_element(from_frame, to_frame, matrix, error=error_mm, date=plus_date())
 
 
 def write_pivot_plus_xml(
@@ -212,10 +200,10 @@ def write_pivot_plus_xml(
     error_mm : the transform's ``Error`` attribute (mean pivot residual, mm).
     stylus : PLUS frame name of the stylus marker.
     """
-    root = ET.Element("PlusConfiguration", {"version": "2.1"})
+    root = plus_configuration()
     defs = ET.SubElement(root, "CoordinateDefinitions")
     defs.append(_transform_element(f"{stylus}Tip", stylus, stylus_tip_to_stylus, error_mm))
-    _write_xml(root, path)
+    write_plus_xml(root, path)
 
 
 def _replace_transforms(defs: ET.Element, frames: tuple[str, str], element: ET.Element) -> None:
@@ -292,7 +280,7 @@ def write_registration_plus_xml(
     elif phantom is not None:
         from uscal.phantoms.plus_xml import phantom_definition_to_xml
 
-        root = ET.Element("PlusConfiguration", {"version": "2.1"})
+        root = plus_configuration()
         root.append(phantom_definition_to_xml(phantom))
     else:
         raise InputError("write_registration_plus_xml needs a config or a phantom definition")
@@ -315,9 +303,5 @@ def write_registration_plus_xml(
             (f"{stylus}Tip", stylus),
             _transform_element(f"{stylus}Tip", stylus, matrix, stylus_error_mm),
         )
-    for item in root.iter():  # keep ElementTree's indentation clean on a copied file
-        if item.text is not None and not item.text.strip():
-            item.text = None
-        if item.tail is not None and not item.tail.strip():
-            item.tail = None
-    _write_xml(root, path)
+    drop_blank_text(root)  # lay a copied file out like a new one
+    write_plus_xml(root, path)
