@@ -43,14 +43,16 @@ SHIMS = {
 
 # inside calib (the uscal.calib docstring): nwire and stylus do not import each
 # other, except that the stylus files read a config through nwire.config;
-# temporal uses N-wire detection; validation uses nwire; the shared modules
-# (rigid, covariance, _resampling) use no workflow; nothing imports the face
+# temporal uses N-wire detection; validation uses nwire; stored_transforms reads
+# the results of nwire and stylus; the shared modules (rigid, covariance,
+# _resampling) use no workflow; nothing imports the face
 CALIB_MAY_IMPORT: dict[str, frozenset[str]] = {
     "shared": frozenset({"shared"}),
     "nwire": frozenset({"nwire", "shared"}),
     "stylus": frozenset({"stylus", "nwire.config", "shared"}),
     "temporal": frozenset({"temporal", "nwire", "shared"}),
     "validation": frozenset({"validation", "nwire", "shared"}),
+    "stored_transforms": frozenset({"stored_transforms", "nwire", "stylus", "shared"}),
 }
 
 # argparse calls an option table is made of
@@ -209,7 +211,7 @@ def calib_unit(module: str) -> str | None:
         return "face"
     if parts[2:4] == ["nwire", "config"]:
         return "nwire.config"
-    if parts[2] in ("nwire", "stylus", "temporal", "validation"):
+    if parts[2] in ("nwire", "stylus", "temporal", "validation", "stored_transforms"):
         return parts[2]
     return "shared"
 

@@ -8,7 +8,8 @@ lag (:mod:`uscal.calib.temporal`); shared by them, rigid point registration
 
 Dependencies point one way: ``nwire`` and ``stylus`` use the shared modules and not
 each other (the stylus files read a config through :mod:`uscal.calib.nwire.config`);
-``temporal`` uses N-wire detection; ``validation`` uses ``nwire``.
+``temporal`` uses N-wire detection; ``validation`` uses ``nwire``; ``stored_transforms``
+reads the results of ``nwire`` and ``stylus``.
 """
 
 from uscal.calib.nwire import (
