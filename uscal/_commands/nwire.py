@@ -229,9 +229,19 @@ def _refinement_line(result) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    result, config, sequence, validation = calibrate_from_args(args)
+    write_outputs(args, result, config, sequence, validation)
+    return 0
+
+
+def calibrate_from_args(args: argparse.Namespace) -> tuple:
+    """Read the inputs and calibrate as the options say: (result, config, sequence, validation).
+
+    Also the pipeline of ``uscal live`` on its received capture, so that both give
+    the same result.
+    """
     from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
-    from uscal._files import write_json
     from uscal.calib.config import read_calibration_config
     from uscal.calib.nwire import calibrate_nwire
 
@@ -269,6 +279,13 @@ def run(args: argparse.Namespace) -> int:
         n_bootstrap=args.bootstrap,
     )
     _check_usable(result, args)
+    return result, config, sequence, validation
+
+
+def write_outputs(args: argparse.Namespace, result, config, sequence, validation) -> None:
+    """Write the result JSON (and the report, the PLUS config) and print the summary."""
+    from uscal._files import write_json
+
     # all three are committed together when the run succeeds (uscal._files)
     if args.report is not None:
         from uscal.calib.report import write_report
@@ -282,7 +299,6 @@ def run(args: argparse.Namespace) -> int:
     for line in summary_lines(result):
         print(line)
     print(f"wrote {args.output}")
-    return 0
 
 
 def tracker_summary(sequence, validation=None) -> dict:

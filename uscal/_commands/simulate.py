@@ -216,6 +216,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_phantom_option(nwire)
     add_simulation_options(nwire)
     nwire.set_defaults(run=run, paths=paths)
+    from uscal._commands._serve import register_serve
+
+    register_serve(kinds, lambda p: (add_phantom_option(p), add_simulation_options(p)))
     parser.set_defaults(run=_usage(parser))
 
 
@@ -227,7 +230,8 @@ def paths(args: argparse.Namespace) -> Paths:
 def _usage(parser: argparse.ArgumentParser):
     def run_usage(args: argparse.Namespace) -> int:
         print(
-            "uscal: error: simulate: choose what to simulate: nwire (see uscal simulate --help)",
+            "uscal: error: simulate: choose what to simulate: nwire or serve (see uscal simulate "
+            "--help)",
             file=sys.stderr,
         )
         return 2
