@@ -49,7 +49,17 @@ BASE: dict[str, tuple[str, ...]] = {
               "--report", "{out_dir}"),
     "phantom": ("phantom", "fcal-2.0", "-o", "{out_file}.stl", "--definition",
                 "{out_file2}.xml", "--parts", "{out_dir}"),
+    # nothing listens on port 9 (discard) here: the run's work needs a server
+    "live": ("live", "--igtl", "127.0.0.1:9", "--config", "{config}", "-o", "{out_file}.json",
+             "--capture", "{out_file2}.igs.mha", "--connect-timeout", "2"),
+    "simulate serve": ("simulate", "serve", "--capture", "{small}", "--port", "0",
+                       "--wait-seconds", "0.5"),
 }
+"""Keys are command words; a kind of ``simulate`` other than ``nwire`` has its own key."""
+
+NEEDS_A_PEER = {"live", "simulate serve"}
+"""Commands whose work needs the other end of an OpenIGTLink connection (tests/calib/test_live.py
+runs them against each other)."""
 
 
 def tree(folder: Path) -> dict[str, str]:

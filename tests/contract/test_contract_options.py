@@ -87,12 +87,12 @@ def test_a_bounded_converter_accepts_exactly_its_range(words, action, value):
 
 def _cli_cases():
     for words, action in TYPED:
-        if not action.option_strings or words[0] not in BASE:
+        key = " ".join(words[:2]) if " ".join(words[:2]) in BASE else words[0]
+        if not action.option_strings or key not in BASE:
             continue
         if words == ("simulate",):  # the kind's options belong to "simulate nwire"
             continue
-        yield pytest.param(words[0], action.option_strings[-1], action.nargs,
-                           id=_id(words, action))
+        yield pytest.param(key, action.option_strings[-1], action.nargs, id=_id(words, action))
 
 
 @pytest.mark.parametrize(("command", "option", "nargs"), list(_cli_cases()))

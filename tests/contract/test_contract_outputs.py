@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 import pytest
-from contract_helpers import BASE, Workspace, assert_contract, run_main, tree
+from contract_helpers import BASE, NEEDS_A_PEER, Workspace, assert_contract, run_main, tree
 
 from uscal._errors import InputError
 from uscal._files import Paths
@@ -30,7 +30,7 @@ def _commands() -> set[str]:
 
 
 def test_every_command_has_a_base_invocation():
-    assert set(BASE) == _commands()
+    assert {key.split()[0] for key in BASE} == _commands()
 
 
 def _declared(argv: list[str]) -> Paths:
@@ -142,7 +142,7 @@ def _existing_outputs(work: Workspace, declared: Paths) -> None:
 
 
 # the commands whose full work is slow get one case each; phantom builds CAD solids
-@pytest.mark.parametrize("command", sorted(set(BASE) - {"info", "validate"}))
+@pytest.mark.parametrize("command", sorted(set(BASE) - {"info", "validate"} - NEEDS_A_PEER))
 def test_a_failure_after_all_the_work_changes_nothing(command, work, capsys, monkeypatch):
     """The real work runs and stages every output; then the run fails: no file changes."""
     if command == "phantom":

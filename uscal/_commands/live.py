@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from uscal._commands._types import integer_in, non_empty, number_in
+from uscal._commands._types import integer_in, number_in
 from uscal._files import Paths
 
 ORDER = 35
@@ -68,7 +68,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         metavar="S", help="known tracker lag in s, applied when pairing and in "
                         "the calibration (PlusServer has already applied its devices' "
                         "LocalTimeOffsetSec; default 0)")
-    parser.add_argument("--image-device", type=non_empty, default="Image", metavar="NAME",
+    parser.add_argument("--image-device", default="Image", metavar="NAME",
                         help="device name of the IMAGE messages (default Image)")
     parser.add_argument("--transform-device", nargs="+", metavar="DEVICE[=AToB]",
                         help="TRANSFORM devices giving ProbeToReference, each with the PLUS "
@@ -189,6 +189,21 @@ def _receive(args: argparse.Namespace, config):
     return receiver, stream, outcome
 
 
+def _check_enough(outcome, capture: Path | None) -> None:
+    """DegenerateDataError when too few frames were accepted to calibrate (capture kept)."""
+    from uscal._errors import DegenerateDataError
+    from uscal.calib.live import MIN_LIVE_FRAMES
+
+    f = outcome.figures
+    if f.accepted < MIN_LIVE_FRAMES:
+        saved = f"; the {f.received} received frames are in {capture}" if capture else ""
+        raise DegenerateDataError(
+            f"only {f.accepted} frames accepted (segmented with a pose) of {f.received} "
+            f"received before the end ({outcome.stop_reason}): at least {MIN_LIVE_FRAMES} are "
+            f"needed to calibrate{saved}"
+        )
+
+
 def _stream_lines(stream, receiver, outcome) -> list[str]:
     c = stream.counts(receiver.malformed)
     f = outcome.figures
@@ -217,6 +232,7 @@ def run(args: argparse.Namespace) -> int:
         with tempfile.TemporaryDirectory(prefix="uscal-live-") as scratch:
             capture = args.capture or Path(scratch) / "live.igs.mha"
             _write_now(sequence, capture)
+            _check_enough(outcome, args.capture)
             nargs = _nwire_args(capture, args)
             # read as an input of its own, not of this run (the capture is an output of it)
             fitted = contextvars.Context().run(calibrate_from_args, nargs)

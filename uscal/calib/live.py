@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from uscal._errors import InputError, UscalError
 
-__all__ = ["LiveCalibration", "LiveFigures", "LiveOptions", "LiveOutcome", "run_live"]
+__all__ = ["MIN_LIVE_FRAMES", "LiveCalibration", "LiveFigures", "LiveOptions", "LiveOutcome", "run_live"]
 
 logger = logging.getLogger(__name__)
 
@@ -51,6 +51,9 @@ IMAGE_CELLS = (8, 6)
 
 WIRE_BINS = 10
 """Bins along the wires for the wire-length coverage."""
+
+MIN_LIVE_FRAMES = 10
+"""Accepted frames a live session needs to calibrate (and before its first running fit)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,7 +82,7 @@ class LiveOptions:
     frames: int | None = None
     max_seconds: float | None = None
     update_s: float = 1.0
-    min_fit_frames: int = 10
+    min_fit_frames: int = MIN_LIVE_FRAMES
     device_timeout_s: float = 5.0
 
 
@@ -340,6 +343,8 @@ def run_live(
             elapsed = time.perf_counter() - start
             for frame in stream.pop_ready():
                 session.add(frame)
+                if options.frames is not None and session.accepted >= options.frames:
+                    break  # the rest are still in the capture, not in the running figures
             _check_devices(stream, elapsed, options.device_timeout_s)
             now = time.perf_counter()
             if (
