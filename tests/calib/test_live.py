@@ -57,7 +57,7 @@ def serving(capture: Path, **options) -> Iterator[tuple[SequenceServer, dict]]:
     def serve() -> None:
         try:
             report["report"] = server.serve_one()
-        except Exception as exc:  # noqa: BLE001 - handed to the test
+        except Exception as exc:  # handed to the test
             report["error"] = exc
 
     thread = threading.Thread(target=serve, daemon=True)
@@ -88,9 +88,9 @@ def live(simulated, server, tmp_path: Path, capsys, *extra: str) -> tuple[int, s
 
 def check_same_as_offline(simulated, tmp_path: Path, capsys, *extra: str) -> dict:
     """The live result equals offline ``uscal nwire`` on the saved capture; truth error small."""
-    code, out, err = run(["nwire", str(tmp_path / "live.igs.mha"), "--config",
-                          str(simulated["config"]), "-o", str(tmp_path / "offline.json"),
-                          *extra], capsys)
+    code, _, err = run(["nwire", str(tmp_path / "live.igs.mha"), "--config",
+                        str(simulated["config"]), "-o", str(tmp_path / "offline.json"),
+                        *extra], capsys)
     assert code == 0, err
     live_result = json.loads((tmp_path / "live.json").read_text(encoding="utf-8"))
     offline = json.loads((tmp_path / "offline.json").read_text(encoding="utf-8"))
@@ -173,7 +173,7 @@ def test_other_device_names_with_the_matching_options(simulated, tmp_path, capsy
 
 def test_wrong_device_names_are_one_line_naming_the_devices_seen(simulated, tmp_path, capsys):
     with serving(simulated["capture"], rename={"Image": "US"}, rate_hz=30.0) as (server, _):
-        code, out, err = live(simulated, server, tmp_path, capsys, "--device-timeout", "0.5")
+        code, _, err = live(simulated, server, tmp_path, capsys, "--device-timeout", "0.5")
     assert code == 2
     assert err.count("\n") == 1 and "Traceback" not in err
     assert err.startswith("uscal: error: no IMAGE from device 'Image' after 0.5 s; devices seen:")
@@ -185,7 +185,7 @@ def test_wrong_transform_names(simulated, tmp_path, capsys):
     with serving(simulated["capture"], rename={"ProbeToTracker": "P"}, rate_hz=30.0) as (
         server, _,
     ):
-        code, out, err = live(simulated, server, tmp_path, capsys, "--device-timeout", "0.5")
+        code, _, err = live(simulated, server, tmp_path, capsys, "--device-timeout", "0.5")
     assert code == 2
     assert "no TRANSFORM ProbeToTracker+ReferenceToTracker or ProbeToReference" in err
     assert "TRANSFORM P x" in err
@@ -219,7 +219,9 @@ def test_unreachable_server_is_one_line(simulated, tmp_path, capsys):
                           str(simulated["config"]), "-o", str(tmp_path / "r.json"),
                           "--capture", str(tmp_path / "c.igs.mha")], capsys)
     assert code == 2
-    assert err.startswith(f"uscal: error: cannot connect to the OpenIGTLink server 127.0.0.1:{port}")
+    assert err.startswith(
+        f"uscal: error: cannot connect to the OpenIGTLink server 127.0.0.1:{port}"
+    )
     assert err.count("\n") == 1 and out == ""
     assert list(tmp_path.iterdir()) == []
 

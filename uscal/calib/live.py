@@ -42,7 +42,9 @@ from numpy.typing import NDArray
 
 from uscal._errors import InputError, UscalError
 
-__all__ = ["MIN_LIVE_FRAMES", "LiveCalibration", "LiveFigures", "LiveOptions", "LiveOutcome", "run_live"]
+__all__ = [
+    "MIN_LIVE_FRAMES", "LiveCalibration", "LiveFigures", "LiveOptions", "LiveOutcome", "run_live",
+]
 
 logger = logging.getLogger(__name__)
 
