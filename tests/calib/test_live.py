@@ -22,7 +22,7 @@ import pytest
 
 from uscal.calib.validation import read_truth_json, validate_against_truth
 from uscal.cli import main
-from uscal.trackers.igtl import SequenceServer, ServeOptions
+from uscal.trackers.igtl_server import SequenceServer, ServeOptions
 from uscal.trackers.io import read_sequence
 
 N_FRAMES = 50
@@ -270,3 +270,25 @@ def test_the_display_text(simulated):
     assert "received   184" in text and "accepted   169" in text and "dropped 1" in text
     assert "image area  42 %" in text and "wire lengths  90 %" in text
     assert "PRE3D 0.365 mm" in text and "0.071 mm (target 0.05 mm)" in text
+
+
+def test_a_failure_after_the_work_writes_no_result_but_keeps_the_capture(
+    simulated, tmp_path, capsys, monkeypatch
+):
+    """The output contract, with its one stated exception: the capture is saved either way."""
+    import uscal._commands.nwire as nwire
+    from uscal._errors import InputError
+
+    real = nwire.write_outputs
+
+    def fails(*args, **kwargs):
+        real(*args, **kwargs)  # the result JSON is staged...
+        raise InputError("injected failure after the work")  # ...and must not appear
+
+    monkeypatch.setattr(nwire, "write_outputs", fails)  # uscal live imports it when it runs
+    with serving(simulated["capture"]) as (server, _):
+        code, out, err = live(simulated, server, tmp_path, capsys)
+    assert code == 2 and err == "uscal: error: injected failure after the work\n"
+    assert out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["live.igs.mha"]  # no leftovers
+    assert read_sequence(tmp_path / "live.igs.mha").n_frames == N_FRAMES

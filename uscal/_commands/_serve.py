@@ -3,7 +3,7 @@
 Streams a simulated N-wire capture (the options of ``uscal simulate nwire``;
 ``-o DIR`` writes its capture, config.xml and truth.json first, since
 ``uscal live`` needs the config) or any PLUS capture (``--capture``) at its
-frame rate, as PlusServer does (:class:`uscal.trackers.igtl.SequenceServer`).
+frame rate, as PlusServer does (:class:`uscal.trackers.igtl_server.SequenceServer`).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def _sequence(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from uscal.trackers.igtl import SequenceServer, ServeOptions
+    from uscal.trackers.igtl_server import SequenceServer, ServeOptions
 
     sequence, lines = _sequence(args)
     options = ServeOptions(
