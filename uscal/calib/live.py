@@ -282,17 +282,21 @@ def _stop_reason(session: LiveCalibration, options: LiveOptions, elapsed_s: floa
 
 
 def _check_devices(stream, elapsed_s: float, timeout_s: float) -> None:
-    """InputError naming the devices seen when the expected ones have not come in time."""
-    if elapsed_s < timeout_s:
+    """InputError naming the devices seen when the expected ones have not come in time.
+
+    Checked once ``timeout_s`` has passed, and when the stream has ended before it.
+    """
+    if elapsed_s < timeout_s and not stream.ended:
         return
+    when = "before the stream ended" if elapsed_s < timeout_s else f"after {timeout_s:g} s"
     if stream.n_images == 0:
         raise InputError(
-            f"no IMAGE from device {stream.image_device!r} after {timeout_s:g} s; devices seen: "
+            f"no IMAGE from device {stream.image_device!r} {when}; devices seen: "
             f"{stream.seen()} (see --image-device)"
         )
     if not stream.has_transforms():
         raise InputError(
-            f"no TRANSFORM {stream.expected()} after {timeout_s:g} s; devices seen: "
+            f"no TRANSFORM {stream.expected()} {when}; devices seen: "
             f"{stream.seen()} (see --transform-device)"
         )
 

@@ -346,10 +346,19 @@ class _PoseTrack:
         return GAP_FACTOR * float(np.median(np.diff(self.times_s)))
 
     def at(self, query_s: NDArray[np.float64], lag_s: float) -> tuple[NDArray, NDArray]:
+        """Poses at ``query_s + lag_s``, from the samples around those times only."""
         t = np.asarray(self.times_s)
-        stack = np.asarray(self.matrices)
+        if len(query_s) == 0 or len(t) == 0:
+            return interpolate_poses(t, np.zeros((len(t), 4, 4)), np.ones(len(t), bool),
+                                     query_s, lag_s=lag_s)
+        # the bracketing samples of every query are inside [first - 1, last + 1]: a window
+        # keeps a long session's pairing O(batch) instead of O(session)
+        lo = max(int(np.searchsorted(t, query_s.min() + lag_s)) - 1, 0)
+        hi = min(int(np.searchsorted(t, query_s.max() + lag_s, side="right")) + 1, len(t))
+        stack = np.asarray(self.matrices[lo:hi])
         return interpolate_poses(
-            t, stack, np.ones(len(t), bool), query_s, lag_s=lag_s, max_gap_s=self.max_gap_s()
+            t[lo:hi], stack, np.ones(hi - lo, bool), query_s, lag_s=lag_s,
+            max_gap_s=self.max_gap_s(),
         )
 
 
