@@ -447,6 +447,16 @@ class TrackedStream:
     # ---------------------------------------------------------------- state
 
     @property
+    def first_arrival_s(self) -> float:
+        """``time.perf_counter()`` at the first image's arrival (NaN before it)."""
+        return self._arrivals[0] if self._arrivals else float("nan")
+
+    @property
+    def last_arrival_s(self) -> float:
+        """``time.perf_counter()`` at the last image's arrival (NaN before it)."""
+        return self._arrivals[-1] if self._arrivals else float("nan")
+
+    @property
     def n_images(self) -> int:
         """Images received (and kept)."""
         return len(self._images)
