@@ -27,7 +27,10 @@ time and the backlog is cleared between fits. The final ``uscal nwire``
 pipeline on the saved capture runs after the stream and is not timed here
 (``benchmarks/bench_nwire.py`` times it).
 
-    .venv/bin/python benchmarks/bench_live.py [--frames 300] [--core 0]
+``--display-png PATH`` also renders the live progress display of the 15 fps
+run, as the terminal showed it at the end (docs/live-display.png).
+
+    .venv/bin/python benchmarks/bench_live.py [--frames 300] [--core 0] [--display-png PATH]
 """
 
 from __future__ import annotations
@@ -97,14 +100,34 @@ def _run(sequence, config, rate_hz: float | None) -> dict:
         "fig_med": np.median(fig), "fig_p95": np.percentile(fig, 95),
         "fits": len(fits), "fit_mean": float(np.mean(fits)) if fits else float("nan"),
         "fit_frames": outcome.figures.fit_frames, "cpu": cpu / wall,
-        "radius": outcome.figures.radius95_mm,
+        "radius": outcome.figures.radius95_mm, "figures": outcome.figures,
     }
+
+
+def _display_png(figures, path: Path) -> None:
+    """The display text as a terminal would show it: light monospace on dark."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uscal._commands.live import display_lines
+
+    lines = display_lines(figures, where="127.0.0.1:18944")
+    width = max(len(line) for line in lines)
+    fig = plt.figure(figsize=(0.075 * width + 0.3, 0.2 * len(lines) + 0.3), dpi=150)
+    fig.patch.set_facecolor("#1e1e1e")
+    fig.text(0.02, 0.5, "\n".join(lines), family="monospace", fontsize=8.5, color="#e6e6e6",
+             va="center", ha="left")
+    fig.savefig(path, facecolor=fig.get_facecolor())
+    plt.close(fig)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--core", type=int, default=0, help="the one core to run on")
+    parser.add_argument("--display-png", type=Path, help="render the 15 fps run's display here")
     args = parser.parse_args()
     os.sched_setaffinity(0, {args.core})
     with tempfile.TemporaryDirectory() as scratch:
@@ -129,6 +152,9 @@ def main() -> None:
         )
         print(f"{rate:g} fps: {'keeps up' if keeps_up else 'does NOT keep up'} (every frame "
               f"processed, none dropped or unpaired, detection latency < 1 s)")
+    if args.display_png is not None:
+        _display_png(rows[0]["figures"], args.display_png)
+        print(f"wrote {args.display_png}")
 
 
 if __name__ == "__main__":

@@ -292,3 +292,28 @@ def test_a_failure_after_the_work_writes_no_result_but_keeps_the_capture(
     assert out == ""
     assert sorted(p.name for p in tmp_path.iterdir()) == ["live.igs.mha"]  # no leftovers
     assert read_sequence(tmp_path / "live.igs.mha").n_frames == N_FRAMES
+
+
+def test_the_display_redraws_its_block_on_a_terminal(monkeypatch, capsys):
+    import sys
+
+    from uscal._commands.live import _Display
+    from uscal.calib.live import LiveFigures
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    display = _Display("h:1", None)
+    figures = LiveFigures(1.0, 10, 9, 9, 0, 0, 0, 0.2, 0.3)
+    display(figures, force=True)
+    display(figures, force=True)
+    err = capsys.readouterr().err
+    assert err.count("uscal live h:1") == 2
+    assert err.count("\x1b[5F") == 1  # the second draw moves up over the first
+    assert "2D RMS    -" in err  # no fit yet
+
+
+def test_the_display_is_quiet_off_a_terminal(capsys):
+    from uscal._commands.live import _Display
+    from uscal.calib.live import LiveFigures
+
+    _Display("h:1", None)(LiveFigures(1.0, 10, 9, 9, 0, 0, 0, 0.2, 0.3), force=True)
+    assert capsys.readouterr().err == ""

@@ -102,7 +102,7 @@ def display_lines(figures, *, where: str = "", target_mm: float | None = None) -
 
     target = f" (target {target_mm:g} mm)" if target_mm is not None else ""
     return [
-        f"uscal live {where}  {f.elapsed_s:6.1f} s",
+        f"uscal live {where}  {f.elapsed_s:6.1f} s   ({f.waiting} frames waiting)",
         f"  frames    received {f.received:5d}   segmented {f.segmented:5d}   accepted "
         f"{f.accepted:5d}   unpaired {f.unpaired}   dropped {f.dropped}   malformed {f.malformed}",
         f"  coverage  image area {100 * f.image_coverage:3.0f} %   wire lengths "

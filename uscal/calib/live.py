@@ -108,6 +108,9 @@ class LiveFigures:
         the image centre (Probe frame), mm; NaN before the first fit.
     fit_frames : int
         Accepted frames in that fit.
+    waiting : int
+        Images received but not yet detected (waiting for their pose or for
+        the loop): a number that keeps growing means the loop is not keeping up.
     """
 
     elapsed_s: float
@@ -123,6 +126,7 @@ class LiveFigures:
     pre3d_mm: float = math.nan
     radius95_mm: float = math.nan
     fit_frames: int = 0
+    waiting: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,7 +255,9 @@ class LiveCalibration:
         return LiveFigures(
             elapsed_s, counts.images, self.segmented, self.accepted, counts.unpaired,
             counts.dropped, counts.malformed, image_cov, wire_cov,
-            *((fit.rms2d_mm, fit.pre3d_mm, fit.radius95_mm, fit.frames) if fit else ()),
+            *((fit.rms2d_mm, fit.pre3d_mm, fit.radius95_mm, fit.frames) if fit else
+              (math.nan, math.nan, math.nan, 0)),
+            waiting=counts.images - self.received,
         )
 
 
