@@ -124,9 +124,9 @@ class SequenceServer:
         client.settimeout(None)
         client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         back = MessageReceiver(client)
-        sent, gone, linger = 0, False, 0.0
+        sent, gone, linger = [0], False, 0.0
         try:
-            sent = self._stream(client)
+            self._stream(client, sent)
             if self.options.stop_after is None:
                 client.shutdown(socket.SHUT_WR)  # end of stream; the client may still answer
                 linger = self.options.linger_s
@@ -135,10 +135,10 @@ class SequenceServer:
         finally:
             received = _drain(back, linger)
             back.close()
-        return ServeReport(sent, gone, received)
+        return ServeReport(sent[0], gone, received)
 
-    def _stream(self, client: socket.socket) -> int:
-        """Send the frames at their times; the number of frames sent."""
+    def _stream(self, client: socket.socket, sent: list[int]) -> None:
+        """Send the frames at their times, counting them in ``sent[0]``."""
         from pyigtl import ImageMessage, TransformMessage
 
         seq, opt = self.sequence, self.options
@@ -164,7 +164,7 @@ class SequenceServer:
                         message = TransformMessage(stack[i], timestamp=stamp, device_name=device)
                         packets.append(message.pack())
             client.sendall(b"".join(packets))
-        return n
+            sent[0] = i + 1
 
 
 def _poses_to_send(
