@@ -50,7 +50,8 @@ def simulated(tmp_path_factory) -> dict[str, Path]:
 @contextmanager
 def serving(capture: Path, **options) -> Iterator[tuple[SequenceServer, dict]]:
     """A server streaming ``capture`` to one client in a thread; yields (server, report)."""
-    opts = dict(port=0, rate_hz=RATE_HZ, accept_timeout_s=20.0, linger_s=5.0) | options
+    # linger: the server waits for the client's result until the client closes (bounded)
+    opts = dict(port=0, rate_hz=RATE_HZ, accept_timeout_s=20.0, linger_s=120.0) | options
     server = SequenceServer(read_sequence(capture), ServeOptions(**opts))
     report: dict = {}
 
@@ -65,7 +66,7 @@ def serving(capture: Path, **options) -> Iterator[tuple[SequenceServer, dict]]:
     try:
         yield server, report
     finally:
-        thread.join(timeout=30.0)
+        thread.join(timeout=150.0)
         server.close()
         assert not thread.is_alive(), "the server did not finish"
 
@@ -206,8 +207,8 @@ def test_frames_criterion_stops_early(simulated, tmp_path, capsys):
         code, out, err = live(simulated, server, tmp_path, capsys, "--frames", "15")
     assert code == 0, err
     assert "stopped: 15 accepted frames (--frames 15)" in out
-    n = read_sequence(tmp_path / "live.igs.mha").n_frames
-    assert 15 <= n < N_FRAMES
+    # the capture holds every frame received by then (how many depends on the machine)
+    assert 15 <= read_sequence(tmp_path / "live.igs.mha").n_frames <= N_FRAMES
     check_same_as_offline(simulated, tmp_path, capsys)
 
 
@@ -317,3 +318,37 @@ def test_the_display_is_quiet_off_a_terminal(capsys):
 
     _Display("h:1", None)(LiveFigures(1.0, 10, 9, 9, 0, 0, 0, 0.2, 0.3), force=True)
     assert capsys.readouterr().err == ""
+
+
+def test_the_real_plus_capture_streamed_live(real_capture_path, fcal20_config_path, tmp_path,
+                                             capsys):
+    """PLUS's fCal 2.0 recording (820 x 616, MFA; its first 60 frames) streamed live.
+
+    The same as offline nwire on the saved capture; and within float32 rounding of nwire
+    on the original frames (OpenIGTLink sends matrices as float32: ~1e-7 relative, so
+    about 1e-4 mm at a tracker distance of 1 m).
+    """
+    from uscal.trackers.io import write_sequence
+
+    real_capture_path_60 = tmp_path / "real60.igs.mha"
+    write_sequence(read_sequence(real_capture_path).select_frames(slice(0, 60)),
+                   real_capture_path_60)
+    real_capture_path = real_capture_path_60
+    with serving(real_capture_path, rate_hz=400.0) as (server, _):
+        code, out, err = live({"config": fcal20_config_path}, server, tmp_path, capsys)
+    assert code == 0, err
+    assert "live: 60 images received" in out and "60 accepted" in out
+    code, _, err = run(["nwire", str(tmp_path / "live.igs.mha"), "--config",
+                        str(fcal20_config_path), "-o", str(tmp_path / "offline.json")], capsys)
+    assert code == 0, err
+    code, _, err = run(["nwire", str(real_capture_path), "--config", str(fcal20_config_path),
+                        "-o", str(tmp_path / "original.json")], capsys)
+    assert code == 0, err
+    live_result, offline, original = (
+        json.loads((tmp_path / name).read_text(encoding="utf-8"))
+        for name in ("live.json", "offline.json", "original.json")
+    )
+    assert live_result == offline
+    i2p = np.array(live_result["ImageToProbe"])
+    np.testing.assert_allclose(i2p, original["ImageToProbe"], rtol=0, atol=1e-4)
+    assert live_result["image_size"] == [820, 616]

@@ -83,6 +83,22 @@ def test_every_message_is_taken_and_malformed_ones_are_skipped():
     assert receiver.end_reason == "the server closed the connection"
 
 
+def test_header_version_2_with_metadata():
+    """OpenIGTLink v3 peers (PLUS built with it) send header version 2 and metadata."""
+    server, client = pair_of_sockets()
+    receiver = MessageReceiver(client)
+    message = TransformMessage(np.diag([1.0, 2.0, 3.0, 1.0]), timestamp=5.5, device_name="P")
+    message.header_version = 2
+    message.metadata = {"TransformStatus": "OK"}
+    server.sendall(message.pack())
+    server.close()
+    (got,) = messages_until_end(receiver)
+    receiver.close()
+    assert got.kind == "TRANSFORM" and got.timestamp_s == pytest.approx(5.5)
+    np.testing.assert_array_equal(got.matrix, np.diag([1.0, 2.0, 3.0, 1.0]))
+    assert receiver.malformed == 0
+
+
 def test_pyigtl_client_would_have_lost_frames_ours_does_not():
     """A burst of 30 images faster than any consumer: all 30 arrive, in order."""
     server, client = pair_of_sockets()

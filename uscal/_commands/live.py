@@ -40,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Connect to a PlusServer-style OpenIGTLink server (IMAGE 'Image' and TRANSFORM "
             "ProbeToTracker + ReferenceToTracker, or ProbeToReference, per frame), detect "
             "the N-wire dots in every frame and show the running figures (frames received, "
-            "segmented and accepted, coverage, 2D, PRE3D, 95%% radius at the image centre) "
+            "segmented and accepted, coverage, 2D, PRE3D, 95% radius at the image centre) "
             "until a stop criterion, the end of the stream or Ctrl-C. Then calibrate every "
             "received frame exactly as uscal nwire does and write its result."
         ),
