@@ -352,3 +352,20 @@ def test_the_real_plus_capture_streamed_live(real_capture_path, fcal20_config_pa
     i2p = np.array(live_result["ImageToProbe"])
     np.testing.assert_allclose(i2p, original["ImageToProbe"], rtol=0, atol=1e-4)
     assert live_result["image_size"] == [820, 616]
+
+
+def test_images_that_are_not_8_bit_are_named_in_the_error(simulated, tmp_path, capsys,
+                                                          monkeypatch):
+    """A server sending 16-bit frames: every IMAGE is skipped as malformed, and the error
+    line says so instead of claiming that no image came."""
+    import pyigtl
+
+    real = pyigtl.ImageMessage
+    monkeypatch.setattr(  # the server packs 16-bit pixels (the client parses them as sent)
+        pyigtl, "ImageMessage", lambda image, **kw: real(np.asarray(image, np.uint16), **kw)
+    )
+    with serving(simulated["capture"], rate_hz=30.0) as (server, _):
+        code, _, err = live(simulated, server, tmp_path, capsys, "--device-timeout", "0.3")
+    assert code == 2 and err.count("\n") == 1
+    assert "no IMAGE from device 'Image' after 0.3 s" in err
+    assert "malformed messages skipped (IMAGE Image: not one 8-bit slice" in err

@@ -287,7 +287,7 @@ def _stop_reason(session: LiveCalibration, options: LiveOptions, elapsed_s: floa
     return ""
 
 
-def _check_devices(stream, elapsed_s: float, timeout_s: float) -> None:
+def _check_devices(stream, receiver, elapsed_s: float, timeout_s: float) -> None:
     """InputError naming the devices seen when the expected ones have not come in time.
 
     Checked once ``timeout_s`` has passed, and when the stream has ended before it.
@@ -295,15 +295,19 @@ def _check_devices(stream, elapsed_s: float, timeout_s: float) -> None:
     if elapsed_s < timeout_s and not stream.ended:
         return
     when = "before the stream ended" if elapsed_s < timeout_s else f"after {timeout_s:g} s"
+    skipped = ""
+    if receiver.malformed:  # e.g. 16-bit or RGB images: say so rather than "none seen"
+        reason, _ = receiver.malformed_reasons.most_common(1)[0]
+        skipped = f"; {receiver.malformed} malformed messages skipped ({reason})"
     if stream.n_images == 0:
         raise InputError(
             f"no IMAGE from device {stream.image_device!r} {when}; devices seen: "
-            f"{stream.seen()} (see --image-device)"
+            f"{stream.seen()}{skipped} (see --image-device)"
         )
     if not stream.has_transforms():
         raise InputError(
             f"no TRANSFORM {stream.expected()} {when}; devices seen: "
-            f"{stream.seen()} (see --transform-device)"
+            f"{stream.seen()}{skipped} (see --transform-device)"
         )
 
 
@@ -357,7 +361,7 @@ def run_live(
                 session.add(frame)
                 if options.frames is not None and session.accepted >= options.frames:
                     break  # the rest are still in the capture, not in the running figures
-            _check_devices(stream, elapsed, options.device_timeout_s)
+            _check_devices(stream, receiver, elapsed, options.device_timeout_s)
             now = time.perf_counter()
             if (
                 session.accepted >= options.min_fit_frames and session.accepted > fitted
