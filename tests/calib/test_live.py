@@ -261,6 +261,15 @@ def test_a_target_radius_stops_at_the_first_fit_below_it(simulated, tmp_path, ca
     check_same_as_offline(simulated, tmp_path, capsys)
 
 
+def test_frames_below_what_a_calibration_needs_are_refused(simulated, tmp_path, capsys):
+    from uscal.calib.live import MIN_LIVE_FRAMES
+
+    code, _, err = run(["live", "--igtl", "127.0.0.1:9", "--config", str(simulated["config"]),
+                        "-o", str(tmp_path / "r.json"), "--frames", str(MIN_LIVE_FRAMES - 1)],
+                       capsys)
+    assert code == 2 and f"argument --frames: need at least {MIN_LIVE_FRAMES}" in err
+
+
 def test_the_display_text(simulated):
     from uscal._commands.live import display_lines
     from uscal.calib.live import LiveFigures

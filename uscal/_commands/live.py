@@ -60,8 +60,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--target-radius-mm", type=number_in(0.0, 100.0, unit="mm",
                         low_open=True), metavar="R",
                         help="stop once the 95%% radius at the image centre is at most R mm")
-    parser.add_argument("--frames", type=integer_in(1, 10**7, "a number of frames", "frames"),
-                        metavar="N", help="stop after N segmented frames with a valid pose")
+    # at least MIN_LIVE_FRAMES (uscal.calib.live; not imported here: --help stays light)
+    parser.add_argument("--frames", type=integer_in(10, 10**7, "a number of frames", "frames"),
+                        metavar="N", help="stop after N segmented frames with a valid pose "
+                        "(at least 10)")
     parser.add_argument("--max-seconds", type=number_in(0.0, 86400.0, unit="s",
                         low_open=True), metavar="S", help="stop after S seconds")
     parser.add_argument("--tracker-lag", type=number_in(-5.0, 5.0, unit="s"), default=0.0,
