@@ -36,11 +36,16 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import InputError, UscalError
+
+if TYPE_CHECKING:
+    from uscal.calib.config import CalibrationConfig
+    from uscal.trackers.igtl import MessageReceiver, PairedFrame, StreamCounts, TrackedStream
 
 __all__ = [
     "MIN_LIVE_FRAMES", "LiveCalibration", "LiveFigures", "LiveOptions", "LiveOutcome", "run_live",
@@ -148,7 +153,7 @@ class LiveCalibration:
         PhantomToReference (and its stated error), Segmentation.
     """
 
-    def __init__(self, config) -> None:
+    def __init__(self, config: CalibrationConfig) -> None:
         self.config = config
         self.segmented = 0
         self.received = 0
@@ -169,7 +174,7 @@ class LiveCalibration:
         """Frames segmented with a valid pose."""
         return len(self._times)
 
-    def add(self, frame) -> bool:
+    def add(self, frame: PairedFrame) -> bool:
         """Detect the dots of one :class:`~uscal.trackers.igtl.PairedFrame`; True if accepted."""
         from uscal.calib import detect_fiducials
 
@@ -248,7 +253,7 @@ class LiveCalibration:
         )
         return self.last_fit
 
-    def figures(self, elapsed_s: float, counts) -> LiveFigures:
+    def figures(self, elapsed_s: float, counts: StreamCounts) -> LiveFigures:
         """The running figures with the stream's ``counts`` (StreamCounts)."""
         image_cov, wire_cov = self.coverage()
         fit = self.last_fit
@@ -287,7 +292,9 @@ def _stop_reason(session: LiveCalibration, options: LiveOptions, elapsed_s: floa
     return ""
 
 
-def _check_devices(stream, receiver, elapsed_s: float, timeout_s: float) -> None:
+def _check_devices(
+    stream: TrackedStream, receiver: MessageReceiver, elapsed_s: float, timeout_s: float
+) -> None:
     """InputError naming the devices seen when the expected ones have not come in time.
 
     Checked once ``timeout_s`` has passed, and when the stream has ended before it.
@@ -311,7 +318,9 @@ def _check_devices(stream, receiver, elapsed_s: float, timeout_s: float) -> None
         )
 
 
-def _take(receiver, stream, wait_s: float, limit: int = 64) -> bool:
+def _take(
+    receiver: MessageReceiver, stream: TrackedStream, wait_s: float, limit: int = 64
+) -> bool:
     """Move queued messages into ``stream`` (up to ``limit``); False once the stream ended."""
     item = receiver.get(wait_s)
     for _ in range(limit):
@@ -331,8 +340,8 @@ def _take(receiver, stream, wait_s: float, limit: int = 64) -> bool:
 
 
 def run_live(
-    receiver,
-    stream,
+    receiver: MessageReceiver,
+    stream: TrackedStream,
     session: LiveCalibration,
     options: LiveOptions,
     on_update: Callable[[LiveFigures], None] | None = None,

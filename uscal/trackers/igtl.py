@@ -363,7 +363,18 @@ class _PoseTrack:
 
 
 def parse_transform_devices(texts: list[str] | None) -> tuple[tuple[str, str], ...] | None:
-    """``DEVICE`` or ``DEVICE=AToB`` texts as (device, PLUS name) pairs; None = the defaults."""
+    """``DEVICE`` or ``DEVICE=AToB`` texts as (device, PLUS name) pairs; None = the defaults.
+
+    Raises
+    ------
+    InputError
+        A name that is not a PLUS transform name ``AToB``.
+
+    Examples
+    --------
+    >>> parse_transform_devices(["Probe=ProbeToTracker", "ReferenceToTracker"])
+    (('Probe', 'ProbeToTracker'), ('ReferenceToTracker', 'ReferenceToTracker'))
+    """
     if not texts:
         return None
     pairs = []
@@ -523,11 +534,16 @@ class TrackedStream:
         return out
 
     def _poses(
-        self, query_s: NDArray[np.float64], chosen, lag_s: float
+        self, query_s: NDArray[np.float64], chosen: tuple[tuple[str, str], ...], lag_s: float
     ) -> dict[str, tuple[NDArray[np.float64], NDArray[np.bool_]]]:
+        """Each chosen transform (by PLUS name) at ``query_s + lag_s``: (matrices, valid)."""
         return {name: self._tracks[device].at(query_s, lag_s) for device, name in chosen}
 
-    def _probe_to_reference(self, query_s, chosen, lag_s) -> tuple[NDArray, NDArray]:
+    def _probe_to_reference(
+        self, query_s: NDArray[np.float64], chosen: tuple[tuple[str, str], ...] | None,
+        lag_s: float,
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """ProbeToReference at ``query_s + lag_s`` through the transform repository."""
         if chosen is None:
             return np.full((len(query_s), 4, 4), np.nan), np.zeros(len(query_s), bool)
         from uscal.trackers.repository import frame_transforms
