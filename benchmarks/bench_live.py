@@ -20,10 +20,9 @@ Per rate it prints
 
 "Keeps up" means: every frame processed, none dropped or unpaired, and the
 backlog bounded: the detection latency never above 1 s. The running fit runs
-in the loop, so the frames that arrive during a fit wait for it (the latency's
-95th percentile is about one fit's duration); the loop waits at least twice a
-fit's duration before the next one, so fitting takes at most a third of the
-time and the backlog is cleared between fits. The final ``uscal nwire``
+in a background thread (the next one starts at least twice a fit's duration
+after the last), so detection goes on during a fit.
+The final ``uscal nwire``
 pipeline on the saved capture runs after the stream and is not timed here
 (``benchmarks/bench_nwire.py`` times it).
 

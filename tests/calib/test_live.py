@@ -236,10 +236,10 @@ def test_ctrl_c_finishes_with_what_was_accepted(simulated, capsys):
     session = LiveCalibration(read_calibration_config(simulated["config"]))
 
     def interrupt(figures) -> None:
-        if figures.accepted >= 20:
+        if figures.fit_frames:  # once there are running figures
             raise KeyboardInterrupt
 
-    with serving(simulated["capture"], rate_hz=60.0) as (server, _):
+    with serving(simulated["capture"], rate_hz=20.0) as (server, _):
         receiver = MessageReceiver(connect("127.0.0.1", server.port, timeout_s=3.0))
         try:
             outcome = run_live(receiver, TrackedStream(), session,
@@ -247,7 +247,7 @@ def test_ctrl_c_finishes_with_what_was_accepted(simulated, capsys):
         finally:
             receiver.close()
     assert outcome.stop_reason == "interrupted (Ctrl-C)"
-    assert 20 <= outcome.figures.accepted < N_FRAMES
+    assert 10 <= outcome.figures.accepted < N_FRAMES
     assert outcome.figures.radius95_mm > 0 and np.isfinite(outcome.figures.pre3d_mm)
     assert 0 < outcome.figures.wire_coverage <= 1 and 0 < outcome.figures.image_coverage <= 1
 

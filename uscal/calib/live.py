@@ -17,8 +17,9 @@ them to give the running figures:
   where the image plane crosses the wires without any calibration). The 95 %
   radius falls as both grow.
 
-The running fit skips PLUS's frame-wise options (no phantom correction, no
-cross-validation) to keep up with the stream; the final result is *not* this
+The running fit runs in a background thread, so that detection keeps up with
+the stream meanwhile, and skips the options that re-fit (no phantom
+correction, no cross-validation); the final result is *not* this
 fit: it is ``uscal nwire``'s pipeline run on the saved capture
 (:func:`uscal._commands.nwire.calibrate_from_args`), so that an offline run
 on that capture gives the same figures.
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -141,6 +143,7 @@ class _Fit:
     radius95_mm: float
     frames: int
     duration_s: float
+    done_s: float  # time.perf_counter() when it finished
 
 
 class LiveCalibration:
@@ -168,6 +171,7 @@ class LiveCalibration:
         self.detection_latency_s: list[float] = []
         self.figures_latency_s: list[float] = []
         self._waiting: list[float] = []  # arrivals of accepted frames not yet in a fit
+        self._job: tuple | None = None  # the running fit: (thread, result box, its arrivals)
 
     @property
     def accepted(self) -> int:
@@ -212,29 +216,79 @@ class LiveCalibration:
         """(image-area, wire-length) coverage of the accepted frames, 0..1."""
         return float(self._cells.mean()), float(self._bins.mean())
 
+    @property
+    def fitting(self) -> bool:
+        """Whether a running fit is under way in the background."""
+        return self._job is not None
+
+    def start_fit(self) -> None:
+        """Start a running fit of the frames accepted so far, in a background thread.
+
+        Detection goes on meanwhile (numpy, scipy and OpenCV release the GIL in their
+        heavy parts), so frames arriving during a fit do not wait for it.
+        """
+        if self._job is not None or self._image_size is None:
+            return
+        data = (tuple(self._times), tuple(self._poses), tuple(self._fiducials), self._image_size)
+        waiting, self._waiting = self._waiting, []
+        box: dict = {}
+
+        def work() -> None:
+            try:
+                box["fit"] = self._fit_on(*data)
+            except BaseException as exc:  # a bug: raised again in the loop's thread
+                box["error"] = exc
+
+        thread = threading.Thread(target=work, name="live-fit", daemon=True)
+        thread.start()
+        self._job = (thread, box, waiting)
+
+    def poll_fit(self, *, wait: bool = False) -> _Fit | None:
+        """The fit started by :meth:`start_fit` once it is done (None: not done, or no figures)."""
+        if self._job is None:
+            return None
+        thread, box, waiting = self._job
+        thread.join(timeout=None if wait else 0.0)
+        if thread.is_alive():
+            return None
+        self._job = None
+        if "error" in box:
+            raise box["error"]
+        fit = box.get("fit")
+        if fit is None:
+            self._waiting = waiting + self._waiting  # still waiting for figures
+            return None
+        self.figures_latency_s.extend(fit.done_s - a for a in waiting)
+        self.last_fit = fit
+        return fit
+
     def fit(self) -> _Fit | None:
-        """Fit ImageToProbe on the accepted frames; the running figures (None: cannot yet)."""
+        """A running fit of the accepted frames, waited for (None: no figures yet)."""
+        self.poll_fit(wait=True)
+        self.start_fit()
+        return self.poll_fit(wait=True)
+
+    def _fit_on(self, times, poses, fiducials, image_size) -> _Fit | None:
+        """Fit ImageToProbe on these accepted frames: the running figures (None: cannot yet)."""
         from uscal.calib import calibrate_nwire
         from uscal.calib.uncertainty import add_uncertainty
         from uscal.trackers.sequence import TrackedSequence
 
-        if self._image_size is None:
-            return None
         start = time.perf_counter()
-        n = self.accepted
-        w, h = self._image_size
+        n = len(times)
+        w, h = image_size
         sequence = TrackedSequence(
-            timestamps_s=np.asarray(self._times),
+            timestamps_s=np.asarray(times),
             # the detections are given: the images are not read again, only their size
             images=np.broadcast_to(np.zeros((1, h, w), np.uint8), (n, h, w)),
-            transforms={"ProbeToReference": np.asarray(self._poses)},
+            transforms={"ProbeToReference": np.asarray(poses)},
             transform_valid={"ProbeToReference": np.ones(n, dtype=bool)},
         )
         cfg = self.config
         try:
             result = calibrate_nwire(
                 sequence, cfg.phantom, cfg.phantom_to_reference, segmentation=cfg.segmentation,
-                fiducials=list(self._fiducials), refine_phantom="off",
+                fiducials=list(fiducials), refine_phantom="off",
                 phantom_to_reference_error_mm=cfg.phantom_to_reference_error_mm,
             )
             result = add_uncertainty(
@@ -244,14 +298,11 @@ class LiveCalibration:
             logger.debug("running fit on %d frames: %s", n, exc)
             return None
         done = time.perf_counter()
-        self.figures_latency_s.extend(done - a for a in self._waiting)
-        self._waiting.clear()
         radius = result.uncertainty["radius95_mm"]["centre"] if result.uncertainty else math.nan
-        self.last_fit = _Fit(
+        return _Fit(
             float(result.calibration.reprojection.rms_mm), float(result.calibration.pre3d.mean_mm),
-            float(radius), n, done - start,
+            float(radius), n, done - start, done,
         )
-        return self.last_fit
 
     def figures(self, elapsed_s: float, counts: StreamCounts) -> LiveFigures:
         """The running figures with the stream's ``counts`` (StreamCounts)."""
@@ -339,6 +390,31 @@ def _take(
     return True
 
 
+def _schedule_fit(
+    session: LiveCalibration, options: LiveOptions, state: dict, *, final: bool
+) -> None:
+    """Collect a finished running fit; start the next one when it is due.
+
+    The next fit starts ``max(update_s, 2 d)`` after the last one took ``d`` seconds,
+    so fitting takes at most a third of the time. ``final``: wait for the fit under
+    way, then fit every accepted frame and wait for it.
+    """
+    fit = session.poll_fit(wait=final)
+    if fit is not None:
+        state["next_fit"] = time.perf_counter() + max(options.update_s, 2.0 * fit.duration_s)
+    due = final or time.perf_counter() >= state["next_fit"]
+    if (
+        not session.fitting and due and session.accepted >= options.min_fit_frames
+        and session.accepted > state["fitted"]
+    ):
+        state["fitted"] = session.accepted
+        session.start_fit()
+        if final:
+            session.poll_fit(wait=True)
+        else:
+            state["next_fit"] = time.perf_counter() + options.update_s  # until it is done
+
+
 def run_live(
     receiver: MessageReceiver,
     stream: TrackedStream,
@@ -359,8 +435,7 @@ def run_live(
         ``options.device_timeout_s`` (the message names the devices seen).
     """
     start = time.perf_counter()
-    next_fit = start
-    fitted = 0
+    state = {"next_fit": start, "fitted": 0}
     live, reason = True, ""
     try:
         while live and not reason:
@@ -371,18 +446,12 @@ def run_live(
                 if options.frames is not None and session.accepted >= options.frames:
                     break  # the rest are still in the capture, not in the running figures
             _check_devices(stream, receiver, elapsed, options.device_timeout_s)
-            now = time.perf_counter()
-            if (
-                session.accepted >= options.min_fit_frames and session.accepted > fitted
-                and (now >= next_fit or not live)
-            ):
-                fit = session.fit()
-                fitted = session.accepted
-                wait = max(options.update_s, 2.0 * fit.duration_s) if fit else options.update_s
-                next_fit = time.perf_counter() + wait
+            _schedule_fit(session, options, state, final=False)
             reason = _stop_reason(session, options, elapsed)
             if on_update is not None:
                 on_update(session.figures(elapsed, stream.counts(receiver.malformed)))
+        if not live:  # the stream has ended: figures of every accepted frame
+            _schedule_fit(session, options, state, final=True)
     except KeyboardInterrupt:
         reason = "interrupted (Ctrl-C)"
     if not reason:
