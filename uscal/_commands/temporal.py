@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from uscal._commands._capture import add_external_data_option, is_table
 from uscal._commands._types import integer_in, number_in, seed
@@ -122,6 +123,22 @@ def paths(args: argparse.Namespace) -> Paths:
     )
 
 
+def lag_options(args: argparse.Namespace) -> Any:
+    """The :class:`~uscal.calib.temporal.lag.LagOptions` of the command's flags."""
+    from uscal.calib.temporal.lag import LagOptions
+
+    return LagOptions(
+        probe_transform=args.probe_transform,
+        signal=args.signal,
+        roi_px=tuple(args.roi) if args.roi is not None else None,
+        background=args.background,
+        max_lag_s=args.max_lag,
+        metric=args.metric,
+        n_bootstrap=args.bootstrap,
+        seed=args.seed,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the temporal calibration and write ``lag.json``."""
     import logging
@@ -160,18 +177,7 @@ def run(args: argparse.Namespace) -> int:
             )
         tracker = read_sequence(args.tracker)
     result = temporal_calibration(
-        video,
-        tracker,
-        probe_transform=args.probe_transform,
-        signal=args.signal,
-        roi_px=tuple(args.roi) if args.roi is not None else None,
-        background=args.background,
-        phantom=phantom,
-        segmentation=segmentation,
-        max_lag_s=args.max_lag,
-        metric=args.metric,
-        n_bootstrap=args.bootstrap,
-        seed=args.seed,
+        video, tracker, lag_options(args), phantom=phantom, segmentation=segmentation
     )
     if args.report is not None:
         for path in write_temporal_report(result, args.report):

@@ -47,6 +47,7 @@ from uscal.calib.stylus import (
     stylus_tip_to_stylus,
 )
 from uscal.calib.temporal import (
+    LagOptions,
     TemporalCalibration,
     estimate_lag,
     lag_from_dict,
@@ -72,6 +73,7 @@ __all__ = [
     "CaptureValidation",
     "DetectionParameters",
     "FrameFiducials",
+    "LagOptions",
     "LandmarkRegistration",
     "MultiPivotCalibration",
     "NWireCalibration",

@@ -3,6 +3,7 @@
 """
 
 from uscal.calib.temporal.lag import (
+    LagOptions,
     TemporalCalibration,
     estimate_lag,
     lag_from_dict,
@@ -11,6 +12,7 @@ from uscal.calib.temporal.lag import (
 from uscal.calib.temporal.report import write_temporal_report
 
 __all__ = [
+    "LagOptions",
     "TemporalCalibration",
     "estimate_lag",
     "lag_from_dict",

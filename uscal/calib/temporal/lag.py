@@ -68,9 +68,17 @@ from numpy.typing import NDArray
 
 from uscal._errors import DegenerateDataError, InputError, NoTransformPathError
 from uscal._files import all_or_nothing
-from uscal._progress import progress
+from uscal._options import with_fields
 from uscal._validation import check_choice
-from uscal.calib._resampling import default_block_length, moving_block_indices
+from uscal.calib._resampling import default_block_length
+from uscal.calib.temporal._search import (
+    FineSearch,
+    TrackerCurve,
+    bootstrap_lags,
+    check_unique,
+    coarse_search,
+    fine_search,
+)
 from uscal.calib.temporal.signals import (
     MIN_VIDEO_SWING_PX,
     TrackerSignal,
@@ -204,87 +212,171 @@ class TemporalCalibration:
         }
 
 
-def _interp_with_gaps(
-    tt: NDArray[np.float64],
-    x: NDArray[np.float64],
-    q: NDArray[np.float64],
-    max_gap_s: float,
-    interpolant: Any = None,
-) -> NDArray[np.float64]:
-    """``x(tt)`` at ``q`` (linear, or ``interpolant(q)``); NaN outside the span or in a gap."""
-    out = np.interp(q, tt, x) if interpolant is None else np.asarray(interpolant(q), dtype=float)
-    j = np.searchsorted(tt, q, side="right")
-    inside = (q >= tt[0]) & (q <= tt[-1])
-    jc = np.clip(j, 1, len(tt) - 1)
-    gap = tt[jc] - tt[jc - 1]
-    bad = ~inside | (gap > max_gap_s)
-    out[bad] = np.nan
-    return out
+@dataclass(frozen=True, slots=True)
+class LagOptions:
+    """Options of :func:`temporal_calibration` and :func:`estimate_lag` (``uscal temporal``
+    builds one from its flags).
 
-
-def _correlation_rows(
-    a: NDArray[np.float64], b: NDArray[np.float64], weights: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Weighted Pearson correlation of ``a`` (M,) with each row of ``b`` (R, M).
-
-    ``weights`` (R, M) or (M,) are zero where a sample is not used. Returns
-    (r (R,), sum of weights (R,)).
+    Attributes
+    ----------
+    probe_transform : str
+        Pose of the probe (:func:`temporal_calibration`), ``"ProbeToReference"``
+        by default; derived through the transform repository
+        (``uscal.trackers.repository.frame_transforms``) from e.g.
+        ``ProbeToTracker`` and ``ReferenceToTracker``. When the default cannot
+        be derived (a tracker buffer without a reference tool) and
+        ``ProbeToTracker`` is there, the probe's motion in the Tracker frame
+        is used, with a warning.
+    signal : {"line", "nwire"}
+        Video signal (:func:`temporal_calibration`): the water-tank bottom, or
+        the detected wire dots (needs a phantom and segmentation parameters).
+    roi_px : (u_min, v_min, u_max, v_max) or None, px, inclusive
+        Region of the line; None = the whole image.
+    n_scanlines : int
+        Scanlines across the ROI.
+    background : {"none", "median", "auto"}
+        See :func:`~uscal.calib.temporal.signals.video_line_signal`.
+    max_lag_s : float, s
+        Half width of the search range ``[-max_lag_s, +max_lag_s]``.
+    metric : {"ssd", "correlation"}
+        Same minimiser; see the module docstring.
+    step_s : float or None, s
+        Coarse step; default ``min(5 ms, video period / 2)``.
+    resolution_s : float, s
+        Fine grid step (the parabola refines below it).
+    max_gap_s : float, s
+        Tracker gaps longer than this are not interpolated across.
+    tracker_cutoff_hz : float or None, Hz
+        Cutoff (half amplitude) of the zero-phase smoothing spline that
+        interpolates the tracker signal (hand motion has little above 2 Hz);
+        None = linear interpolation of the raw samples.
+    min_tracker_swing_mm, min_video_swing_px : float
+        Smallest accepted swings, mm and px.
+    min_reversals : int
+        Fewest accepted reversals of the tracker motion.
+    ambiguity : float
+        A second local minimum whose cost is within ``ambiguity`` of the way
+        from the best cost to the uncorrelated cost makes the lag ambiguous;
+        so does one that beats the best in more than 5% of moving-block
+        bootstrap resamples.
+    min_correlation : float
+        Smallest accepted correlation of the aligned signals.
+    n_bootstrap : int
+        Moving-block bootstrap resamples for ``sd_s`` (>= 20).
+    block_length : int or None
+        Samples per block; default :func:`default_block_length` (at least one
+        second of video).
+    seed : int, Generator or None
+        Seed or generator of the bootstrap.
     """
-    w = np.broadcast_to(weights, b.shape)
-    bz = np.where(w > 0, b, 0.0)
-    sw = w.sum(axis=1)
-    swp = np.where(sw > 0, sw, 1.0)
-    ma = (w * a).sum(axis=1) / swp
-    mb = (w * bz).sum(axis=1) / swp
-    da = a[None, :] - ma[:, None]
-    db = bz - mb[:, None]
-    saa = (w * da * da).sum(axis=1)
-    sbb = (w * db * db).sum(axis=1)
-    sab = (w * da * db).sum(axis=1)
-    den = np.sqrt(saa * sbb)
-    r = np.where(den > 0, sab / np.where(den > 0, den, 1.0), np.nan)
-    return r, sw
+
+    probe_transform: str = "ProbeToReference"
+    signal: Literal["line", "nwire"] = "line"
+    roi_px: tuple[int, int, int, int] | None = None
+    n_scanlines: int = 40
+    background: Literal["none", "median", "auto"] = "auto"
+    max_lag_s: float = 0.5
+    metric: Metric = "ssd"
+    step_s: float | None = None
+    resolution_s: float = 1e-4
+    max_gap_s: float = 0.25
+    tracker_cutoff_hz: float | None = 3.0
+    min_tracker_swing_mm: float = MIN_TRACKER_SWING_MM
+    min_video_swing_px: float = MIN_VIDEO_SWING_PX
+    min_reversals: int = MIN_REVERSALS
+    ambiguity: float = 0.02
+    min_correlation: float = 0.7
+    n_bootstrap: int = 200
+    block_length: int | None = None
+    seed: int | np.random.Generator | None = 0
+
+    def __post_init__(self) -> None:
+        check_choice(self.signal, ("line", "nwire"), "signal")
+        check_choice(self.metric, METRICS, "metric")
+        if not self.max_lag_s > 0:
+            raise InputError(f"max_lag_s must be > 0, got {self.max_lag_s}")
+        if self.n_bootstrap < 20:
+            raise InputError(f"n_bootstrap must be at least 20, got {self.n_bootstrap}")
 
 
-def _cost_from_r(r: NDArray[np.float64], polarity: int, metric: str) -> NDArray[np.float64]:
-    """Cost of normalised signals from their correlation (see the module docstring)."""
-    if metric == "ssd":
-        return 2.0 * (1.0 - polarity * r)  # mean((z_v - p z_t)^2), population sd
-    return 1.0 - polarity * r
+def _check_motion(
+    video: VideoSignal, tracker: TrackerSignal, options: LagOptions, sources: tuple[str, str]
+) -> tuple[float, float, int]:
+    """Tracker swing (mm), video swing (px) and reversals, refusing motion too small to
+    determine a lag (over the part of the tracker stream the search can reach)."""
+    video_source, tracker_source = sources
+    max_lag_s = options.max_lag_s
+    tv, y = video.timestamps_s, video.values_px
+    tt, x = tracker.timestamps_s, tracker.values_mm
+    if tv[-1] + max_lag_s < tt[0] or tv[0] - max_lag_s > tt[-1]:
+        raise DegenerateDataError(
+            f"{video_source} ({tv[0]:.3f}-{tv[-1]:.3f} s) and {tracker_source} "
+            f"({tt[0]:.3f}-{tt[-1]:.3f} s) do not overlap in time within +-{max_lag_s} s"
+        )
+    reach = (tt >= tv[0] - max_lag_s) & (tt <= tv[-1] + max_lag_s)
+    x_reach = x[reach]
+    tracker_swing = _swing(x_reach) if len(x_reach) >= 2 else 0.0
+    video_swing = _swing(y)
+    if tracker_swing < options.min_tracker_swing_mm:
+        raise DegenerateDataError(
+            f"{tracker_source}: the probe moves {tracker_swing:.1f} mm along its principal axis "
+            f"during the video; at least {options.min_tracker_swing_mm:g} mm is needed to "
+            "measure a lag"
+        )
+    if video_swing < options.min_video_swing_px:
+        raise DegenerateDataError(
+            f"{video_source}: the video signal moves {video_swing:.1f} px; "
+            f"at least {options.min_video_swing_px:g} px is needed to measure a lag"
+        )
+    hyst = max(0.2 * tracker_swing, 4.0 * _noise_sd(x_reach))
+    reversals = count_reversals(x_reach, hysteresis=hyst)
+    if reversals < options.min_reversals:
+        raise DegenerateDataError(
+            f"{tracker_source}: the motion reverses {reversals} time(s) during the video; "
+            f"at least {options.min_reversals} reversals are needed to tell a lag from an offset "
+            "(move the probe up and down several times)"
+        )
+    return tracker_swing, video_swing, reversals
 
 
-def _parabola_vertex(x: NDArray[np.float64], y: NDArray[np.float64], i: int) -> float:
-    """Abscissa of the minimum of the parabola through points i-1, i, i+1 (uniform x)."""
-    if i <= 0 or i >= len(x) - 1:
-        return float(x[i])
-    y0, y1, y2 = y[i - 1], y[i], y[i + 1]
-    den = y0 - 2.0 * y1 + y2
-    if not np.isfinite(den) or den <= 0:
-        return float(x[i])
-    offset = 0.5 * (y0 - y2) / den
-    return float(x[i] + np.clip(offset, -1.0, 1.0) * (x[i + 1] - x[i]))
+def _tracker_curve(tracker: TrackerSignal, options: LagOptions) -> TrackerCurve:
+    """The tracker signal between its samples.
+
+    A cubic smoothing spline (a zero-phase low-pass, so no lag of its own).
+    Linear interpolation of noisy samples has less noise midway between
+    samples than at them, which ripples the cost with the tracker's sample
+    period and pulls the lag towards where video times fall between tracker
+    samples.
+    """
+    tt, x = tracker.timestamps_s, tracker.values_mm
+    spline = None
+    if options.tracker_cutoff_hz is not None and len(tt) >= 8:
+        spline = _smoothing_spline(tt, x, options.tracker_cutoff_hz)
+    return TrackerCurve(tt, x, options.max_gap_s, spline)
+
+
+def _residual(
+    fine: FineSearch, curve: TrackerCurve, polarity: int
+) -> tuple[float, float]:
+    """RMS residual (mm) and correlation at the refined lag (tracker interpolated there)."""
+    a_f = fine.a
+    b_star = curve.at(fine.times_s + fine.lag_s)
+    za = (a_f - a_f.mean()) / a_f.std()
+    zb = (b_star - b_star.mean()) / b_star.std()
+    d = za - polarity * zb
+    residual_rms_mm = float(b_star.std() * math.sqrt(float(np.mean(d * d))))
+    corr = float(np.mean(za * zb) * polarity)
+    return residual_rms_mm, corr
 
 
 def estimate_lag(
     video: VideoSignal,
     tracker: TrackerSignal,
+    options: LagOptions | None = None,
     *,
-    max_lag_s: float = 0.5,
-    metric: Metric = "ssd",
-    step_s: float | None = None,
-    resolution_s: float = 1e-4,
-    max_gap_s: float = 0.25,
-    tracker_cutoff_hz: float | None = 3.0,
-    min_tracker_swing_mm: float = MIN_TRACKER_SWING_MM,
-    min_video_swing_px: float = MIN_VIDEO_SWING_PX,
-    min_reversals: int = MIN_REVERSALS,
-    ambiguity: float = 0.02,
-    min_correlation: float = 0.7,
-    n_bootstrap: int = 200,
-    block_length: int | None = None,
-    seed: int | np.random.Generator | None = 0,
     video_source: str = "video",
     tracker_source: str = "tracker",
+    **fields: Any,
 ) -> TemporalCalibration:
     """Estimate the tracker lag that best aligns the video and tracker signals.
 
@@ -292,26 +384,13 @@ def estimate_lag(
     ----------
     video : VideoSignal (px).
     tracker : TrackerSignal (mm).
-    max_lag_s : half width of the search range ``[-max_lag_s, +max_lag_s]``, s.
-    metric : ``"ssd"`` or ``"correlation"`` (same minimiser; see the module docstring).
-    step_s : coarse step, s; default ``min(5 ms, video period / 2)``.
-    resolution_s : fine grid step, s (the parabola refines below it).
-    max_gap_s : tracker gaps longer than this are not interpolated across, s.
-    tracker_cutoff_hz : cutoff (half amplitude) of the zero-phase smoothing spline
-        that interpolates the tracker signal, Hz (hand motion has little above
-        2 Hz); None = linear interpolation of the raw samples.
-    min_tracker_swing_mm, min_video_swing_px : smallest accepted swings.
-    min_reversals : fewest accepted reversals of the tracker motion.
-    ambiguity : a second local minimum whose cost is within ``ambiguity`` of
-        the way from the best cost to the uncorrelated cost makes the lag
-        ambiguous; so does one that beats the best in more than 5% of
-        moving-block bootstrap resamples.
-    min_correlation : smallest accepted correlation of the aligned signals.
-    n_bootstrap : moving-block bootstrap resamples for ``sd_s`` (>= 20).
-    block_length : samples per block; default :func:`default_block_length`
-        (at least one second of video).
-    seed : seed or generator for the bootstrap.
+    options : LagOptions or None
+        The search (``max_lag_s``, ``metric``, ``step_s``, ``resolution_s``,
+        ``max_gap_s``, ``tracker_cutoff_hz``, the refusal thresholds, the
+        bootstrap and its ``seed``); its signal fields are not used here.
     video_source, tracker_source : names (files) for messages.
+    **fields
+        Fields of :class:`LagOptions` that replace those of ``options``.
 
     Returns
     -------
@@ -325,201 +404,60 @@ def estimate_lag(
         edge of the search range, a second minimum is as deep as the best, or
         the aligned signals correlate less than ``min_correlation``.
     """
-    check_choice(metric, METRICS, "metric")
-    if not max_lag_s > 0:
-        raise InputError(f"max_lag_s must be > 0, got {max_lag_s}")
-    if n_bootstrap < 20:
-        raise InputError(f"n_bootstrap must be at least 20, got {n_bootstrap}")
-    rng = np.random.default_rng(seed)
+    opts = with_fields(options, LagOptions, fields)
+    sources = (video_source, tracker_source)
+    rng = np.random.default_rng(opts.seed)
+    _check_increasing(video.timestamps_s, video_source)
+    _check_increasing(tracker.timestamps_s, tracker_source)
+    tracker_swing, video_swing, reversals = _check_motion(video, tracker, opts, sources)
+    curve = _tracker_curve(tracker, opts)
     tv, y = video.timestamps_s, video.values_px
-    tt, x = tracker.timestamps_s, tracker.values_mm
-    _check_increasing(tv, video_source)
-    _check_increasing(tt, tracker_source)
-
-    if tv[-1] + max_lag_s < tt[0] or tv[0] - max_lag_s > tt[-1]:
-        raise DegenerateDataError(
-            f"{video_source} ({tv[0]:.3f}-{tv[-1]:.3f} s) and {tracker_source} "
-            f"({tt[0]:.3f}-{tt[-1]:.3f} s) do not overlap in time within +-{max_lag_s} s"
-        )
-
-    # swings and reversals, over the part of the tracker stream the search can reach
-    reach = (tt >= tv[0] - max_lag_s) & (tt <= tv[-1] + max_lag_s)
-    x_reach = x[reach]
-    tracker_swing = _swing(x_reach) if len(x_reach) >= 2 else 0.0
-    video_swing = _swing(y)
-    if tracker_swing < min_tracker_swing_mm:
-        raise DegenerateDataError(
-            f"{tracker_source}: the probe moves {tracker_swing:.1f} mm along its principal axis "
-            f"during the video; at least {min_tracker_swing_mm:g} mm is needed to measure a lag"
-        )
-    if video_swing < min_video_swing_px:
-        raise DegenerateDataError(
-            f"{video_source}: the video signal moves {video_swing:.1f} px; "
-            f"at least {min_video_swing_px:g} px is needed to measure a lag"
-        )
-    hyst = max(0.2 * tracker_swing, 4.0 * _noise_sd(x_reach))
-    reversals = count_reversals(x_reach, hysteresis=hyst)
-    if reversals < min_reversals:
-        raise DegenerateDataError(
-            f"{tracker_source}: the motion reverses {reversals} time(s) during the video; "
-            f"at least {min_reversals} reversals are needed to tell a lag from an offset "
-            "(move the probe up and down several times)"
-        )
-
-    # The tracker signal between its samples: a cubic smoothing spline (a
-    # zero-phase low-pass, so no lag of its own). Linear
-    # interpolation of noisy samples has less noise midway between samples than
-    # at them, which ripples the cost with the tracker's sample period and pulls
-    # the lag towards where video times fall between tracker samples.
-    spline = None
-    if tracker_cutoff_hz is not None and len(tt) >= 8:
-        spline = _smoothing_spline(tt, x, tracker_cutoff_hz)
-
-    # coarse search over the whole range
-    period = float(np.median(np.diff(tv)))
-    step = float(step_s) if step_s is not None else min(0.005, 0.5 * period)
-    if not step > 0:
-        raise InputError(f"step_s must be > 0, got {step}")
-    n_half = math.floor(max_lag_s / step + 1e-9)
-    lags = np.arange(-n_half, n_half + 1) * step
-    b = _interp_with_gaps(tt, x, (tv[None, :] + lags[:, None]).reshape(-1), max_gap_s, spline)
-    b = b.reshape(len(lags), len(tv))
-    used = np.isfinite(b).astype(np.float64)
-    r, n_used = _correlation_rows(y, b, used)
-    if n_used.max() < 10:
-        raise DegenerateDataError(
-            f"{video_source} ({tv[0]:.3f}-{tv[-1]:.3f} s) and {tracker_source} "
-            f"({tt[0]:.3f}-{tt[-1]:.3f} s) overlap by {int(n_used.max())} video samples; "
-            "at least 10 are needed"
-        )
-    small = n_used < 0.5 * n_used.max()
-    r[small] = np.nan
-    cost = np.vstack([_cost_from_r(r, +1, metric), _cost_from_r(r, -1, metric)])
-    if np.all(np.isnan(cost)):
-        raise DegenerateDataError(
-            f"{video_source}: no lag in the search range has a usable overlap"
-        )
-    flat = int(np.nanargmin(cost))
-    pol_row, i_best = divmod(flat, len(lags))
-    polarity = 1 if pol_row == 0 else -1
-    c1 = float(cost[pol_row, i_best])
-    c_ref = 2.0 if metric == "ssd" else 1.0
-    finite = np.flatnonzero(np.isfinite(cost[pol_row]))
-    if 1.0 - c1 / c_ref < min_correlation:  # the cost is c_ref (1 - p r) for both metrics
-        _refuse_mismatch(video_source, 1.0 - c1 / c_ref, min_correlation, lags[i_best])
-    rate_video = 1.0 / period if period > 0 else None
+    coarse = coarse_search(tv, y, curve, opts, sources)
+    lags, finite, i_best = coarse.lags_s, coarse.finite, coarse.i_best
+    if 1.0 - coarse.c1 / coarse.c_ref < opts.min_correlation:  # cost = c_ref (1 - p r)
+        _refuse_mismatch(video_source, 1.0 - coarse.c1 / coarse.c_ref, opts, lags[i_best])
+    rate_video = 1.0 / coarse.period_s if coarse.period_s > 0 else None
     blk_video = (
-        block_length
-        if block_length is not None
+        opts.block_length
+        if opts.block_length is not None
         else default_block_length(len(tv), samples_per_second=rate_video)
     )
-    _check_unique(
-        cost,
-        lags,
-        pol_row,
-        i_best,
-        c1,
-        c_ref,
-        ambiguity,
-        max_lag_s,
-        y=y,
-        b=b,
-        used=used,
-        metric=metric,
-        block_length=blk_video,
-        rng=rng,
-    )
+    check_unique(coarse, opts, block_length=blk_video, rng=rng)
     if i_best in (finite[0], finite[-1]):
         raise DegenerateDataError(
             f"the cost is lowest at the edge of the search range ({lags[i_best]:+.3f} s): "
             "the lag may be larger than the range; raise --max-lag"
         )
-
-    # fine search on a fixed sample set: every video sample usable over the whole bracket
-    half = max(2.0 * step, 0.02)
-    lo = max(lags[i_best] - half, lags[finite[0]])
-    hi = min(lags[i_best] + half, lags[finite[-1]])
-    n_fine = round((hi - lo) / resolution_s)
-    fine = lo + np.arange(n_fine + 1) * resolution_s
-    edges = _interp_with_gaps(tt, x, np.concatenate([tv + lo, tv + hi]), max_gap_s, spline)
-    fixed = np.isfinite(edges[: len(tv)]) & np.isfinite(edges[len(tv) :])
-    # a gap inside the bracket also invalidates a sample
-    bf = _interp_with_gaps(tt, x, (tv[None, fixed] + fine[:, None]).reshape(-1), max_gap_s, spline)
-    bf = bf.reshape(len(fine), int(fixed.sum()))
-    inner = np.all(np.isfinite(bf), axis=0)
-    bf = bf[:, inner]
-    a_f = y[fixed][inner]
-    t_f = tv[fixed][inner]
-    if len(a_f) < 10:
-        raise DegenerateDataError(
-            f"{video_source}: {len(a_f)} video samples overlap the tracker around the best lag"
-        )
-    r_f, _ = _correlation_rows(a_f, bf, np.ones_like(a_f))
-    fine_cost = _cost_from_r(r_f, polarity, metric)
-    i_f = int(np.nanargmin(fine_cost))
-    lag = _parabola_vertex(fine, fine_cost, i_f)
-
-    # residual at the estimate (tracker interpolated exactly at the refined lag)
-    b_star = _interp_with_gaps(tt, x, t_f + lag, max_gap_s, spline)
-    za = (a_f - a_f.mean()) / a_f.std()
-    zb = (b_star - b_star.mean()) / b_star.std()
-    d = za - polarity * zb
-    residual_rms_mm = float(b_star.std() * math.sqrt(float(np.mean(d * d))))
-    corr = float(np.mean(za * zb) * polarity)
-    if corr < min_correlation:
-        _refuse_mismatch(video_source, corr, min_correlation, lag)
-
-    # sd by moving-block bootstrap of the video samples
-    m = len(a_f)
-    rate = 1.0 / float(np.median(np.diff(t_f)))
-    blk = (
-        block_length
-        if block_length is not None
-        else default_block_length(m, samples_per_second=rate)
-    )
-    boot = np.empty(n_bootstrap)
-    at_edge = 0
-    for k in progress(range(n_bootstrap), total=n_bootstrap, desc="lag bootstrap"):
-        idx = moving_block_indices(m, block_length=blk, rng=rng)
-        wts = np.bincount(idx, minlength=m).astype(np.float64)
-        rb, _ = _correlation_rows(a_f, bf, wts)
-        cb = _cost_from_r(rb, polarity, metric)
-        ib = int(np.nanargmin(cb))
-        at_edge += ib in (0, len(fine) - 1)
-        boot[k] = _parabola_vertex(fine, cb, ib)
-    if at_edge:
-        logger.warning(
-            "%d of %d bootstrap lags reached the edge of the fine bracket (+-%.0f ms): "
-            "the sd is a lower bound",
-            at_edge,
-            n_bootstrap,
-            1e3 * half,
-        )
+    fine = fine_search(tv, y, curve, coarse, opts, video_source)
+    residual_rms_mm, corr = _residual(fine, curve, coarse.polarity)
+    if corr < opts.min_correlation:
+        _refuse_mismatch(video_source, corr, opts, fine.lag_s)
+    boot, blk = _bootstrap(fine, coarse.polarity, opts, rng)
     sd = float(np.std(boot, ddof=1))
     logger.info(
         "tracker lag %.2f ms (sd %.2f ms), polarity %+d, r = %.4f, residual %.3f mm",
-        1e3 * lag,
+        1e3 * fine.lag_s,
         1e3 * sd,
-        polarity,
+        coarse.polarity,
         corr,
         residual_rms_mm,
     )
     return TemporalCalibration(
-        tracker_lag_s=lag,
+        tracker_lag_s=fine.lag_s,
         sd_s=sd,
         residual_rms_mm=residual_rms_mm,
-        metric=metric,
-        polarity=polarity,
+        metric=opts.metric,
+        polarity=coarse.polarity,
         correlation=corr,
         search_min_s=float(lags[0]),
         search_max_s=float(lags[-1]),
-        step_s=step,
-        resolution_s=float(resolution_s),
+        step_s=coarse.step_s,
+        resolution_s=float(opts.resolution_s),
         lags_s=lags,
-        cost=cost,
-        fine_lags_s=fine,
-        fine_cost=fine_cost,
-        n_samples=m,
+        cost=coarse.cost,
+        fine_lags_s=fine.lags_s,
+        fine_cost=fine.cost,
+        n_samples=len(fine.a),
         bootstrap_lags_s=boot,
         block_length=int(blk),
         tracker_swing_mm=tracker_swing,
@@ -530,114 +468,47 @@ def estimate_lag(
     )
 
 
-def _refuse_mismatch(source: str, corr: float, min_correlation: float, lag_s: float) -> None:
+def _bootstrap(
+    fine: FineSearch, polarity: int, options: LagOptions, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], int]:
+    """The moving-block bootstrap lags of the video samples, and the block length."""
+    m = len(fine.a)
+    rate = 1.0 / float(np.median(np.diff(fine.times_s)))
+    blk = (
+        options.block_length
+        if options.block_length is not None
+        else default_block_length(m, samples_per_second=rate)
+    )
+    boot, at_edge = bootstrap_lags(fine, polarity, options.metric, options.n_bootstrap, blk, rng)
+    if at_edge:
+        logger.warning(
+            "%d of %d bootstrap lags reached the edge of the fine bracket (+-%.0f ms): "
+            "the sd is a lower bound",
+            at_edge,
+            options.n_bootstrap,
+            1e3 * fine.half_s,
+        )
+    return boot, blk
+
+
+def _refuse_mismatch(source: str, corr: float, options: LagOptions, lag_s: float) -> None:
     raise DegenerateDataError(
         f"{source}: the video signal does not follow the probe's motion (best correlation "
-        f"{corr:.2f} < {min_correlation:g} at {1e3 * lag_s:+.1f} ms): the motion along the "
-        "tracker's principal axis must move the feature in the image (move the probe up and "
-        "down, towards and away from the reflector or phantom)"
+        f"{corr:.2f} < {options.min_correlation:g} at {1e3 * lag_s:+.1f} ms): the motion "
+        "along the tracker's principal axis must move the feature in the image (move the "
+        "probe up and down, towards and away from the reflector or phantom)"
     )
-
-
-def _check_unique(
-    cost: NDArray[np.float64],
-    lags: NDArray[np.float64],
-    pol_row: int,
-    i_best: int,
-    c1: float,
-    c_ref: float,
-    ambiguity: float,
-    max_lag_s: float,
-    *,
-    y: NDArray[np.float64],
-    b: NDArray[np.float64],
-    used: NDArray[np.float64],
-    metric: str,
-    block_length: int,
-    rng: np.random.Generator,
-    n_resamples: int = 200,
-    max_flips: float = 0.05,
-) -> None:
-    """Refuse when another distinct minimum could be the best one.
-
-    Candidates are the local minima of both polarity curves that stand out by
-    a real barrier (prominence), and the ends of the usable range where the
-    cost still falls towards the edge (a minimum beyond the range). A
-    candidate makes the lag ambiguous when its cost is within ``ambiguity``
-    of the way from the best cost to the uncorrelated one, or when it beats
-    the best in more than ``max_flips`` of moving-block bootstrap resamples of
-    the video samples (the noise could pick it).
-    """
-    from scipy.signal import find_peaks
-
-    threshold = c1 + ambiguity * (c_ref - c1)
-    candidates: list[tuple[int, int]] = []
-    for row in (0, 1):
-        c = cost[row]
-        fin = np.flatnonzero(np.isfinite(c))
-        if len(fin) < 3:
-            continue
-        fill = np.where(np.isfinite(c), c, np.nanmax(c))
-        peaks, _ = find_peaks(-fill, prominence=0.01 * (c_ref - c1))
-        found = [int(i) for i in peaks]
-        if c[fin[0]] < c[fin[1]]:
-            found.append(int(fin[0]))
-        if c[fin[-1]] < c[fin[-2]]:
-            found.append(int(fin[-1]))
-        candidates += [(row, i) for i in found if not (row == pol_row and abs(i - i_best) <= 1)]
-
-    def refuse(row: int, i: int, why: str) -> None:
-        raise DegenerateDataError(
-            "the lag is ambiguous: the cost has a second minimum at "
-            f"{lags[i]:+.3f} s (polarity {'+1' if row == 0 else '-1'}, cost {cost[row, i]:.3f}) "
-            f"{why} the best at {lags[i_best]:+.3f} s (cost {c1:.3f}); periodic motion "
-            "repeats itself: vary the speed and amplitude of the motion, or narrow "
-            f"--max-lag (now {max_lag_s:g} s)"
-        )
-
-    near = [(row, i) for row, i in candidates if cost[row, i] < c1 + 0.5 * (c_ref - c1)]
-    for row, i in near:
-        if cost[row, i] < threshold:
-            refuse(row, i, "about as low as")
-    if not near:
-        return
-    m = len(y)
-    weights = np.empty((n_resamples, m))
-    for k in range(n_resamples):
-        weights[k] = np.bincount(
-            moving_block_indices(m, block_length=block_length, rng=rng), minlength=m
-        )
-    pol_best = 1 if pol_row == 0 else -1
-    rows_b = np.repeat(b[i_best][None], n_resamples, axis=0)
-    r_best, _ = _correlation_rows(y, rows_b, weights * used[i_best])
-    c_best = _cost_from_r(r_best, pol_best, metric)
-    for row, i in near:
-        rows_i = np.repeat(b[i][None], n_resamples, axis=0)
-        r_i, _ = _correlation_rows(y, rows_i, weights * used[i])
-        c_i = _cost_from_r(r_i, 1 if row == 0 else -1, metric)
-        flips = float(np.mean(c_i < c_best))
-        if flips > max_flips:
-            refuse(row, i, f"lower in {100 * flips:.0f}% of bootstrap resamples than")
 
 
 def temporal_calibration(
     video: TrackedSequence,
     tracker: TrackedSequence | None = None,
+    options: LagOptions | None = None,
     *,
-    probe_transform: str = "ProbeToReference",
     static: Any = None,
-    signal: Literal["line", "nwire"] = "line",
-    roi_px: tuple[int, int, int, int] | None = None,
-    n_scanlines: int = 40,
-    background: Literal["none", "median", "auto"] = "auto",
     phantom: Any = None,
     segmentation: Any = None,
-    max_lag_s: float = 0.5,
-    metric: Metric = "ssd",
-    step_s: float | None = None,
-    resolution_s: float = 1e-4,
-    n_bootstrap: int = 200,
-    seed: int | np.random.Generator | None = 0,
+    **fields: Any,
 ) -> TemporalCalibration:
     """Temporal calibration of a video-only + tracker-only pair, or of one combined capture.
 
@@ -646,22 +517,14 @@ def temporal_calibration(
     video : TrackedSequence with images (the fixed signal).
     tracker : TrackedSequence with the probe's transforms; None = take them
         from ``video`` (one combined capture).
-    probe_transform : name of the probe pose, ``"ProbeToReference"`` by
-        default; derived through the transform repository
-        (``uscal.trackers.repository.frame_transforms``) from e.g.
-        ``ProbeToTracker`` and ``ReferenceToTracker``. When the default cannot
-        be derived (a tracker buffer without a reference tool) and
-        ``ProbeToTracker`` is there, the probe's motion in the Tracker frame
-        is used, with a warning.
+    options : LagOptions or None
+        The signals (``probe_transform``, ``signal``, ``roi_px``,
+        ``n_scanlines``, ``background``) and the search (see :func:`estimate_lag`).
     static : constant transforms for the repository (or None).
-    signal : ``"line"`` (water-tank bottom) or ``"nwire"`` (detected wire dots;
-        needs ``phantom`` and ``segmentation``).
-    roi_px : (u_min, v_min, u_max, v_max) for the line, px, inclusive.
-    n_scanlines : scanlines across the ROI.
-    background : see :func:`video_line_signal`.
     phantom, segmentation : PhantomDefinition and SegmentationParameters for
         ``signal="nwire"`` (see :mod:`uscal.calib.nwire.detection`).
-    max_lag_s, metric, step_s, resolution_s, n_bootstrap, seed : see :func:`estimate_lag`.
+    **fields
+        Fields of :class:`LagOptions` that replace those of ``options``.
 
     Returns
     -------
@@ -680,39 +543,53 @@ def temporal_calibration(
     --------
     >>> from uscal.simulate.water_tank import simulate_line_recording
     >>> rec = simulate_line_recording(tracker_lag_s=0.08, duration_s=12.0, seed=1)
-    >>> res = temporal_calibration(rec.video, rec.tracker, n_bootstrap=50)
+    >>> res = temporal_calibration(rec.video, rec.tracker, LagOptions(n_bootstrap=50))
     >>> round(res.tracker_lag_s * 1e3), res.polarity
     (80, 1)
     """
-    from uscal.trackers.repository import frame_transforms
-
-    check_choice(signal, ("line", "nwire"), "signal")
+    opts = with_fields(options, LagOptions, fields)
     vname = video.source or "video"
     if video.images is None:
         raise InputError(f"{vname}: the video sequence has no images (tracker-only file?)")
     trk = video if tracker is None else tracker
     tname = trk.source or "tracker"
-    if signal == "line":
-        vsig = video_line_signal(
+    vsig = _video_signal(video, opts, phantom, segmentation)
+    tsig = _tracker_signal(trk, opts.probe_transform, static)
+    return estimate_lag(vsig, tsig, opts, video_source=vname, tracker_source=tname)
+
+
+def _video_signal(
+    video: TrackedSequence, options: LagOptions, phantom: Any, segmentation: Any
+) -> VideoSignal:
+    """The line (water-tank bottom) or N-wire dots signal of ``video``."""
+    vname = video.source or "video"
+    if options.signal == "line":
+        return video_line_signal(
             video.images,
             video.timestamps_s,
             image_valid=video.image_valid,
-            roi_px=roi_px,
-            n_scanlines=n_scanlines,
-            background=background,
+            roi_px=options.roi_px,
+            n_scanlines=options.n_scanlines,
+            background=options.background,
             source=vname,
         )
-    else:
-        if phantom is None or segmentation is None:
-            raise InputError("signal='nwire' needs a phantom and segmentation parameters")
-        from uscal.calib.nwire.capture_detection import detect_sequence
+    if phantom is None or segmentation is None:
+        raise InputError("signal='nwire' needs a phantom and segmentation parameters")
+    from uscal.calib.nwire.capture_detection import detect_sequence
 
-        _check_increasing(np.asarray(video.timestamps_s, dtype=np.float64), vname)
-        found = detect_sequence(video.images, phantom, segmentation)
-        pts = np.stack([f.points_px for f in found])
-        ok = np.array([f.ok for f in found]) & np.asarray(video.image_valid, dtype=bool)
-        pts[~ok] = np.nan
-        vsig = video_points_signal(pts, video.timestamps_s, source=vname)
+    _check_increasing(np.asarray(video.timestamps_s, dtype=np.float64), vname)
+    found = detect_sequence(video.images, phantom, segmentation)
+    pts = np.stack([f.points_px for f in found])
+    ok = np.array([f.ok for f in found]) & np.asarray(video.image_valid, dtype=bool)
+    pts[~ok] = np.nan
+    return video_points_signal(pts, video.timestamps_s, source=vname)
+
+
+def _tracker_signal(trk: TrackedSequence, probe_transform: str, static: Any) -> TrackerSignal:
+    """The probe's position along its principal axis, through the transform repository."""
+    from uscal.trackers.repository import frame_transforms
+
+    tname = trk.source or "tracker"
     try:
         poses, valid = frame_transforms(trk, probe_transform, static=static)
     except NoTransformPathError:
@@ -725,19 +602,7 @@ def temporal_calibration(
             tname,
         )
         poses, valid = frame_transforms(trk, "ProbeToTracker", static=static)
-    tsig = tracker_position_signal(trk.timestamps_s, poses, valid, source=tname)
-    return estimate_lag(
-        vsig,
-        tsig,
-        max_lag_s=max_lag_s,
-        metric=metric,
-        step_s=step_s,
-        resolution_s=resolution_s,
-        n_bootstrap=n_bootstrap,
-        seed=seed,
-        video_source=vname,
-        tracker_source=tname,
-    )
+    return tracker_position_signal(trk.timestamps_s, poses, valid, source=tname)
 
 
 @all_or_nothing
@@ -756,6 +621,7 @@ __all__: Sequence[str] = [
     "MIN_REVERSALS",
     "MIN_TRACKER_SWING_MM",
     "SCHEMA",
+    "LagOptions",
     "TemporalCalibration",
     "estimate_lag",
     "lag_from_dict",
