@@ -95,5 +95,5 @@ def test_the_package_face_is_cheap_and_lists_every_simulator() -> None:
         "print(' '.join(s.__all__))"
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
-    modules = {p.stem for p in (PACKAGE / "simulate").glob("*.py") if p.stem != "__init__"}
+    modules = {p.stem for p in (PACKAGE / "simulate").glob("*.py") if not p.stem.startswith("_")}
     assert set(out.stdout.split()) == modules

@@ -302,30 +302,15 @@ def _chain_from(path: Path) -> dict[str, Any]:
     }
 
 
-def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any]:
-    """Simulate and write a capture from the parsed options; return (capture, files)."""
-    import numpy as np
-
+def simulation_options(args: argparse.Namespace) -> Any:
+    """The :class:`~uscal.simulate.nwire_geometry.NWireSimulationOptions` of the flags."""
     from uscal._errors import InputError
-    from uscal.simulate.nwire import (
-        BModeParameters,
-        perturbed_phantom_to_reference,
-        simulate_nwire_capture,
-        write_simulated_capture,
-    )
+    from uscal.simulate.nwire_geometry import NWireSimulationOptions
 
     noise = args.tracker_noise_mm
     if len(noise) > 2:
         raise InputError(f"--tracker-noise-mm takes one or two values, got {len(noise)}")
-    _check_fits_in_memory(args.frames, *args.image_size)
-    phantom = load_phantom(args.phantom)
-    chain: dict[str, Any] = {}
-    if args.chain_from is not None:
-        chain = _chain_from(args.chain_from)
-    capture = simulate_nwire_capture(
-        phantom,
-        seed=args.seed,
-        bmode=BModeParameters(dropout_probability=args.dropout_probability),
+    return NWireSimulationOptions(
         n_frames=args.frames,
         image_size_px=tuple(args.image_size),
         spacing_mm_per_px=tuple(args.spacing),
@@ -345,6 +330,31 @@ def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any
             if args.convex is None
             else {"fan_radius_mm": args.convex[0], "fan_angle_deg": args.convex[1]}
         ),
+    )
+
+
+def simulate_from_args(args: argparse.Namespace, output: Path) -> tuple[Any, Any]:
+    """Simulate and write a capture from the parsed options; return (capture, files)."""
+    import numpy as np
+
+    from uscal.simulate.nwire import (
+        BModeParameters,
+        perturbed_phantom_to_reference,
+        simulate_nwire_capture,
+        write_simulated_capture,
+    )
+
+    options = simulation_options(args)
+    _check_fits_in_memory(args.frames, *args.image_size)
+    phantom = load_phantom(args.phantom)
+    chain: dict[str, Any] = {}
+    if args.chain_from is not None:
+        chain = _chain_from(args.chain_from)
+    capture = simulate_nwire_capture(
+        phantom,
+        options,
+        seed=args.seed,
+        bmode=BModeParameters(dropout_probability=args.dropout_probability),
         **chain,
     )
     stated = None

@@ -5,6 +5,7 @@ release; import them from there.
 """
 
 from uscal.simulate.trajectory import (
+    MotionLimits,
     PlaneTrajectory,
     make_trajectory,
     nominal_image_axes,
@@ -12,6 +13,7 @@ from uscal.simulate.trajectory import (
 )
 
 __all__ = [
+    "MotionLimits",
     "PlaneTrajectory",
     "make_trajectory",
     "nominal_image_axes",

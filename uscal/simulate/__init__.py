@@ -1,7 +1,9 @@
 """Every simulator with known truth, one module per kind of recording.
 
-- :mod:`uscal.simulate.nwire`: tracked N-wire captures (truth chain, tracker
-  noise, lag) and their PLUS files; built on :mod:`uscal.simulate.trajectory`
+- :mod:`uscal.simulate.nwire`: tracked N-wire captures and their PLUS files;
+  built on :mod:`uscal.simulate.nwire_geometry` (truth chain, tracker noise,
+  lag, exact dots; its options shared with ``uscal simulate nwire``),
+  :mod:`uscal.simulate.trajectory`
   (freehand motion of the image plane, wire crossings) and
   :mod:`uscal.simulate.bmode` (B-mode rendering, linear or convex probe);
 - :mod:`uscal.simulate.stylus`: stylus pivoting and landmark-touch recordings;
@@ -18,4 +20,12 @@ cv2 or scipy): import the one you use, e.g.
 ``from uscal.simulate.nwire import simulate_nwire_capture``.
 """
 
-__all__ = ["bmode", "catheter", "nwire", "stylus", "trajectory", "water_tank"]
+__all__ = [
+    "bmode",
+    "catheter",
+    "nwire",
+    "nwire_geometry",
+    "stylus",
+    "trajectory",
+    "water_tank",
+]

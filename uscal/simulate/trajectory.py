@@ -32,6 +32,7 @@ from uscal._errors import InputError
 from uscal.phantoms.model import PhantomDefinition
 
 __all__ = [
+    "MotionLimits",
     "PlaneTrajectory",
     "make_trajectory",
     "nominal_image_axes",
@@ -268,29 +269,65 @@ def _wire_range(
     return lo, hi
 
 
+@dataclass(frozen=True, slots=True)
+class MotionLimits:
+    """How far the freehand motion of :func:`make_trajectory` goes.
+
+    Attributes
+    ----------
+    max_tilt_rad, max_yaw_rad, max_roll_rad : float, rad
+        Amplitudes of the elevation tilt (about ``u``), yaw (about ``v``) and
+        in-plane roll (about the normal) of the image plane.
+    flip_probe : bool
+        Probe turned round (image ``u`` reversed).
+    lose_wires_fraction : float
+        Fraction of the capture spent in blocks where some wires are not visible.
+    border_mm : float, mm
+        Least distance of the dots from the field's edges outside lost blocks.
+    wire_margin : float
+        Fraction of the wires' length kept clear at each end.
+    min_separation_mm : float, mm
+        Least separation of the dots along the wires.
+    """
+
+    max_tilt_rad: float
+    max_yaw_rad: float
+    max_roll_rad: float
+    flip_probe: bool = False
+    lose_wires_fraction: float = 0.0
+    border_mm: float = 3.0
+    wire_margin: float = 0.04
+    min_separation_mm: float = 3.0
+
+
 def make_trajectory(
     phantom: PhantomDefinition,
     rng: np.random.Generator,
+    limits: MotionLimits,
     *,
     t0_s: float,
     duration_s: float,
     field_mm: tuple[float, float],
-    max_tilt_rad: float,
-    max_yaw_rad: float,
-    max_roll_rad: float,
-    flip_probe: bool,
-    lose_wires_fraction: float,
-    border_mm: float,
-    wire_margin: float = 0.04,
-    min_separation_mm: float = 3.0,
 ) -> PlaneTrajectory:
     """Draw a random freehand-like trajectory (see the module docstring).
+
+    Parameters
+    ----------
+    phantom : PhantomDefinition
+    rng : Generator
+    limits : MotionLimits
+    t0_s, duration_s : float, s
+        Start and length of the motion.
+    field_mm : (float, float), mm
+        Width and height of the field the dots move in.
 
     Raises
     ------
     InputError
         When the image is too small to hold the wire crossings of the phantom.
     """
+    flip_probe, lose_wires_fraction = limits.flip_probe, limits.lose_wires_fraction
+    border_mm = limits.border_mm
     wires = phantom.wires
     front = np.array([w.front_mm for w in wires])
     back = np.array([w.back_mm for w in wires])
@@ -329,13 +366,13 @@ def make_trajectory(
         tilt_rad=sinus(3, 0.6, 2.5),
         yaw_rad=sinus(3, 0.6, 2.5),
         roll_rad=sinus(3, 0.6, 2.0),
-        max_tilt_rad=max_tilt_rad,
-        max_yaw_rad=max_yaw_rad,
-        max_roll_rad=max_roll_rad,
+        max_tilt_rad=limits.max_tilt_rad,
+        max_yaw_rad=limits.max_yaw_rad,
+        max_roll_rad=limits.max_roll_rad,
         sweep=sinus(3, 1.0, 4.0),
         sweep_cycles=float(rng.uniform(2.0, 3.5)),
         sweep_phase_rad=float(rng.uniform(0.0, 2.0 * np.pi)),
-        wire_range=_wire_range(phantom, wire_margin, min_separation_mm),
+        wire_range=_wire_range(phantom, limits.wire_margin, limits.min_separation_mm),
         offset_u=sinus(3, 0.5, 2.0),
         offset_v=sinus(3, 0.5, 2.0),
         field_mm=field_mm,

@@ -208,9 +208,7 @@ def _candidates(coarse: CoarseSearch) -> list[tuple[int, int]]:
         if c[fin[-1]] < c[fin[-2]]:
             found.append(int(fin[-1]))
         candidates += [
-            (row, i)
-            for i in found
-            if not (row == coarse.pol_row and abs(i - coarse.i_best) <= 1)
+            (row, i) for i in found if not (row == coarse.pol_row and abs(i - coarse.i_best) <= 1)
         ]
     return candidates
 
