@@ -25,6 +25,7 @@ from uscal.simulate._tracker_noise import noisy_poses
 from uscal.simulate.bmode import FanGeometry
 from uscal.simulate.trajectory import (
     MotionLimits,
+    PlaneTrajectory,
     make_trajectory,
     wire_crossings,
 )
@@ -461,25 +462,11 @@ def simulate_nwire_geometry(
     sx, sy = (float(np.linalg.norm(image_to_probe_t[:3, k])) for k in (0, 1))
     # rows of the recorded images in the medium: sy scaled by medium / scanner
     sy_img = sy * opts.speed_of_sound_m_per_s / opts.scanner_speed_of_sound_m_per_s
-    t0_s, acquisition, timestamps = _timing(rng, opts)
+    acquisition, timestamps = _timing(rng, opts)
     fan, field_origin_mm, field_mm = _fan_field(
         opts.fan_radius_mm, opts.fan_angle_deg, ((width - 1) * sx, (height - 1) * sy_img)
     )
-    trajectory = make_trajectory(
-        definition,
-        rng,
-        MotionLimits(
-            max_tilt_rad=np.deg2rad(opts.max_tilt_deg),
-            max_yaw_rad=np.deg2rad(opts.max_yaw_deg),
-            max_roll_rad=np.deg2rad(opts.max_roll_deg),
-            flip_probe=opts.flip_probe,
-            lose_wires_fraction=opts.lose_wires_fraction,
-            border_mm=opts.border_mm,
-        ),
-        t0_s=t0_s,
-        duration_s=float(acquisition[-1] - acquisition[0]) or 1.0 / opts.frame_rate_hz,
-        field_mm=field_mm,
-    )
+    trajectory = _trajectory(definition, rng, opts, acquisition, field_mm)
     # ImageMm (image in mm, origin at the first pixel centre) -> Probe, rigid
     image_mm_to_probe = image_to_probe_t @ np.diag([1.0 / sx, 1.0 / sy, 1.0, 1.0])
     probe_to_image_mm = invert(image_mm_to_probe)
@@ -564,8 +551,8 @@ def _truth_chain(
 
 def _timing(
     rng: np.random.Generator, options: NWireSimulationOptions
-) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
-    """Start time, true acquisition times and recorded (jittered) timestamps, s."""
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """True acquisition times and recorded (jittered) timestamps, s."""
     n_frames, jitter_s = options.n_frames, options.timestamp_jitter_s
     period_s = 1.0 / options.frame_rate_hz
     t0_s = float(rng.uniform(100.0, 1000.0))
@@ -580,7 +567,32 @@ def _timing(
         if jitter_s > 0
         else np.zeros(n_frames)
     )
-    return t0_s, acquisition, acquisition + jitter
+    return acquisition, acquisition + jitter
+
+
+def _trajectory(
+    definition: PhantomDefinition,
+    rng: np.random.Generator,
+    options: NWireSimulationOptions,
+    acquisition: NDArray[np.float64],
+    field_mm: tuple[float, float],
+) -> PlaneTrajectory:
+    """The freehand motion over the capture (:func:`make_trajectory`)."""
+    return make_trajectory(
+        definition,
+        rng,
+        MotionLimits(
+            max_tilt_rad=np.deg2rad(options.max_tilt_deg),
+            max_yaw_rad=np.deg2rad(options.max_yaw_deg),
+            max_roll_rad=np.deg2rad(options.max_roll_deg),
+            flip_probe=options.flip_probe,
+            lose_wires_fraction=options.lose_wires_fraction,
+            border_mm=options.border_mm,
+        ),
+        t0_s=float(acquisition[0]),
+        duration_s=float(acquisition[-1] - acquisition[0]) or 1.0 / options.frame_rate_hz,
+        field_mm=field_mm,
+    )
 
 
 def _measured_poses(
