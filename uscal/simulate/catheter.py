@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
+from uscal._options import with_fields
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "THESIS_N_FRAMES",
     "THESIS_RADIUS_PX",
     "SimulatedSweep",
+    "SweepOptions",
     "SweepTruth",
     "ThesisConfiguration",
     "default_image_to_probe",
@@ -261,23 +263,138 @@ def _eval_noise(params: tuple[NDArray, NDArray, NDArray], time_s: NDArray) -> ND
     return np.sum(amp[:, None] * np.sin(arg), axis=0)
 
 
+@dataclass(frozen=True, slots=True)
+class SweepOptions:
+    """Options of :func:`simulate_tracked_sweep`.
+
+    Attributes
+    ----------
+    n_frames, image_size, spacing_mm_per_px, frame_rate_hz : sweep and images
+        (``image_size`` is (width, height), px; the spacing is isotropic, mm/px).
+    diameter_mm : the tube's diameter, mm.
+    tracker_lag_s : lag of the recorded tracker stream, s.
+    tilt_deg : largest tilt of the image plane from transverse, degrees.
+    dropout_rate, distractor_rate : fractions of frames affected.
+    speckle : add speckle (False: clean images, for tests of the geometry).
+    section_intensity, tail_intensity : grey levels of the cross-section and of the
+        comet tail's first band (the tail fades over 6 mm; default 225 and 115: the
+        thesis's thresholds of 120-140 separate them).
+    """
+
+    n_frames: int = 260
+    image_size: tuple[int, int] = (480, 400)
+    spacing_mm_per_px: float = 0.1
+    diameter_mm: float = 3.0
+    frame_rate_hz: float = 25.0
+    tracker_lag_s: float = 0.0
+    tilt_deg: float = 8.0
+    dropout_rate: float = 0.0
+    distractor_rate: float = 0.0
+    speckle: bool = True
+    section_intensity: float = 225.0
+    tail_intensity: float = 115.0
+
+    def __post_init__(self) -> None:
+        if self.n_frames < 2:
+            raise InputError(f"n_frames must be >= 2, got {self.n_frames}")
+        if not 0.0 <= self.dropout_rate < 1.0 or not 0.0 <= self.distractor_rate < 1.0:
+            raise InputError("dropout_rate and distractor_rate must be in [0, 1)")
+
+
+@dataclass(frozen=True, slots=True)
+class _SweepPath:
+    """The image plane's motion along the catheter (see :func:`simulate_tracked_sweep`)."""
+
+    curve: NDArray[np.float64]
+    arclength: NDArray[np.float64]
+    tangents: NDArray[np.float64]
+    margin: float
+    speed: tuple[float, float]
+    wobble: tuple[tuple[NDArray, NDArray, NDArray], ...]  # tilt a, tilt b, roll, drift u, v
+    t0_s: float
+    duration_s: float
+    size_px: tuple[int, int]
+    spacing_mm_per_px: float
+    tilt_deg: float
+
+    @classmethod
+    def draw(
+        cls, rng: np.random.Generator, curve: NDArray[np.float64], options: SweepOptions
+    ) -> _SweepPath:
+        """A random path along ``curve`` (mm, Reference) for ``options``."""
+        arclength = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))]
+        total = float(arclength[-1])
+        tangents = np.gradient(curve, arclength, axis=0)
+        tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+        speed = (float(rng.uniform(1.0, 2.5)), float(rng.uniform(0, 2 * np.pi)))
+        tilt_a, tilt_b, roll = (_smooth_noise(rng, base_hz=0.3) for _ in range(3))
+        drift_u, drift_v = _smooth_noise(rng, base_hz=0.15), _smooth_noise(rng, base_hz=0.15)
+        return cls(
+            curve=curve,
+            arclength=arclength,
+            tangents=tangents,
+            margin=min(6.0, 0.1 * total),
+            speed=speed,
+            wobble=(tilt_a, tilt_b, roll, drift_u, drift_v),
+            t0_s=100.0 + float(rng.uniform(0, 10)),
+            duration_s=(options.n_frames - 1) / options.frame_rate_hz,
+            size_px=(int(options.image_size[0]), int(options.image_size[1])),
+            spacing_mm_per_px=float(options.spacing_mm_per_px),
+            tilt_deg=options.tilt_deg,
+        )
+
+    def _along(self, tau: NDArray) -> tuple[NDArray, NDArray]:
+        """Curve point and unit tangent (M, 3) at the path's progress ``tau``."""
+        curve, arclength, total = self.curve, self.arclength, float(self.arclength[-1])
+        speed_f, speed_phase = self.speed
+        # monotonic progress with a varying speed (0.47..1.53 of the mean)
+        om = 2 * np.pi * speed_f
+        frac = tau + 0.4 * (np.sin(om * tau + speed_phase) - np.sin(speed_phase)
+                            - tau * (np.sin(om + speed_phase) - np.sin(speed_phase))) / om
+        s = np.clip(self.margin + (total - 2 * self.margin) * frac, 0.0, total)
+        c = np.stack([np.interp(s, arclength, curve[:, i]) for i in range(3)], axis=1)
+        tg = np.stack([np.interp(s, arclength, self.tangents[:, i]) for i in range(3)], axis=1)
+        tg /= np.linalg.norm(tg, axis=1, keepdims=True)
+        return c, tg
+
+    def pose(self, times: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """ImageToReference (M, 4, 4), curve point (M, 3), image position (M, 2) at times."""
+        tau = (times - self.t0_s) / self.duration_s  # not clipped: the tracker starts earlier
+        ts = tau * self.duration_s  # s since the start
+        c, tg = self._along(tau)
+        tilt_a, tilt_b, roll, drift_u, drift_v = self.wobble
+        (w, h), sp = self.size_px, self.spacing_mm_per_px
+        down = np.array([0.0, 0.0, -1.0])
+        a = down - (tg @ down)[:, None] * tg
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        lat = np.cross(a, tg)
+        base = np.stack([lat, a, tg], axis=2)  # columns: u axis, v axis, normal
+        k = np.deg2rad(self.tilt_deg) / 1.8
+        rotvec = (
+            k * _eval_noise(tilt_a, ts)[:, None] * lat
+            + k * _eval_noise(tilt_b, ts)[:, None] * a
+            + 0.5 * k * _eval_noise(roll, ts)[:, None] * tg
+        )
+        rot = Rotation.from_rotvec(rotvec).as_matrix() @ base
+        uv = np.stack(
+            [w / 2.0 + 0.18 * w * np.tanh(_eval_noise(drift_u, ts) / 2),
+             0.42 * h + 0.12 * h * np.tanh(_eval_noise(drift_v, ts) / 2)], axis=1
+        )
+        m = np.tile(np.eye(4), (len(times), 1, 1))
+        m[:, :3, 0] = rot[:, :, 0] * sp
+        m[:, :3, 1] = rot[:, :, 1] * sp
+        m[:, :3, 2] = rot[:, :, 2]
+        m[:, :3, 3] = c - uv[:, :1] * m[:, :3, 0] - uv[:, 1:] * m[:, :3, 1]
+        return m, c, uv
+
+
 def simulate_tracked_sweep(
+    options: SweepOptions | None = None,
     *,
     centreline_mm: ArrayLike | None = None,
-    n_frames: int = 260,
-    image_size: tuple[int, int] = (480, 400),
-    spacing_mm_per_px: float = 0.1,
-    diameter_mm: float = 3.0,
-    frame_rate_hz: float = 25.0,
-    tracker_lag_s: float = 0.0,
     image_to_probe: ArrayLike | None = None,
-    tilt_deg: float = 8.0,
-    dropout_rate: float = 0.0,
-    distractor_rate: float = 0.0,
-    speckle: bool = True,
-    section_intensity: float = 225.0,
-    tail_intensity: float = 115.0,
     seed: int | np.random.Generator | None = 0,
+    **fields: Any,
 ) -> SimulatedSweep:
     """Simulate a tracked transverse sweep along a 3D catheter, with known truth.
 
@@ -301,142 +418,83 @@ def simulate_tracked_sweep(
 
     Parameters
     ----------
+    options : SweepOptions or None
+        The sweep, the images and their artefacts (defaults: :class:`SweepOptions`).
     centreline_mm : (M, 3) array_like of float, mm, optional
         Points the centreline's spline passes through, in Reference.
-    n_frames, image_size, spacing_mm_per_px, frame_rate_hz : sweep and images.
-    diameter_mm : the tube's diameter.
-    tracker_lag_s : lag of the recorded tracker stream, s.
     image_to_probe : (4, 4) array_like, optional
         The calibration (default :func:`default_image_to_probe`).
-    tilt_deg : largest tilt of the image plane from transverse.
-    dropout_rate, distractor_rate : fractions of frames affected.
-    speckle : add speckle (False: clean images, for tests of the geometry).
-    section_intensity, tail_intensity : grey levels of the cross-section and of the
-        comet tail's first band (the tail fades over 6 mm; default 225 and 115: the
-        thesis's thresholds of 120-140 separate them).
     seed : randomness.
+    **fields
+        Fields of :class:`SweepOptions` that replace those of ``options``.
 
     Returns
     -------
     SimulatedSweep
     """
-    from uscal.shape.cmm import _Polylines, cmm_curve, thesis_cmm_points
+    from uscal.shape.cmm import cmm_curve, thesis_cmm_points
 
-    if n_frames < 2:
-        raise InputError(f"n_frames must be >= 2, got {n_frames}")
-    if not 0.0 <= dropout_rate < 1.0 or not 0.0 <= distractor_rate < 1.0:
-        raise InputError("dropout_rate and distractor_rate must be in [0, 1)")
+    opts = with_fields(options, SweepOptions, fields)
     rng = np.random.default_rng(seed)
-    w, h = (int(image_size[0]), int(image_size[1]))
-    sp = float(spacing_mm_per_px)
-    radius_mm = diameter_mm / 2.0
+    w, h = (int(opts.image_size[0]), int(opts.image_size[1]))
+    sp = float(opts.spacing_mm_per_px)
     pts = thesis_cmm_points("curvy") if centreline_mm is None else np.asarray(centreline_mm, float)
     curve = cmm_curve(pts, step_mm=0.05)
-    arclength = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))]
-    total = float(arclength[-1])
-    margin = min(6.0, 0.1 * total)
     i2p = default_image_to_probe(sp, (w, h)) if image_to_probe is None else np.asarray(
         image_to_probe, float
     )
+    path = _SweepPath.draw(rng, curve, opts)
+    times = path.t0_s + np.arange(opts.n_frames) / opts.frame_rate_hz
+    image_to_reference, points, centres = path.pose(times)
+    recorded, _, _ = path.pose(times - opts.tracker_lag_s)
+    dropouts = _events(rng, opts.n_frames, opts.dropout_rate, 1, 3)
+    distractors = _events(rng, opts.n_frames, opts.distractor_rate, 1, 4)
+    images = _render(rng, opts, curve, (image_to_reference, points, centres), dropouts, distractors)
+    truth = SweepTruth(
+        centreline_mm=curve,
+        points_mm=points,
+        centres_px=centres,
+        image_to_probe=i2p,
+        image_to_reference=image_to_reference,
+        tracker_lag_s=float(opts.tracker_lag_s),
+        image_size=(w, h),
+        dropout_frames=np.flatnonzero(dropouts),
+        distractor_frames=np.flatnonzero(distractors),
+        diameter_mm=float(opts.diameter_mm),
+    )
+    sequence = _sequence(times, images, _probe_to_reference(recorded, sp, i2p), sp)
+    return SimulatedSweep(sequence, truth)
+
+
+def _probe_to_reference(
+    image_to_reference: NDArray, sp: float, image_to_probe: NDArray
+) -> NDArray:
+    """``ImageToReference @ inv(ImageToProbe)`` (N, 4, 4), rigid."""
+    i2p = image_to_probe
     i2p_rot = i2p[:3, :3] / np.r_[np.linalg.norm(i2p[:3, :2], axis=0), 1.0]
-    tangents = np.gradient(curve, arclength, axis=0)
-    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+    m = image_to_reference
+    out = np.tile(np.eye(4), (len(m), 1, 1))
+    r_img = m[:, :3, :3] / np.r_[sp, sp, 1.0]
+    rot = r_img @ i2p_rot.T
+    out[:, :3, :3] = rot
+    out[:, :3, 3] = m[:, :3, 3] - rot @ i2p[:3, 3]
+    return out
 
-    speed_f, speed_phase = float(rng.uniform(1.0, 2.5)), float(rng.uniform(0, 2 * np.pi))
-    tilt_a, tilt_b, roll = (_smooth_noise(rng, base_hz=0.3) for _ in range(3))
-    drift_u, drift_v = _smooth_noise(rng, base_hz=0.15), _smooth_noise(rng, base_hz=0.15)
-    duration = (n_frames - 1) / frame_rate_hz
-    t0 = 100.0 + float(rng.uniform(0, 10))
 
-    def pose(times: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        """ImageToReference (M, 4, 4), curve point (M, 3), image position (M, 2) at times."""
-        tau = (times - t0) / duration  # not clipped: the tracker stream starts before t0
-        ts = tau * duration  # s since the start
-        # monotonic progress with a varying speed (0.47..1.53 of the mean)
-        om = 2 * np.pi * speed_f
-        frac = tau + 0.4 * (np.sin(om * tau + speed_phase) - np.sin(speed_phase)
-                            - tau * (np.sin(om + speed_phase) - np.sin(speed_phase))) / om
-        s = np.clip(margin + (total - 2 * margin) * frac, 0.0, total)
-        c = np.stack([np.interp(s, arclength, curve[:, i]) for i in range(3)], axis=1)
-        tg = np.stack([np.interp(s, arclength, tangents[:, i]) for i in range(3)], axis=1)
-        tg /= np.linalg.norm(tg, axis=1, keepdims=True)
-        down = np.array([0.0, 0.0, -1.0])
-        a = down - (tg @ down)[:, None] * tg
-        a /= np.linalg.norm(a, axis=1, keepdims=True)
-        lat = np.cross(a, tg)
-        base = np.stack([lat, a, tg], axis=2)  # columns: u axis, v axis, normal
-        k = np.deg2rad(tilt_deg) / 1.8
-        rotvec = (
-            k * _eval_noise(tilt_a, ts)[:, None] * lat
-            + k * _eval_noise(tilt_b, ts)[:, None] * a
-            + 0.5 * k * _eval_noise(roll, ts)[:, None] * tg
-        )
-        rot = Rotation.from_rotvec(rotvec).as_matrix() @ base
-        uv = np.stack(
-            [w / 2.0 + 0.18 * w * np.tanh(_eval_noise(drift_u, ts) / 2),
-             0.42 * h + 0.12 * h * np.tanh(_eval_noise(drift_v, ts) / 2)], axis=1
-        )
-        m = np.tile(np.eye(4), (len(times), 1, 1))
-        m[:, :3, 0] = rot[:, :, 0] * sp
-        m[:, :3, 1] = rot[:, :, 1] * sp
-        m[:, :3, 2] = rot[:, :, 2]
-        m[:, :3, 3] = c - uv[:, :1] * m[:, :3, 0] - uv[:, 1:] * m[:, :3, 1]
-        return m, c, uv
-
-    times = t0 + np.arange(n_frames) / frame_rate_hz
-    image_to_reference, points, centres = pose(times)
-
-    def probe_to_reference(m: NDArray) -> NDArray:
-        out = np.tile(np.eye(4), (len(m), 1, 1))
-        r_img = m[:, :3, :3] / np.r_[sp, sp, 1.0]
-        rot = r_img @ i2p_rot.T
-        out[:, :3, :3] = rot
-        out[:, :3, 3] = m[:, :3, 3] - rot @ i2p[:3, 3]
-        return out
-
-    recorded, _, _ = pose(times - tracker_lag_s)
-    p2r = probe_to_reference(recorded)
+def _sequence(
+    times: NDArray, images: NDArray, probe_to_reference: NDArray, sp: float
+) -> TrackedSequence:
+    """The capture as PLUS records it: ProbeToTracker and a constant ReferenceToTracker."""
+    n_frames = len(times)
     ref_to_tracker = np.eye(4)
     rot = Rotation.from_euler("zyx", [30.0, -20.0, 10.0], degrees=True)
     ref_to_tracker[:3, :3] = rot.as_matrix()
     ref_to_tracker[:3, 3] = [150.0, -80.0, -1200.0]
-    probe_to_tracker = ref_to_tracker @ p2r
-
-    dropouts = _events(rng, n_frames, dropout_rate, 1, 3)
-    distractors = _events(rng, n_frames, distractor_rate, 1, 4)
-    images = np.empty((n_frames, h, w), dtype=np.uint8)
-    distractor_at: dict[int, tuple[float, float, float]] = {}
-    for k in np.flatnonzero(distractors):
-        if k == 0 or not distractors[k - 1]:
-            for _ in range(100):
-                du, dv = rng.uniform(0.1 * w, 0.9 * w), rng.uniform(0.15 * h, 0.9 * h)
-                if np.hypot(du - centres[k, 0], dv - centres[k, 1]) * sp > 10.0 + 2 * radius_mm:
-                    break
-            size = rng.uniform(1.0, 1.6) * radius_mm / sp
-        distractor_at[int(k)] = (du, dv, size)
-    vv, uu = np.mgrid[0:h, 0:w]
-    for k in range(n_frames):
-        img = _background(rng, h, w, speckle)
-        if not dropouts[k]:
-            near = int(np.argmin(np.linalg.norm(curve - points[k], axis=1)))
-            span = int(np.ceil(4.0 * radius_mm / 0.05)) + 2
-            local = _Polylines([curve[max(near - span, 0) : near + span + 1]])
-            _draw_section(
-                img, image_to_reference[k], centres[k], local, radius_mm, sp, rng, speckle,
-                (section_intensity, tail_intensity),
-            )
-        if k in distractor_at:
-            du, dv, size = distractor_at[k]
-            blob = np.clip(size - np.hypot(uu - du, (vv - dv) * 0.8) + 0.5, 0.0, 1.0)
-            grain = rng.uniform(0.85, 1.0, img.shape) if speckle else 1.0
-            img = np.maximum(img, 215.0 * blob * grain)
-        images[k] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-
-    sequence = TrackedSequence(
+    return TrackedSequence(
         timestamps_s=times,
         images=images,
         transforms={
-            "ProbeToTracker": probe_to_tracker,
+            "ProbeToTracker": ref_to_tracker @ probe_to_reference,
             "ReferenceToTracker": np.repeat(ref_to_tracker[None], n_frames, axis=0),
         },
         transform_valid={
@@ -447,19 +505,61 @@ def simulate_tracked_sweep(
         header_fields={"ElementSpacing": f"{sp:g} {sp:g} 1"},
         source="simulated sweep",
     )
-    truth = SweepTruth(
-        centreline_mm=curve,
-        points_mm=points,
-        centres_px=centres,
-        image_to_probe=i2p,
-        image_to_reference=image_to_reference,
-        tracker_lag_s=float(tracker_lag_s),
-        image_size=(w, h),
-        dropout_frames=np.flatnonzero(dropouts),
-        distractor_frames=np.flatnonzero(distractors),
-        diameter_mm=float(diameter_mm),
-    )
-    return SimulatedSweep(sequence, truth)
+
+
+def _distractor_blobs(
+    rng: np.random.Generator,
+    distractors: NDArray[np.bool_],
+    centres: NDArray,
+    options: SweepOptions,
+) -> dict[int, tuple[float, float, float]]:
+    """Centre (u, v) and radius of the distractor blob of each frame that shows one, px."""
+    w, h = (int(options.image_size[0]), int(options.image_size[1]))
+    sp, radius_mm = float(options.spacing_mm_per_px), options.diameter_mm / 2.0
+    distractor_at: dict[int, tuple[float, float, float]] = {}
+    for k in np.flatnonzero(distractors):
+        if k == 0 or not distractors[k - 1]:
+            for _ in range(100):
+                du, dv = rng.uniform(0.1 * w, 0.9 * w), rng.uniform(0.15 * h, 0.9 * h)
+                if np.hypot(du - centres[k, 0], dv - centres[k, 1]) * sp > 10.0 + 2 * radius_mm:
+                    break
+            size = rng.uniform(1.0, 1.6) * radius_mm / sp
+        distractor_at[int(k)] = (du, dv, size)
+    return distractor_at
+
+
+def _render(
+    rng: np.random.Generator,
+    options: SweepOptions,
+    curve: NDArray,
+    planes: tuple[NDArray, NDArray, NDArray],
+    dropouts: NDArray[np.bool_],
+    distractors: NDArray[np.bool_],
+) -> NDArray[np.uint8]:
+    """The B-mode frames (N, h, w); ``planes`` = ImageToReference, curve point, centre px."""
+    from uscal.shape.cmm import _Polylines
+
+    image_to_reference, points, centres = planes
+    n_frames, speckle = options.n_frames, options.speckle
+    w, h = (int(options.image_size[0]), int(options.image_size[1]))
+    radius_mm = options.diameter_mm / 2.0
+    images = np.empty((n_frames, h, w), dtype=np.uint8)
+    distractor_at = _distractor_blobs(rng, distractors, centres, options)
+    vv, uu = np.mgrid[0:h, 0:w]
+    for k in range(n_frames):
+        img = _background(rng, h, w, speckle)
+        if not dropouts[k]:
+            near = int(np.argmin(np.linalg.norm(curve - points[k], axis=1)))
+            span = int(np.ceil(4.0 * radius_mm / 0.05)) + 2
+            local = _Polylines([curve[max(near - span, 0) : near + span + 1]])
+            _draw_section(img, image_to_reference[k], centres[k], local, options, rng)
+        if k in distractor_at:
+            du, dv, size = distractor_at[k]
+            blob = np.clip(size - np.hypot(uu - du, (vv - dv) * 0.8) + 0.5, 0.0, 1.0)
+            grain = rng.uniform(0.85, 1.0, img.shape) if speckle else 1.0
+            img = np.maximum(img, 215.0 * blob * grain)
+        images[k] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    return images
 
 
 def _events(rng: np.random.Generator, n: int, rate: float, shortest: int, longest: int) -> NDArray:
@@ -493,13 +593,12 @@ def _draw_section(
     image_to_reference: NDArray[np.float64],
     centre_px: NDArray[np.float64],
     lines: Any,
-    radius_mm: float,
-    sp: float,
+    options: SweepOptions,
     rng: np.random.Generator,
-    speckle: bool,
-    levels: tuple[float, float] = (225.0, 115.0),
 ) -> None:
     """Draw the tube's cross-section (anti-aliased) and its comet tail into ``img``."""
+    radius_mm, sp = options.diameter_mm / 2.0, float(options.spacing_mm_per_px)
+    speckle, levels = options.speckle, (options.section_intensity, options.tail_intensity)
     h, w = img.shape
     half = int(np.ceil(2.0 * radius_mm / sp)) + 4
     u0, v0 = round(float(centre_px[0])), round(float(centre_px[1]))
