@@ -21,18 +21,20 @@ Frames: ``Reference`` has the tank bottom as the plane z = 0 (z up);
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
+from uscal._options import with_fields
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
     "MOTIONS",
     "LineRecording",
+    "LineRecordingOptions",
     "Motion",
     "simulate_line_recording",
 ]
@@ -153,28 +155,11 @@ def _evaluate_height(
     return kv[j] + w * (kv[j + 1] - kv[j])
 
 
-def simulate_line_recording(
-    *,
-    tracker_lag_s: float,
-    duration_s: float = 20.0,
-    video_rate_hz: float = 15.0,
-    tracker_rate_hz: float = 50.0,
-    motion: Motion = "freehand",
-    amplitude_mm: float = 12.0,
-    period_s: float = 2.0,
-    mean_height_mm: float = 30.0,
-    tilt_deg: float = 3.0,
-    image_size: tuple[int, int] = (96, 80),
-    spacing_mm_per_px: float = 0.6,
-    line_noise: float = 25.0,
-    tracker_noise_mm: float = 0.1,
-    jitter_s: float = 0.001,
-    dropout_fraction: float = 0.0,
-    seed: int | np.random.Generator | None = 0,
-) -> LineRecording:
-    """Simulate a video-only and a tracker-only water-tank recording with a known lag.
+@dataclass(frozen=True, slots=True)
+class LineRecordingOptions:
+    """Options of :func:`simulate_line_recording`.
 
-    Parameters
+    Attributes
     ----------
     tracker_lag_s : true lag, s (> 0: tracker timestamps late).
     duration_s : length of the video stream, s; the tracker stream covers it
@@ -196,68 +181,139 @@ def simulate_line_recording(
     jitter_s : sd of the timestamp jitter of both streams, s (clipped to +-40 % of
         a frame period).
     dropout_fraction : fraction of tracker samples flagged INVALID.
+    """
+
+    tracker_lag_s: float
+    duration_s: float = 20.0
+    video_rate_hz: float = 15.0
+    tracker_rate_hz: float = 50.0
+    motion: Motion = "freehand"
+    amplitude_mm: float = 12.0
+    period_s: float = 2.0
+    mean_height_mm: float = 30.0
+    tilt_deg: float = 3.0
+    image_size: tuple[int, int] = (96, 80)
+    spacing_mm_per_px: float = 0.6
+    line_noise: float = 25.0
+    tracker_noise_mm: float = 0.1
+    jitter_s: float = 0.001
+    dropout_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise InputError(f"motion must be one of {', '.join(MOTIONS)}; got {self.motion!r}")
+
+
+FACE_MM = 2.0
+"""Transducer face to the first pixel row, mm."""
+
+
+@dataclass(frozen=True, slots=True)
+class _HandMotion:
+    """The probe's motion over the tank bottom (drawn once; evaluated at any time)."""
+
+    options: LineRecordingOptions
+    phase_rad: float
+    knots: tuple[NDArray[np.float64], NDArray[np.float64]]
+    wobble_hz: NDArray[np.float64]
+    wobble_rad: NDArray[np.float64]
+    lateral_mm: NDArray[np.float64]
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, options: LineRecordingOptions) -> _HandMotion:
+        """A random motion for ``options``."""
+        phase = float(rng.uniform(0.0, 2.0 * np.pi))
+        knots = _height_profile(
+            np.array([]),
+            motion=options.motion,
+            amplitude_mm=options.amplitude_mm,
+            period_s=options.period_s,
+            duration_s=options.duration_s,
+            rng=rng,
+        )
+        wobble_f = rng.uniform(0.05, 0.15, size=2)
+        wobble_p = rng.uniform(0.0, 2.0 * np.pi, size=2)
+        lateral = rng.normal(0.0, 1.0, size=2)
+        return cls(options, phase, knots, wobble_f, wobble_p, lateral)
+
+    def probe_to_reference(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """ProbeToReference (N, 4, 4) at physical times ``t``, s."""
+        opts = self.options
+        base_rot = Rotation.from_euler("x", -90.0, degrees=True)  # probe y (beam) down (-z)
+        height = opts.mean_height_mm + _evaluate_height(
+            t,
+            self.knots,
+            motion=opts.motion,
+            amplitude_mm=opts.amplitude_mm,
+            period_s=opts.period_s,
+            phase_rad=self.phase_rad,
+        )
+        tilt = np.deg2rad(opts.tilt_deg) * np.sin(
+            2 * np.pi * self.wobble_hz[None, :] * t[:, None] + self.wobble_rad
+        )
+        rot = Rotation.from_rotvec(np.column_stack([tilt[:, 0], tilt[:, 1], np.zeros_like(t)]))
+        out = np.tile(np.eye(4), (len(t), 1, 1))
+        out[:, :3, :3] = (rot * base_rot).as_matrix()
+        out[:, 0, 3] = self.lateral_mm[0] + 0.5 * np.sin(0.3 * t)
+        out[:, 1, 3] = self.lateral_mm[1]
+        out[:, 2, 3] = height
+        return out
+
+
+def simulate_line_recording(
+    options: LineRecordingOptions | None = None,
+    *,
+    seed: int | np.random.Generator | None = 0,
+    **fields: Any,
+) -> LineRecording:
+    """Simulate a video-only and a tracker-only water-tank recording with a known lag.
+
+    Parameters
+    ----------
+    options : LineRecordingOptions or None
+        The recording (its ``tracker_lag_s`` has no default: give the options
+        or ``tracker_lag_s=``).
     seed : seed or generator.
+    **fields
+        Fields of :class:`LineRecordingOptions` that replace those of ``options``.
 
     Returns
     -------
     LineRecording
     """
-    if motion not in MOTIONS:
-        raise InputError(f"motion must be one of {', '.join(MOTIONS)}; got {motion!r}")
+    opts = with_fields(options, LineRecordingOptions, fields)
     rng = np.random.default_rng(seed)
-    w, h = image_size
-    s = spacing_mm_per_px
-    face_mm = 2.0  # transducer face to the first pixel row
+    w, _ = opts.image_size
+    s = opts.spacing_mm_per_px
     image_to_probe = np.array(
-        [[s, 0.0, 0.0, -0.5 * w * s], [0.0, s, 0.0, face_mm], [0.0, 0.0, 1.0, 0.0], [0, 0, 0, 1.0]]
+        [[s, 0.0, 0.0, -0.5 * w * s], [0.0, s, 0.0, FACE_MM], [0.0, 0.0, 1.0, 0.0], [0, 0, 0, 1.0]]
+    )
+    motion = _HandMotion.draw(rng, opts)
+    video, v_line, height_mm = _video(rng, opts, motion)
+    return LineRecording(
+        video=video,
+        tracker=_tracker(rng, opts, motion),
+        tracker_lag_s=float(opts.tracker_lag_s),
+        image_to_probe=image_to_probe,
+        line_v_px=v_line[:, w // 2].copy(),
+        height_mm=height_mm,
     )
 
-    phase = float(rng.uniform(0.0, 2.0 * np.pi))
-    knots = _height_profile(
-        np.array([]),
-        motion=motion,
-        amplitude_mm=amplitude_mm,
-        period_s=period_s,
-        duration_s=duration_s,
-        rng=rng,
-    )
-    wobble_f = rng.uniform(0.05, 0.15, size=2)
-    wobble_p = rng.uniform(0.0, 2.0 * np.pi, size=2)
-    base_rot = Rotation.from_euler("x", -90.0, degrees=True)  # probe y (beam) points down (-z)
-    lateral = rng.normal(0.0, 1.0, size=2)
-    reference_to_tracker = np.eye(4)
-    reference_to_tracker[:3, :3] = Rotation.from_euler(
-        "zyx", [30.0, -20.0, 10.0], degrees=True
-    ).as_matrix()
-    reference_to_tracker[:3, 3] = [120.0, -40.0, -900.0]
 
-    def probe_to_reference(t: NDArray[np.float64]) -> NDArray[np.float64]:
-        height = mean_height_mm + _evaluate_height(
-            t,
-            knots,
-            motion=motion,
-            amplitude_mm=amplitude_mm,
-            period_s=period_s,
-            phase_rad=phase,
-        )
-        tilt = np.deg2rad(tilt_deg) * np.sin(2 * np.pi * wobble_f[None, :] * t[:, None] + wobble_p)
-        rot = Rotation.from_rotvec(np.column_stack([tilt[:, 0], tilt[:, 1], np.zeros_like(t)]))
-        out = np.tile(np.eye(4), (len(t), 1, 1))
-        out[:, :3, :3] = (rot * base_rot).as_matrix()
-        out[:, 0, 3] = lateral[0] + 0.5 * np.sin(0.3 * t)
-        out[:, 1, 3] = lateral[1]
-        out[:, 2, 3] = height
-        return out
-
+def _video(
+    rng: np.random.Generator, opts: LineRecordingOptions, motion: _HandMotion
+) -> tuple[TrackedSequence, NDArray[np.float64], NDArray[np.float64]]:
+    """The video stream, the line's row per frame and column (N, w), and the height (N,) mm."""
+    w, h = opts.image_size
+    s, face_mm, video_rate_hz = opts.spacing_mm_per_px, FACE_MM, opts.video_rate_hz
     # video stream: physical times, recorded timestamps
-    n_video = round(duration_s * video_rate_hz)
+    n_video = round(opts.duration_s * video_rate_hz)
     t_video = np.arange(n_video) / video_rate_hz
     # jitter clipped to +-40 % of a frame period, so that timestamps stay increasing
     ts_video = t_video + np.clip(
-        rng.normal(0.0, jitter_s, n_video), -0.4 / video_rate_hz, 0.4 / video_rate_hz
+        rng.normal(0.0, opts.jitter_s, n_video), -0.4 / video_rate_hz, 0.4 / video_rate_hz
     )
-    poses_v = probe_to_reference(t_video)
-
+    poses_v = motion.probe_to_reference(t_video)
     # line of the bottom (z = 0) in each image: solve z(u, v) = 0 per column
     u = np.arange(w, dtype=np.float64)
     x_probe = (u - 0.5 * w) * s
@@ -273,7 +329,7 @@ def simulate_line_recording(
     reverb = np.exp(-0.5 * ((rows[None, :, None] - 2.0 * v_line[:, None, :]) / width_px) ** 2)
     below = rows[None, :, None] > v_line[:, None, :] + 2.0 * width_px
     img = 30.0 + 170.0 * profile + 50.0 * reverb - 15.0 * below
-    img = img + rng.normal(0.0, line_noise, img.shape)
+    img = img + rng.normal(0.0, opts.line_noise, img.shape)
     images = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     video = TrackedSequence(
         timestamps_s=ts_video,
@@ -282,31 +338,34 @@ def simulate_line_recording(
         source="simulated water-tank video",
     )
 
-    # tracker stream
-    t0, t1 = -1.0, duration_s + 1.0
+    return video, v_line, p[:, 2].copy()
+
+
+def _tracker(
+    rng: np.random.Generator, opts: LineRecordingOptions, motion: _HandMotion
+) -> TrackedSequence:
+    """The tracker stream: 1 s more than the video on each side, late by the lag."""
+    tracker_rate_hz = opts.tracker_rate_hz
+    reference_to_tracker = np.eye(4)
+    reference_to_tracker[:3, :3] = Rotation.from_euler(
+        "zyx", [30.0, -20.0, 10.0], degrees=True
+    ).as_matrix()
+    reference_to_tracker[:3, 3] = [120.0, -40.0, -900.0]
+    t0, t1 = -1.0, opts.duration_s + 1.0
     n_trk = round((t1 - t0) * tracker_rate_hz)
     tau = t0 + np.arange(n_trk) / tracker_rate_hz
-    ts_trk = tau + tracker_lag_s + np.clip(
-        rng.normal(0.0, jitter_s, n_trk), -0.4 / tracker_rate_hz, 0.4 / tracker_rate_hz
+    ts_trk = tau + opts.tracker_lag_s + np.clip(
+        rng.normal(0.0, opts.jitter_s, n_trk), -0.4 / tracker_rate_hz, 0.4 / tracker_rate_hz
     )
-    probe_ref = probe_to_reference(tau)
-    probe_ref[:, :3, 3] += rng.normal(0.0, tracker_noise_mm, (n_trk, 3))
+    probe_ref = motion.probe_to_reference(tau)
+    probe_ref[:, :3, 3] += rng.normal(0.0, opts.tracker_noise_mm, (n_trk, 3))
     probe_to_tracker = reference_to_tracker[None] @ probe_ref
     ref_stack = np.repeat(reference_to_tracker[None], n_trk, axis=0)
-    valid = rng.random(n_trk) >= dropout_fraction
-    tracker = TrackedSequence(
+    valid = rng.random(n_trk) >= opts.dropout_fraction
+    return TrackedSequence(
         timestamps_s=ts_trk,
         images=None,
         transforms={"ProbeToTracker": probe_to_tracker, "ReferenceToTracker": ref_stack},
         transform_valid={"ProbeToTracker": valid, "ReferenceToTracker": np.ones(n_trk, bool)},
         source="simulated tracker",
-    )
-    centre = w // 2
-    return LineRecording(
-        video=video,
-        tracker=tracker,
-        tracker_lag_s=float(tracker_lag_s),
-        image_to_probe=image_to_probe,
-        line_v_px=v_line[:, centre].copy(),
-        height_mm=p[:, 2].copy(),
     )
