@@ -350,7 +350,7 @@ def render_frames(
         _add_clutter(re, floor_lines[i], rows_mm, cols_mm, sx, sy, params, rng)
         frame_gain = max(0.2, 1.0 + params.gain_jitter * rng.standard_normal())
         _add_echoes(
-            re, points_px[i], wire_direction_image[i], sx, sy, frame_gain, params, rng, fan
+            re, points_px[i], wire_direction_image[i], (sx, sy), frame_gain, params, rng, fan
         )
         amplitude = cv2.magnitude(re, im)
         amplitude *= depth_profile * np.float32(frame_gain)
@@ -383,8 +383,7 @@ def _add_echoes(
     amplitude: NDArray[np.float32],
     points_px: NDArray[np.float64],
     directions: NDArray[np.float64],
-    sx: float,
-    sy: float,
+    spacing_mm_per_px: tuple[float, float],
     frame_gain: float,
     params: BModeParameters,
     rng: np.random.Generator,
@@ -395,8 +394,10 @@ def _add_echoes(
     ``frame_gain`` and the depth attenuation are applied later to the whole
     frame; they enter here only the displayed blob whose centroid is placed.
     With a ``fan`` the PSF's axial axis and the ring-down tail follow the scan
-    line through the echo, and its widths the depth along that line.
+    line through the echo, and its widths the depth along that line. The
+    spacing ``(sx, sy)`` is that of the recorded image, mm/px.
     """
+    sx, sy = spacing_mm_per_px
     disk = _disk(params.centroid_opening_radius_mm, 0.5 * (sx + sy))
     height, width = amplitude.shape
     for (u, v), direction in zip(points_px, directions, strict=True):

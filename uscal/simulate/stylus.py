@@ -48,12 +48,16 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
+from uscal._options import with_fields
 from uscal.phantoms.model import PhantomDefinition
+from uscal.simulate._divot import DivotWander, wander_mm
 from uscal.trackers.sequence import TrackedSequence
 
 __all__ = [
     "DEFAULT_TIP_MM",
     "DivotWander",
+    "LandmarkOptions",
+    "PivotOptions",
     "StylusRecording",
     "simulate_landmark_recording",
     "simulate_pivot_recording",
@@ -63,56 +67,6 @@ DEFAULT_TIP_MM = np.array([-3.2, 7.5, 187.0])
 """Default simulated tip offset in the Stylus marker frame, mm (a 19 cm stylus)."""
 
 _UP = np.array([0.0, 0.0, 1.0])  # towards the tracker, Tracker frame
-
-
-@dataclass(frozen=True, slots=True)
-class DivotWander:
-    """A tip that slides or rolls along the wall of a conical divot while the shaft swings.
-
-    Attributes
-    ----------
-    wall_rms_mm : float, mm
-        RMS distance of the tip from the cone's apex, measured along the wall
-        (a few tenths of a mm for a real stylus in a printed divot).
-    correlation_s : float, s
-        Correlation time of the random part (Ornstein-Uhlenbeck, ``exp(-dt /
-        correlation_s)`` from frame to frame); 0 makes every frame independent.
-    tilt_coupling : float
-        In [-1, 1]: the share (correlation) of the displacement that follows
-        the shaft's tilt, towards the side the shaft is tilted to (negative:
-        away from it); the rest is random.
-    half_angle_deg : float, degrees
-        Half-angle of the cone (45: a 90-degree countersink, as uscal's
-        printed phantoms have). A tip ``w`` mm along the wall is ``w
-        sin(half_angle)`` off the axis and ``w cos(half_angle)`` above the apex.
-    settle_mm, settle_s : float, mm and s
-        A touch begins with the tip ``settle_mm`` up the wall (it lands on
-        the wall and slides down into the apex) and ends the same way (it
-        climbs out as the user lifts it), with a time constant of
-        ``settle_s``; the direction is random per touch and per end. Default
-        0: the tip lands in the apex.
-    """
-
-    wall_rms_mm: float = 0.3
-    correlation_s: float = 0.5
-    tilt_coupling: float = 0.0
-    half_angle_deg: float = 45.0
-    settle_mm: float = 0.0
-    settle_s: float = 0.3
-
-    def __post_init__(self) -> None:
-        if not np.isfinite(self.wall_rms_mm) or self.wall_rms_mm < 0:
-            raise InputError(f"wall_rms_mm must be >= 0, got {self.wall_rms_mm}")
-        if not np.isfinite(self.correlation_s) or self.correlation_s < 0:
-            raise InputError(f"correlation_s must be >= 0, got {self.correlation_s}")
-        if not -1.0 <= self.tilt_coupling <= 1.0:
-            raise InputError(f"tilt_coupling must be in [-1, 1], got {self.tilt_coupling}")
-        if not 0.0 < self.half_angle_deg < 90.0:
-            raise InputError(f"half_angle_deg must be in (0, 90), got {self.half_angle_deg}")
-        if not np.isfinite(self.settle_mm) or self.settle_mm < 0:
-            raise InputError(f"settle_mm must be >= 0, got {self.settle_mm}")
-        if not np.isfinite(self.settle_s) or self.settle_s <= 0:
-            raise InputError(f"settle_s must be positive, got {self.settle_s}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -222,62 +176,6 @@ def _marker_poses(
     return poses
 
 
-def _ou_2d(n: int, dt_s: float, correlation_s: float, rng: np.random.Generator) -> NDArray:
-    """A stationary 2D Ornstein-Uhlenbeck series (n, 2) with E|u|^2 = 1."""
-    phi = float(np.exp(-dt_s / correlation_s)) if correlation_s > 0 else 0.0
-    shocks = rng.normal(0.0, np.sqrt(0.5), (n, 2))
-    out = np.empty((n, 2))
-    out[0] = shocks[0]
-    gain = np.sqrt(1.0 - phi * phi)
-    for i in range(1, n):  # u_i = phi u_(i-1) + sqrt(1 - phi^2) e_i
-        out[i] = phi * out[i - 1] + gain * shocks[i]
-    return out
-
-
-def _wander_mm(
-    shafts: NDArray[np.float64],
-    axis: NDArray[np.float64],
-    envelope: NDArray[np.float64],
-    dt_s: float,
-    wander: DivotWander,
-    rng: np.random.Generator,
-) -> NDArray[np.float64]:
-    """Displacement (n, 3) of the tip from the apex of a divot whose axis is ``axis``.
-
-    ``shafts`` (n, 3): unit shaft directions (tip to marker) of the dwell's
-    frames; ``envelope`` (n,) in [0, 1] scales the random part (the tip sits in
-    the apex when the swing starts and stops). The wall vector ``w`` (in the
-    plane normal to the axis; its length is the distance along the wall) is
-    ``wall_rms (c lateral / rms|lateral| + sqrt(1 - c^2) u)``, with ``lateral``
-    the shaft's tilt away from the axis and ``u`` the OU process, plus the
-    settling slides at both ends; the tip then sits at ``sin(a) w + cos(a)
-    |w| axis`` from the apex (``a`` the half-angle).
-    """
-    n = len(shafts)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis, e1)
-    lateral = shafts - np.outer(shafts @ axis, axis)
-    rms = float(np.sqrt(np.mean(np.sum(lateral**2, axis=1))))
-    c = wander.tilt_coupling
-    wall = np.zeros((n, 3))
-    if c != 0.0 and rms > 0:
-        wall += c * lateral / rms
-    if abs(c) < 1.0:
-        u = _ou_2d(n, dt_s, wander.correlation_s, rng) * envelope[:, None]
-        wall += np.sqrt(1.0 - c * c) * (u[:, :1] * e1 + u[:, 1:] * e2)
-    wall *= wander.wall_rms_mm
-    if wander.settle_mm > 0:
-        t_s = np.arange(n) * dt_s
-        for profile in (np.exp(-t_s / wander.settle_s), np.exp(-(t_s[-1] - t_s) / wander.settle_s)):
-            angle = rng.uniform(0.0, 2.0 * np.pi)
-            direction = np.cos(angle) * e1 + np.sin(angle) * e2
-            wall += wander.settle_mm * profile[:, None] * direction
-    half = np.radians(wander.half_angle_deg)
-    return np.sin(half) * wall + np.cos(half) * np.linalg.norm(wall, axis=1)[:, None] * axis
-
-
 def _lean_axes(count: int, lean_deg: float, rng: np.random.Generator) -> NDArray[np.float64]:
     """Rotation vectors (count, 3) tilting ``up`` by ``lean_deg`` towards random azimuths."""
     azimuth = rng.uniform(0.0, 2.0 * np.pi, count)
@@ -378,22 +276,11 @@ def _swing(
     return tilt, spin
 
 
-def simulate_pivot_recording(
-    *,
-    tip_mm: ArrayLike = DEFAULT_TIP_MM,
-    swing_deg: float = 40.0,
-    duration_s: float = 20.0,
-    rate_hz: float = 20.0,
-    position_noise_mm: float = 0.2,
-    rotation_noise_deg: float | None = None,
-    outlier_fraction: float = 0.0,
-    wander: DivotWander | None = None,
-    rotation_defect: float = 0.0,
-    seed: int | np.random.Generator | None = 0,
-) -> StylusRecording:
-    """A stylus pivoting about a divot fixed to the reference, with tracker noise.
+@dataclass(frozen=True, slots=True)
+class PivotOptions:
+    """Options of :func:`simulate_pivot_recording`.
 
-    Parameters
+    Attributes
     ----------
     tip_mm : (3,) array_like of float, mm
         True tip in the ``Stylus`` frame.
@@ -415,23 +302,59 @@ def simulate_pivot_recording(
         this much, as real trackers do (e.g. 5e-4;
         :func:`uscal.simulate.nwire.with_rotation_defects`); the poses they
         stand for are unchanged. Default 0: exact.
+    """
+
+    tip_mm: ArrayLike = tuple(DEFAULT_TIP_MM.tolist())
+    swing_deg: float = 40.0
+    duration_s: float = 20.0
+    rate_hz: float = 20.0
+    position_noise_mm: float = 0.2
+    rotation_noise_deg: float | None = None
+    outlier_fraction: float = 0.0
+    wander: DivotWander | None = None
+    rotation_defect: float = 0.0
+
+
+def simulate_pivot_recording(
+    options: PivotOptions | None = None,
+    *,
+    seed: int | np.random.Generator | None = 0,
+    **fields: Any,
+) -> StylusRecording:
+    """A stylus pivoting about a divot fixed to the reference, with tracker noise.
+
+    Parameters
+    ----------
+    options : PivotOptions or None
+        Tip, swing, timing, noise (defaults: :class:`PivotOptions`).
     seed : int or Generator
         Randomness (scene, phases, noise; the wander and the rotation defects
         draw from child generators, so the rest of the recording is the same
         with and without them).
+
+    **fields
+        Fields of :class:`PivotOptions` that replace those of ``options``.
 
     Returns
     -------
     StylusRecording
         One touch (the pivot point: the divot's apex, ``Reference`` frame) spanning all frames.
     """
+    opts = with_fields(options, PivotOptions, fields)
+    tip_mm, swing_deg, duration_s = opts.tip_mm, opts.swing_deg, opts.duration_s
+    rate_hz, position_noise_mm, outlier_fraction = (
+        opts.rate_hz,
+        opts.position_noise_mm,
+        opts.outlier_fraction,
+    )
+    wander = opts.wander
     rng = np.random.default_rng(seed)
     tip = np.asarray(tip_mm, dtype=np.float64)
     if tip.shape != (3,) or np.linalg.norm(tip) < 1.0:
         raise InputError("tip_mm must be a (3,) vector at least 1 mm long")
     if not 0 <= outlier_fraction < 0.5:
         raise InputError(f"outlier_fraction must be in [0, 0.5), got {outlier_fraction}")
-    rot_noise = _check_noise(position_noise_mm, rotation_noise_deg)
+    rot_noise = _check_noise(position_noise_mm, opts.rotation_noise_deg)
     n = round(duration_s * rate_hz)
     if n < 2:
         raise InputError("duration_s * rate_hz must give at least 2 frames")
@@ -444,7 +367,7 @@ def simulate_pivot_recording(
     stylus = _marker_poses(np.tile(pivot_tracker, (n, 1)), tilt, spin, base, tip)
     if wander is not None:
         shafts = -stylus[:, :3, :3] @ (tip / np.linalg.norm(tip))
-        stylus[:, :3, 3] += _wander_mm(
+        stylus[:, :3, 3] += wander_mm(
             shafts, _UP, np.ones(n), 1.0 / rate_hz, wander, rng.spawn(1)[0]
         )
     stylus = _add_noise(stylus, position_noise_mm, rot_noise, rng)
@@ -453,7 +376,7 @@ def simulate_pivot_recording(
         np.tile(reference_to_tracker, (n, 1, 1)), position_noise_mm, rot_noise, rng
     )
     return StylusRecording(
-        sequence=_sequence(stylus, reference, rate_hz, rotation_defect, rng),
+        sequence=_sequence(stylus, reference, rate_hz, opts.rotation_defect, rng),
         tip_mm=tip.copy(),
         reference_to_tracker=reference_to_tracker,
         phantom_to_reference=None,
@@ -541,37 +464,15 @@ def _smoothstep(x: NDArray[np.float64]) -> NDArray[np.float64]:
     return x * x * (3.0 - 2.0 * x)
 
 
-def simulate_landmark_recording(
-    phantom: PhantomDefinition,
-    *,
-    order: Sequence[int | str] | None = None,
-    phantom_to_reference: ArrayLike | None = None,
-    tip_mm: ArrayLike = DEFAULT_TIP_MM,
-    dwell_s: float = 4.0,
-    transit_s: float = 2.0,
-    swing_deg: float = 30.0,
-    rate_hz: float = 20.0,
-    position_noise_mm: float = 0.2,
-    rotation_noise_deg: float | None = None,
-    divot_error_mm: float = 0.1,
-    wrong_touch: int | None = None,
-    wrong_offset_mm: float = 6.0,
-    lean_deg: float = 0.0,
-    wander: DivotWander | None = None,
-    rotation_defect: float = 0.0,
-    seed: int | np.random.Generator | None = 0,
-) -> StylusRecording:
-    """A continuous recording of the stylus touching phantom landmarks one by one.
+@dataclass(frozen=True, slots=True)
+class LandmarkOptions:
+    """Options of :func:`simulate_landmark_recording`.
 
-    Parameters
+    Attributes
     ----------
-    phantom : PhantomDefinition
-        Its ``landmarks`` (Phantom frame) are the divots.
     order : sequence of int or str, optional
         Landmarks to touch, by index or name, in touching order (a subset is
         fine). Default: all landmarks in a random order.
-    phantom_to_reference : (4, 4) array_like, optional
-        True PhantomToReference; default a generic random pose near the reference.
     tip_mm : (3,) array_like of float, mm
         True tip in the ``Stylus`` frame.
     dwell_s, transit_s : float, s
@@ -595,21 +496,65 @@ def simulate_landmark_recording(
         rests at the apex, the touched point).
     rotation_defect : float
         As :func:`simulate_pivot_recording`.
+    """
+
+    order: Sequence[int | str] | None = None
+    tip_mm: ArrayLike = tuple(DEFAULT_TIP_MM.tolist())
+    dwell_s: float = 4.0
+    transit_s: float = 2.0
+    swing_deg: float = 30.0
+    rate_hz: float = 20.0
+    position_noise_mm: float = 0.2
+    rotation_noise_deg: float | None = None
+    divot_error_mm: float = 0.1
+    wrong_touch: int | None = None
+    wrong_offset_mm: float = 6.0
+    lean_deg: float = 0.0
+    wander: DivotWander | None = None
+    rotation_defect: float = 0.0
+
+
+def simulate_landmark_recording(
+    phantom: PhantomDefinition,
+    options: LandmarkOptions | None = None,
+    *,
+    phantom_to_reference: ArrayLike | None = None,
+    seed: int | np.random.Generator | None = 0,
+    **fields: Any,
+) -> StylusRecording:
+    """A continuous recording of the stylus touching phantom landmarks one by one.
+
+    Parameters
+    ----------
+    phantom : PhantomDefinition
+        Its ``landmarks`` (Phantom frame) are the divots.
+    options : LandmarkOptions or None
+        Touches, tip, timing, noise (defaults: :class:`LandmarkOptions`).
+    phantom_to_reference : (4, 4) array_like, optional
+        True PhantomToReference; default a generic random pose near the reference.
     seed : int or Generator
         Randomness; lean, wander and rotation defects draw from child
         generators, so the rest of the recording is the same with and without them.
+
+    **fields
+        Fields of :class:`LandmarkOptions` that replace those of ``options``.
 
     Returns
     -------
     StylusRecording
     """
+    opts = with_fields(options, LandmarkOptions, fields)
+    tip_mm, dwell_s, transit_s, rate_hz = opts.tip_mm, opts.dwell_s, opts.transit_s, opts.rate_hz
+    position_noise_mm, wrong_touch = opts.position_noise_mm, opts.wrong_touch
+    lean_deg = opts.lean_deg
+    wander = opts.wander
     rng = np.random.default_rng(seed)
     tip = np.asarray(tip_mm, dtype=np.float64)
     if tip.shape != (3,) or np.linalg.norm(tip) < 1.0:
         raise InputError("tip_mm must be a (3,) vector at least 1 mm long")
-    rot_noise = _check_noise(position_noise_mm, rotation_noise_deg)
+    rot_noise = _check_noise(position_noise_mm, opts.rotation_noise_deg)
     names = [lm.name for lm in phantom.landmarks]
-    indices = _touch_order(names, order, rng)
+    indices = _touch_order(names, opts.order, rng)
     if wrong_touch is not None and not 0 <= wrong_touch < len(indices):
         raise InputError(f"wrong_touch must be in 0..{len(indices) - 1}, got {wrong_touch}")
     if dwell_s <= 0 or transit_s <= 0 or rate_hz <= 0:
@@ -625,11 +570,11 @@ def simulate_landmark_recording(
         p2r = np.asarray(phantom_to_reference, dtype=np.float64)
     landmarks = phantom.landmark_positions_mm[indices]
     touch_ref = landmarks @ p2r[:3, :3].T + p2r[:3, 3]
-    touch_ref = touch_ref + rng.normal(0.0, divot_error_mm, touch_ref.shape)
+    touch_ref = touch_ref + rng.normal(0.0, opts.divot_error_mm, touch_ref.shape)
     if wrong_touch is not None:
         direction = rng.normal(size=3)
         direction /= np.linalg.norm(direction)
-        touch_ref[wrong_touch] += wrong_offset_mm * direction
+        touch_ref[wrong_touch] += opts.wrong_offset_mm * direction
     r2t = reference_to_tracker
     touch_tracker = touch_ref @ r2t[:3, :3].T + r2t[:3, 3]
 
@@ -639,7 +584,7 @@ def simulate_landmark_recording(
         if lean_deg > 0 and extra is not None
         else None
     )
-    motion = _touch_motion(touch_tracker, leans, dwell_s, transit_s, swing_deg, rate_hz, rng)
+    motion = _touch_motion(touch_tracker, leans, dwell_s, transit_s, opts.swing_deg, rate_hz, rng)
     tips, tilts, spins, frames, lean_rv, envelopes = motion
     base = _base_rotation(tip, rng.uniform(0, 2 * np.pi))
     lean = Rotation.from_rotvec(np.concatenate(lean_rv)).as_matrix() if lean_rv else None
@@ -650,14 +595,14 @@ def simulate_landmark_recording(
         for k, (a, b) in enumerate(frames):
             axis = _UP if leans is None else leans[k].apply(_UP)
             shafts = -stylus[a:b, :3, :3] @ (tip / np.linalg.norm(tip))
-            stylus[a:b, :3, 3] += _wander_mm(
+            stylus[a:b, :3, 3] += wander_mm(
                 shafts, axis, envelopes[k], 1.0 / rate_hz, wander, extra
             )
     stylus = _add_noise(stylus, position_noise_mm, rot_noise, rng)
     n = len(stylus)
     reference = _add_noise(np.tile(r2t, (n, 1, 1)), position_noise_mm, rot_noise, rng)
     return StylusRecording(
-        sequence=_sequence(stylus, reference, rate_hz, rotation_defect, rng),
+        sequence=_sequence(stylus, reference, rate_hz, opts.rotation_defect, rng),
         tip_mm=tip.copy(),
         reference_to_tracker=r2t,
         phantom_to_reference=p2r,
