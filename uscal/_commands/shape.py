@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import integer_in, number_in, seed
@@ -167,44 +168,15 @@ def paths(args: argparse.Namespace) -> Paths:
     )
 
 
-def run(args: argparse.Namespace) -> int:
-    """Reconstruct the centreline and write the CSV (and the report)."""
+def shape_options(args: argparse.Namespace, calibration: Any) -> Any:
+    """The :class:`~uscal.shape.options.ShapeOptions` of the flags (the blob sizes from
+    ``--diameter-mm`` and the calibration's spacing when given)."""
     import numpy as np
 
-    from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
-    from uscal._files import final_path
-    from uscal.calib.nwire.result_io import read_calibration_json
-    from uscal.shape.cmm import THESIS_CATHETERS, compare, read_cmm_csv, thesis_cmm_points
-    from uscal.shape.reconstruct import reconstruct, write_centreline_csv
-    from uscal.shape.registry import SHAPE_FILTERS, smoothable_names
+    from uscal.shape.options import ShapeOptions
     from uscal.shape.segmentation import SegmentationOptions
 
-    read_sequence = sequence_reader(args)
-
-    if args.smooth and not SHAPE_FILTERS[args.method].smoothable:
-        raise InputError(
-            f"--smooth works with --method {' or '.join(smoothable_names())}, not {args.method}"
-        )
-    if args.max_gap_frames < 0:
-        raise InputError(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
-    if not 0.0 <= args.max_lost_fraction <= 1.0:
-        raise InputError(f"--max-lost-fraction must be in [0, 1], got {args.max_lost_fraction}")
-    if not args.gate_px > 0:
-        raise InputError(f"--gate-px must be > 0, got {args.gate_px}")
-    calibration = read_calibration_json(args.calibration)
-    cmm = None
-    if args.cmm is not None:
-        if args.cmm.startswith("thesis:"):
-            name = args.cmm.split(":", 1)[1]
-            if name not in THESIS_CATHETERS:
-                raise InputError(
-                    f"--cmm {args.cmm}: the thesis's catheters are {', '.join(THESIS_CATHETERS)}"
-                )
-            cmm = thesis_cmm_points(name)
-        else:
-            cmm = read_cmm_csv(args.cmm)
-    sequence = read_sequence(args.sweep)
     min_area, max_area = args.min_area_px, args.max_area_px
     if args.diameter_mm is not None:
         if not args.diameter_mm > 0:
@@ -219,10 +191,8 @@ def run(args: argparse.Namespace) -> int:
         max_area_px=max_area,
         gate_px=args.gate_px,
     )
-    centreline = reconstruct(
-        sequence,
-        calibration,
-        args.method,
+    return ShapeOptions(
+        method=args.method,
         segmentation=segmentation,
         smooth=args.smooth,
         max_gap_frames=args.max_gap_frames,
@@ -230,6 +200,56 @@ def run(args: argparse.Namespace) -> int:
         initial_px=args.initial_px,
         seed=args.seed,
     )
+
+
+def _check_flags(args: argparse.Namespace) -> None:
+    """Refuse flags that do not go together or are out of range (before reading anything)."""
+    from uscal._errors import InputError
+    from uscal.shape.registry import SHAPE_FILTERS, smoothable_names
+
+    if args.smooth and not SHAPE_FILTERS[args.method].smoothable:
+        raise InputError(
+            f"--smooth works with --method {' or '.join(smoothable_names())}, not {args.method}"
+        )
+    if args.max_gap_frames < 0:
+        raise InputError(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
+    if not 0.0 <= args.max_lost_fraction <= 1.0:
+        raise InputError(f"--max-lost-fraction must be in [0, 1], got {args.max_lost_fraction}")
+    if not args.gate_px > 0:
+        raise InputError(f"--gate-px must be > 0, got {args.gate_px}")
+
+
+def _cmm_points(text: str | None) -> Any:
+    """The CMM points of ``--cmm`` (a CSV or ``thesis:NAME``), or None."""
+    from uscal._errors import InputError
+    from uscal.shape.cmm import THESIS_CATHETERS, read_cmm_csv, thesis_cmm_points
+
+    if text is None:
+        return None
+    if text.startswith("thesis:"):
+        name = text.split(":", 1)[1]
+        if name not in THESIS_CATHETERS:
+            raise InputError(
+                f"--cmm {text}: the thesis's catheters are {', '.join(THESIS_CATHETERS)}"
+            )
+        return thesis_cmm_points(name)
+    return read_cmm_csv(text)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Reconstruct the centreline and write the CSV (and the report)."""
+    from uscal._commands._capture import sequence_reader
+    from uscal._files import final_path
+    from uscal.calib.nwire.result_io import read_calibration_json
+    from uscal.shape.cmm import compare
+    from uscal.shape.reconstruct import reconstruct, write_centreline_csv
+
+    read_sequence = sequence_reader(args)
+    _check_flags(args)
+    calibration = read_calibration_json(args.calibration)
+    cmm = _cmm_points(args.cmm)
+    sequence = read_sequence(args.sweep)
+    centreline = reconstruct(sequence, calibration, options=shape_options(args, calibration))
     comparison = compare(centreline, cmm) if cmm is not None else None
     write_centreline_csv(args.output, centreline)
     counts = centreline.counts()

@@ -18,9 +18,11 @@ from uscal.shape.filters import (
     FilterState,
     KalmanFilter,
     ParticleFilter,
+    ParticleFilterOptions,
     Track,
     rts_smooth,
 )
+from uscal.shape.options import ShapeOptions
 from uscal.shape.reconstruct import (
     Centreline,
     map_to_reference,
@@ -42,8 +44,10 @@ __all__ = [
     "ImageTrack",
     "KalmanFilter",
     "ParticleFilter",
+    "ParticleFilterOptions",
     "SegmentationOptions",
     "ShapeFilter",
+    "ShapeOptions",
     "Track",
     "cmm_curve",
     "compare",

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import collections
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import cv2
 import numpy as np
@@ -48,6 +48,36 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from uscal._errors import InputError
+from uscal._options import with_fields
+from uscal.shape.tracks import (
+    _NAN4,
+    _NAN44,
+    FilterState,
+    Track,
+    Tracker,
+    _centre_of,
+    _SequentialFilter,
+    regularize_covariance,
+    rts_smooth,
+    transition_matrix,
+)
+
+__all__ = [
+    "MEASUREMENT_EIGENVALUE_FLOOR_PX2",
+    "OBSERVATION",
+    "THESIS_DT_S",
+    "THESIS_MEASUREMENT_NOISE_PX2",
+    "AdaptiveKalmanFilter",
+    "FilterState",
+    "KalmanFilter",
+    "ParticleFilter",
+    "ParticleFilterOptions",
+    "Track",
+    "Tracker",
+    "regularize_covariance",
+    "rts_smooth",
+    "transition_matrix",
+]  # FilterState, Track, Tracker, rts_smooth and the matrices are uscal.shape.tracks'
 
 THESIS_DT_S = 1.0 / 25.0
 """Frame interval of the thesis's scanner (25 Hz), s."""
@@ -62,153 +92,6 @@ into [[2.5, 1.5], [1.5, 2.5]] (eigenvalues 4 and 1, same eigenvectors)."""
 
 OBSERVATION = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 """Phi, eq. 3.9."""
-
-
-def transition_matrix(dt_s: float) -> NDArray[np.float64]:
-    """Psi of eq. 3.6 for the frame interval ``dt_s``."""
-    psi = np.eye(4)
-    psi[0, 2] = psi[1, 3] = dt_s
-    return psi
-
-
-def regularize_covariance(matrix: ArrayLike, floor: float) -> NDArray[np.float64]:
-    """Symmetric matrix with its eigenvalues lifted to at least ``floor``.
-
-    The eigenvectors are kept; eigenvalues below ``floor`` become ``floor``
-    (the projection onto the positive-definite cone with a floor).
-    """
-    m = np.asarray(matrix, dtype=np.float64)
-    m = 0.5 * (m + m.T)
-    evals, evecs = np.linalg.eigh(m)
-    return (evecs * np.maximum(evals, floor)) @ evecs.T
-
-
-@dataclass(frozen=True, slots=True)
-class FilterState:
-    """The tracker's belief after one frame.
-
-    Attributes
-    ----------
-    mean : (4,) ndarray of float
-        Posterior ``(u, v, du, dv)`` in px and px/s (NaN before the tracker started).
-    covariance : (4, 4) ndarray of float
-        Posterior covariance (px^2, px^2/s, px^2/s^2).
-    prior_mean, prior_covariance : (4,), (4, 4) ndarray of float
-        The prediction for this frame before its measurement.
-    measured : bool
-        Whether a measurement was used in this frame.
-    """
-
-    mean: NDArray[np.float64]
-    covariance: NDArray[np.float64]
-    prior_mean: NDArray[np.float64]
-    prior_covariance: NDArray[np.float64]
-    measured: bool
-
-    @property
-    def position_px(self) -> NDArray[np.float64]:
-        """Posterior centre ``(u, v)``, px."""
-        return self.mean[:2]
-
-
-@dataclass(frozen=True, slots=True)
-class Track:
-    """A tracker's output over a sequence of frames.
-
-    Attributes
-    ----------
-    means, covariances : (N, 4), (N, 4, 4) ndarray of float
-        Posterior (filtered, or smoothed after :func:`rts_smooth`) states.
-    prior_means, prior_covariances : (N, 4), (N, 4, 4) ndarray of float
-        One-step predictions.
-    measured : (N,) ndarray of bool
-        Frames whose measurement was used.
-    process_noise : (N, 4, 4) ndarray of float
-        Sigma_p used in each frame's prediction (constant for the KF, estimated by the AKF).
-    transition : (4, 4) ndarray of float
-        Psi.
-    method : str
-        "kf", "akf", "pf" (+ "+rts" when smoothed).
-    """
-
-    means: NDArray[np.float64]
-    covariances: NDArray[np.float64]
-    prior_means: NDArray[np.float64]
-    prior_covariances: NDArray[np.float64]
-    measured: NDArray[np.bool_]
-    process_noise: NDArray[np.float64]
-    transition: NDArray[np.float64]
-    method: str
-
-    @property
-    def positions_px(self) -> NDArray[np.float64]:
-        """(N, 2) posterior centres ``(u, v)``, px."""
-        return self.means[:, :2]
-
-    @property
-    def prior_positions_px(self) -> NDArray[np.float64]:
-        """(N, 2) predicted centres, px."""
-        return self.prior_means[:, :2]
-
-    @property
-    def n_frames(self) -> int:
-        return len(self.means)
-
-
-class Tracker(Protocol):
-    """What :func:`uscal.shape.track_images` needs from a tracker."""
-
-    method: str
-
-    def reset(self, initial_px: ArrayLike | None = None) -> None: ...
-    def predict(self) -> NDArray[np.float64]: ...
-    def update(self, measurement: Any) -> FilterState: ...
-    def step(self, measurement: Any) -> FilterState: ...
-    def run(self, measurements: Any) -> Track: ...
-
-
-def _centre_of(measurement: Any) -> NDArray[np.float64] | None:
-    """(2,) centre from a CrossSection-like object or an array; None for a missing one."""
-    if measurement is None:
-        return None
-    centre = getattr(measurement, "centre_px", measurement)
-    z = np.asarray(centre, dtype=np.float64)
-    if z.shape != (2,):
-        raise InputError(f"a measurement must be a (u, v) pair, got shape {z.shape}")
-    if not np.all(np.isfinite(z)):
-        return None
-    return z
-
-
-_NAN4 = np.full(4, np.nan)
-_NAN44 = np.full((4, 4), np.nan)
-
-
-class _SequentialFilter:
-    """``step`` and ``run`` for a filter with ``reset``, ``predict`` and ``update``.
-
-    Subclasses provide ``predict()``, ``update(measurement)``, ``reset()``, the
-    ``process_noise`` used by the last prediction, ``transition`` and ``method``.
-    """
-
-    method: str
-    transition: NDArray[np.float64]
-    process_noise: NDArray[np.float64]
-
-    def step(self, measurement: Any) -> FilterState:
-        """Predict and update for one frame; ``None`` = no measurement."""
-        self.predict()
-        return self.update(measurement)
-
-    def run(self, measurements: Any) -> Track:
-        """Reset, then filter every frame of ``measurements`` (None = missing)."""
-        self.reset()
-        states, noises = [], []
-        for m in measurements:
-            self.predict()
-            noises.append(self.process_noise.copy())
-            states.append(self.update(m))
-        return _stack(states, noises, self.transition, self.method)
 
 
 class KalmanFilter(_SequentialFilter):
@@ -370,23 +253,6 @@ class KalmanFilter(_SequentialFilter):
 
 
 
-def _stack(states: list[FilterState], noises: list, transition, method: str) -> Track:
-    n = len(states)
-    if n == 0:
-        e4, e44 = np.empty((0, 4)), np.empty((0, 4, 4))
-        return Track(e4, e44, e4, e44, np.empty(0, bool), e44, transition, method)
-    return Track(
-        means=np.array([s.mean for s in states]),
-        covariances=np.array([s.covariance for s in states]),
-        prior_means=np.array([s.prior_mean for s in states]),
-        prior_covariances=np.array([s.prior_covariance for s in states]),
-        measured=np.array([s.measured for s in states]),
-        process_noise=np.array(noises),
-        transition=transition,
-        method=method,
-    )
-
-
 class AdaptiveKalmanFilter(KalmanFilter):
     """Kalman filter with the limited-memory process-noise estimator of Myers & Tapley.
 
@@ -499,6 +365,48 @@ class AdaptiveKalmanFilter(KalmanFilter):
             self.process_mean = q.mean(axis=0)  # qbar, the process noise's mean (mu_p)
 
 
+@dataclass(frozen=True, slots=True)
+class ParticleFilterOptions:
+    """Options of :class:`ParticleFilter`.
+
+    Attributes
+    ----------
+    n_particles : int
+        J (thesis: 400).
+    dt_s : float
+        Frame interval in Psi.
+    process_noise : (4, 4) array_like
+        Sigma_p of the particles (default diag(9 px^2, 9 px^2, 900, 900 (px/s)^2): 3 px
+        and 1.2 px/frame per frame at 25 Hz; the thesis's 0.01 I freezes the particles,
+        which B.4 makes up for by breeding in a +-30 px box).
+    measurement_noise : (2, 2) array_like
+        Sigma_m of a contour point, px^2 (thesis B.4: [[22.5, 15], [15, 10]]; default
+        0.5 I: a boundary pixel is within half a pixel of the edge), lifted with
+        ``measurement_floor_px2`` (default 0.25 px^2).
+    weight_sigma_px : float
+        sigma_w of the weights.
+    initial_spread_px : float
+        Half-width of the box the particles start in around the insertion point
+        (thesis: 20 px).
+    ellipse_points : int or None
+        Number of angular sectors whose best particle goes into the ellipse fit
+        (default 40 = 2 sqrt(J); None: sqrt(J) = 20, the thesis's number, which
+        leaves the centre about 1.4 times noisier).
+    initial_covariance : (4, 4) array_like, optional
+        Sigma_0 (default 100 I).
+    """
+
+    n_particles: int = 400
+    dt_s: float = THESIS_DT_S
+    process_noise: ArrayLike | None = None
+    measurement_noise: ArrayLike | None = None
+    measurement_floor_px2: float = 0.25
+    weight_sigma_px: float = 2.0
+    initial_spread_px: float = 20.0
+    initial_covariance: ArrayLike | None = None
+    ellipse_points: int | None = 40
+
+
 class ParticleFilter(_SequentialFilter):
     """Condensation tracker of the cross-section contour (thesis Algorithm 3.2).
 
@@ -537,50 +445,30 @@ class ParticleFilter(_SequentialFilter):
 
     Parameters
     ----------
-    n_particles : int
-        J (thesis: 400).
-    dt_s : float
-        Frame interval in Psi.
-    process_noise : (4, 4) array_like
-        Sigma_p of the particles (default diag(9 px^2, 9 px^2, 900, 900 (px/s)^2): 3 px
-        and 1.2 px/frame per frame at 25 Hz; the thesis's 0.01 I freezes the particles,
-        which B.4 makes up for by breeding in a +-30 px box).
-    measurement_noise : (2, 2) array_like
-        Sigma_m of a contour point, px^2 (thesis B.4: [[22.5, 15], [15, 10]]; default
-        0.5 I: a boundary pixel is within half a pixel of the edge), lifted with
-        ``measurement_floor_px2`` (default 0.25 px^2).
-    weight_sigma_px : float
-        sigma_w of the weights.
-    initial_spread_px : float
-        Half-width of the box the particles start in around the insertion point
-        (thesis: 20 px).
+    options : ParticleFilterOptions, optional
+        J, Sigma_p, Sigma_m, the weights and the start (defaults:
+        :class:`ParticleFilterOptions`).
     initial_px : (2,) array_like, optional
         The insertion point; when None the first measurement's centroid.
     seed : int or numpy Generator
         Randomness (reproducible).
-    ellipse_points : int or None
-        Number of angular sectors whose best particle goes into the ellipse fit
-        (default 40 = 2 sqrt(J); None: sqrt(J) = 20, the thesis's number, which
-        leaves the centre about 1.4 times noisier).
+    **fields
+        Fields of :class:`ParticleFilterOptions` that replace those of ``options``.
     """
 
     method = "pf"
 
     def __init__(
         self,
+        options: ParticleFilterOptions | None = None,
         *,
-        n_particles: int = 400,
-        dt_s: float = THESIS_DT_S,
-        process_noise: ArrayLike | None = None,
-        measurement_noise: ArrayLike | None = None,
-        measurement_floor_px2: float = 0.25,
-        weight_sigma_px: float = 2.0,
-        initial_spread_px: float = 20.0,
-        initial_covariance: ArrayLike | None = None,
         initial_px: ArrayLike | None = None,
         seed: int | np.random.Generator | None = 0,
-        ellipse_points: int | None = 40,
+        **fields: Any,
     ) -> None:
+        opts = with_fields(options, ParticleFilterOptions, fields)
+        n_particles, ellipse_points, dt_s = opts.n_particles, opts.ellipse_points, opts.dt_s
+        weight_sigma_px, initial_spread_px = opts.weight_sigma_px, opts.initial_spread_px
         if ellipse_points is not None and (int(ellipse_points) != ellipse_points
                                            or ellipse_points < 6):
             raise InputError(f"ellipse_points must be an integer >= 6, got {ellipse_points}")
@@ -594,9 +482,9 @@ class ParticleFilter(_SequentialFilter):
         self.n_best = int(ellipse_points) if ellipse_points else round(np.sqrt(self.n_particles))
         self.dt_s = float(dt_s)
         self.transition = transition_matrix(self.dt_s)
-        q = np.diag([9.0, 9.0, 900.0, 900.0]) if process_noise is None else process_noise
-        r = 0.5 * np.eye(2) if measurement_noise is None else measurement_noise
-        p0 = 100.0 * np.eye(4) if initial_covariance is None else initial_covariance
+        q = np.diag([9.0, 9.0, 900.0, 900.0]) if opts.process_noise is None else opts.process_noise
+        r = 0.5 * np.eye(2) if opts.measurement_noise is None else opts.measurement_noise
+        p0 = 100.0 * np.eye(4) if opts.initial_covariance is None else opts.initial_covariance
         q, r, p0 = (np.asarray(m, dtype=np.float64) for m in (q, r, p0))
         for name, m, shape in (("process_noise", q, (4, 4)), ("measurement_noise", r, (2, 2)),
                                ("initial_covariance", p0, (4, 4))):
@@ -604,7 +492,7 @@ class ParticleFilter(_SequentialFilter):
                 raise InputError(f"{name} must be a finite {shape} matrix, got shape {m.shape}")
         self.process_noise = regularize_covariance(q, 0.0)
         self._noise_chol = np.linalg.cholesky(regularize_covariance(q, 1e-12))
-        self.measurement_noise = regularize_covariance(r, measurement_floor_px2)
+        self.measurement_noise = regularize_covariance(r, opts.measurement_floor_px2)
         self.initial_covariance = regularize_covariance(p0, 1e-12)
         self.weight_sigma_px = float(weight_sigma_px)
         self.initial_spread_px = float(initial_spread_px)
@@ -786,51 +674,3 @@ def _ellipse_centre(
             resid = np.linalg.norm(points - centre, axis=1) - radius
             return centre, max(2.0 * float(np.mean(resid**2)) / len(points), 0.01)
     return fallback.copy(), 1.0
-
-
-def rts_smooth(track: Track) -> Track:
-    """Rauch-Tung-Striebel smoothing of a KF/AKF track (fixed-interval, offline).
-
-    ``C_k = Sigma_k Psi^T (Sigma+_{k+1})^-1``,
-    ``mu^s_k = mu_k + C_k (mu^s_{k+1} - mu+_{k+1})``,
-    ``Sigma^s_k = Sigma_k + C_k (Sigma^s_{k+1} - Sigma+_{k+1}) C_k^T``.
-    Frames before the filter started (NaN) are left as they are; the run of
-    started frames is smoothed.
-
-    Parameters
-    ----------
-    track : Track from :class:`KalmanFilter` or :class:`AdaptiveKalmanFilter`.
-
-    Returns
-    -------
-    Track with smoothed ``means``/``covariances`` (priors unchanged), method "+rts".
-
-    References
-    ----------
-    Rauch, Tung & Striebel 1965, doi:10.2514/3.3166.
-    """
-    if track.method.startswith("pf"):
-        raise InputError("the RTS smoother applies to kf and akf tracks, not pf")
-    means = track.means.copy()
-    covs = track.covariances.copy()
-    started = np.flatnonzero(np.all(np.isfinite(means), axis=1))
-    if len(started) >= 2:
-        psi = track.transition
-        for k in started[::-1][1:]:
-            if k + 1 > started[-1] or not np.all(np.isfinite(track.prior_means[k + 1])):
-                continue
-            prior_cov = track.prior_covariances[k + 1]
-            gain = np.linalg.solve(prior_cov, psi @ covs[k]).T  # C = Sigma Psi^T Sigma+^-1
-            means[k] = means[k] + gain @ (means[k + 1] - track.prior_means[k + 1])
-            c = track.covariances[k] + gain @ (covs[k + 1] - prior_cov) @ gain.T
-            covs[k] = 0.5 * (c + c.T)
-    return Track(
-        means=means,
-        covariances=covs,
-        prior_means=track.prior_means,
-        prior_covariances=track.prior_covariances,
-        measured=track.measured,
-        process_noise=track.process_noise,
-        transition=track.transition,
-        method=track.method + "+rts",
-    )

@@ -12,6 +12,7 @@ repository (``inv(ReferenceToTracker) @ ProbeToTracker``).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from dataclasses import dataclass, field
@@ -22,7 +23,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal._files import atomic_output
+from uscal._options import with_fields
 from uscal.calib.nwire.result_io import CalibrationChain
+from uscal.shape.options import ShapeOptions
 from uscal.shape.registry import ShapeFilterName
 from uscal.shape.segmentation import SegmentationOptions
 from uscal.shape.tracking import ImageTrack, describe_frames, track_images
@@ -113,17 +116,12 @@ def map_to_reference(
 def reconstruct(
     sequence: TrackedSequence,
     calibration: CalibrationChain,
-    method: ShapeFilterName = "akf",
+    method: ShapeFilterName | None = None,
+    options: ShapeOptions | None = None,
     *,
-    segmentation: SegmentationOptions | None = None,
-    smooth: bool = False,
-    max_gap_frames: int = 10,
-    max_lost_fraction: float = 0.5,
-    initial_px: ArrayLike | None = None,
-    seed: int | None = 0,
-    tracker_options: dict[str, Any] | None = None,
     static: Any = None,
     show_progress: bool | None = None,
+    **fields: Any,
 ) -> Centreline:
     """Reconstruct the catheter's centreline in Reference from a tracked transverse sweep.
 
@@ -135,26 +133,17 @@ def reconstruct(
     calibration : CalibrationChain
         ``ImageToProbe`` (+ ``image_size``, ``tracker_lag_s``), from
         :func:`uscal.calib.nwire.result_io.read_calibration_json`.
-    method : str
-        A tracker of :data:`uscal.shape.registry.SHAPE_FILTERS`: "kf", "akf" or "pf".
-    segmentation : SegmentationOptions, optional
-        Threshold, opening, sizes, gate.
-    smooth : bool
-        RTS smoothing of the KF/AKF track.
-    max_gap_frames : int
-        Longest run of frames without a measurement that is bridged; longer
-        ones are lost.
-    max_lost_fraction : float
-        Refuse the sweep when more than this fraction of its frames is lost.
-    initial_px : (2,) array_like, optional
-        Insertion point (u, v); default: the first frame's segmentation.
-    seed : int
-        Seed of the particle filter.
-    tracker_options : dict, optional
-        Keyword arguments of the tracker; ``dt_s`` defaults to the sweep's
-        median frame interval.
+    method : str, optional
+        A tracker of :data:`uscal.shape.registry.SHAPE_FILTERS` ("kf", "akf" or
+        "pf"): shorthand for ``options.method`` (default "akf").
+    options : ShapeOptions, optional
+        Tracker, segmentation, bridging and refusal (:class:`~uscal.shape.options.ShapeOptions`).
     static : TransformRepository, optional
         Constant transforms to complete the chain to Reference.
+    show_progress : bool, optional
+        Progress bar (default: on a TTY).
+    **fields
+        Fields of :class:`~uscal.shape.options.ShapeOptions` that replace those of ``options``.
 
     Returns
     -------
@@ -170,81 +159,42 @@ def reconstruct(
     NoTransformPathError
         The sequence has no transforms leading to ProbeToReference.
     """
-    from uscal.trackers.interpolate import interpolate_poses
-    from uscal.trackers.repository import frame_transforms
-
+    opts = with_fields(options, ShapeOptions, fields)
+    if method is not None:
+        opts = dataclasses.replace(opts, method=method)
     name = sequence.source or "sweep"
     if sequence.images is None:
         raise InputError(f"{name}: the sequence has no images (tracker-only)")
     n = sequence.n_frames
     if n == 0:
         raise InputError(f"{name}: the sequence has no frames")
-    if not 0.0 <= max_lost_fraction <= 1.0:
-        raise InputError(f"max_lost_fraction must be in [0, 1], got {max_lost_fraction}")
+    if not 0.0 <= opts.max_lost_fraction <= 1.0:
+        raise InputError(f"max_lost_fraction must be in [0, 1], got {opts.max_lost_fraction}")
     calibration.check_image_size(sequence.image_size, what=f"the images of {name}")
     notes: list[str] = []
-    probe_to_reference, pose_valid = frame_transforms(sequence, "ProbeToReference", static)
     times = np.asarray(sequence.timestamps_s, dtype=np.float64)
-    lag = calibration.tracker_lag_s
-    if lag != 0.0:
-        probe_to_reference, pose_valid = interpolate_poses(
-            times, probe_to_reference, pose_valid, times, lag_s=lag
-        )
-        notes.append(f"poses interpolated at image time + {lag * 1e3:.2f} ms (tracker lag)")
-    options = dict(tracker_options or {})
-    if "dt_s" not in options and n > 1:
+    probe_to_reference, pose_valid = _probe_poses(sequence, calibration, static, notes)
+    tracker_options = dict(opts.tracker_options or {})
+    if "dt_s" not in tracker_options and n > 1:
         steps = np.diff(times)
         dt = float(np.median(steps))
         if np.isfinite(dt) and dt > 0:
-            options["dt_s"] = dt
+            tracker_options["dt_s"] = dt
     track = track_images(
         sequence.images,
-        method=method,
-        segmentation=segmentation,
-        initial_px=initial_px,
-        max_gap_frames=max_gap_frames,
-        smooth=smooth,
-        seed=seed,
-        tracker_options=options,
+        dataclasses.replace(opts, tracker_options=tracker_options),
         image_valid=sequence.image_valid,
         show_progress=show_progress,
     )
-    status = track.status.copy()
-    lost = np.flatnonzero(status == "lost")
-    if len(lost) == n:
-        raise DegenerateDataError(
-            f"{name}: no catheter cross-section found in any of the {n} frames "
-            f"(threshold {_threshold_text(segmentation)})"
-        )
-    if len(lost) > max_lost_fraction * n:
-        raise DegenerateDataError(
-            f"{name}: catheter lost in {len(lost)} of {n} frames ({describe_frames(lost)}); "
-            f"gaps longer than {max_gap_frames} frames are not bridged"
-        )
-    if len(lost):
-        log.info("%s: catheter lost in frames %s", name, describe_frames(lost))
-    no_pose = np.flatnonzero(~pose_valid & (status != "lost"))
-    if len(no_pose):
-        notes.append(f"no valid ProbeToReference in frames {describe_frames(no_pose)}: lost")
-        log.info("%s: no valid ProbeToReference in frames %s", name, describe_frames(no_pose))
-        status[no_pose] = "lost"
+    status = _checked_status(track, pose_valid, opts, name, notes)
     image_to_probe = calibration.image_to_probe
     image_to_reference = probe_to_reference @ image_to_probe
     image_to_reference[~pose_valid] = np.nan
     ok = status != "lost"
     points_mm = np.full((n, 3), np.nan)
     points_mm[ok] = map_to_reference(track.positions_px[ok], image_to_reference[ok])
-    jac = image_to_reference[:, :3, :2]
-    covs = np.full((n, 3, 3), np.nan)
-    covs[ok] = np.einsum("nij,njk,nlk->nil", jac[ok], track.covariances_px2[ok], jac[ok])
+    covs = _point_covariances(track, ok, image_to_reference, probe_to_reference, calibration)
     if calibration.parameter_covariance is not None and np.any(ok):
-        from uscal.calib.covariance import image_point_jacobian, point_covariance
-
-        g = image_point_jacobian(image_to_probe, track.positions_px[ok],
-                                 calibration.parameter_names)
-        probe_cov = point_covariance(g, calibration.parameter_covariance)
-        rot = probe_to_reference[ok, :3, :3]
-        covs[ok] += np.einsum("nij,njk,nlk->nil", rot, probe_cov, rot)
         notes.append("point covariances include the calibration's parameter covariance")
     points_px = track.positions_px.copy()
     points_px[track.status == "lost"] = np.nan
@@ -259,6 +209,79 @@ def reconstruct(
         image_track=track,
         notes=tuple(notes),
     )
+
+
+def _probe_poses(
+    sequence: TrackedSequence, calibration: CalibrationChain, static: Any, notes: list[str]
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """ProbeToReference (N, 4, 4) of each image (at image time + the tracker lag), valid."""
+    from uscal.trackers.interpolate import interpolate_poses
+    from uscal.trackers.repository import frame_transforms
+
+    probe_to_reference, pose_valid = frame_transforms(sequence, "ProbeToReference", static)
+    times = np.asarray(sequence.timestamps_s, dtype=np.float64)
+    lag = calibration.tracker_lag_s
+    if lag != 0.0:
+        probe_to_reference, pose_valid = interpolate_poses(
+            times, probe_to_reference, pose_valid, times, lag_s=lag
+        )
+        notes.append(f"poses interpolated at image time + {lag * 1e3:.2f} ms (tracker lag)")
+    return probe_to_reference, pose_valid
+
+
+def _checked_status(
+    track: ImageTrack,
+    pose_valid: NDArray[np.bool_],
+    options: ShapeOptions,
+    name: str,
+    notes: list[str],
+) -> NDArray[np.str_]:
+    """The frames' status, refusing a sweep lost too often; frames without a pose are lost."""
+    status = track.status.copy()
+    n = len(status)
+    lost = np.flatnonzero(status == "lost")
+    if len(lost) == n:
+        raise DegenerateDataError(
+            f"{name}: no catheter cross-section found in any of the {n} frames "
+            f"(threshold {_threshold_text(options.segmentation)})"
+        )
+    if len(lost) > options.max_lost_fraction * n:
+        raise DegenerateDataError(
+            f"{name}: catheter lost in {len(lost)} of {n} frames ({describe_frames(lost)}); "
+            f"gaps longer than {options.max_gap_frames} frames are not bridged"
+        )
+    if len(lost):
+        log.info("%s: catheter lost in frames %s", name, describe_frames(lost))
+    no_pose = np.flatnonzero(~pose_valid & (status != "lost"))
+    if len(no_pose):
+        notes.append(f"no valid ProbeToReference in frames {describe_frames(no_pose)}: lost")
+        log.info("%s: no valid ProbeToReference in frames %s", name, describe_frames(no_pose))
+        status[no_pose] = "lost"
+    return status
+
+
+def _point_covariances(
+    track: ImageTrack,
+    ok: NDArray[np.bool_],
+    image_to_reference: NDArray[np.float64],
+    probe_to_reference: NDArray[np.float64],
+    calibration: CalibrationChain,
+) -> NDArray[np.float64]:
+    """(N, 3, 3) covariances of the points in Reference, mm^2: the track's, mapped, plus
+    the calibration's parameter covariance when the calibration has one."""
+    n = len(ok)
+    jac = image_to_reference[:, :3, :2]
+    covs = np.full((n, 3, 3), np.nan)
+    covs[ok] = np.einsum("nij,njk,nlk->nil", jac[ok], track.covariances_px2[ok], jac[ok])
+    if calibration.parameter_covariance is not None and np.any(ok):
+        from uscal.calib.covariance import image_point_jacobian, point_covariance
+
+        g = image_point_jacobian(calibration.image_to_probe, track.positions_px[ok],
+                                 calibration.parameter_names)
+        probe_cov = point_covariance(g, calibration.parameter_covariance)
+        rot = probe_to_reference[ok, :3, :3]
+        covs[ok] += np.einsum("nij,njk,nlk->nil", rot, probe_cov, rot)
+    return covs
 
 
 def _threshold_text(segmentation: SegmentationOptions | None) -> str:

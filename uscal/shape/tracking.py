@@ -21,9 +21,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import InputError
+from uscal._options import with_fields
 from uscal._progress import progress
 from uscal.shape.filters import Track, rts_smooth
-from uscal.shape.registry import ShapeFilterName, make_tracker, shape_filter, smoothable_names
+from uscal.shape.options import ShapeOptions
+from uscal.shape.registry import ShapeFilter, make_tracker, shape_filter, smoothable_names
 from uscal.shape.segmentation import CrossSection, SegmentationOptions, measure_cross_section
 
 log = logging.getLogger(__name__)
@@ -86,16 +88,11 @@ def describe_frames(frames: ArrayLike) -> str:
 
 def track_images(
     images: ArrayLike,
+    options: ShapeOptions | None = None,
     *,
-    method: ShapeFilterName = "akf",
-    segmentation: SegmentationOptions | None = None,
-    initial_px: ArrayLike | None = None,
-    max_gap_frames: int = 10,
-    smooth: bool = False,
-    seed: int | None = 0,
-    tracker_options: dict[str, Any] | None = None,
     image_valid: ArrayLike | None = None,
     show_progress: bool | None = None,
+    **fields: Any,
 ) -> ImageTrack:
     """Segment and track the catheter's cross-section through ``images``.
 
@@ -103,26 +100,16 @@ def track_images(
     ----------
     images : (N, H, W) array_like, uint8 or float
         The transverse frames (MF: u = column, v = row).
-    method : str
-        A tracker of :data:`uscal.shape.registry.SHAPE_FILTERS`: "kf", "akf" or "pf".
-    segmentation : SegmentationOptions, optional
-        Threshold etc.; its ``gate_px`` limits the search around the prediction
-        once the tracker runs (None: the largest blob anywhere, as the thesis). The first frame of a
-        run searches the whole image (largest plausible blob).
-    initial_px : (2,) array_like, optional
-        Insertion point (u, v) for the first run: the tracker starts there and the
-        first cross-section is looked for within the gate around it; default: the
-        largest plausible blob of the first frame where there is one.
-    max_gap_frames : int
-        Longest gap bridged by the tracker's prediction; longer ones are lost.
-    smooth : bool
-        Run the RTS smoother over each run (kf and akf only).
-    seed : int
-        Seed of the particle filter.
-    tracker_options : dict, optional
-        Keyword arguments of the tracker's class (``dt_s``, ``process_noise``, ...).
+    options : ShapeOptions, optional
+        The tracker (``method``, ``tracker_options``, ``seed``), the
+        segmentation, ``initial_px``, ``max_gap_frames`` and ``smooth``
+        (``max_lost_fraction`` is not used here).
     image_valid : (N,) array_like of bool, optional
         False for frames without a usable image (treated as "nothing found").
+    show_progress : bool, optional
+        Progress bar (default: on a TTY).
+    **fields
+        Fields of :class:`~uscal.shape.options.ShapeOptions` that replace those of ``options``.
 
     Returns
     -------
@@ -133,25 +120,15 @@ def track_images(
     InputError
         Unknown method, smoothing a pf track, bad shapes.
     """
-    entry = shape_filter(method)  # an unknown name is refused first, listing the registered ones
-    if smooth and not entry.smoothable:
-        raise InputError(
-            f"smoothing (RTS) works with the {_listing(smoothable_names(), 'and')} trackers, "
-            f"not {method}"
-        )
-    if int(max_gap_frames) != max_gap_frames or max_gap_frames < 0:
-        raise InputError(f"max_gap_frames must be an integer >= 0, got {max_gap_frames}")
-    imgs = np.asarray(images)
-    if imgs.ndim != 3:
-        raise InputError(f"images must have shape (N, H, W), got {imgs.shape}")
+    opts = with_fields(options, ShapeOptions, fields)
+    method, smooth, initial_px = opts.method, opts.smooth, opts.initial_px
+    max_gap_frames = opts.max_gap_frames
+    entry, imgs, valid = _checked(images, opts, image_valid)
     n = len(imgs)
-    valid = np.ones(n, bool) if image_valid is None else np.asarray(image_valid, bool)
-    if valid.shape != (n,):
-        raise InputError(f"image_valid must have shape ({n},), got {valid.shape}")
-    seg = segmentation or SegmentationOptions()
+    seg = opts.segmentation or SegmentationOptions()
     gated = seg
     search = dataclasses.replace(seg, gate_px=None)
-    tracker = entry.factory(seed=seed, **(tracker_options or {}))
+    tracker = entry.factory(seed=opts.seed, **(opts.tracker_options or {}))
 
     measurements = np.full((n, 2), np.nan)
     positions = np.full((n, 2), np.nan)
@@ -224,6 +201,30 @@ def track_images(
     )
 
 
+def _checked(
+    images: ArrayLike, options: ShapeOptions, image_valid: ArrayLike | None
+) -> tuple[ShapeFilter, NDArray[Any], NDArray[np.bool_]]:
+    """The registry entry of the method, the (N, H, W) images and the (N,) validity."""
+    method = options.method
+    entry = shape_filter(method)  # an unknown name is refused first, listing the registered ones
+    if options.smooth and not entry.smoothable:
+        raise InputError(
+            f"smoothing (RTS) works with the {_listing(smoothable_names(), 'and')} trackers, "
+            f"not {method}"
+        )
+    max_gap_frames = options.max_gap_frames
+    if int(max_gap_frames) != max_gap_frames or max_gap_frames < 0:
+        raise InputError(f"max_gap_frames must be an integer >= 0, got {max_gap_frames}")
+    imgs = np.asarray(images)
+    if imgs.ndim != 3:
+        raise InputError(f"images must have shape (N, H, W), got {imgs.shape}")
+    n = len(imgs)
+    valid = np.ones(n, bool) if image_valid is None else np.asarray(image_valid, bool)
+    if valid.shape != (n,):
+        raise InputError(f"image_valid must have shape ({n},), got {valid.shape}")
+    return entry, imgs, valid
+
+
 def _listing(names: tuple[str, ...], conjunction: str) -> str:
     """``("a", "b", "c")`` -> ``"a, b and c"``."""
     if len(names) < 2:
@@ -232,7 +233,7 @@ def _listing(names: tuple[str, ...], conjunction: str) -> str:
 
 
 def _track_of(states: list, noises: list, tracker: Any, method: str) -> Track:
-    from uscal.shape.filters import _stack
+    from uscal.shape.tracks import _stack
 
     return _stack(states, noises, tracker.transition, method)
 
