@@ -38,7 +38,7 @@ from uscal.trackers.se3 import (
 )
 from uscal.trackers.sequence import TrackedSequence
 from uscal.trackers.summary import SequenceSummary, summarize_sequence
-from uscal.trackers.tracker_csv import read_tracker_csv
+from uscal.trackers.tracker_csv import TrackerTableOptions, read_tracker_csv
 
 __all__ = [
     "GROSS_ROTATION_DEFECT",
@@ -48,6 +48,7 @@ __all__ = [
     "SequenceFormat",
     "SequenceSummary",
     "TrackedSequence",
+    "TrackerTableOptions",
     "TransformRepository",
     "as_rigid_transform",
     "average_poses",

@@ -25,11 +25,15 @@ import csv
 import logging
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from uscal._errors import InputError, SequenceFormatError
+from uscal._options import with_fields
 from uscal._readers import check_regular_file
 from uscal._validation import check_choice
 from uscal.trackers.formats import table_suffixes
@@ -43,7 +47,7 @@ from uscal.trackers.se3 import (
 )
 from uscal.trackers.sequence import TrackedSequence
 
-__all__ = ["TRACKER_TABLE_SUFFIXES", "read_tracker_csv"]
+__all__ = ["TRACKER_TABLE_SUFFIXES", "TrackerTableOptions", "read_tracker_csv"]
 
 logger = logging.getLogger(__name__)
 
@@ -63,29 +67,12 @@ def _resolve(columns: Sequence[str], wanted: str, path: str, role: str) -> str:
     )
 
 
-def read_tracker_csv(
-    path: str | os.PathLike[str],
-    *,
-    name: str = "ProbeToTracker",
-    time_column: str | None = "timestamp",
-    frame_rate_hz: float | None = None,
-    position_columns: Sequence[str] = ("x", "y", "z"),
-    quaternion_columns: Sequence[str] | None = None,
-    quaternion_order: str | None = None,
-    euler_columns: Sequence[str] | None = None,
-    euler_convention: str | None = None,
-    angle_unit: str = "deg",
-    time_scale: float = 1.0,
-    sep: str | None = None,
-) -> TrackedSequence:
-    """Read a tracker CSV/TSV export into a tracker-only sequence.
+@dataclass(frozen=True, slots=True)
+class TrackerTableOptions:
+    """How :func:`read_tracker_csv` reads a tracker table: its columns and units.
 
-    Parameters
+    Attributes
     ----------
-    path : str or path-like
-        A delimited text table with a header row. ``.tsv``/``.tab`` are read
-        tab-separated; otherwise the delimiter is detected (comma, semicolon,
-        tab) unless ``sep`` is given.
     name : str
         PLUS name of the transform the rows hold, ``<From>To<To>``
         (e.g. ``"ProbeToTracker"``, or ``"ProbeToReference"`` for a tracker
@@ -112,6 +99,86 @@ def read_tracker_csv(
     sep : str, optional
         Column delimiter.
 
+    Raises
+    ------
+    InputError
+        Neither or both of quaternion and Euler columns, a missing order or
+        convention, a bad name (checked when the options are made).
+    """
+
+    name: str = "ProbeToTracker"
+    time_column: str | None = "timestamp"
+    frame_rate_hz: float | None = None
+    position_columns: Sequence[str] = ("x", "y", "z")
+    quaternion_columns: Sequence[str] | None = None
+    quaternion_order: str | None = None
+    euler_columns: Sequence[str] | None = None
+    euler_convention: str | None = None
+    angle_unit: str = "deg"
+    time_scale: float = 1.0
+    sep: str | None = None
+
+    def __post_init__(self) -> None:
+        split_transform_name(self.name)
+        if (self.quaternion_columns is None) == (self.euler_columns is None):
+            raise InputError(
+                "give either quaternion_columns (with quaternion_order) or euler_columns "
+                "(with euler_convention)"
+            )
+        if self.quaternion_columns is not None:
+            if self.quaternion_order is None:
+                raise InputError(
+                    f"quaternion_order is required with quaternion columns: one of "
+                    f"{', '.join(QUATERNION_ORDERS)}"
+                )
+            check_choice(self.quaternion_order, QUATERNION_ORDERS, "quaternion order")
+            if len(self.quaternion_columns) != 4:
+                raise InputError(
+                    f"quaternion_columns must name 4 columns, got {len(self.quaternion_columns)}"
+                )
+        if self.euler_columns is not None:
+            if self.euler_convention is None:
+                choices = "; ".join(f"{k}: {v[1]}" for k, v in EULER_CONVENTIONS.items())
+                raise InputError(f"euler_convention is required with Euler columns ({choices})")
+            check_choice(self.euler_convention, tuple(EULER_CONVENTIONS), "Euler convention")
+            check_choice(self.angle_unit, ("deg", "rad"), "angle unit")
+            if len(self.euler_columns) != 3:
+                raise InputError(
+                    f"euler_columns must name 3 columns, got {len(self.euler_columns)}"
+                )
+        if len(self.position_columns) != 3:
+            raise InputError(
+                f"position_columns must name 3 columns, got {len(self.position_columns)}"
+            )
+        if self.time_column is None and not (self.frame_rate_hz and self.frame_rate_hz > 0):
+            raise InputError("without a time column, give frame_rate_hz > 0")
+
+    @property
+    def rotation_columns(self) -> Sequence[str]:
+        """The quaternion or the Euler angle columns."""
+        return self.quaternion_columns if self.quaternion_columns is not None else (
+            self.euler_columns  # type: ignore[return-value]
+        )
+
+
+def read_tracker_csv(
+    path: str | os.PathLike[str],
+    options: TrackerTableOptions | None = None,
+    **fields: Any,
+) -> TrackedSequence:
+    """Read a tracker CSV/TSV export into a tracker-only sequence.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A delimited text table with a header row. ``.tsv``/``.tab`` are read
+        tab-separated; otherwise the delimiter is detected (comma, semicolon,
+        tab) unless ``sep`` is given.
+    options : TrackerTableOptions, optional
+        The columns (the transform's ``name``, time, position, rotation) and units.
+    **fields
+        Fields of :class:`TrackerTableOptions` that replace those of ``options``.
+
     Returns
     -------
     TrackedSequence
@@ -133,46 +200,54 @@ def read_tracker_csv(
     >>> import pathlib, tempfile
     >>> path = pathlib.Path(tempfile.mkdtemp()) / "probe.csv"
     >>> _ = path.write_text("t,x,y,z,Rx,Ry,Rz\\n0.0,10,20,30,0,0,90\\n0.1,11,20,30,0,0,90\\n")
-    >>> seq = read_tracker_csv(path, name="ProbeToReference", time_column="t",
-    ...                        euler_columns=("Rx", "Ry", "Rz"), euler_convention="rz_ry_rx")
+    >>> columns = TrackerTableOptions(name="ProbeToReference", time_column="t",
+    ...     euler_columns=("Rx", "Ry", "Rz"), euler_convention="rz_ry_rx")
+    >>> seq = read_tracker_csv(path, columns)
     >>> seq.timestamps_s, seq.transforms["ProbeToReference"][1].round(6)
     (array([0. , 0.1]), array([[ 0., -1.,  0., 11.],
            [ 1.,  0.,  0., 20.],
            [ 0.,  0.,  1., 30.],
            [ 0.,  0.,  0.,  1.]]))
     """
-    import pandas as pd
-
+    opts = with_fields(options, TrackerTableOptions, fields)
     source = str(path)
-    split_transform_name(name)
-    if (quaternion_columns is None) == (euler_columns is None):
-        raise InputError(
-            "give either quaternion_columns (with quaternion_order) or euler_columns "
-            "(with euler_convention)"
-        )
-    if quaternion_columns is not None:
-        if quaternion_order is None:
-            raise InputError(
-                f"quaternion_order is required with quaternion columns: one of "
-                f"{', '.join(QUATERNION_ORDERS)}"
-            )
-        check_choice(quaternion_order, QUATERNION_ORDERS, "quaternion order")
-        if len(quaternion_columns) != 4:
-            raise InputError(
-                f"quaternion_columns must name 4 columns, got {len(quaternion_columns)}"
-            )
-    if euler_columns is not None:
-        if euler_convention is None:
-            choices = "; ".join(f"{k}: {v[1]}" for k, v in EULER_CONVENTIONS.items())
-            raise InputError(f"euler_convention is required with Euler columns ({choices})")
-        check_choice(euler_convention, tuple(EULER_CONVENTIONS), "Euler convention")
-        check_choice(angle_unit, ("deg", "rad"), "angle unit")
-        if len(euler_columns) != 3:
-            raise InputError(f"euler_columns must name 3 columns, got {len(euler_columns)}")
-    if len(position_columns) != 3:
-        raise InputError(f"position_columns must name 3 columns, got {len(position_columns)}")
-    if time_column is None and not (frame_rate_hz and frame_rate_hz > 0):
-        raise InputError("without a time column, give frame_rate_hz > 0")
+    table = _read_table(source, opts.sep)
+    cols = list(table.columns)
+    pos_cols = [_resolve(cols, c, source, "position") for c in opts.position_columns]
+    rot_cols = [_resolve(cols, c, source, "rotation") for c in opts.rotation_columns]
+    time_column = opts.time_column
+    time_col = _resolve(cols, time_column, source, "time") if time_column is not None else None
+    notes: list[str] = []
+    table, times = _timed_rows(table, time_col, opts, source, notes)
+    poses, ok, defect = _poses(_numeric(table, pos_cols), _numeric(table, rot_cols), opts, notes)
+    used = set(pos_cols) | set(rot_cols) | ({time_col} if time_col else set())
+    frame_fields = {
+        str(c): tuple(table[c].astype(str).tolist()) for c in table.columns if c not in used
+    }
+    for note in notes:
+        logger.info("%s: %s", source, note)
+    rotation_text = (
+        f"quaternion {opts.quaternion_order} from {', '.join(rot_cols)}"
+        if opts.quaternion_columns is not None
+        else f"Euler {opts.euler_convention} ({opts.angle_unit}) from {', '.join(rot_cols)}"
+    )
+    name = opts.name
+    return TrackedSequence(
+        timestamps_s=times,
+        images=None,
+        transforms={name: poses},
+        transform_valid={name: ok},
+        rotation_defects={name: defect},
+        frame_fields=frame_fields,
+        header_fields={"TrackerExportRotation": rotation_text},
+        notes=tuple(notes),
+        source=source,
+    )
+
+
+def _read_table(source: str, sep: str | None) -> Any:
+    """The table (pandas DataFrame of str, stripped column names, >= 1 row)."""
+    import pandas as pd
 
     suffix = Path(source).suffix.lower()
     delimiter = sep if sep is not None else ("\t" if suffix in (".tsv", ".tab") else None)
@@ -195,35 +270,44 @@ def read_tracker_csv(
     table.columns = [str(c).strip() for c in table.columns]
     if len(table) == 0:
         raise SequenceFormatError(f"{source}: the table has no rows")
-    cols = list(table.columns)
-    pos_cols = [_resolve(cols, c, source, "position") for c in position_columns]
-    rot_cols = [
-        _resolve(cols, c, source, "rotation")
-        for c in (quaternion_columns if quaternion_columns is not None else euler_columns)  # type: ignore[union-attr]
-    ]
-    time_col = _resolve(cols, time_column, source, "time") if time_column is not None else None
+    return table
 
-    def numeric(columns: list[str]) -> np.ndarray:
-        return table[columns].apply(pd.to_numeric, errors="coerce").to_numpy(dtype=np.float64)
 
-    notes: list[str] = []
+def _numeric(table: Any, columns: list[str]) -> np.ndarray:
+    """The columns as floats (NaN where a value is not a number)."""
+    import pandas as pd
+
+    return table[columns].apply(pd.to_numeric, errors="coerce").to_numpy(dtype=np.float64)
+
+
+def _timed_rows(
+    table: Any, time_col: str | None, options: TrackerTableOptions, source: str, notes: list[str]
+) -> tuple[Any, NDArray[np.float64]]:
+    """The rows with a numeric time, and their times (s)."""
     if time_col is not None:
-        times = numeric([time_col])[:, 0] * time_scale
+        times = _numeric(table, [time_col])[:, 0] * options.time_scale
     else:
-        times = np.arange(len(table), dtype=np.float64) / float(frame_rate_hz)  # type: ignore[arg-type]
+        times = np.arange(len(table), dtype=np.float64) / float(options.frame_rate_hz)  # type: ignore[arg-type]
     keep = np.isfinite(times)
     if not keep.all():
         notes.append(f"{int(np.sum(~keep))} rows without a numeric time dropped")
     if not keep.any():
         raise SequenceFormatError(f"{source}: no row has a numeric time in column {time_col!r}")
-    table = table[keep].reset_index(drop=True)
-    times = times[keep]
-    positions = numeric(pos_cols)
-    rotations = numeric(rot_cols)
+    return table[keep].reset_index(drop=True), times[keep]
+
+
+def _poses(
+    positions: NDArray[np.float64],
+    rotations: NDArray[np.float64],
+    options: TrackerTableOptions,
+    notes: list[str],
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+    """Rigid poses (N, 4, 4), their validity and rotation defects (as read) of the rows."""
+    name = options.name
     ok = np.all(np.isfinite(positions), axis=1) & np.all(np.isfinite(rotations), axis=1)
-    n = len(table)
+    n = len(positions)
     poses = np.tile(np.eye(4), (n, 1, 1))
-    if quaternion_columns is not None:
+    if options.quaternion_columns is not None:
         with np.errstate(over="ignore"):  # a 1e300 component overflows: invalid below
             norms = np.linalg.norm(np.where(np.isfinite(rotations), rotations, 0.0), axis=1)
         zero = ok & ((norms < 1e-9) | ~np.isfinite(norms))
@@ -234,10 +318,12 @@ def read_tracker_csv(
             )
         ok &= ~zero
         if ok.any():
-            poses[ok] = pose_from_quaternion(rotations[ok], positions[ok], order=quaternion_order)  # type: ignore[arg-type]
+            poses[ok] = pose_from_quaternion(
+                rotations[ok], positions[ok], order=options.quaternion_order  # type: ignore[arg-type]
+            )
     elif ok.any():
-        angles = rotations[ok] if angle_unit == "rad" else np.deg2rad(rotations[ok])
-        poses[ok] = pose_from_euler(angles, positions[ok], convention=euler_convention)  # type: ignore[arg-type]
+        angles = rotations[ok] if options.angle_unit == "rad" else np.deg2rad(rotations[ok])
+        poses[ok] = pose_from_euler(angles, positions[ok], convention=options.euler_convention)  # type: ignore[arg-type]
     missing = int(
         np.sum(~np.all(np.isfinite(positions), axis=1) | ~np.all(np.isfinite(rotations), axis=1))
     )
@@ -251,26 +337,4 @@ def read_tracker_csv(
         notes.append(
             f"{name}: {len(bad)} samples marked invalid: frame {bad[0]}: {reasons[bad[0]]}"
         )
-    ok &= rigid_ok
-    used = set(pos_cols) | set(rot_cols) | ({time_col} if time_col else set())
-    frame_fields = {
-        str(c): tuple(table[c].astype(str).tolist()) for c in table.columns if c not in used
-    }
-    for note in notes:
-        logger.info("%s: %s", source, note)
-    rotation_text = (
-        f"quaternion {quaternion_order} from {', '.join(rot_cols)}"
-        if quaternion_columns is not None
-        else f"Euler {euler_convention} ({angle_unit}) from {', '.join(rot_cols)}"
-    )
-    return TrackedSequence(
-        timestamps_s=times,
-        images=None,
-        transforms={name: poses},
-        transform_valid={name: ok},
-        rotation_defects={name: defect},
-        frame_fields=frame_fields,
-        header_fields={"TrackerExportRotation": rotation_text},
-        notes=tuple(notes),
-        source=source,
-    )
+    return poses, ok & rigid_ok, defect
