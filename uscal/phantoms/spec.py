@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from uscal._errors import ConfigError, PhantomGeometryError
 from uscal._readers import read_json, read_yaml, shown
@@ -102,7 +103,39 @@ def phantom_from_spec(spec: Mapping[str, Any]) -> PhantomGeometry:
     """
     _check_keys(spec, _TOP_KEYS, "spec", {"grids", "wiring"})
     name = str(spec.get("name", "custom"))
-    walls = spec.get("walls", {})
+    front_y, back_y, thickness = _walls(spec.get("walls", {}))
+    grids = _grids(spec["grids"], front_y, back_y)
+    front, back = (
+        Wall.create(
+            name=wall,
+            normal=(0.0, sign, 0.0),
+            thickness_mm=thickness,
+            column_axis=(1.0, 0.0, 0.0),
+            row_axis=(0.0, 0.0, -1.0),
+            grids=grids[wall],
+        )
+        for wall, sign in (("front", -1.0), ("back", 1.0))
+    )
+    patterns = _patterns(spec["wiring"])
+    landmarks = _landmarks(spec.get("landmarks", {}))
+    holes = np.array([p for w in (front, back) for p in w.holes().values()])
+    body = _body(spec.get("body", {}), holes, (front_y, back_y), thickness)
+    description = spec.get("description", {"Name": name})
+    if not isinstance(description, Mapping):
+        raise ConfigError("description must be a mapping of <Description> attributes")
+    return PhantomGeometry.create(
+        name=name,
+        front=front,
+        back=back,
+        patterns=patterns,
+        landmarks=landmarks,
+        body=body,
+        description={str(k): str(v) for k, v in description.items()},
+    )
+
+
+def _walls(walls: Any) -> tuple[float, float, float]:
+    """``front_y_mm``, ``back_y_mm`` and ``thickness_mm`` of the spec's walls."""
     _check_keys(walls, _WALL_KEYS, "walls")
     front_y = _number(walls.get("front_y_mm", 0.0), "walls.front_y_mm")
     back_y = _number(walls.get("back_y_mm", 40.0), "walls.back_y_mm")
@@ -111,7 +144,11 @@ def phantom_from_spec(spec: Mapping[str, Any]) -> PhantomGeometry:
         raise ConfigError(
             f"walls: back_y_mm ({back_y:g}) must be larger than front_y_mm ({front_y:g})"
         )
-    grid_specs = spec["grids"]
+    return front_y, back_y, thickness
+
+
+def _grids(grid_specs: Any, front_y: float, back_y: float) -> dict[str, list[HoleGrid]]:
+    """The hole grids of each wall (every grid is drilled through both walls)."""
     if not isinstance(grid_specs, list) or not grid_specs:
         raise ConfigError("grids must be a non-empty list")
     grids: dict[str, list[HoleGrid]] = {"front": [], "back": []}
@@ -148,23 +185,11 @@ def phantom_from_spec(spec: Mapping[str, Any]) -> PhantomGeometry:
                 )
             except PhantomGeometryError as exc:
                 raise PhantomGeometryError(f"{where}: {exc}") from None
-    front = Wall.create(
-        name="front",
-        normal=(0.0, -1.0, 0.0),
-        thickness_mm=thickness,
-        column_axis=(1.0, 0.0, 0.0),
-        row_axis=(0.0, 0.0, -1.0),
-        grids=grids["front"],
-    )
-    back = Wall.create(
-        name="back",
-        normal=(0.0, 1.0, 0.0),
-        thickness_mm=thickness,
-        column_axis=(1.0, 0.0, 0.0),
-        row_axis=(0.0, 0.0, -1.0),
-        grids=grids["back"],
-    )
-    wiring = spec["wiring"]
+    return grids
+
+
+def _patterns(wiring: Any) -> list[tuple[str, ...]]:
+    """The N patterns: [side, diagonal, side] wire names each."""
     if not isinstance(wiring, list) or not wiring:
         raise ConfigError("wiring must be a non-empty list of [side, diagonal, side] wire names")
     patterns = []
@@ -172,9 +197,14 @@ def phantom_from_spec(spec: Mapping[str, Any]) -> PhantomGeometry:
         if not isinstance(pattern, list | tuple) or not all(isinstance(n, str) for n in pattern):
             raise ConfigError(f"wiring[{index}] must be a list of 3 wire names such as 'G1_g1'")
         patterns.append(tuple(pattern))
-    landmarks = _landmarks(spec.get("landmarks", {}))
-    holes = np.array([p for w in (front, back) for p in w.holes().values()])
-    body_spec = spec.get("body", {})
+    return patterns
+
+
+def _body(
+    body_spec: Any, holes: NDArray[np.float64], walls_y: tuple[float, float], thickness: float
+) -> FrameBody:
+    """The frame around the walls: given extents, or the holes' plus default margins."""
+    front_y, back_y = walls_y
     _check_keys(body_spec, _BODY_KEYS, "body")
     end_block = _number(body_spec.get("end_block_mm", DEFAULT_END_BLOCK_MM), "body.end_block_mm")
     if "x_mm" in body_spec:
@@ -192,23 +222,11 @@ def phantom_from_spec(spec: Mapping[str, Any]) -> PhantomGeometry:
             f"body: x_mm {x_lo:g}..{x_hi:g} must be longer than two end blocks of "
             f"{end_block:g} mm, and z_mm increasing"
         )
-    body = FrameBody.create(
+    return FrameBody.create(
         outer_min_mm=(x_lo, front_y - thickness, z_lo),
         outer_max_mm=(x_hi, back_y + thickness, z_hi),
         cavity_min_mm=(x_lo + end_block, front_y, z_lo),
         cavity_max_mm=(x_hi - end_block, back_y, z_hi),
-    )
-    description = spec.get("description", {"Name": name})
-    if not isinstance(description, Mapping):
-        raise ConfigError("description must be a mapping of <Description> attributes")
-    return PhantomGeometry.create(
-        name=name,
-        front=front,
-        back=back,
-        patterns=patterns,
-        landmarks=landmarks,
-        body=body,
-        description={str(k): str(v) for k, v in description.items()},
     )
 
 
