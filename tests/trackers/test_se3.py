@@ -211,3 +211,22 @@ def test_average_poses(rng: np.random.Generator, random_rigid: Callable[..., np.
     np.testing.assert_allclose(mean[:3, 3], samples[:, :3, 3].mean(axis=0), atol=1e-12)
     with pytest.raises(InputError, match="zero"):
         average_poses(np.zeros((0, 4, 4)))
+
+
+def test_rotation_from_quaternion_is_the_one_conversion(rng):
+    from scipy.spatial.transform import Rotation
+
+    from uscal.calib.rigid import quaternion_to_matrix
+    from uscal.trackers.se3 import rotation_from_quaternion
+
+    q_xyzw = rng.normal(size=(50, 4))  # not unit: normalised first
+    q_wxyz = q_xyzw[:, [3, 0, 1, 2]]
+    stack = rotation_from_quaternion(q_xyzw, order="xyzw")
+    np.testing.assert_array_equal(stack, rotation_from_quaternion(q_wxyz, order="wxyz"))
+    np.testing.assert_allclose(stack, Rotation.from_quat(q_xyzw).as_matrix(), atol=1e-14)
+    # the old name of rigid registration is the same function of one quaternion
+    np.testing.assert_allclose(quaternion_to_matrix(q_wxyz[0]), stack[0], atol=1e-15)
+    with pytest.raises(InputError, match="finite and non-zero"):
+        rotation_from_quaternion([0.0, 0.0, 0.0, 0.0], order="wxyz")
+    with pytest.raises(InputError, match="quaternion order"):
+        rotation_from_quaternion([1.0, 0.0, 0.0, 0.0], order="wzyx")

@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal._validation import as_points
+from uscal.trackers.se3 import rotation_from_quaternion
 
 logger = logging.getLogger(__name__)
 
@@ -123,38 +124,16 @@ class RigidRegistration:
 
 
 def quaternion_to_matrix(q_wxyz: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrix of a unit quaternion ``[q0, q1, q2, q3]`` (scalar first).
+    """Rotation matrix of a quaternion ``[q0, q1, q2, q3]`` (scalar first), normalised first.
 
-    Seed thesis eq. 4.12 (Besl & McKay 1992, eq. 21). The quaternion is
-    normalised first.
+    The old name of ``rotation_from_quaternion(q_wxyz, order="wxyz")``
+    (:func:`uscal.trackers.se3.rotation_from_quaternion`, seed thesis eq. 4.12),
+    kept for one release.
     """
     q = np.asarray(q_wxyz, dtype=np.float64)
     if q.shape != (4,):
         raise InputError(f"q_wxyz must have shape (4,), got {q.shape}")
-    norm = np.linalg.norm(q)
-    if not np.isfinite(norm) or norm == 0.0:
-        raise InputError("q_wxyz must be a finite non-zero quaternion")
-    q0, q1, q2, q3 = q / norm
-    # [eqn. 4.12]
-    return np.array(
-        [
-            [
-                q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3,
-                2 * (q1 * q2 - q0 * q3),
-                2 * (q1 * q3 + q0 * q2),
-            ],
-            [
-                2 * (q1 * q2 + q0 * q3),
-                q0 * q0 + q2 * q2 - q1 * q1 - q3 * q3,
-                2 * (q2 * q3 - q0 * q1),
-            ],
-            [
-                2 * (q1 * q3 - q0 * q2),
-                2 * (q2 * q3 + q0 * q1),
-                q0 * q0 + q3 * q3 - q1 * q1 - q2 * q2,
-            ],
-        ]
-    )
+    return rotation_from_quaternion(q, order="wxyz")
 
 
 def _check_weights(weights: ArrayLike | None, n: int) -> NDArray[np.float64]:
@@ -300,7 +279,7 @@ def register_rigid(
     # S = sum_i w_i (p_i - mu_p)(x_i - mu_x)^T   [eqn. 4.16]
     s = ((p - mu_p) * w[:, None]).T @ (x - mu_x)
     q, eigvals = _quaternion_from_cross_covariance(s)
-    rotation = quaternion_to_matrix(q)  # [eqn. 4.12]
+    rotation = rotation_from_quaternion(q, order="wxyz")  # [eqn. 4.12]
     translation = mu_x - rotation @ mu_p  # [eqn. 4.20]
 
     source_to_target = np.eye(4)  # [eqn. 4.21]

@@ -475,8 +475,10 @@ def read_validation_points(
     ------
     InputError
         Missing file or columns, non-numeric or empty values, no rows, or a
-        rotation that is not proper (orthonormal, det +1, within 1e-4); the
-        message starts with the file name.
+        pose that breaks the tracker matrices' rule (:func:`uscal.trackers.se3.project_rigid`:
+        a rounding defect up to :data:`~uscal.trackers.se3.GROSS_ROTATION_DEFECT` is
+        projected to the nearest rotation, anything else refused); the message
+        starts with the file name.
     """
     import pandas as pd
 

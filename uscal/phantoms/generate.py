@@ -13,15 +13,17 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from uscal import __version__
 from uscal._errors import PhantomGeometryError
 from uscal._files import all_or_nothing, atomic_path
+from uscal._options import with_fields
 from uscal.phantoms.geometry import PhantomGeometry
 from uscal.phantoms.meshcheck import MeshReport, mesh_report
 from uscal.phantoms.plus_xml import write_phantom_definition
 
-__all__ = ["GeneratedPhantom", "generate_phantom", "load_phantom"]
+__all__ = ["GeneratedPhantom", "PhantomBuildOptions", "generate_phantom", "load_phantom"]
 
 logger = logging.getLogger(__name__)
 
@@ -91,17 +93,32 @@ def _write_checked_stl(
 
 
 @all_or_nothing  # the STL, STEP, parts and PLUS XML together, or none
+@dataclass(frozen=True, slots=True)
+class PhantomBuildOptions:
+    """How :func:`generate_phantom` builds and tessellates the solid.
+
+    Attributes
+    ----------
+    hole_diameter_mm : wire hole diameter, mm (checked against the printable range).
+    tolerance_mm, angular_tolerance_rad : STL tessellation tolerances (mm, rad).
+    labels : engrave column and row labels.
+    """
+
+    hole_diameter_mm: float = 1.0
+    tolerance_mm: float = DEFAULT_STL_TOLERANCE_MM
+    angular_tolerance_rad: float = DEFAULT_STL_ANGULAR_TOLERANCE_RAD
+    labels: bool = True
+
+
 def generate_phantom(
     geometry: PhantomGeometry,
     stl_path: str | os.PathLike[str],
+    options: PhantomBuildOptions | None = None,
     *,
     step_path: str | os.PathLike[str] | None = None,
     definition_path: str | os.PathLike[str] | None = None,
     parts_dir: str | os.PathLike[str] | None = None,
-    hole_diameter_mm: float = 1.0,
-    tolerance_mm: float = DEFAULT_STL_TOLERANCE_MM,
-    angular_tolerance_rad: float = DEFAULT_STL_ANGULAR_TOLERANCE_RAD,
-    labels: bool = True,
+    **fields: Any,
 ) -> GeneratedPhantom:
     """Build the phantom's solid and write the assembled STL (and STEP, parts, PLUS XML).
 
@@ -113,9 +130,10 @@ def generate_phantom(
     definition_path : optional PLUS ``<PhantomDefinition>`` XML of the same geometry.
     parts_dir : optional folder for the printable parts, one STL each
         (``<name>-<part>.stl``; a frame phantom has one part, ``body``).
-    hole_diameter_mm : wire hole diameter, mm (checked against the printable range).
-    tolerance_mm, angular_tolerance_rad : STL tessellation tolerances.
-    labels : engrave column and row labels.
+    options : PhantomBuildOptions, optional
+        Hole diameter, tessellation tolerances, labels.
+    **fields
+        Fields of :class:`PhantomBuildOptions` that replace those of ``options``.
 
     Returns
     -------
@@ -131,6 +149,9 @@ def generate_phantom(
     """
     from uscal.phantoms.cad import build_solids, check_hole_diameter, export_step
 
+    opts = with_fields(options, PhantomBuildOptions, fields)
+    hole_diameter_mm, labels = opts.hole_diameter_mm, opts.labels
+    tolerance_mm, angular_tolerance_rad = opts.tolerance_mm, opts.angular_tolerance_rad
     check_hole_diameter(hole_diameter_mm)
     solids = build_solids(geometry, hole_diameter_mm=hole_diameter_mm, labels=labels)
     start = time.perf_counter()

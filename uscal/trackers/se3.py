@@ -14,7 +14,7 @@ because a wrong guess gives plausible-looking, wrong poses.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -60,6 +60,7 @@ __all__ = [
     "quaternion_from_pose",
     "rotation_defect",
     "rotation_defects",
+    "rotation_from_quaternion",
     "rotvec_from_pose",
 ]
 
@@ -78,8 +79,8 @@ rotates about the fixed x axis first, then y, then z (scipy extrinsic
 """
 
 
-def _poses(rotation: Rotation, positions_mm: ArrayLike) -> NDArray[np.float64]:
-    mats = rotation.as_matrix()
+def _poses(rotation: Any, positions_mm: ArrayLike) -> NDArray[np.float64]:
+    mats = rotation.as_matrix() if hasattr(rotation, "as_matrix") else np.asarray(rotation)
     single = mats.ndim == 2
     mats = mats.reshape(-1, 3, 3)
     pos = np.asarray(positions_mm, dtype=np.float64).reshape(-1, 3)
@@ -99,12 +100,60 @@ def _rotation_of(transforms: ArrayLike) -> tuple[Rotation, NDArray[np.float64], 
     return Rotation.from_matrix(stack[:, :3, :3]), stack[:, :3, 3], single
 
 
-def _quat_to_scipy(quaternions: ArrayLike, order: str) -> NDArray[np.float64]:
+def rotation_from_quaternion(quaternions: ArrayLike, *, order: str) -> NDArray[np.float64]:
+    """Rotation matrices of quaternions, normalised first (seed thesis eq. 4.12).
+
+    ``R = [[q0^2 + q1^2 - q2^2 - q3^2, 2 (q1 q2 - q0 q3), 2 (q1 q3 + q0 q2)], ...]``
+    with ``q0`` the scalar part (Besl & McKay 1992, eq. 21): the one
+    quaternion-to-matrix conversion of uscal (rigid registration, tracker
+    tables, validation points).
+
+    Parameters
+    ----------
+    quaternions : (4,) or (N, 4) array_like of float
+        Components in ``order``; refused when zero or not finite.
+    order : {"wxyz", "xyzw"}
+        Component order, scalar first or scalar last.
+
+    Returns
+    -------
+    (3, 3) or (N, 3, 3) ndarray of float
+
+    Examples
+    --------
+    >>> rotation_from_quaternion([0.0, 0.0, 0.0, 1.0], order="xyzw").tolist()
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    """
     check_choice(order, QUATERNION_ORDERS, "quaternion order")
     q = np.asarray(quaternions, dtype=np.float64)
-    if q.shape[-1] != 4:
+    if q.ndim not in (1, 2) or q.shape[-1] != 4:
         raise InputError(f"quaternions must have shape (4,) or (N, 4), got {q.shape}")
-    return q[..., [1, 2, 3, 0]] if order == "wxyz" else q
+    wxyz = q if order == "wxyz" else q[..., [3, 0, 1, 2]]
+    # the 1-D norm of a single quaternion, as rigid registration has always computed it
+    norm = np.linalg.norm(wxyz) if q.ndim == 1 else np.linalg.norm(wxyz, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(norm)) or np.any(norm == 0.0):
+        raise InputError("quaternions must be finite and non-zero")
+    u = wxyz / norm
+    q0, q1, q2, q3 = u[..., 0], u[..., 1], u[..., 2], u[..., 3]
+    # [eqn. 4.12]
+    rows = [
+        [
+            q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3,
+            2 * (q1 * q2 - q0 * q3),
+            2 * (q1 * q3 + q0 * q2),
+        ],
+        [
+            2 * (q1 * q2 + q0 * q3),
+            q0 * q0 + q2 * q2 - q1 * q1 - q3 * q3,
+            2 * (q2 * q3 - q0 * q1),
+        ],
+        [
+            2 * (q1 * q3 - q0 * q2),
+            2 * (q2 * q3 + q0 * q1),
+            q0 * q0 + q3 * q3 - q1 * q1 - q2 * q2,
+        ],
+    ]
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
 def pose_from_quaternion(
@@ -125,13 +174,14 @@ def pose_from_quaternion(
     -------
     (4, 4) or (N, 4, 4) ndarray of float
     """
-    from scipy.spatial.transform import Rotation
-
-    q = _quat_to_scipy(quaternions, order)
+    check_choice(order, QUATERNION_ORDERS, "quaternion order")
+    q = np.asarray(quaternions, dtype=np.float64)
+    if q.shape[-1:] != (4,):
+        raise InputError(f"quaternions must have shape (4,) or (N, 4), got {q.shape}")
     norms = np.linalg.norm(q, axis=-1)
     if np.any(~np.isfinite(norms)) or np.any(norms < 1e-12):
         raise InputError("quaternions must be finite and non-zero")
-    return _poses(Rotation.from_quat(q), positions_mm)
+    return _poses(rotation_from_quaternion(q, order=order), positions_mm)
 
 
 def quaternion_from_pose(transforms: ArrayLike, *, order: str) -> NDArray[np.float64]:
