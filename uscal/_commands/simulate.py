@@ -57,7 +57,10 @@ def add_phantom_option(parser: argparse.ArgumentParser) -> None:
 def add_simulation_options(
     parser: argparse.ArgumentParser, *, frames: int = 100, tracker_noise_mm: float = 0.15
 ) -> None:
-    """Options shared by ``uscal simulate nwire`` and ``uscal demo`` (with their defaults)."""
+    """Options shared by ``uscal simulate nwire`` and ``uscal demo`` (with their defaults).
+
+    :func:`simulation_options` turns them into the simulation's options object.
+    """
     parser.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     parser.add_argument(
         "--frames",
@@ -119,6 +122,11 @@ def add_simulation_options(
         metavar="S",
         help="tracker lag: tracker timestamps late by S seconds (default 0)",
     )
+    _add_motion_and_file_options(parser)
+
+
+def _add_motion_and_file_options(parser: argparse.ArgumentParser) -> None:
+    """The motion, probe, medium and output options of :func:`add_simulation_options`."""
     parser.add_argument(
         "--lose-wires",
         type=number_in(0.0, 0.6),
