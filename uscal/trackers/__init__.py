@@ -43,7 +43,7 @@ from uscal.trackers.se3 import (
 from uscal.trackers.sequence import TrackedSequence
 from uscal.trackers.slicer_transform import read_slicer_transform, write_slicer_transform
 from uscal.trackers.summary import SequenceSummary, summarize_sequence
-from uscal.trackers.tracker_csv import read_tracker_csv
+from uscal.trackers.tracker_csv import TrackerTableOptions, read_tracker_csv
 
 __all__ = [
     "GROSS_ROTATION_DEFECT",
@@ -53,6 +53,7 @@ __all__ = [
     "SequenceFormat",
     "SequenceSummary",
     "TrackedSequence",
+    "TrackerTableOptions",
     "TransformRepository",
     "as_rigid_transform",
     "average_poses",

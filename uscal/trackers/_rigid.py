@@ -416,7 +416,8 @@ def project_tracked(
     calibrated sequence) carries the spacing: :func:`project_scaled_rigid`;
     every other one maps mm to mm: :func:`project_rigid`.
     """
-    from uscal.trackers.repository import _is_pixel_frame, split_transform_name
+    from uscal.trackers.coordinate_definitions import _is_pixel_frame
+    from uscal.trackers.repository import split_transform_name
 
     try:
         from_frame, to_frame = split_transform_name(name)
