@@ -68,6 +68,7 @@ from uscal.calib.nwire.calibrate import DEFAULT_NOISE_MODEL, calibrate_nwire
 from uscal.calib.nwire.capture_detection import detect_sequence
 from uscal.calib.nwire.config import read_calibration_config
 from uscal.calib.nwire.nonlinear import LAG_STEP_S, _Model
+from uscal.calib.nwire.options import NWireOptions
 from uscal.trackers.io import read_sequence
 
 REPO = Path(__file__).resolve().parents[1]
@@ -307,13 +308,13 @@ def equality(sequence, config, fiducials) -> float:
         seen: dict[str, float] = {"calls": 0, "res": 0.0, "jac": 0.0, "random": 0.0}
         with _backend(_checking_model(seen, rng)):
             calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
-                            fiducials=fiducials, **options)
+                            NWireOptions(**options), fiducials=fiducials)
         fits = {}
         for backend in ("hand", "casadi"):
             with _backend(_model_class(backend)):
                 fits[backend] = calibrate_nwire(sequence, config.phantom,
                                                 config.phantom_to_reference,
-                                                fiducials=fiducials, **options)
+                                                NWireOptions(**options), fiducials=fiducials)
         hand, alt = fits["hand"], fits["casadi"]
         d_i2p = _relative(alt.image_to_probe[:3].ravel(), hand.image_to_probe[:3].ravel())
         d_ph = _relative(alt.phantom_to_reference[:3].ravel(),
@@ -344,7 +345,7 @@ def speed(sequence, config, fiducials, repeats: int) -> dict[str, float]:
         captured: dict[str, tuple] = {}
         with _backend(_capturing_model(captured)):
             calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
-                            fiducials=fiducials, **options)
+                            NWireOptions(**options), fiducials=fiducials)
         model, x, r0, lag = captured["call"]
         casadi_evaluate(model, x, r0, jacobian=True, fixed_lag_s=lag, jit=True)  # compile
         per_call: dict[str, list[float]] = {b: [] for b in backends}
@@ -362,7 +363,7 @@ def speed(sequence, config, fiducials, repeats: int) -> dict[str, float]:
                 with _backend(_model_class(backend)):
                     t0 = time.perf_counter()
                     calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
-                                    fiducials=fiducials, **options)
+                                    NWireOptions(**options), fiducials=fiducials)
                     fit[backend].append(time.perf_counter() - t0)
         call_b, fit_b = _best(per_call), _best(fit)
         print(f"{label} ({len(model.obs_frame)} dots, {len(x)} parameters), best of {repeats}:")

@@ -48,6 +48,7 @@ from uscal.calib.nwire import _dots
 from uscal.calib.nwire.calibrate import calibrate_nwire
 from uscal.calib.nwire.capture_detection import detect_sequence
 from uscal.calib.nwire.config import read_calibration_config
+from uscal.calib.nwire.options import NWireOptions
 from uscal.calib.nwire.segmentation import (
     SegmentationParameters,
     segmentation_parameters_from_element,
@@ -210,7 +211,7 @@ def real_capture(blocks: int, dilate_px: int) -> None:
             config.phantom,
             config.phantom_to_reference,
             fiducials=points,
-            cross_validate=blocks,
+            options=NWireOptions(cross_validate=blocks),
         )
         c, cv = res.calibration, res.cross_validation
         per = np.array([[b["reprojection2d_rms_mm"], b["pre3d_mean_mm"]] for b in cv["per_block"]])

@@ -65,6 +65,7 @@ from uscal.calib.nwire.capture_detection import detect_sequence
 from uscal.calib.nwire.config import read_calibration_config
 from uscal.calib.nwire.metrics import mapped_point_errors
 from uscal.calib.nwire.nonlinear import split_image_to_probe
+from uscal.calib.nwire.options import NWireOptions
 from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import (
@@ -156,7 +157,8 @@ def _calibrate(sequence, phantom, ph2r, fiducials, options) -> Any | None:
     from uscal._errors import DegenerateDataError
 
     try:
-        return calibrate_nwire(sequence, phantom, ph2r, fiducials=fiducials, **options)
+        return calibrate_nwire(sequence, phantom, ph2r, NWireOptions(**options),
+                               fiducials=fiducials)
     except DegenerateDataError:  # e.g. the phantom correction refused as ill-conditioned
         return None
 
@@ -309,7 +311,8 @@ def real_capture(plus: Path, blocks: int) -> dict[str, dict[str, float]]:
         stated = {} if key != "rigid+auto" else dict(
             phantom_to_reference_error_mm=config.phantom_to_reference_error_mm)
         res = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
-                              fiducials=fiducials, cross_validate=blocks, **options, **stated)
+                              NWireOptions(cross_validate=blocks, **options, **stated),
+                              fiducials=fiducials)
         c, cv = res.calibration, res.cross_validation
         rows[key] = {
             "used": c.used, "2d_mm": c.reprojection.rms_mm, "2d_px": c.reprojection.rms_px,

@@ -36,6 +36,7 @@ from uscal.calib.nwire.calibrate import DEFAULT_NOISE_MODEL, calibrate_nwire
 from uscal.calib.nwire.capture_detection import detect_sequence
 from uscal.calib.nwire.config import read_calibration_config
 from uscal.calib.nwire.metrics import mapped_point_errors
+from uscal.calib.nwire.options import NWireOptions
 from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
 from uscal.simulate.nwire import segmentation_attributes, simulate_nwire_capture
 from uscal.trackers.io import read_sequence
@@ -83,8 +84,8 @@ def real_data(plus: Path, blocks: int) -> None:
     print("-" * len(head))
     for label, options in VARIANTS:
         res = calibrate_nwire(
-            sequence, config.phantom, config.phantom_to_reference, fiducials=fiducials,
-            cross_validate=blocks, **options,
+            sequence, config.phantom, config.phantom_to_reference,
+            NWireOptions(cross_validate=blocks, **options), fiducials=fiducials,
         )
         c, cv = res.calibration, res.cross_validation
         r, p = c.reprojection, c.pre3d
@@ -151,8 +152,12 @@ def simulated(seeds: int) -> None:
             params = segmentation_parameters_from_element(
                 ET.Element("Segmentation", segmentation_attributes(spacing, size))
             )
-            res = calibrate_nwire(cap.to_sequence(), phantom, g.phantom_to_reference,
-                                  segmentation=params)
+            res = calibrate_nwire(
+                cap.to_sequence(),
+                phantom,
+                g.phantom_to_reference,
+                options=NWireOptions(segmentation=params),
+            )
             err = mapped_point_errors(res.image_to_probe, g.image_to_probe, size)
             means.append(err["mean_mm"])
             p95.append(err["p95_mm"])

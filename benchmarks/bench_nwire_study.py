@@ -60,7 +60,8 @@ from uscal.calib.nwire.metrics import (
     reprojection_2d_statistics,
 )
 from uscal.calib.nwire.middle_wire import middle_wire_points, wire_image_points, wire_lines
-from uscal.calib.nwire.nonlinear import refine_nonlinear, split_image_to_probe
+from uscal.calib.nwire.nonlinear import RefineOptions, refine_nonlinear, split_image_to_probe
+from uscal.calib.nwire.options import NWireOptions
 from uscal.trackers.io import read_sequence
 from uscal.trackers.se3 import invert
 
@@ -143,14 +144,15 @@ def fit(data: Data, idx: np.ndarray, **options: Any) -> tuple[np.ndarray, np.nda
     args = (pts, p2r, data.phantom_to_reference, origins, directions)
     if huber_sigmas is not None:
         # the default adapts its Huber scale to 2.5 robust sigmas: get the sigma from it
-        first = refine_nonlinear(*args, seed, **opts)
+        first = refine_nonlinear(*args, seed, RefineOptions(**opts))
         r = first.residuals_mm
         sigma = 1.4826 * float(np.median(np.abs(r)))
         sol = refine_nonlinear(
-            *args, first.image_to_probe, robust_scale_mm=huber_sigmas * sigma, **opts
+            *args, first.image_to_probe,
+            RefineOptions(robust_scale_mm=huber_sigmas * sigma, **opts),
         )
     else:
-        sol = refine_nonlinear(*args, seed, **opts)
+        sol = refine_nonlinear(*args, seed, RefineOptions(**opts))
     used = np.zeros(len(data.segmented), dtype=bool)
     used[idx[sol.used]] = True
     return sol.image_to_probe, used
@@ -404,8 +406,13 @@ def compare_calibrations(data: Data, plus: Path) -> None:
     config = read_calibration_config(plus / CONFIG)
     sequence = read_sequence(plus / CAPTURE)
     pts = np.where(data.segmented[:, None, None], data.points_px, np.nan)
-    res = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
-                          fiducials=pts, estimate_lag=True, refine_phantom=True)
+    res = calibrate_nwire(
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        fiducials=pts,
+        options=NWireOptions(estimate_lag=True, refine_phantom=True),
+    )
     corrected["--refine-phantom --estimate-lag"] = res.image_to_probe
     size = tuple(int(x) for x in sequence.images.shape[:0:-1])
     labels = list(fits)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from uscal.calib.nwire.calibrate import calibrate_nwire
+from uscal.calib.nwire.options import NWireOptions
 from uscal.calib.nwire.segmentation import segmentation_parameters_from_element
 from uscal.calib.validation import validate_against_truth
 from uscal.phantoms.builtin import builtin_phantom
@@ -46,7 +47,10 @@ def run_one(phantom_name: str, *, seed: int, n_frames: int, noise_mm: float) -> 
     )
     params = segmentation_parameters_from_element(element)
     result = calibrate_nwire(
-        capture.to_sequence(), phantom, g.phantom_to_reference, segmentation=params
+        capture.to_sequence(),
+        phantom,
+        g.phantom_to_reference,
+        options=NWireOptions(segmentation=params),
     )
     v = validate_against_truth(result.image_to_probe, g.image_to_probe, g.image_size_px)
     return {

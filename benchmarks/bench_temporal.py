@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from uscal.calib.nwire.calibrate import LAG_NOISE_MODEL, calibrate_nwire
+from uscal.calib.nwire.options import NWireOptions
 from uscal.calib.nwire.uncertainty import nwire_uncertainty
 from uscal.calib.temporal.lag import temporal_calibration
 from uscal.phantoms.builtin import builtin_phantom
@@ -90,8 +91,11 @@ def nwire_errors(
                 rng = np.random.default_rng(s)
                 pts = sim.points_px + rng.normal(0.0, 0.3, sim.points_px.shape)
                 res = calibrate_nwire(
-                    seq, phantom, sim.phantom_to_reference, fiducials=pts, estimate_lag=True,
-                    noise_model=lag_noise_model,
+                    seq,
+                    phantom,
+                    sim.phantom_to_reference,
+                    fiducials=pts,
+                    options=NWireOptions(estimate_lag=True, noise_model=lag_noise_model),
                 )
                 unc = nwire_uncertainty(res, grid=(3, 3))
                 sd = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from uscal._errors import InputError
 from uscal.calib.nwire.calibrate import calibrate_nwire
 from uscal.calib.nwire.config import read_calibration_config
+from uscal.calib.nwire.options import NWireOptions
 from uscal.calib.validation import (
     phantom_to_reference_error,
     read_truth_json,
@@ -111,7 +112,7 @@ def small_capture(tmp_path_factory: pytest.TempPathFactory):
         read_sequence(files.capture),
         config.phantom,
         config.phantom_to_reference,
-        segmentation=config.segmentation,
+        options=NWireOptions(segmentation=config.segmentation),
     )
     result_path = folder / "result.json"
     result_path.write_text(json.dumps(result.to_dict()), encoding="utf-8")
@@ -173,7 +174,7 @@ def _calibrate_simulated(phantom: str, seed: int, **options) -> tuple[float, flo
         capture.to_sequence(),
         g.phantom,
         g.phantom_to_reference,
-        segmentation=segmentation_parameters_from_element(element),
+        options=NWireOptions(segmentation=segmentation_parameters_from_element(element)),
     )
     v = validate_against_truth(result.image_to_probe, g.image_to_probe, g.image_size_px)
     return v.mapped_mean_mm, v.mapped_max_mm, result.calibration.segmented / g.n_frames
@@ -429,8 +430,7 @@ def test_simulated_lag_is_recovered_with_its_sign() -> None:
         capture.to_sequence(),
         g.phantom,
         g.phantom_to_reference,
-        segmentation=params,
-        estimate_lag=True,
+        options=NWireOptions(segmentation=params, estimate_lag=True),
     )
     assert result.tracker_lag_s == pytest.approx(0.05, abs=0.005)
     v = validate_against_truth(
@@ -451,7 +451,10 @@ def test_capture_mode_on_the_real_plus_capture(
     sequence = read_sequence(real_capture_path)
     config = read_calibration_config(fcal20_config_path)
     result = calibrate_nwire(
-        sequence, config.phantom, config.phantom_to_reference, segmentation=config.segmentation
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        options=NWireOptions(segmentation=config.segmentation),
     )
     check = validate_on_sequence(
         result.image_to_probe,
@@ -492,8 +495,7 @@ def test_speed_of_sound_correction_recovers_the_tissue_calibration() -> None:
             capture.to_sequence(),
             g.phantom,
             g.phantom_to_reference,
-            segmentation=params,
-            speed_of_sound_m_per_s=speed,
+            options=NWireOptions(segmentation=params, speed_of_sound_m_per_s=speed),
         )
         errors[speed] = validate_against_truth(result.image_to_probe, g.image_to_probe, (400, 300))
     assert errors[1540.0].spacing_error_percent[1] == pytest.approx(

@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from uscal._files import final_path, write_json
     from uscal.calib.nwire.calibrate import calibrate_nwire
     from uscal.calib.nwire.config import read_calibration_config
+    from uscal.calib.nwire.options import NWireOptions
     from uscal.calib.validation import read_truth_json, validate_against_truth
     from uscal.trackers.io import read_sequence
 
@@ -86,9 +87,11 @@ def run(args: argparse.Namespace) -> int:
         sequence,
         config.phantom,
         config.phantom_to_reference,
-        segmentation=config.segmentation,
-        tracker_lag_s=0.0,
-        speed_of_sound_m_per_s=args.speed_of_sound,
+        NWireOptions(
+            segmentation=config.segmentation,
+            tracker_lag_s=0.0,
+            speed_of_sound_m_per_s=args.speed_of_sound,
+        ),
     )
     result_path = out / "result.json"
     write_json(result_path, result.to_dict())

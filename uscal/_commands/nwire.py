@@ -5,10 +5,14 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from uscal._commands._capture import add_external_data_option
 from uscal._commands._types import integer_in, number_in, speed_of_sound
 from uscal._files import Paths
+
+if TYPE_CHECKING:
+    from uscal.calib.nwire.options import NWireOptions
 
 ORDER = 30
 NAME = "nwire"
@@ -239,7 +243,7 @@ def _check_usable(result, args: argparse.Namespace) -> None:
 def _phantom_correction(args: argparse.Namespace) -> str:
     """``--phantom-correction`` mode, with ``--refine-phantom`` as ``on``."""
     from uscal._errors import InputError
-    from uscal.calib.nwire.calibrate import DEFAULT_PHANTOM_CORRECTION
+    from uscal.calib.nwire.options import DEFAULT_PHANTOM_CORRECTION
 
     if args.refine_phantom:
         if args.phantom_correction not in (None, "on"):
@@ -262,6 +266,29 @@ def _refinement_line(result) -> list[str]:
     return [f"phantom correction auto: kept the {d['kept']} fit: {d['reason']}"]
 
 
+def nwire_options(args: argparse.Namespace, config) -> NWireOptions:
+    """The :class:`~uscal.calib.nwire.options.NWireOptions` of ``uscal nwire``'s flags.
+
+    ``config`` (a :class:`~uscal.calib.nwire.config.CalibrationConfig`) gives the
+    segmentation parameters and the stated PhantomToReference error.
+    """
+    from uscal.calib.nwire.options import NWireOptions
+
+    return NWireOptions(
+        method=args.method,
+        segmentation=config.segmentation,
+        isotropic=args.isotropic,
+        estimate_lag=args.estimate_lag,
+        refine_phantom=_phantom_correction(args),
+        phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
+        tracker_lag_s=args.tracker_lag,
+        noise_model=args.noise_model,
+        speed_of_sound_m_per_s=args.speed_of_sound,
+        scanner_speed_of_sound_m_per_s=args.scanner_speed_of_sound,
+        cross_validate=args.cross_validate,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from uscal._commands._capture import sequence_reader
     from uscal._errors import InputError
@@ -282,18 +309,8 @@ def run(args: argparse.Namespace) -> int:
         sequence,
         config.phantom,
         config.phantom_to_reference,
-        method=args.method,
-        segmentation=config.segmentation,
-        isotropic=args.isotropic,
-        estimate_lag=args.estimate_lag,
-        refine_phantom=_phantom_correction(args),
-        phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
-        tracker_lag_s=args.tracker_lag,
-        noise_model=args.noise_model,
-        speed_of_sound_m_per_s=args.speed_of_sound,
-        scanner_speed_of_sound_m_per_s=args.scanner_speed_of_sound,
+        nwire_options(args, config),
         validation=validation,
-        cross_validate=args.cross_validate,
     )
     from uscal.calib.nwire.uncertainty import add_uncertainty, default_tools
 

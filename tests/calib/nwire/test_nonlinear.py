@@ -12,6 +12,8 @@ from uscal.calib.nwire._noise import FrameNoise, frame_noise_components, pose_no
 from uscal.calib.nwire.metrics import mapped_point_errors
 from uscal.calib.nwire.middle_wire import wire_image_points, wire_lines
 from uscal.calib.nwire.nonlinear import (
+    LagTrack,
+    RefineOptions,
     _Model,
     _pose_whitener,
     _whiten,
@@ -122,9 +124,13 @@ def test_single_frame_determines_pose_and_spacing(exact, phantom, rng):
     origins, directions = wire_lines(phantom)
     k = int(np.flatnonzero(exact.all_visible)[0])
     sol = refine_nonlinear(
-        exact.points_px[k : k + 1], exact.probe_to_reference_true[k : k + 1],
-        exact.phantom_to_reference, origins, directions,
-        _perturbed(exact.image_to_probe, rng), n_sigma=np.inf,
+        exact.points_px[k : k + 1],
+        exact.probe_to_reference_true[k : k + 1],
+        exact.phantom_to_reference,
+        origins,
+        directions,
+        _perturbed(exact.image_to_probe, rng),
+        options=RefineOptions(n_sigma=np.inf),
     )
     err = mapped_point_errors(sol.image_to_probe, exact.image_to_probe, exact.image_size_px)
     assert err["max_mm"] < 1e-6
@@ -171,7 +177,7 @@ def test_refuses_phantom_correction_without_rotations(phantom):
             origins, directions, sim.image_to_probe)
     with pytest.raises(DegenerateDataError, match=r"ill-conditioned \(condition number .*"
                        r"PhantomToReference correction"):
-        refine_nonlinear(*args, refine_phantom=True)
+        refine_nonlinear(*args, options=RefineOptions(refine_phantom=True))
     assert refine_nonlinear(*args).condition_number < 1e3  # the plain problem is fine
 
 
@@ -185,8 +191,14 @@ def test_estimates_the_lag(phantom):
     track = smooth_pose_track(t, p2r, ok)
     vis = sim.all_visible
     sol = refine_nonlinear(
-        sim.points_px[vis], p2r[vis], sim.phantom_to_reference, origins, directions,
-        sim.image_to_probe, estimate_lag=True, timestamps_s=t[vis], pose_track=track,
+        sim.points_px[vis],
+        p2r[vis],
+        sim.phantom_to_reference,
+        origins,
+        directions,
+        sim.image_to_probe,
+        options=RefineOptions(estimate_lag=True),
+        lag_track=LagTrack(timestamps_s=t[vis], pose_track=track),
     )
     assert sol.tracker_lag_s == pytest.approx(0.12, abs=0.01)
     assert sol.parameter_names[-1] == "tracker_lag_s"
@@ -206,8 +218,14 @@ def test_refuses_the_lag_when_the_sweep_never_reverses(phantom):
     t = sim.timestamps_s
     with pytest.raises(DegenerateDataError, match="never reverses"):
         refine_nonlinear(
-            pts, p2r, sim.phantom_to_reference, origins, directions, sim.image_to_probe,
-            estimate_lag=True, timestamps_s=t, pose_track=(t, p2r, np.ones(len(t), bool)),
+            pts,
+            p2r,
+            sim.phantom_to_reference,
+            origins,
+            directions,
+            sim.image_to_probe,
+            options=RefineOptions(estimate_lag=True),
+            lag_track=LagTrack(timestamps_s=t, pose_track=(t, p2r, np.ones(len(t), bool))),
         )
 
 
@@ -350,7 +368,7 @@ def test_frame_clustered_noise_models_meet_the_accuracy_target(phantom, noise_mo
     p2r = invert(sim.reference_to_tracker_measured) @ sim.probe_to_tracker
     seed = _perturbed(sim.image_to_probe, rng)
     args = (pts, p2r, sim.phantom_to_reference, origins, directions, seed)
-    gls = refine_nonlinear(*args, noise_model=noise_model)
+    gls = refine_nonlinear(*args, options=RefineOptions(noise_model=noise_model))
     ols = refine_nonlinear(*args)
     err = mapped_point_errors(gls.image_to_probe, sim.image_to_probe, sim.image_size_px)
     ref = mapped_point_errors(ols.image_to_probe, sim.image_to_probe, sim.image_size_px)
@@ -385,6 +403,11 @@ def test_rejects_an_unknown_noise_model(exact, phantom):
     with pytest.raises(InputError,
                        match="noise_model must be one of independent, frame, pose, rigid"):
         refine_nonlinear(
-            exact.points_px[:5], exact.probe_to_reference_true[:5], exact.phantom_to_reference,
-            origins, directions, exact.image_to_probe, noise_model="clustered",
+            exact.points_px[:5],
+            exact.probe_to_reference_true[:5],
+            exact.phantom_to_reference,
+            origins,
+            directions,
+            exact.image_to_probe,
+            options=RefineOptions(noise_model="clustered"),
         )

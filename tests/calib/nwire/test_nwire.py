@@ -12,6 +12,7 @@ from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.nwire.calibrate import calibrate_nwire
 from uscal.calib.nwire.config import read_calibration_config
 from uscal.calib.nwire.metrics import mapped_point_errors
+from uscal.calib.nwire.options import NWireOptions
 from uscal.simulate.nwire import SimulatedNWire, simulate_nwire_geometry
 from uscal.trackers.io import read_sequence
 
@@ -43,7 +44,10 @@ def real(plus_dir):
     config = read_calibration_config(plus_dir / "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml")
     sequence = read_sequence(plus_dir / "fCal_Test_Calibration_3NWires_fCal2.0.igs.mha")
     result = calibrate_nwire(
-        sequence, config.phantom, config.phantom_to_reference, segmentation=config.segmentation
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        options=NWireOptions(segmentation=config.segmentation),
     )
     return config, sequence, result
 
@@ -52,7 +56,13 @@ def real(plus_dir):
 def test_methods_recover_the_truth(sim, phantom, method):
     seq = sequence_of(sim)
     pts = noisy_points(sim, 1.0)  # ~0.08 mm dot noise
-    res = calibrate_nwire(seq, phantom, sim.phantom_to_reference, method=method, fiducials=pts)
+    res = calibrate_nwire(
+        seq,
+        phantom,
+        sim.phantom_to_reference,
+        options=NWireOptions(method=method),
+        fiducials=pts,
+    )
     err = mapped_point_errors(res.image_to_probe, sim.image_to_probe, sim.image_size_px)
     # nonlinear meets the 0.1 mm target; the middle-wire fits amplify the dot noise
     assert err["mean_mm"] < (0.1 if method == "nonlinear" else 0.3)
@@ -97,9 +107,13 @@ def test_validation_cross_validation_and_speed_of_sound(sim, phantom):
         image_size_px=(720, 540),
     )
     res = calibrate_nwire(
-        sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=noisy_points(sim, 1.0),
-        validation=sequence_of(other), validation_fiducials=noisy_points(other, 1.0, seed=1),
-        cross_validate=4, speed_of_sound_m_per_s=1480.0,
+        sequence_of(sim),
+        phantom,
+        sim.phantom_to_reference,
+        fiducials=noisy_points(sim, 1.0),
+        validation=sequence_of(other),
+        validation_fiducials=noisy_points(other, 1.0, seed=1),
+        options=NWireOptions(cross_validate=4, speed_of_sound_m_per_s=1480.0),
     )
     assert res.validation is not None
     assert res.validation.segmented == int(other.all_visible.sum())
@@ -121,8 +135,13 @@ def test_validation_cross_validation_and_speed_of_sound(sim, phantom):
 def test_estimate_lag_fills_tracker_lag(phantom):
     sim = simulate_nwire_geometry(phantom, n_frames=150, seed=33, tracker_lag_s=0.09,
                                   tracker_noise_mm=0.05)
-    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
-                          fiducials=noisy_points(sim, 0.5), estimate_lag=True)
+    res = calibrate_nwire(
+        sequence_of(sim),
+        phantom,
+        sim.phantom_to_reference,
+        fiducials=noisy_points(sim, 0.5),
+        options=NWireOptions(estimate_lag=True),
+    )
     assert res.tracker_lag_s == pytest.approx(0.09, abs=0.01)
     assert res.to_dict()["tracker_lag_s"] == res.tracker_lag_s
     err = mapped_point_errors(res.image_to_probe, sim.image_to_probe, sim.image_size_px)
@@ -143,14 +162,24 @@ def test_estimate_lag_weights_by_the_frame_pose_noise(phantom):
     pts = noisy_points(sim, 0.3, seed=35)
     errors, sds = {}, {}
     for model in ("pose", "independent"):
-        res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
-                              fiducials=pts, estimate_lag=True, noise_model=model)
+        res = calibrate_nwire(
+            sequence_of(sim),
+            phantom,
+            sim.phantom_to_reference,
+            fiducials=pts,
+            options=NWireOptions(estimate_lag=True, noise_model=model),
+        )
         unc = nwire_uncertainty(res, grid=(2, 2))
         errors[model] = res.tracker_lag_s - 0.05
         sds[model] = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])
         assert (res.solution.noise is not None) == (model == "pose")
-    default = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
-                              fiducials=pts, estimate_lag=True)
+    default = calibrate_nwire(
+        sequence_of(sim),
+        phantom,
+        sim.phantom_to_reference,
+        fiducials=pts,
+        options=NWireOptions(estimate_lag=True),
+    )
     assert default.tracker_lag_s == errors["pose"] + 0.05
     assert abs(errors["pose"]) < 0.004  # the 5 ms target, with margin
     assert abs(errors["pose"]) < 3.0 * sds["pose"]
@@ -163,9 +192,13 @@ def test_estimate_lag_combines_with_the_rigid_model(phantom):
 
     sim = simulate_nwire_geometry(phantom, n_frames=160, seed=35, tracker_lag_s=0.05,
                                   tracker_noise_mm=0.2, timestamp_jitter_s=0.001)
-    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
-                          fiducials=noisy_points(sim, 0.3, seed=35), estimate_lag=True,
-                          noise_model="rigid")
+    res = calibrate_nwire(
+        sequence_of(sim),
+        phantom,
+        sim.phantom_to_reference,
+        fiducials=noisy_points(sim, 0.3, seed=35),
+        options=NWireOptions(estimate_lag=True, noise_model="rigid"),
+    )
     assert res.noise_model == "rigid"
     sd = float(nwire_uncertainty(res, grid=(2, 2)).sd[-1])
     assert abs(res.tracker_lag_s - 0.05) < max(3.0 * sd, 0.002) < 0.005
@@ -181,8 +214,13 @@ def test_few_frames_fall_back_to_plain_least_squares(sim, phantom):
     few[keep[:5]] = pts[keep[:5]]
     res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=few)
     assert res.noise_model == "independent"
-    asked = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=few,
-                            noise_model="rigid")
+    asked = calibrate_nwire(
+        sequence_of(sim),
+        phantom,
+        sim.phantom_to_reference,
+        fiducials=few,
+        options=NWireOptions(noise_model="rigid"),
+    )
     assert asked.noise_model == "rigid"
     more = np.full_like(pts, np.nan)
     more[keep[:10]] = pts[keep[:10]]
@@ -197,7 +235,13 @@ def test_refine_phantom_corrects_a_perturbed_registration(phantom):
     wrong = sim.phantom_to_reference @ pose_from_rotvec([0.01, -0.008, 0.012], [0.6, -0.4, 0.5])
     pts = noisy_points(sim, 0.5)
     plain = calibrate_nwire(sequence_of(sim), phantom, wrong, fiducials=pts)
-    refined = calibrate_nwire(sequence_of(sim), phantom, wrong, fiducials=pts, refine_phantom=True)
+    refined = calibrate_nwire(
+        sequence_of(sim),
+        phantom,
+        wrong,
+        fiducials=pts,
+        options=NWireOptions(refine_phantom=True),
+    )
     assert refined.noise_model == plain.noise_model == "rigid"  # the default model, combined
     assert refined.calibration.reprojection.rms_mm < 0.7 * plain.calibration.reprojection.rms_mm
     assert np.abs(refined.phantom_to_reference[:3, 3] - sim.phantom_to_reference[:3, 3]).max() < 0.3
@@ -212,22 +256,42 @@ def test_bad_inputs_are_refused(sim, phantom):
     few[:3] = sim.points_px[np.flatnonzero(sim.all_visible)[:3]]
     with pytest.raises(DegenerateDataError, match=r"only 3 of 100 frames segmented.*"
                        r"needs at least 10; top failure reasons: '9 of 9 dots missing' x97"):
-        calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=few,
-                        method="linear")
+        calibrate_nwire(
+            sequence_of(sim),
+            phantom,
+            sim.phantom_to_reference,
+            fiducials=few,
+            options=NWireOptions(method="linear"),
+        )
     with pytest.raises(InputError, match="method must be one of nonlinear, linear, besl"):
-        calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=pts,
-                        method="powell")
+        calibrate_nwire(
+            sequence_of(sim),
+            phantom,
+            sim.phantom_to_reference,
+            fiducials=pts,
+            options=NWireOptions(method="powell"),
+        )
     with pytest.raises(InputError, match="need the nonlinear method"):
-        calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=pts,
-                        method="besl", estimate_lag=True)
+        calibrate_nwire(
+            sequence_of(sim),
+            phantom,
+            sim.phantom_to_reference,
+            fiducials=pts,
+            options=NWireOptions(method="besl", estimate_lag=True),
+        )
 
 
 def test_single_image_besl_takes_the_spacing_of_its_all_wire_fit(sim, phantom):
     k = int(np.flatnonzero(sim.all_visible)[10])
     one = np.full_like(sim.points_px, np.nan)
     one[k] = sim.points_px[k]
-    res = calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference, fiducials=one,
-                          method="besl")
+    res = calibrate_nwire(
+        sequence_of(sim),
+        phantom,
+        sim.phantom_to_reference,
+        fiducials=one,
+        options=NWireOptions(method="besl"),
+    )
     assert res.affine is None and res.besl is not None
     assert res.used.sum() == 1
     # three middle-wire points fix the rigid part; the spacing is the frame's all-wire fit
@@ -271,10 +335,10 @@ def test_real_capture_default_predicts_held_out_2d_better_than_linear(real):
     session's phantom registration error (docs/nwire.md), so it is not asserted.
     """
     config, sequence, default = real
-    kw = dict(fiducials=default.fiducials, cross_validate=5)
-    ours = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference, **kw)
-    linear = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
-                             method="linear", **kw)
+    args = (sequence, config.phantom, config.phantom_to_reference)
+    ours = calibrate_nwire(*args, NWireOptions(cross_validate=5), fiducials=default.fiducials)
+    linear = calibrate_nwire(*args, NWireOptions(method="linear", cross_validate=5),
+                             fiducials=default.fiducials)
     held = ours.cross_validation["reprojection2d_mm"]["rms"]
     assert held < linear.cross_validation["reprojection2d_mm"]["rms"] - 0.03
     # held-out PRE3D within 10 % of linear's (0.600 vs 0.557 mm)
@@ -285,7 +349,10 @@ def test_real_capture_default_predicts_held_out_2d_better_than_linear(real):
 def test_real_capture_linear_matches_plus(real):
     config, sequence, default = real
     res = calibrate_nwire(
-        sequence, config.phantom, config.phantom_to_reference, method="linear",
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        options=NWireOptions(method="linear"),
         fiducials=default.fiducials,
     )
     # PLUS baseline (FreehandCalibration3NWires_fCal2.0): PRE3D 0.4791 +- 0.2266 mm, 2D 6.3 px
@@ -346,8 +413,13 @@ def test_default_truth_error_is_what_the_tracker_noise_allows(phantom):
     sim = simulate_nwire_geometry(phantom, n_frames=120, seed=3, tracker_noise_mm=0.15)
     pts = noisy_points(sim, 0.5, seed=3)
     results = {
-        model: calibrate_nwire(sequence_of(sim), phantom, sim.phantom_to_reference,
-                               fiducials=pts, noise_model=model)
+        model: calibrate_nwire(
+            sequence_of(sim),
+            phantom,
+            sim.phantom_to_reference,
+            fiducials=pts,
+            options=NWireOptions(noise_model=model),
+        )
         for model in (None, "independent")
     }
     default = results[None]

@@ -23,6 +23,7 @@ from uscal.calib.nwire.calibrate import (
     calibrate_nwire,
 )
 from uscal.calib.nwire.metrics import mapped_point_errors
+from uscal.calib.nwire.options import NWireOptions
 from uscal.cli import main
 from uscal.simulate.nwire import perturbed_phantom_to_reference, simulate_nwire_geometry
 from uscal.trackers.io import write_sequence
@@ -52,10 +53,20 @@ def _truth_mm(result, sim) -> float:
 
 def test_auto_keeps_the_uncorrected_fit_when_the_phantom_is_exact(sim, fcal20_definition):
     seq, pts = sequence_of(sim), _points(sim)
-    auto = calibrate_nwire(seq, fcal20_definition, sim.phantom_to_reference, fiducials=pts,
-                           refine_phantom="auto")
-    off = calibrate_nwire(seq, fcal20_definition, sim.phantom_to_reference, fiducials=pts,
-                          refine_phantom="off")
+    auto = calibrate_nwire(
+        seq,
+        fcal20_definition,
+        sim.phantom_to_reference,
+        fiducials=pts,
+        options=NWireOptions(refine_phantom="auto"),
+    )
+    off = calibrate_nwire(
+        seq,
+        fcal20_definition,
+        sim.phantom_to_reference,
+        fiducials=pts,
+        options=NWireOptions(refine_phantom="off"),
+    )
     d = auto.refinement["phantom_correction"]
     assert d["mode"] == "auto" and d["kept"] == "uncorrected", d["reason"]
     # the kept fit is the uncorrected one, bit for bit
@@ -66,17 +77,33 @@ def test_auto_keeps_the_uncorrected_fit_when_the_phantom_is_exact(sim, fcal20_de
     assert gain <= DECISION_MARGIN or 1.0 - (
         on["reprojection2d_rms_mm"] / plain["reprojection2d_rms_mm"]) <= DECISION_MARGIN
     # and it is the accurate one: the correction trades with ImageToProbe
-    always = calibrate_nwire(seq, fcal20_definition, sim.phantom_to_reference, fiducials=pts,
-                             refine_phantom="on")
+    always = calibrate_nwire(
+        seq,
+        fcal20_definition,
+        sim.phantom_to_reference,
+        fiducials=pts,
+        options=NWireOptions(refine_phantom="on"),
+    )
     assert _truth_mm(auto, sim) < 0.06 < _truth_mm(always, sim)
 
 
 def test_auto_keeps_the_correction_when_the_phantom_is_off(sim, fcal20_definition):
     wrong = perturbed_phantom_to_reference(sim, error_mm=STATED_ERROR_MM, seed=3)
     seq, pts = sequence_of(sim), _points(sim)
-    auto = calibrate_nwire(seq, fcal20_definition, wrong, fiducials=pts, refine_phantom="auto",
-                           phantom_to_reference_error_mm=STATED_ERROR_MM)
-    off = calibrate_nwire(seq, fcal20_definition, wrong, fiducials=pts, refine_phantom="off")
+    auto = calibrate_nwire(
+        seq,
+        fcal20_definition,
+        wrong,
+        fiducials=pts,
+        options=NWireOptions(refine_phantom="auto", phantom_to_reference_error_mm=STATED_ERROR_MM),
+    )
+    off = calibrate_nwire(
+        seq,
+        fcal20_definition,
+        wrong,
+        fiducials=pts,
+        options=NWireOptions(refine_phantom="off"),
+    )
     d = auto.refinement["phantom_correction"]
     assert d["kept"] == "corrected", d["reason"]
     on, plain = d["candidates"]["corrected"], d["candidates"]["uncorrected"]
@@ -97,8 +124,16 @@ def test_auto_keeps_the_correction_when_the_phantom_is_off(sim, fcal20_definitio
     assert 0.3 < size < MAX_CORRECTION_RATIO * STATED_ERROR_MM
     assert block["stated_error_mm"] == STATED_ERROR_MM
     # stated 10x smaller, the same correction is not a registration error the config could have
-    strict = calibrate_nwire(seq, fcal20_definition, wrong, fiducials=pts, refine_phantom="auto",
-                             phantom_to_reference_error_mm=size / (MAX_CORRECTION_RATIO + 1))
+    strict = calibrate_nwire(
+        seq,
+        fcal20_definition,
+        wrong,
+        fiducials=pts,
+        options=NWireOptions(
+            refine_phantom="auto",
+            phantom_to_reference_error_mm=size / (MAX_CORRECTION_RATIO + 1),
+        ),
+    )
     d = strict.refinement["phantom_correction"]
     assert d["kept"] == "uncorrected" and "trades with ImageToProbe" in d["reason"]
     np.testing.assert_array_equal(strict.image_to_probe, off.image_to_probe)
@@ -113,9 +148,16 @@ def test_auto_on_the_real_capture_refuses_an_implausible_correction(plus_dir):
 
     config = read_calibration_config(plus_dir / "PlusDeviceSet_fCal_Sim_SpatialCalibration_2.0.xml")
     sequence = read_sequence(plus_dir / "fCal_Test_Calibration_3NWires_fCal2.0.igs.mha")
-    res = calibrate_nwire(sequence, config.phantom, config.phantom_to_reference,
-                          segmentation=config.segmentation, refine_phantom="auto",
-                          phantom_to_reference_error_mm=config.phantom_to_reference_error_mm)
+    res = calibrate_nwire(
+        sequence,
+        config.phantom,
+        config.phantom_to_reference,
+        options=NWireOptions(
+            segmentation=config.segmentation,
+            refine_phantom="auto",
+            phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
+        ),
+    )
     d = res.refinement["phantom_correction"]
     assert d["kept"] == "uncorrected" and "trades with ImageToProbe" in d["reason"]
     on, off = d["candidates"]["corrected"], d["candidates"]["uncorrected"]
@@ -127,13 +169,23 @@ def test_auto_on_the_real_capture_refuses_an_implausible_correction(plus_dir):
 
 def test_nested_cross_validation_decides_in_each_fold(sim, fcal20_definition):
     wrong = perturbed_phantom_to_reference(sim, error_mm=STATED_ERROR_MM, seed=3)
-    res = calibrate_nwire(sequence_of(sim), fcal20_definition, wrong, fiducials=_points(sim),
-                          refine_phantom="auto", cross_validate=3)
+    res = calibrate_nwire(
+        sequence_of(sim),
+        fcal20_definition,
+        wrong,
+        fiducials=_points(sim),
+        options=NWireOptions(refine_phantom="auto", cross_validate=3),
+    )
     cv = res.cross_validation
     assert cv["nested"] is True
     assert [b["phantom_correction"] for b in cv["per_block"]] == ["corrected"] * 3
-    plain = calibrate_nwire(sequence_of(sim), fcal20_definition, wrong, fiducials=_points(sim),
-                            refine_phantom="on", cross_validate=3)
+    plain = calibrate_nwire(
+        sequence_of(sim),
+        fcal20_definition,
+        wrong,
+        fiducials=_points(sim),
+        options=NWireOptions(refine_phantom="on", cross_validate=3),
+    )
     assert "nested" not in plain.cross_validation
 
 
@@ -147,29 +199,52 @@ def test_auto_keeps_the_uncorrected_fit_when_the_correction_is_not_determined(
     args = (sequence_of(still), fcal20_definition, still.phantom_to_reference)
     pts = still.points_px + np.random.default_rng(1).normal(0.0, 0.3, still.points_px.shape)
     with pytest.raises(DegenerateDataError, match="ill-conditioned"):
-        calibrate_nwire(*args, fiducials=pts, refine_phantom="on")
-    auto = calibrate_nwire(*args, fiducials=pts, refine_phantom="auto")
+        calibrate_nwire(*args, fiducials=pts, options=NWireOptions(refine_phantom="on"))
+    auto = calibrate_nwire(*args, fiducials=pts, options=NWireOptions(refine_phantom="auto"))
     d = auto.refinement["phantom_correction"]
     assert d["kept"] == "uncorrected"
     assert "not determined" in d["reason"] and "ill-conditioned" in d["reason"]
     assert "ill-conditioned" in d["candidates"]["corrected"]["refused"]
     first = np.arange(len(pts))[:, None, None] < MIN_DECISION_FRAMES - 1
-    few = calibrate_nwire(*args, fiducials=np.where(first, pts, np.nan), refine_phantom="auto")
+    few = calibrate_nwire(
+        *args,
+        fiducials=np.where(first, pts, np.nan),
+        options=NWireOptions(refine_phantom="auto"),
+    )
     assert "too few to cross-validate" in few.refinement["phantom_correction"]["reason"]
 
 
 def test_modes_and_other_methods(sim, fcal20_definition):
     args = (sequence_of(sim), fcal20_definition, sim.phantom_to_reference)
     with pytest.raises(InputError, match="refine_phantom must be one of auto, on, off"):
-        calibrate_nwire(*args, fiducials=sim.points_px, refine_phantom="maybe")
-    linear = calibrate_nwire(*args, fiducials=sim.points_px, method="linear",
-                             refine_phantom="auto")
+        calibrate_nwire(
+            *args,
+            fiducials=sim.points_px,
+            options=NWireOptions(refine_phantom="maybe"),
+        )
+    linear = calibrate_nwire(
+        *args,
+        fiducials=sim.points_px,
+        options=NWireOptions(method="linear", refine_phantom="auto"),
+    )
     assert linear.refinement is None and linear.to_dict()["refinement"] is None
     with pytest.raises(InputError, match="need the nonlinear method"):
-        calibrate_nwire(*args, fiducials=sim.points_px, method="linear", refine_phantom="on")
+        calibrate_nwire(
+            *args,
+            fiducials=sim.points_px,
+            options=NWireOptions(method="linear", refine_phantom="on"),
+        )
     with pytest.raises(InputError, match="phantom_to_reference_error_mm must be > 0"):
-        calibrate_nwire(*args, fiducials=sim.points_px, phantom_to_reference_error_mm=-1.0)
-    legacy = calibrate_nwire(*args, fiducials=sim.points_px, refine_phantom=True)
+        calibrate_nwire(
+            *args,
+            fiducials=sim.points_px,
+            options=NWireOptions(phantom_to_reference_error_mm=-1.0),
+        )
+    legacy = calibrate_nwire(
+        *args,
+        fiducials=sim.points_px,
+        options=NWireOptions(refine_phantom=True),
+    )
     assert legacy.refinement["phantom_correction"]["mode"] == "on"
 
 

@@ -15,6 +15,7 @@ from uscal.calib.nwire.config import (
 )
 from uscal.calib.nwire.detection import FrameFiducials, detect_fiducials
 from uscal.calib.nwire.dots_io import read_plus_segmentation_baseline
+from uscal.calib.nwire.options import NWireOptions
 from uscal.calib.nwire.plus_export import write_plus_config
 from uscal.calib.nwire.report import write_report
 from uscal.calib.nwire.result_io import CalibrationChain, read_calibration_json
@@ -27,6 +28,7 @@ __all__ = [
     "CaptureDetection",
     "FrameFiducials",
     "NWireCalibration",
+    "NWireOptions",
     "NWireUncertainty",
     "SegmentationParameters",
     "calibrate_nwire",

@@ -78,6 +78,15 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import DegenerateDataError, InputError
+from uscal.calib._motion import count_motion_reversals
+from uscal.calib.nwire._model import (
+    LAG_STEP_S,
+    _condition,
+    _frame_rms,
+    _huber_levenberg_marquardt,
+    _Model,
+    _whitener,
+)
 from uscal.calib.nwire._noise import (
     NOISE_MODELS,
     POSE_COLUMNS,
@@ -88,15 +97,17 @@ from uscal.calib.nwire._noise import (
 from uscal.calib.nwire._noise import frame_whiten as _whiten
 from uscal.calib.nwire._noise import pose_whitener as _pose_whitener
 from uscal.calib.nwire.closed_form import complete_image_to_probe
-from uscal.trackers.se3 import invert
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
+    "LAG_STEP_S",
     "MAX_CONDITION",
     "NOISE_MODELS",
     "FrameNoise",
+    "LagTrack",
     "NonlinearSolution",
+    "RefineOptions",
     "count_motion_reversals",
     "frame_noise_components",
     "pose_noise_components",
@@ -111,31 +122,6 @@ MAX_CONDITION = 1e7
 
 NARROW_LAG_S = 0.05
 """Half-width of the second lag search, around the first estimate (end frames come back)."""
-
-LAG_STEP_S = 1e-3
-"""Time step of the central difference of the interpolated pose (lag derivative)."""
-
-
-def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """[v]x for (..., 3) vectors: (..., 3, 3)."""
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
-def _left_jacobian(w: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Left Jacobian of SO(3): exp([w + dw]x) = exp([J_l(w) dw]x) exp([w]x) to first order."""
-    theta = float(np.linalg.norm(w))
-    k = _skew(w)
-    if theta < 1e-8:
-        return np.eye(3) + 0.5 * k
-    return (
-        np.eye(3)
-        + (1.0 - np.cos(theta)) / theta**2 * k
-        + (theta - np.sin(theta)) / theta**3 * (k @ k)
-    )
 
 
 def split_image_to_probe(
@@ -154,47 +140,6 @@ def split_image_to_probe(
     if np.linalg.det(u @ vt) < 0:
         u[:, 2] *= -1
     return u @ vt, m[:3, 3].copy(), np.array([sx, sy])
-
-
-def count_motion_reversals(
-    positions_mm: ArrayLike, *, min_swing_mm: float = 2.0
-) -> tuple[int, float]:
-    """Reversals of motion along the principal axis of a trajectory.
-
-    Parameters
-    ----------
-    positions_mm : (N, 3) array_like of float, mm
-        Probe positions (translation of ProbeToReference) in time order.
-    min_swing_mm : float
-        A reversal counts only once the position has come back this far from
-        the running extreme (hysteresis against tracker noise).
-
-    Returns
-    -------
-    (reversals, range_mm) : number of reversals and peak-to-peak range along
-    the principal (first PCA) axis.
-    """
-    p = np.asarray(positions_mm, dtype=np.float64)
-    if len(p) < 3:
-        return 0, 0.0
-    centred = p - p.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    x = centred @ vt[0]
-    reversals, direction, extreme = 0, 0, x[0]
-    for value in x[1:]:
-        if direction == 0:
-            if abs(value - x[0]) > min_swing_mm:
-                direction, extreme = (1 if value > x[0] else -1), value
-        elif direction > 0:
-            if value > extreme:
-                extreme = value
-            elif extreme - value > min_swing_mm:
-                reversals, direction, extreme = reversals + 1, -1, value
-        elif value < extreme:
-            extreme = value
-        elif value - extreme > min_swing_mm:
-            reversals, direction, extreme = reversals + 1, 1, value
-    return reversals, float(x.max() - x.min())
 
 
 def smooth_pose_track(
@@ -325,232 +270,6 @@ class NonlinearSolution:
     noise: FrameNoise | None = None
 
 
-class _Model:
-    """Residuals and exact Jacobian of the all-wire in-plane cost (see module notes)."""
-
-    def __init__(
-        self,
-        points_px: NDArray[np.float64],
-        probe_to_reference: NDArray[np.float64],
-        phantom_to_reference: NDArray[np.float64],
-        origins_mm: NDArray[np.float64],
-        directions: NDArray[np.float64],
-        *,
-        isotropic: bool,
-        refine_phantom: bool,
-        pose_at_lag: Callable[[float], NDArray[np.float64]] | None,
-    ) -> None:
-        self.points = points_px
-        self.probe_to_reference = probe_to_reference
-        self.phantom_to_reference = phantom_to_reference
-        self.origins, self.directions = origins_mm, directions
-        self.isotropic, self.refine_phantom = isotropic, refine_phantom
-        self.pose_at_lag = pose_at_lag
-        names = ["rot_x_rad", "rot_y_rad", "rot_z_rad", "tx_mm", "ty_mm", "tz_mm"]
-        names += ["s_mm_per_px"] if isotropic else ["sx_mm_per_px", "sy_mm_per_px"]
-        if refine_phantom:
-            names += ["phantom_rot_x_rad", "phantom_rot_y_rad", "phantom_rot_z_rad"]
-            names += ["phantom_tx_mm", "phantom_ty_mm", "phantom_tz_mm"]
-        if pose_at_lag is not None:
-            names += ["tracker_lag_s"]
-        self.names = tuple(names)
-        self.set_frames(np.ones(len(points_px), dtype=bool))
-
-    def set_frames(self, used: NDArray[np.bool_]) -> None:
-        ok = used[:, None] & np.all(np.isfinite(self.points), axis=2)
-        self.obs_frame, self.obs_wire = np.nonzero(ok)
-        self.obs_uv = self.points[self.obs_frame, self.obs_wire]
-
-    # parameter vector layout ------------------------------------------------
-    def unpack(self, x: NDArray[np.float64], r0: NDArray[np.float64]):
-        i = 0
-        w = x[i : i + 3]
-        i += 3
-        t = x[i : i + 3]
-        i += 3
-        if self.isotropic:
-            sx = sy = x[i]
-            i += 1
-        else:
-            sx, sy = x[i], x[i + 1]
-            i += 2
-        phi = rho = None
-        if self.refine_phantom:
-            phi, rho = x[i : i + 3], x[i + 3 : i + 6]
-            i += 6
-        lag = x[i] if self.pose_at_lag is not None else 0.0
-        rot = Rotation.from_rotvec(w).as_matrix() @ r0
-        return w, rot, t, sx, sy, phi, rho, lag
-
-    def _phantom_to_probe(self, lag: float) -> NDArray[np.float64]:
-        p2r = self.probe_to_reference if self.pose_at_lag is None else self.pose_at_lag(lag)
-        return invert(p2r) @ self.phantom_to_reference
-
-    def evaluate(self, x, r0, *, jacobian: bool, fixed_lag_s: float = 0.0):
-        w, rot, t, sx, sy, phi, rho, lag = self.unpack(x, r0)
-        if self.pose_at_lag is None:
-            lag = fixed_lag_s
-        g = self._phantom_to_probe(lag)[self.obs_frame]  # (M, 4, 4)
-        a = self.origins[self.obs_wire]
-        d = self.directions[self.obs_wire]
-        if phi is not None:
-            rc = Rotation.from_rotvec(phi).as_matrix()
-            a = a @ rc.T + rho
-            d = d @ rc.T
-        g_rot = g[:, :3, :3]
-        a_p = np.einsum("mij,mj->mi", g_rot, a) + g[:, :3, 3]
-        d_p = np.einsum("mij,mj->mi", g_rot, d)
-        a_i = np.einsum("mi,ij->mj", a_p - t, rot)  # R^T (a_p - t), row form
-        d_i = np.einsum("mi,ij->mj", d_p, rot)
-        s = -a_i[:, 2] / d_i[:, 2]
-        q = a_i + s[:, None] * d_i
-        u, v = self.obs_uv[:, 0], self.obs_uv[:, 1]
-        res = np.empty((len(u), 2))
-        res[:, 0] = q[:, 0] - sx * u
-        res[:, 1] = q[:, 1] - sy * v
-        if not jacobian:
-            return res.reshape(-1)
-        m = len(u)
-        n_par = len(self.names)
-        jac = np.zeros((m, 2, n_par))
-        # Pi_xy: rows x, y of I - d' e_z^T / d'_z   (M, 2, 3)
-        pi = np.zeros((m, 2, 3))
-        pi[:, 0, 0] = pi[:, 1, 1] = 1.0
-        pi[:, 0, 2] = -d_i[:, 0] / d_i[:, 2]
-        pi[:, 1, 2] = -d_i[:, 1] / d_i[:, 2]
-        pi_rt = pi @ rot.T  # Pi R^T, (M, 2, 3)
-        y = a_p + s[:, None] * d_p - t  # x_p(s*) - t, Probe frame
-        jl = _left_jacobian(w)
-        jac[:, :, 0:3] = np.einsum("mab,mbc->mac", pi_rt, _skew(y)) @ jl
-        jac[:, :, 3:6] = -pi_rt
-        i = 6
-        if self.isotropic:
-            jac[:, 0, i], jac[:, 1, i] = -u, -v
-            i += 1
-        else:
-            jac[:, 0, i] = -u
-            jac[:, 1, i + 1] = -v
-            i += 2
-        if phi is not None:
-            x_rot = a + s[:, None] * d - rho  # exp([phi]x) X at the crossing
-            pi_rt_g = np.einsum("mab,mbc->mac", pi_rt, g_rot)
-            jac[:, :, i : i + 3] = -np.einsum(
-                "mab,mbc->mac", pi_rt_g, _skew(x_rot)
-            ) @ _left_jacobian(phi)
-            jac[:, :, i + 3 : i + 6] = pi_rt_g
-            i += 6
-        if self.pose_at_lag is not None:
-            g_plus = self._phantom_to_probe(lag + LAG_STEP_S)[self.obs_frame]
-            g_minus = self._phantom_to_probe(lag - LAG_STEP_S)[self.obs_frame]
-            dg = (g_plus - g_minus) / (2.0 * LAG_STEP_S)
-            x_c = a + s[:, None] * d
-            dx_p = np.einsum("mij,mj->mi", dg[:, :3, :3], x_c) + dg[:, :3, 3]
-            jac[:, :, i] = np.einsum("mab,mb->ma", pi_rt, dx_p)
-        return res.reshape(-1), jac.reshape(2 * m, n_par)
-
-
-@dataclass(frozen=True, slots=True)
-class _LMResult:
-    x: NDArray[np.float64]
-    cost: float
-    iterations: int
-
-
-def _huber(res: NDArray[np.float64], c: float) -> tuple[float, NDArray[np.float64]]:
-    """Huber cost ``sum rho(r)`` and IRLS weights ``rho'(r) / r`` of residuals."""
-    a = np.abs(res)
-    inner = a <= c
-    cost = float(np.sum(np.where(inner, 0.5 * res**2, c * a - 0.5 * c * c)))
-    return cost, np.where(inner, 1.0, c / np.maximum(a, 1e-300))
-
-
-def _huber_levenberg_marquardt(
-    fun_jac: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]],
-    x0: NDArray[np.float64],
-    lower: NDArray[np.float64],
-    upper: NDArray[np.float64],
-    *,
-    f_scale: float,
-    max_iterations: int = 100,
-    tol: float = 1e-12,
-) -> _LMResult:
-    """Minimise the Huber cost of ``fun_jac``'s residuals (Levenberg-Marquardt, IRLS).
-
-    Each step solves the Marquardt-damped, Huber-reweighted normal equations
-    ``(J^T W J + lambda diag(J^T W J)) dx = -J^T W r`` (iteratively reweighted
-    least squares: W = rho'(r)/r; Holland & Welsch 1977), projects onto the
-    bounds, and is accepted when the Huber cost decreases. The problem has at
-    most 15 parameters, so the normal equations are formed with ``einsum``
-    (no multithreaded BLAS, whose start-up dominates at this size and stalls
-    on a loaded machine).
-
-    References
-    ----------
-    Marquardt D. W., SIAM J. Appl. Math. 11(2):431-441, 1963. doi:10.1137/0111030
-    Holland P. W., Welsch R. E., Commun. Stat. 6(9):813-827, 1977. doi:10.1080/03610927708827533
-    """
-    x = np.clip(x0, lower, upper)
-    res, jac = fun_jac(x)
-    cost, w = _huber(res, f_scale)
-    damping = 1e-3
-    it = 0
-    while it < max_iterations:
-        it += 1
-        normal = np.einsum("mi,m,mj->ij", jac, w, jac)
-        grad = np.einsum("mi,m,m->i", jac, w, res)
-        diag = np.maximum(np.diag(normal), 1e-30)
-        improved = False
-        while damping < 1e12:
-            step = np.linalg.solve(normal + damping * np.diag(diag), -grad)
-            x_new = np.clip(x + step, lower, upper)
-            res_new, jac_new = fun_jac(x_new)
-            cost_new, w_new = _huber(res_new, f_scale)
-            if cost_new <= cost:
-                improved = True
-                break
-            damping *= 4.0
-        if not improved:
-            break
-        small_step = np.all(np.abs(x_new - x) <= tol * (np.abs(x) + tol))
-        small_gain = cost - cost_new <= tol * max(cost, 1e-300)
-        x, res, jac, w = x_new, res_new, jac_new, w_new
-        cost = cost_new
-        damping = max(damping / 3.0, 1e-12)
-        if small_step or small_gain:
-            break
-    return _LMResult(x=x, cost=cost, iterations=it)
-
-
-def _condition(jac: NDArray[np.float64]) -> float:
-    """Condition number of the column-normalised Jacobian (from its normal matrix)."""
-    norms = np.sqrt(np.einsum("mi,mi->i", jac, jac))
-    if np.any(norms == 0):
-        return float("inf")
-    normal = np.einsum("mi,mj->ij", jac, jac) / np.outer(norms, norms)
-    eig = np.linalg.eigvalsh(normal)
-    return float(np.sqrt(eig[-1] / eig[0])) if eig[0] > 0 else float("inf")
-
-
-def _frame_rms(res: NDArray[np.float64], frames: NDArray[np.int64], n: int) -> NDArray[np.float64]:
-    sq = res.reshape(-1, 2) ** 2
-    total = np.bincount(frames, weights=sq.sum(axis=1), minlength=n)
-    count = np.bincount(frames, minlength=n)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.sqrt(total / count)
-
-
-def _whitener(
-    model: _Model, x: NDArray[np.float64], r0: NDArray[np.float64], lag: float, noise: FrameNoise
-) -> Callable[..., tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
-    """The whitening of ``model``'s current frames under ``noise`` (fixed for one round)."""
-    frames = model.obs_frame.copy()
-    n_frames = len(model.points)
-    if noise.pose_cov_mm2 is None:
-        return lambda r, j=None: _whiten(r, j, frames, n_frames, noise)
-    _, jac = model.evaluate(x, r0, jacobian=True, fixed_lag_s=lag)
-    return _pose_whitener(jac[:, POSE_COLUMNS[noise.model]], frames, noise)
-
-
 def solution_whitener(
     solution: NonlinearSolution,
 ) -> Callable[[NDArray[np.float64]], NDArray[np.float64]] | None:
@@ -596,55 +315,21 @@ def solution_whitener(
     return apply_pose
 
 
-def refine_nonlinear(
-    points_px: ArrayLike,
-    probe_to_reference: ArrayLike,
-    phantom_to_reference: ArrayLike,
-    origins_mm: ArrayLike,
-    directions: ArrayLike,
-    initial_image_to_probe: ArrayLike,
-    *,
-    isotropic: bool = False,
-    refine_phantom: bool = False,
-    estimate_lag: bool = False,
-    timestamps_s: ArrayLike | None = None,
-    pose_track: tuple[ArrayLike, ArrayLike, ArrayLike] | None = None,
-    tracker_lag_s: float = 0.0,
-    max_lag_s: float = 0.5,
-    robust_scale_mm: float | None = None,
-    noise_model: str = "independent",
-    n_sigma: float = 3.0,
-    max_rounds: int = 6,
-    max_condition: float = MAX_CONDITION,
-    method_name: str = "nonlinear",
-) -> NonlinearSolution:
-    """Refine ImageToProbe by minimising the in-plane reprojection of every wire.
+@dataclass(frozen=True, slots=True)
+class RefineOptions:
+    """How :func:`refine_nonlinear` refines ImageToProbe (checked on construction).
 
-    Parameters
+    Attributes
     ----------
-    points_px : (F, W, 2) array_like of float, px
-        Segmented dots per frame in the phantom's wire order; NaN rows for
-        missing dots (those residuals are left out).
-    probe_to_reference : (F, 4, 4) array_like of float
-        ProbeToReference per frame (at image time; used when not estimating the lag).
-    phantom_to_reference : (4, 4) array_like of float
-        PhantomToReference (from the config).
-    origins_mm, directions : (W, 3) array_like of float, Phantom frame
-        Wire lines (:func:`uscal.calib.nwire.middle_wire.wire_lines`).
-    initial_image_to_probe : (4, 4) array_like of float
-        Seed (e.g. the affine or Besl fit); orthogonalised.
     isotropic : bool
         One spacing for both image axes.
     refine_phantom : bool
         Also estimate a rigid correction of PhantomToReference (6 parameters).
     estimate_lag : bool
-        Also estimate the tracker lag; needs ``timestamps_s`` and ``pose_track``.
-    timestamps_s : (F,) array_like of float, s
-        Image times of the frames (``estimate_lag``, or a fixed ``tracker_lag_s``).
-    pose_track : (times_s (T,), ProbeToReference (T, 4, 4), valid (T,)), optional
-        The tracker poses to interpolate at ``t_f + lag``.
+        Also estimate the tracker lag; needs the ``lag_track`` of :func:`refine_nonlinear`.
     tracker_lag_s : float
-        Fixed lag (``estimate_lag=False``) or the starting value, s.
+        Fixed lag (``estimate_lag=False``, applied when a ``lag_track`` is given) or
+        the starting value, s.
     max_lag_s : float
         Bound on the estimated lag, s; frames whose pose cannot be
         interpolated over the whole range ``lag +- max_lag_s`` are left out.
@@ -677,6 +362,105 @@ def refine_nonlinear(
         Refuse when the column-normalised Jacobian's condition number exceeds it.
     method_name : str
         Name used in messages.
+    """
+
+    isotropic: bool = False
+    refine_phantom: bool = False
+    estimate_lag: bool = False
+    tracker_lag_s: float = 0.0
+    max_lag_s: float = 0.5
+    robust_scale_mm: float | None = None
+    noise_model: str = "independent"
+    n_sigma: float = 3.0
+    max_rounds: int = 6
+    max_condition: float = MAX_CONDITION
+    method_name: str = "nonlinear"
+
+    def __post_init__(self) -> None:
+        if self.noise_model not in NOISE_MODELS:
+            raise InputError(
+                f"noise_model must be one of {', '.join(NOISE_MODELS)}, got {self.noise_model!r}"
+            )
+        object.__setattr__(self, "tracker_lag_s", float(self.tracker_lag_s))
+
+
+@dataclass(frozen=True, slots=True)
+class LagTrack:
+    """The frames' image times and the tracker poses to interpolate at image time + lag.
+
+    Attributes
+    ----------
+    timestamps_s : (F,) array_like of float, s
+        Image times of the frames given to :func:`refine_nonlinear`.
+    pose_track : (times_s (T,), ProbeToReference (T, 4, 4), valid (T,))
+        The tracker poses (e.g. :func:`smooth_pose_track` of the capture's).
+    """
+
+    timestamps_s: ArrayLike
+    pose_track: tuple[ArrayLike, ArrayLike, ArrayLike]
+
+
+@dataclass(frozen=True, slots=True)
+class _Data:
+    """The refinement's inputs as arrays: dots (F, W, 2), poses, wire lines (Phantom frame)."""
+
+    points_px: NDArray[np.float64]
+    probe_to_reference: NDArray[np.float64]
+    phantom_to_reference: NDArray[np.float64]
+    origins_mm: NDArray[np.float64]
+    directions: NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class _Rounds:
+    """State after the solve / outlier-exclusion rounds."""
+
+    x: NDArray[np.float64]  # parameters, rotation re-centred on r0 (x[:3] = 0)
+    r0: NDArray[np.float64]
+    used: NDArray[np.bool_]
+    noise: FrameNoise | None
+    frame_rms_mm: NDArray[np.float64]
+    rounds: int
+    cost: float
+
+
+def refine_nonlinear(
+    points_px: ArrayLike,
+    probe_to_reference: ArrayLike,
+    phantom_to_reference: ArrayLike,
+    origins_mm: ArrayLike,
+    directions: ArrayLike,
+    initial_image_to_probe: ArrayLike,
+    options: RefineOptions | None = None,
+    *,
+    lag_track: LagTrack | None = None,
+) -> NonlinearSolution:
+    """Refine ImageToProbe by minimising the in-plane reprojection of every wire.
+
+    A short pipeline (see the module notes for the model): the poses at image
+    time + lag, the parameter seed, the conditioning check, the Huber / GLS solve
+    and outlier-exclusion rounds, and with ``estimate_lag`` a second, narrow lag
+    search around the first estimate.
+
+    Parameters
+    ----------
+    points_px : (F, W, 2) array_like of float, px
+        Segmented dots per frame in the phantom's wire order; NaN rows for
+        missing dots (those residuals are left out).
+    probe_to_reference : (F, 4, 4) array_like of float
+        ProbeToReference per frame (at image time; used when not estimating the lag).
+    phantom_to_reference : (4, 4) array_like of float
+        PhantomToReference (from the config).
+    origins_mm, directions : (W, 3) array_like of float, Phantom frame
+        Wire lines (:func:`uscal.calib.nwire.middle_wire.wire_lines`).
+    initial_image_to_probe : (4, 4) array_like of float
+        Seed (e.g. the affine or Besl fit); orthogonalised.
+    options : RefineOptions, optional
+        Spacing model, phantom correction, lag, noise model and outlier rule
+        (default ``RefineOptions()``: plain robust least squares).
+    lag_track : LagTrack, optional
+        The frames' times and the tracker poses, for ``estimate_lag`` or a
+        fixed non-zero ``tracker_lag_s``.
 
     Returns
     -------
@@ -685,169 +469,297 @@ def refine_nonlinear(
     Raises
     ------
     InputError
-        Inconsistent shapes, or ``estimate_lag`` without timestamps and poses.
+        Inconsistent shapes, or ``estimate_lag`` without a ``lag_track``.
     DegenerateDataError
         No frame with enough dots, an ill-conditioned problem (with the condition
         number and the weakest parameter), or a sweep whose velocity never
         reverses when estimating the lag.
     """
-    if noise_model not in NOISE_MODELS:
-        raise InputError(
-            f"noise_model must be one of {', '.join(NOISE_MODELS)}, got {noise_model!r}"
-        )
+    opts = RefineOptions() if options is None else options
+    data = _as_data(points_px, probe_to_reference, phantom_to_reference, origins_mm, directions)
+    p2r, candidate, pose_at_lag = _lag_poses(data, opts, lag_track)
+    model = _Model(
+        data.points_px,
+        p2r,
+        data.phantom_to_reference,
+        data.origins_mm,
+        data.directions,
+        isotropic=opts.isotropic,
+        refine_phantom=opts.refine_phantom,
+        pose_at_lag=pose_at_lag,
+    )
+    enough = np.count_nonzero(np.isfinite(data.points_px).all(axis=2), axis=1) >= 3
+    used = candidate & enough
+    if not used.any():
+        raise DegenerateDataError(f"{opts.method_name} calibration: no frame with 3 or more dots")
+    x, r0, bounds = _initial_parameters(initial_image_to_probe, opts)
+    _check_conditioning(model, x, r0, used, opts)
+    state = _solve_rounds(model, x, r0, used, candidate & enough, bounds, opts)
+    if opts.estimate_lag and opts.max_lag_s > NARROW_LAG_S:
+        return _narrow_lag_search(model, state, data, opts, lag_track)
+    return _solution(model, state, candidate & enough, data.phantom_to_reference, opts)
+
+
+def _as_data(
+    points_px: ArrayLike,
+    probe_to_reference: ArrayLike,
+    phantom_to_reference: ArrayLike,
+    origins_mm: ArrayLike,
+    directions: ArrayLike,
+) -> _Data:
+    """The inputs as float arrays, their shapes checked."""
     pts = np.asarray(points_px, dtype=np.float64)
     p2r = np.asarray(probe_to_reference, dtype=np.float64)
-    ph2r = np.asarray(phantom_to_reference, dtype=np.float64)
     a = np.asarray(origins_mm, dtype=np.float64)
-    d = np.asarray(directions, dtype=np.float64)
     if pts.ndim != 3 or pts.shape[2] != 2 or pts.shape[1] != len(a):
         raise InputError(f"points_px must have shape (F, {len(a)}, 2), got {pts.shape}")
     if p2r.shape != (len(pts), 4, 4):
         raise InputError(f"probe_to_reference must have shape ({len(pts)}, 4, 4), got {p2r.shape}")
-    n_frames = len(pts)
+    ph2r = np.asarray(phantom_to_reference, dtype=np.float64)
+    return _Data(pts, p2r, ph2r, a, np.asarray(directions, dtype=np.float64))
+
+
+def _lag_poses(
+    data: _Data, opts: RefineOptions, lag_track: LagTrack | None
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], Callable[[float], NDArray[np.float64]] | None]:
+    """Poses at image time + a fixed lag, the frames with a pose over the lag range, and
+    the pose function of an estimated lag (None when the lag is not estimated)."""
+    p2r = data.probe_to_reference
+    n_frames = len(data.points_px)
     candidate = np.ones(n_frames, dtype=bool)
-    pose_at_lag = None
-    fixed_lag_s = float(tracker_lag_s)
-    if estimate_lag or (fixed_lag_s != 0.0 and pose_track is not None):
-        from uscal.trackers.interpolate import interpolate_poses
+    fixed_lag_s = opts.tracker_lag_s
+    if not (opts.estimate_lag or (fixed_lag_s != 0.0 and lag_track is not None)):
+        return p2r, candidate, None
+    from uscal.trackers.interpolate import interpolate_poses
 
-        if timestamps_s is None or pose_track is None:
-            raise InputError("a tracker lag needs timestamps_s and pose_track")
-        times = np.asarray(timestamps_s, dtype=np.float64)
-        track_t, track_p, track_v = (np.asarray(x) for x in pose_track)
-        if times.shape != (n_frames,):
-            raise InputError(f"timestamps_s must have shape ({n_frames},), got {times.shape}")
-        if estimate_lag:
-            reversals, swing = count_motion_reversals(track_p[track_v, :3, 3])
-            if reversals == 0:
-                raise DegenerateDataError(
-                    f"--estimate-lag: the sweep's velocity never reverses along its "
-                    f"principal axis (range {swing:.1f} mm): lag and translation are "
-                    f"indistinguishable; record a sweep that moves back and forth"
-                )
-            lo, hi = fixed_lag_s - max_lag_s, fixed_lag_s + max_lag_s
-        else:
-            lo = hi = fixed_lag_s
-        for lag in (lo, hi, fixed_lag_s):
-            _, ok = interpolate_poses(track_t, track_p, track_v, times, lag_s=lag)
-            candidate &= ok
+    if lag_track is None:
+        raise InputError("a tracker lag needs timestamps_s and pose_track")
+    times = np.asarray(lag_track.timestamps_s, dtype=np.float64)
+    track_t, track_p, track_v = (np.asarray(x) for x in lag_track.pose_track)
+    if times.shape != (n_frames,):
+        raise InputError(f"timestamps_s must have shape ({n_frames},), got {times.shape}")
+    lo = hi = fixed_lag_s
+    if opts.estimate_lag:
+        reversals, swing = count_motion_reversals(track_p[track_v, :3, 3], first_move="start")
+        if reversals == 0:
+            raise DegenerateDataError(
+                f"--estimate-lag: the sweep's velocity never reverses along its "
+                f"principal axis (range {swing:.1f} mm): lag and translation are "
+                f"indistinguishable; record a sweep that moves back and forth"
+            )
+        lo, hi = fixed_lag_s - opts.max_lag_s, fixed_lag_s + opts.max_lag_s
+    for lag in (lo, hi, fixed_lag_s):
+        _, ok = interpolate_poses(track_t, track_p, track_v, times, lag_s=lag)
+        candidate &= ok
 
-        def pose_at(lag: float, _t=times, _c=candidate) -> NDArray[np.float64]:
-            poses, _ = interpolate_poses(track_t, track_p, track_v, _t, lag_s=lag)
-            out = p2r.copy()
-            out[_c] = poses[_c]
-            return out
+    def pose_at(lag: float, _t=times, _c=candidate) -> NDArray[np.float64]:
+        poses, _ = interpolate_poses(track_t, track_p, track_v, _t, lag_s=lag)
+        out = p2r.copy()
+        out[_c] = poses[_c]
+        return out
 
-        if estimate_lag:
-            pose_at_lag = pose_at
-        else:
-            p2r = pose_at(fixed_lag_s)
-    model = _Model(
-        pts,
-        p2r,
-        ph2r,
-        a,
-        d,
-        isotropic=isotropic,
-        refine_phantom=refine_phantom,
-        pose_at_lag=pose_at_lag,
-    )
-    enough = np.count_nonzero(np.isfinite(pts).all(axis=2), axis=1) >= 3
-    used = candidate & enough
-    if not used.any():
-        raise DegenerateDataError(f"{method_name} calibration: no frame with 3 or more dots")
+    if opts.estimate_lag:
+        return p2r, candidate, pose_at
+    return pose_at(fixed_lag_s), candidate, None
+
+
+def _initial_parameters(
+    initial_image_to_probe: ArrayLike, opts: RefineOptions
+) -> tuple[
+    NDArray[np.float64],
+    NDArray[np.float64],
+    tuple[NDArray[np.float64], NDArray[np.float64]],
+]:
+    """Seed parameter vector, seed rotation (x[:3] perturbs it) and the bounds (lag only)."""
     r0, t0, s0 = split_image_to_probe(initial_image_to_probe)
-    x = np.concatenate([np.zeros(3), t0, [s0.mean()] if isotropic else s0])
-    if refine_phantom:
+    x = np.concatenate([np.zeros(3), t0, [s0.mean()] if opts.isotropic else s0])
+    if opts.refine_phantom:
         x = np.concatenate([x, np.zeros(6)])
-    if estimate_lag:
-        x = np.concatenate([x, [fixed_lag_s]])
+    if opts.estimate_lag:
+        x = np.concatenate([x, [opts.tracker_lag_s]])
     lower = np.full(len(x), -np.inf)
     upper = np.full(len(x), np.inf)
-    if estimate_lag:
-        lower[-1], upper[-1] = fixed_lag_s - max_lag_s, fixed_lag_s + max_lag_s
+    if opts.estimate_lag:
+        lower[-1] = opts.tracker_lag_s - opts.max_lag_s
+        upper[-1] = opts.tracker_lag_s + opts.max_lag_s
+    return x, r0, (lower, upper)
 
+
+def _check_conditioning(
+    model: _Model,
+    x: NDArray[np.float64],
+    r0: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    opts: RefineOptions,
+) -> None:
+    """DegenerateDataError when the frames do not determine the parameters (DESIGN.md step 6)."""
     model.set_frames(used)
-    _, jac0 = model.evaluate(x, r0, jacobian=True, fixed_lag_s=fixed_lag_s)
+    _, jac0 = model.evaluate(x, r0, jacobian=True, fixed_lag_s=opts.tracker_lag_s)
+    name = opts.method_name
     if 2 * len(model.obs_frame) < len(x):
         raise DegenerateDataError(
-            f"{method_name} calibration: {2 * len(model.obs_frame)} equations for "
-            f"{len(x)} parameters"
+            f"{name} calibration: {2 * len(model.obs_frame)} equations for {len(x)} parameters"
         )
     cond = _condition(jac0)
-    if not cond <= max_condition:
-        norms = np.linalg.norm(jac0, axis=0)
-        _, sv, vt = np.linalg.svd(jac0 / np.where(norms > 0, norms, 1.0), full_matrices=False)
-        weakest = model.names[int(np.argmax(np.abs(vt[-1])))]
-        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")  # precise, for the message
-        wanted = ["rotation, translation and pixel spacing"]
-        if refine_phantom:
-            wanted.append("the PhantomToReference correction")
-        if estimate_lag:
-            wanted.append("the tracker lag")
-        raise DegenerateDataError(
-            f"{method_name} calibration is ill-conditioned (condition number {cond:.3g} > "
-            f"{max_condition:.3g}, weakest parameter {weakest}): the frames do not determine "
-            f"{' and '.join(wanted)}; record more varied probe positions and rotations"
-        )
+    if cond <= opts.max_condition:
+        return
+    norms = np.linalg.norm(jac0, axis=0)
+    _, sv, vt = np.linalg.svd(jac0 / np.where(norms > 0, norms, 1.0), full_matrices=False)
+    weakest = model.names[int(np.argmax(np.abs(vt[-1])))]
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")  # precise, for the message
+    wanted = ["rotation, translation and pixel spacing"]
+    if opts.refine_phantom:
+        wanted.append("the PhantomToReference correction")
+    if opts.estimate_lag:
+        wanted.append("the tracker lag")
+    raise DegenerateDataError(
+        f"{name} calibration is ill-conditioned (condition number {cond:.3g} > "
+        f"{opts.max_condition:.3g}, weakest parameter {weakest}): the frames do not determine "
+        f"{' and '.join(wanted)}; record more varied probe positions and rotations"
+    )
 
-    scale = 1.0 if robust_scale_mm is None else float(robust_scale_mm)
+
+def _noise_round(
+    model: _Model,
+    x: NDArray[np.float64],
+    r0: NDArray[np.float64],
+    opts: RefineOptions,
+) -> tuple[FrameNoise, NDArray[np.float64]]:
+    """Variance components of the GLS noise model at ``x``, and their sizes (to compare)."""
+    res_u, jac_u = model.evaluate(x, r0, jacobian=True, fixed_lag_s=opts.tracker_lag_s)
+    if opts.noise_model == "frame":
+        noise = frame_noise_components(res_u, model.obs_frame, len(model.points))
+        return noise, np.concatenate([noise.common_var_mm2, noise.rest_var_mm2])
+    noise = pose_noise_components(
+        res_u,
+        jac_u[:, POSE_COLUMNS[opts.noise_model]],
+        model.obs_frame,
+        model=opts.noise_model,
+    )
+    assert noise.pose_cov_mm2 is not None
+    return noise, np.concatenate([noise.pose_cov_mm2.ravel(), noise.rest_var_mm2])
+
+
+def _frame_outliers(
+    model: _Model,
+    x: NDArray[np.float64],
+    r0: NDArray[np.float64],
+    noise: FrameNoise | None,
+    used: NDArray[np.bool_],
+    opts: RefineOptions,
+) -> tuple[NDArray[np.float64], float, float | None]:
+    """Per-frame RMS (whitened under ``noise``), outlier threshold and adaptive Huber scale.
+
+    ``model`` must be set to every usable frame; the threshold is
+    ``median + n_sigma * 1.4826 * MAD`` over the frames in use.
+    """
+    lag = opts.tracker_lag_s
+    res_all = model.evaluate(x, r0, jacobian=False, fixed_lag_s=lag)
+    if noise is not None:
+        res_all = _whitener(model, x, r0, lag, noise)(res_all)[0]
+    frame_rms = _frame_rms(res_all, model.obs_frame, len(model.points))
+    in_use = frame_rms[used]
+    med = float(np.median(in_use))
+    mad = 1.4826 * float(np.median(np.abs(in_use - med)))
+    scale = None
+    if opts.robust_scale_mm is None:
+        res_used = res_all.reshape(-1, 2)[used[model.obs_frame]].reshape(-1)
+        scale = max(2.5 * 1.4826 * float(np.median(np.abs(res_used))), 1e-3)
+    return frame_rms, med + opts.n_sigma * max(mad, 1e-6), scale
+
+
+def _solve_rounds(
+    model: _Model,
+    x: NDArray[np.float64],
+    r0: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    usable: NDArray[np.bool_],
+    bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
+    opts: RefineOptions,
+) -> _Rounds:
+    """Solve, re-estimate the noise model and exclude outlier frames until both settle."""
+    lag = opts.tracker_lag_s
+    scale = 1.0 if opts.robust_scale_mm is None else float(opts.robust_scale_mm)
     noise: FrameNoise | None = None
     sizes = np.zeros(0)
     rounds, result = 0, None
-    while rounds < max_rounds:
+    while rounds < opts.max_rounds:
         rounds += 1
         model.set_frames(used)
-        whitener = None if noise is None else _whitener(model, x, r0, fixed_lag_s, noise)
+        whitener = None if noise is None else _whitener(model, x, r0, lag, noise)
 
         def fun_jac(z, _r0=r0, _w=whitener):
-            res_z, jac_z = model.evaluate(z, _r0, jacobian=True, fixed_lag_s=fixed_lag_s)
+            res_z, jac_z = model.evaluate(z, _r0, jacobian=True, fixed_lag_s=lag)
             return (res_z, jac_z) if _w is None else _w(res_z, jac_z)
 
-        result = _huber_levenberg_marquardt(fun_jac, x, lower, upper, f_scale=scale)
+        result = _huber_levenberg_marquardt(fun_jac, x, *bounds, f_scale=scale)
         # re-centre the rotation so that w stays small (exact: R = exp([w]) R0)
         _, rot, *_ = model.unpack(result.x, r0)
         r0, x = rot, result.x.copy()
         x[:3] = 0.0
         settled = True
-        if noise_model != "independent":
-            res_u, jac_u = model.evaluate(x, r0, jacobian=True, fixed_lag_s=fixed_lag_s)
-            if noise_model == "frame":
-                noise = frame_noise_components(res_u, model.obs_frame, n_frames)
-                new_sizes = np.concatenate([noise.common_var_mm2, noise.rest_var_mm2])
-            else:
-                noise = pose_noise_components(
-                    res_u,
-                    jac_u[:, POSE_COLUMNS[noise_model]],
-                    model.obs_frame,
-                    model=noise_model,
-                )
-                assert noise.pose_cov_mm2 is not None
-                new_sizes = np.concatenate([noise.pose_cov_mm2.ravel(), noise.rest_var_mm2])
+        if opts.noise_model != "independent":
+            noise, new_sizes = _noise_round(model, x, r0, opts)
             # iterated feasible GLS: stop once the variance components settle
             settled = sizes.shape == new_sizes.shape and np.allclose(
                 np.sqrt(np.abs(new_sizes)), np.sqrt(np.abs(sizes)), rtol=0.01, atol=1e-4
             )
             sizes = new_sizes
-        model.set_frames(candidate & enough)
-        res_all = model.evaluate(x, r0, jacobian=False, fixed_lag_s=fixed_lag_s)
-        if noise is not None:
-            res_all = _whitener(model, x, r0, fixed_lag_s, noise)(res_all)[0]
-        frame_rms = _frame_rms(res_all, model.obs_frame, n_frames)
-        in_use = frame_rms[used]
-        med = float(np.median(in_use))
-        mad = 1.4826 * float(np.median(np.abs(in_use - med)))
-        if robust_scale_mm is None:
-            res_used = res_all.reshape(-1, 2)[used[model.obs_frame]].reshape(-1)
-            scale = max(2.5 * 1.4826 * float(np.median(np.abs(res_used))), 1e-3)
-        threshold = med + n_sigma * max(mad, 1e-6)
-        new_used = candidate & enough & (frame_rms <= threshold)
+        model.set_frames(usable)
+        frame_rms, threshold, new_scale = _frame_outliers(model, x, r0, noise, used, opts)
+        scale = scale if new_scale is None else new_scale
+        new_used = usable & (frame_rms <= threshold)
         if (np.array_equal(new_used, used) and settled) or not new_used.any():
             break
         used = new_used
     assert result is not None
-    if noise is not None:  # report the plain in-plane RMS of every frame
-        model.set_frames(candidate & enough)
+    return _Rounds(x, r0, used, noise, frame_rms, rounds, float(result.cost))
+
+
+def _narrow_lag_search(
+    model: _Model, state: _Rounds, data: _Data, opts: RefineOptions, lag_track: LagTrack | None
+) -> NonlinearSolution:
+    """Solve again within +-NARROW_LAG_S of the first lag estimate (end frames come back).
+
+    Frames near the ends were left out for the whole +-max_lag_s search range.
+    """
+    _, rot, t, sx, sy, _, _, lag = model.unpack(state.x, state.r0)
+    fixed_lag_s, max_lag_s = opts.tracker_lag_s, opts.max_lag_s
+    if abs(lag - fixed_lag_s) > 0.98 * max_lag_s:
+        raise DegenerateDataError(
+            f"--estimate-lag: the estimate ({lag * 1000:.0f} ms) is at the limit of the "
+            f"search range ({fixed_lag_s * 1000:.0f} +- {max_lag_s * 1000:.0f} ms): the "
+            f"motion does not determine the lag"
+        )
+    seed = complete_image_to_probe(rot[:, 0] * sx, rot[:, 1] * sy, t)
+    narrow = refine_nonlinear(
+        data.points_px,
+        data.probe_to_reference,
+        data.phantom_to_reference,
+        data.origins_mm,
+        data.directions,
+        seed,
+        dataclasses.replace(
+            opts, estimate_lag=True, tracker_lag_s=float(lag), max_lag_s=NARROW_LAG_S
+        ),
+        lag_track=lag_track,
+    )
+    return dataclasses.replace(narrow, rounds=narrow.rounds + state.rounds)
+
+
+def _solution(
+    model: _Model,
+    state: _Rounds,
+    usable: NDArray[np.bool_],
+    phantom_to_reference: NDArray[np.float64],
+    opts: RefineOptions,
+) -> NonlinearSolution:
+    """The solution at the optimum: ImageToProbe, correction, lag, Jacobian, residuals."""
+    x, r0, used, fixed_lag_s = state.x, state.r0, state.used, opts.tracker_lag_s
+    n_frames = len(model.points)
+    frame_rms = state.frame_rms_mm
+    if state.noise is not None:  # report the plain in-plane RMS of every frame
+        model.set_frames(usable)
         residuals = model.evaluate(x, r0, jacobian=False, fixed_lag_s=fixed_lag_s)
         frame_rms = _frame_rms(residuals, model.obs_frame, n_frames)
     model.set_frames(used)
@@ -861,44 +773,12 @@ def refine_nonlinear(
         correction[:3, 3] = rho
     params = x.copy()
     params[:3] = Rotation.from_matrix(rot).as_rotvec()
-    if not estimate_lag:
+    if not opts.estimate_lag:
         lag = fixed_lag_s
-    elif max_lag_s > NARROW_LAG_S:
-        if abs(lag - fixed_lag_s) > 0.98 * max_lag_s:
-            raise DegenerateDataError(
-                f"--estimate-lag: the estimate ({lag * 1000:.0f} ms) is at the limit of the "
-                f"search range ({fixed_lag_s * 1000:.0f} +- {max_lag_s * 1000:.0f} ms): the "
-                f"motion does not determine the lag"
-            )
-        # frames near the ends were left out for the whole +-max_lag_s search range;
-        # solve again around the estimate so that they come back
-        seed = complete_image_to_probe(rot[:, 0] * sx, rot[:, 1] * sy, t)
-        narrow = refine_nonlinear(
-            pts,
-            p2r,
-            ph2r,
-            a,
-            d,
-            seed,
-            isotropic=isotropic,
-            refine_phantom=refine_phantom,
-            estimate_lag=True,
-            timestamps_s=timestamps_s,
-            pose_track=pose_track,
-            tracker_lag_s=float(lag),
-            max_lag_s=NARROW_LAG_S,
-            robust_scale_mm=robust_scale_mm,
-            noise_model=noise_model,
-            n_sigma=n_sigma,
-            max_rounds=max_rounds,
-            max_condition=max_condition,
-            method_name=method_name,
-        )
-        return dataclasses.replace(narrow, rounds=narrow.rounds + rounds)
     logger.info(
         "%s calibration: %d rounds, %d of %d frames used, RMS %.3f mm",
-        method_name,
-        rounds,
+        opts.method_name,
+        state.rounds,
         int(used.sum()),
         n_frames,
         float(np.sqrt(2.0 * np.mean(res**2))),
@@ -906,7 +786,7 @@ def refine_nonlinear(
     return NonlinearSolution(
         image_to_probe=image_to_probe,
         spacing_mm_per_px=np.array([sx, sy], dtype=np.float64),
-        phantom_to_reference=ph2r @ correction,
+        phantom_to_reference=phantom_to_reference @ correction,
         phantom_correction=correction,
         tracker_lag_s=float(lag),
         parameter_names=model.names,
@@ -918,7 +798,7 @@ def refine_nonlinear(
         used=used,
         frame_rms_mm=frame_rms,
         condition_number=_condition(jac_opt),
-        rounds=rounds,
-        cost=float(result.cost),
-        noise=noise,
+        rounds=state.rounds,
+        cost=state.cost,
+        noise=state.noise,
     )

@@ -597,7 +597,7 @@ def _nwire_bootstrap(
     from scipy.spatial.transform import Rotation
 
     from uscal.calib.nwire.middle_wire import wire_lines
-    from uscal.calib.nwire.nonlinear import refine_nonlinear
+    from uscal.calib.nwire.nonlinear import LagTrack, RefineOptions, refine_nonlinear
 
     sol = result.solution
     names = tuple(sol.parameter_names)
@@ -616,18 +616,15 @@ def _nwire_bootstrap(
 
     def refit(idx: NDArray[np.intp]) -> NDArray[np.float64]:
         frames = used[idx]
-        kwargs: dict[str, Any] = {}
+        fields: dict[str, Any] = {}
+        lag_track = None
         p2r = result.probe_to_reference[frames]
         if estimate_lag:
             assert track is not None
-            kwargs = {
-                "estimate_lag": True,
-                "timestamps_s": result.timestamps_s[frames],
-                "pose_track": track,
-                "tracker_lag_s": float(result.tracker_lag_s),
-            }
+            fields = {"estimate_lag": True, "tracker_lag_s": float(result.tracker_lag_s)}
+            lag_track = LagTrack(result.timestamps_s[frames], track)
         if sol.noise is not None:  # a GLS fit: re-estimate its variance components too
-            kwargs["noise_model"] = sol.noise.model
+            fields["noise_model"] = sol.noise.model
         s = refine_nonlinear(
             result.points_px[frames],
             p2r,
@@ -635,12 +632,15 @@ def _nwire_bootstrap(
             origins,
             directions,
             m0,
-            isotropic=isotropic,
-            refine_phantom=refine_phantom,
-            n_sigma=np.inf,
-            max_rounds=1 if sol.noise is None else 4,
-            method_name="bootstrap",
-            **kwargs,
+            RefineOptions(
+                isotropic=isotropic,
+                refine_phantom=refine_phantom,
+                n_sigma=np.inf,
+                max_rounds=1 if sol.noise is None else 4,
+                method_name="bootstrap",
+                **fields,
+            ),
+            lag_track=lag_track,
         )
         mb = s.image_to_probe
         rb = mb[:3, :3] / np.linalg.norm(mb[:3, :3], axis=0)
