@@ -33,7 +33,7 @@ import numpy as np
 
 from uscal.calib.nwire.calibrate import LAG_NOISE_MODEL, calibrate_nwire
 from uscal.calib.nwire.options import NWireOptions
-from uscal.calib.nwire.uncertainty import nwire_uncertainty
+from uscal.calib.nwire.uncertainty import UncertaintyOptions, nwire_uncertainty
 from uscal.calib.temporal.lag import temporal_calibration
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import simulate_nwire_geometry
@@ -97,7 +97,7 @@ def nwire_errors(
                     fiducials=pts,
                     options=NWireOptions(estimate_lag=True, noise_model=lag_noise_model),
                 )
-                unc = nwire_uncertainty(res, grid=(3, 3))
+                unc = nwire_uncertainty(res, options=UncertaintyOptions(grid=(3, 3)))
                 sd = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])
                 errs.append(1e3 * (res.tracker_lag_s - lag))
                 z_scores.append((res.tracker_lag_s - lag) / sd)

@@ -32,7 +32,11 @@ from scipy.spatial.transform import Rotation
 
 from uscal.calib.covariance import ToolError, image_grid_px, image_landmarks_px, radius95
 from uscal.calib.nwire.calibrate import calibrate_nwire
-from uscal.calib.nwire.uncertainty import nwire_uncertainty, phantom_registration_covariance
+from uscal.calib.nwire.uncertainty import (
+    UncertaintyOptions,
+    nwire_uncertainty,
+    phantom_registration_covariance,
+)
 from uscal.calib.rigid import register_rigid
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import simulate_nwire_geometry
@@ -77,7 +81,10 @@ def _map(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def _calibrate(phantom, times, p2t, r2t, points, ph2r_given):
     seq = _sequence(times, p2t, r2t)
     res = calibrate_nwire(seq, phantom, ph2r_given, fiducials=points)
-    unc = nwire_uncertainty(res, phantom_to_reference_error_mm=PHANTOM_ERROR_MM, tools=_tools())
+    unc = nwire_uncertainty(
+        res,
+        options=UncertaintyOptions(phantom_to_reference_error_mm=PHANTOM_ERROR_MM, tools=_tools()),
+    )
     return res, unc
 
 

@@ -72,16 +72,38 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uscal._errors import DegenerateDataError, InputError, UscalError
-from uscal.calib._resampling import default_block_length, moving_block_indices
+from uscal._errors import DegenerateDataError, InputError
+from uscal.calib.bootstrap import BootstrapResult, block_bootstrap, calibration_reproducibility
 
 logger = logging.getLogger(__name__)
+
+__all__ = [
+    "MEAN_TO_RMS_3D",
+    "RADIUS95_ISOTROPIC",
+    "BootstrapResult",
+    "ExpectationOptions",
+    "ToolError",
+    "block_bootstrap",
+    "calibration_reproducibility",
+    "correlated_input_covariance",
+    "first_order_sensitivity",
+    "image_grid_px",
+    "image_landmarks_px",
+    "image_point_jacobian",
+    "marker_pose_covariance",
+    "point_covariance",
+    "pose_point_jacobian",
+    "radius95",
+    "reference_point_covariance",
+    "sandwich_covariance",
+    "sandwich_expectation",
+]
 
 RADIUS95_ISOTROPIC = 2.7954834829151074
 """sqrt(chi2_3.ppf(0.95)): the 95% radius of an isotropic 3D Gaussian, in sigmas."""
@@ -181,17 +203,34 @@ def _correlation_matrix(times_s: NDArray[np.float64], correlation_s: float) -> N
     return np.exp(-np.abs(times_s[:, None] - times_s[None, :]) / correlation_s)
 
 
+@dataclass(frozen=True, slots=True)
+class ExpectationOptions:
+    """The error process and sandwich of :func:`sandwich_expectation`.
+
+    Attributes
+    ----------
+    correlation_s : float
+        Correlation time of the input error, s (inf = one error for all frames).
+    bandwidth : int
+        The sandwich's bandwidth in frames (:func:`sandwich_covariance`).
+    n_draws : int
+        Draws of the error process.
+    seed : seed or generator of the draws.
+    """
+
+    correlation_s: float
+    bandwidth: int
+    n_draws: int = 200
+    seed: int | np.random.Generator | None = 0
+
+
 def sandwich_expectation(
     jacobian: ArrayLike,
     loading: ArrayLike,
     clusters: ArrayLike,
     input_covariance: ArrayLike,
     times_s: ArrayLike,
-    *,
-    correlation_s: float,
-    bandwidth: int,
-    n_draws: int = 200,
-    seed: int | np.random.Generator | None = 0,
+    options: ExpectationOptions,
 ) -> NDArray[np.float64]:
     """What :func:`sandwich_covariance` would report, on average, of a modelled input error.
 
@@ -213,10 +252,8 @@ def sandwich_expectation(
     clusters : (R,) array_like of int, the frame of each residual (time order).
     input_covariance : (Q, Q) array_like
     times_s : (F,) array_like, s, time of frame f (``clusters`` index into it).
-    correlation_s : float, s (inf = one error for all frames).
-    bandwidth : int, the sandwich's bandwidth in frames.
-    n_draws : int, draws of the error process.
-    seed : seed or generator.
+    options : ExpectationOptions
+        Correlation time of the error, the sandwich's bandwidth, draws and seed.
 
     Returns
     -------
@@ -226,7 +263,8 @@ def sandwich_expectation(
     d = np.asarray(loading, dtype=np.float64)
     c = np.asarray(clusters)
     t = np.asarray(times_s, dtype=np.float64)
-    rng = np.random.default_rng(seed)
+    correlation_s, bandwidth, n_draws = options.correlation_s, options.bandwidth, options.n_draws
+    rng = np.random.default_rng(options.seed)
     n_res, n_par = j.shape
     ids, inverse = np.unique(c, return_inverse=True)
     g = len(ids)
@@ -627,110 +665,3 @@ def image_landmarks_px(image_size: tuple[int, int]) -> NDArray[np.float64]:
         [[0.5 * (w - 1), 0.5 * (h - 1)], [0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]],
         dtype=np.float64,
     )
-
-
-# ----------------------------------------------------------------------------- bootstrap
-
-
-@dataclass(frozen=True, slots=True)
-class BootstrapResult:
-    """Parameters re-estimated on moving-block resamples of the frames.
-
-    Attributes
-    ----------
-    samples : (B, P) ndarray of float
-        One row per successful resample.
-    block_length : int
-        Frames per block.
-    failures : int
-        Resamples the re-fit refused (degenerate resample).
-    """
-
-    samples: NDArray[np.float64]
-    block_length: int
-    failures: int
-
-    @property
-    def covariance(self) -> NDArray[np.float64]:
-        """(P, P) sample covariance of the resampled parameters."""
-        return np.atleast_2d(np.cov(self.samples, rowvar=False))
-
-
-def block_bootstrap(
-    refit: Callable[[NDArray[np.intp]], NDArray[np.float64]],
-    n_frames: int,
-    *,
-    n_resamples: int = 100,
-    block_length: int | None = None,
-    frames_per_second: float | None = None,
-    seed: int | np.random.Generator | None = 0,
-) -> BootstrapResult:
-    """Moving-block bootstrap over time of a calibration.
-
-    Parameters
-    ----------
-    refit : callable
-        ``refit(frame_indices) -> theta`` re-estimates the parameters on the
-        frames ``frame_indices`` (indices into the time-ordered frames, with
-        repeats) and returns them as deviations in the same parameterisation as
-        the analytic covariance; it may raise a :class:`~uscal.UscalError` for a
-        degenerate resample (counted, skipped).
-    n_frames : number of frames, in time order.
-    n_resamples : resamples B (>= 10).
-    block_length : frames per block; default :func:`default_block_length`.
-    frames_per_second : frame rate, for the default block length.
-    seed : seed or generator.
-
-    Returns
-    -------
-    BootstrapResult
-
-    Raises
-    ------
-    DegenerateDataError
-        Fewer than half the resamples could be re-fitted.
-    """
-    if n_resamples < 10:
-        raise InputError(f"n_resamples must be at least 10, got {n_resamples}")
-    rng = np.random.default_rng(seed)
-    blk = block_length or default_block_length(n_frames, samples_per_second=frames_per_second)
-    rows, failures = [], 0
-    from uscal._progress import progress
-
-    for _ in progress(range(n_resamples), total=n_resamples, desc="bootstrap"):
-        idx = np.sort(moving_block_indices(n_frames, block_length=blk, rng=rng))
-        try:
-            rows.append(np.asarray(refit(idx), dtype=np.float64))
-        except UscalError as exc:
-            failures += 1
-            logger.debug("bootstrap resample refused: %s", exc)
-    if len(rows) < max(2, n_resamples // 2):
-        raise DegenerateDataError(
-            f"block bootstrap: {failures} of {n_resamples} resamples could not be re-fitted"
-        )
-    return BootstrapResult(samples=np.vstack(rows), block_length=int(blk), failures=failures)
-
-
-def calibration_reproducibility(points_probe_mm: ArrayLike) -> NDArray[np.float64]:
-    """Calibration reproducibility (CR): mean distance of resampled mapped points to their mean.
-
-    Parameters
-    ----------
-    points_probe_mm : (B, K, 3) array_like
-        K image points (centre, corners) mapped to Probe by each of B
-        calibrations (resamples).
-
-    Returns
-    -------
-    (K,) ndarray of float, mm: ``mean_b |p_bk - mean_b p_bk|``.
-
-    References
-    ----------
-    L. Mercier, T. Langø, F. Lindseth, D. L. Collins, "A review of calibration
-    techniques for freehand 3-D ultrasound systems", Ultrasound Med. Biol.
-    31(4), 449-471, 2005. doi:10.1016/j.ultrasmedbio.2004.11.015
-    """
-    p = np.asarray(points_probe_mm, dtype=np.float64)
-    if p.ndim != 3 or p.shape[2] != 3:
-        raise InputError(f"points_probe_mm must have shape (B, K, 3), got {p.shape}")
-    return np.linalg.norm(p - p.mean(axis=0), axis=2).mean(axis=0)

@@ -13,6 +13,7 @@ from uscal.calib.nwire.calibrate import calibrate_nwire
 from uscal.calib.nwire.config import read_calibration_config
 from uscal.calib.nwire.metrics import mapped_point_errors
 from uscal.calib.nwire.options import NWireOptions
+from uscal.calib.nwire.uncertainty import UncertaintyOptions
 from uscal.simulate.nwire import SimulatedNWire, simulate_nwire_geometry
 from uscal.trackers.io import read_sequence
 
@@ -169,7 +170,7 @@ def test_estimate_lag_weights_by_the_frame_pose_noise(phantom):
             fiducials=pts,
             options=NWireOptions(estimate_lag=True, noise_model=model),
         )
-        unc = nwire_uncertainty(res, grid=(2, 2))
+        unc = nwire_uncertainty(res, options=UncertaintyOptions(grid=(2, 2)))
         errors[model] = res.tracker_lag_s - 0.05
         sds[model] = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])
         assert (res.solution.noise is not None) == (model == "pose")
@@ -200,7 +201,7 @@ def test_estimate_lag_combines_with_the_rigid_model(phantom):
         options=NWireOptions(estimate_lag=True, noise_model="rigid"),
     )
     assert res.noise_model == "rigid"
-    sd = float(nwire_uncertainty(res, grid=(2, 2)).sd[-1])
+    sd = float(nwire_uncertainty(res, options=UncertaintyOptions(grid=(2, 2))).sd[-1])
     assert abs(res.tracker_lag_s - 0.05) < max(3.0 * sd, 0.002) < 0.005
     err = mapped_point_errors(res.image_to_probe, sim.image_to_probe, sim.image_size_px)
     assert err["mean_mm"] < 0.1

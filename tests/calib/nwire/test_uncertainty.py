@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.covariance import (
     RADIUS95_ISOTROPIC,
+    ExpectationOptions,
     ToolError,
     block_bootstrap,
     calibration_reproducibility,
@@ -30,6 +31,7 @@ from uscal.calib.covariance import (
     sandwich_covariance,
 )
 from uscal.calib.nwire.uncertainty import (
+    UncertaintyOptions,
     nwire_residual_model,
     nwire_uncertainty,
     write_uncertainty_report,
@@ -301,8 +303,15 @@ def test_nwire_uncertainty_block(nwire_result, tmp_path: Path) -> None:
     sim, res = nwire_result
     tools = [ToolError("Probe", MARKER_LAYOUT_MM, 0.106, correlation_s=1.0),
              ToolError("Reference", MARKER_LAYOUT_MM, 0.106, correlation_s=1.0)]
-    unc = nwire_uncertainty(res, phantom_to_reference_error_mm=0.2, tools=tools,
-                            n_bootstrap=12, grid=(9, 7))
+    unc = nwire_uncertainty(
+        res,
+        options=UncertaintyOptions(
+            phantom_to_reference_error_mm=0.2,
+            tools=tools,
+            n_bootstrap=12,
+            grid=(9, 7),
+        ),
+    )
     d = json.loads(json.dumps(unc.to_dict()))
     assert d["parameters"][:3] == ["rot_x_rad", "rot_y_rad", "rot_z_rad"]
     p = len(d["parameters"])
@@ -388,9 +397,22 @@ def test_sandwich_expectation_sees_what_the_residuals_keep(rng: np.random.Genera
     t = np.arange(n) * 0.1
     sigma = np.array([[0.04]])
     # an error shared by all frames is absorbed by the intercept: the residuals never see it
-    bias = sandwich_expectation(j, d, frames, sigma, t, correlation_s=math.inf, bandwidth=5)
+    bias = sandwich_expectation(
+        j,
+        d,
+        frames,
+        sigma,
+        t,
+        options=ExpectationOptions(correlation_s=math.inf, bandwidth=5),
+    )
     np.testing.assert_allclose(bias, 0.0, atol=1e-12)
     # independent errors: the sandwich sees them (= the least-squares covariance)
-    white = sandwich_expectation(j, d, frames, sigma, t, correlation_s=0.0, bandwidth=0,
-                                 n_draws=400)
+    white = sandwich_expectation(
+        j,
+        d,
+        frames,
+        sigma,
+        t,
+        options=ExpectationOptions(correlation_s=0.0, bandwidth=0, n_draws=400),
+    )
     np.testing.assert_allclose(np.diag(white), np.diag(0.04 * np.linalg.inv(j.T @ j)), rtol=0.1)

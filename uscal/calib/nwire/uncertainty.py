@@ -12,7 +12,6 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,6 +24,7 @@ from uscal.calib.covariance import (
     MEAN_TO_RMS_3D,
     RADIUS95_ISOTROPIC,
     BootstrapResult,
+    ExpectationOptions,
     ToolError,
     block_bootstrap,
     calibration_reproducibility,
@@ -41,89 +41,24 @@ from uscal.calib.covariance import (
     sandwich_covariance,
     sandwich_expectation,
 )
+from uscal.calib.nwire.error_map import (
+    radius95_map_of,
+    summarize_radius,
+    write_error_map,
+    write_error_map_of,
+    write_uncertainty_report,
+)
+from uscal.calib.nwire.input_errors import (
+    _phantom_input_jacobian,
+    _tool_input_jacobian,
+    nwire_residual_model,
+    phantom_registration_covariance,
+)
 
 logger = logging.getLogger(__name__)
 
 
-# ----------------------------------------------------------------------------- figure
-
-
-def write_error_map(
-    radius_mm: ArrayLike,
-    image_size: tuple[int, int],
-    path: str | Path,
-    *,
-    title: str = "95% error radius of mapped image points (Probe frame)",
-) -> Path:
-    """PNG map of the 95% radius over the image (``radius_mm`` on a regular (ny, nx) grid)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from uscal._files import atomic_path
-
-    r = np.asarray(radius_mm, dtype=np.float64)
-    w, h = image_size
-    fig, ax = plt.subplots(figsize=(6, 4.8 * h / max(w, 1) + 0.8))
-    im = ax.imshow(
-        r,
-        extent=(-0.5, w - 0.5, h - 0.5, -0.5),
-        origin="upper",
-        cmap="viridis",
-        interpolation="bilinear",
-        aspect="equal",
-    )
-    levels = np.linspace(float(r.min()), float(r.max()), 6)
-    if levels[-1] > levels[0]:
-        ny, nx = r.shape
-        cs = ax.contour(
-            np.linspace(0, w - 1, nx),
-            np.linspace(0, h - 1, ny),
-            r,
-            levels=levels[1:-1],
-            colors="w",
-            linewidths=0.6,
-        )
-        ax.clabel(cs, fmt="%.2f", fontsize=7)
-    fig.colorbar(im, ax=ax, label="radius95 (mm)")
-    ax.set_xlabel("u (px)")
-    ax.set_ylabel("v (px)")
-    ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    target = Path(path)
-    with atomic_path(target) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return target
-
-
-def summarize_radius(radius_landmarks_mm: ArrayLike, radius_grid_mm: ArrayLike) -> dict[str, Any]:
-    """``{"centre", "corners": [4], "max"}`` of the 95% radius (mm) for the JSON."""
-    lm = np.asarray(radius_landmarks_mm, dtype=np.float64)
-    grid = np.asarray(radius_grid_mm, dtype=np.float64)
-    return {
-        "centre": float(lm[0]),
-        "corners": [float(x) for x in lm[1:5]],
-        "max": float(max(float(grid.max()), float(lm.max()))),
-    }
-
-
 # ----------------------------------------------------------------------------- N-wire workflow
-
-
-def _small_pose(xi: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``exp(xi)`` as a 4x4 (rotation vector rad, translation mm)."""
-    from scipy.spatial.transform import Rotation
-
-    out = np.eye(4)
-    out[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
-    out[:3, 3] = xi[3:]
-    return out
-
-
-_STEPS = np.array([1e-5, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3])
-"""Central-difference steps of pose perturbations (rad, mm)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -277,133 +212,12 @@ class NWireUncertainty:
         return point_covariance(g, cov)
 
 
-def _predicted_px(
-    image_to_probe: NDArray[np.float64],
-    probe_to_reference: NDArray[np.float64],
-    phantom_to_reference: NDArray[np.float64],
-    origins: NDArray[np.float64],
-    directions: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    from uscal.calib.nwire.middle_wire import wire_image_points
-    from uscal.trackers.se3 import invert
+@dataclass(frozen=True, slots=True)
+class UncertaintyOptions:
+    """What :func:`nwire_uncertainty` propagates and how (``uscal nwire --tracker-rms``, ...).
 
-    return wire_image_points(
-        image_to_probe, invert(probe_to_reference) @ phantom_to_reference, origins, directions
-    )
-
-
-def nwire_residual_model(result: Any) -> dict[str, Any]:
-    """The pieces of a nonlinear N-wire solution needed for propagation.
-
-    Returns a dict with the solver frames (capture indices), their poses and
-    points, the phantom lines, and a function ``residuals(p2r, ph2r)`` giving
-    the solver's residual vector (mm, x/y alternating, the solver's order) for
-    perturbed poses.
-    """
-    from uscal.calib.nwire.middle_wire import wire_lines
-
-    sol = result.solution
-    frames_capture = np.flatnonzero(result.segmented)
-    obs_frame = sol.residual_frame[::2]
-    obs_wire = sol.residual_wire[::2]
-    origins, directions = wire_lines(result.phantom)
-    m = result.fitted_image_to_probe
-    spacing = np.linalg.norm(m[:3, :2], axis=0)
-    pts = result.points_px[frames_capture]
-    p2r = result.probe_to_reference[frames_capture]
-    ph2r = result.phantom_to_reference
-
-    def residuals(p2r_f: NDArray[np.float64], ph2r_x: NDArray[np.float64]) -> NDArray[np.float64]:
-        pred = _predicted_px(m, p2r_f, ph2r_x, origins, directions)
-        d = pred[obs_frame, obs_wire] - pts[obs_frame, obs_wire]
-        return (d * spacing).reshape(-1)
-
-    return {
-        "frames_capture": frames_capture,
-        "obs_frame": obs_frame,
-        "p2r": p2r,
-        "ph2r": ph2r,
-        "residuals": residuals,
-    }
-
-
-def _phantom_input_jacobian(model: dict[str, Any]) -> NDArray[np.float64]:
-    """d r / d xi of a PhantomToReference perturbation ``ph2r @ exp(xi)`` (Phantom frame)."""
-    cols = []
-    for k in range(6):
-        xi = np.zeros(6)
-        xi[k] = _STEPS[k]
-        plus = model["residuals"](model["p2r"], model["ph2r"] @ _small_pose(xi))
-        minus = model["residuals"](model["p2r"], model["ph2r"] @ _small_pose(-xi))
-        cols.append((plus - minus) / (2.0 * _STEPS[k]))
-    return np.column_stack(cols)
-
-
-def _tool_input_jacobian(model: dict[str, Any], frame: str) -> NDArray[np.float64]:
-    """Per-residual d r / d xi of its own frame's tool error, (R, 6).
-
-    Probe tool: ``ProbeToReference @ exp(xi)`` (Probe frame); reference tool:
-    ``exp(-xi) @ ProbeToReference`` (``ReferenceToTracker @ exp(xi)``, Reference frame).
-    The same perturbation is applied to every frame at once: each residual
-    depends only on its own frame's pose, so each row is its own frame's derivative.
-    """
-    cols = []
-    for k in range(6):
-        xi = np.zeros(6)
-        xi[k] = _STEPS[k]
-        if frame == "Probe":
-            plus_p = model["p2r"] @ _small_pose(xi)
-            minus_p = model["p2r"] @ _small_pose(-xi)
-        else:
-            plus_p = _small_pose(-xi) @ model["p2r"]
-            minus_p = _small_pose(xi) @ model["p2r"]
-        plus = model["residuals"](plus_p, model["ph2r"])
-        minus = model["residuals"](minus_p, model["ph2r"])
-        cols.append((plus - minus) / (2.0 * _STEPS[k]))
-    return np.column_stack(cols)
-
-
-def phantom_registration_covariance(phantom: Any, error_mm: float) -> NDArray[np.float64]:
-    """6x6 covariance of a PhantomToReference perturbation (Phantom frame) from PLUS's Error.
-
-    PLUS's ``Error`` of PhantomToReference is the mean landmark residual
-    (FRE) of the landmark registration; for isotropic Gaussian residuals the
-    RMS is ``sqrt(3 pi / 8)`` times the mean. The pose covariance follows from
-    the landmark geometry (:func:`marker_pose_covariance`); a phantom without
-    landmarks uses the eight corners of its wires' bounding box instead.
-    """
-    if not error_mm >= 0:
-        raise InputError(f"the PhantomToReference error must be >= 0 mm, got {error_mm}")
-    landmarks = np.array([lm.position_mm for lm in getattr(phantom, "landmarks", ())])
-    if len(landmarks) < 3:
-        ends = np.array([w.front_mm for w in phantom.wires] + [w.back_mm for w in phantom.wires])
-        lo, hi = ends.min(axis=0), ends.max(axis=0)
-        landmarks = np.array(
-            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-        )
-    return marker_pose_covariance(landmarks, fit_rms_mm=float(error_mm) * MEAN_TO_RMS_3D)
-
-
-def nwire_uncertainty(
-    result: Any,
-    *,
-    phantom_to_reference_error_mm: float | None = None,
-    phantom_covariance: ArrayLike | None = None,
-    tools: Sequence[ToolError] = (),
-    bandwidth_frames: int | None = None,
-    n_bootstrap: int = 0,
-    block_length: int | None = None,
-    grid: tuple[int, int] = (21, 16),
-    pose_track: tuple[ArrayLike, ArrayLike, ArrayLike] | None = None,
-    seed: int | np.random.Generator | None = 0,
-) -> NWireUncertainty:
-    """Uncertainty of an N-wire calibration (:class:`~uscal.calib.nwire.NWireCalibration`).
-
-    Parameters
+    Attributes
     ----------
-    result : NWireCalibration
-        A ``method="nonlinear"`` result (it carries the solver's Jacobian,
-        residuals and frame of each residual at the optimum).
     phantom_to_reference_error_mm : float, optional
         PLUS's ``Error`` of PhantomToReference (mean landmark residual, mm).
     phantom_covariance : (6, 6) array_like, optional
@@ -421,10 +235,60 @@ def nwire_uncertainty(
         Frames per bootstrap block (default: one second of frames).
     grid : (nx, ny)
         Size of the radius95 map over the image.
+    seed : seed or generator of the bootstrap (and of the sandwich expectation).
+    """
+
+    phantom_to_reference_error_mm: float | None = None
+    phantom_covariance: ArrayLike | None = None
+    tools: Sequence[ToolError] = ()
+    bandwidth_frames: int | None = None
+    n_bootstrap: int = 0
+    block_length: int | None = None
+    grid: tuple[int, int] = (21, 16)
+    seed: int | np.random.Generator | None = 0
+
+    def __post_init__(self) -> None:
+        if self.phantom_to_reference_error_mm is not None and self.phantom_covariance is not None:
+            raise InputError("give the PhantomToReference error or its covariance, not both")
+
+
+@dataclass(frozen=True, slots=True)
+class _Sandwich:
+    """The capture's own covariance and what the stated-input terms need of the fit."""
+
+    covariance: NDArray[np.float64]
+    jacobian: NDArray[np.float64]  # whitened
+    whiten: Any
+    model: dict[str, Any]
+    bandwidth_frames: int
+    n_clusters: int
+    frames_per_second: float | None
+
+
+def nwire_uncertainty(
+    result: Any,
+    options: UncertaintyOptions | None = None,
+    *,
+    pose_track: tuple[ArrayLike, ArrayLike, ArrayLike] | None = None,
+) -> NWireUncertainty:
+    """Uncertainty of an N-wire calibration (:class:`~uscal.calib.nwire.NWireCalibration`).
+
+    The pipeline: the cluster-robust sandwich of the capture's residuals, the
+    stated PhantomToReference and tool errors propagated to first order (less the
+    part the sandwich already sees), the 95 % radius over the image, and an
+    optional block bootstrap.
+
+    Parameters
+    ----------
+    result : NWireCalibration
+        A ``method="nonlinear"`` result (it carries the solver's Jacobian,
+        residuals and frame of each residual at the optimum).
+    options : UncertaintyOptions, optional
+        Stated input errors, sandwich bandwidth, bootstrap and map size
+        (default ``UncertaintyOptions()``: the capture's own scatter only).
     pose_track : (times_s, ProbeToReference, valid), optional
         The tracker poses the lag was estimated on (for the bootstrap of a
         ``--estimate-lag`` result: each resample re-estimates the lag).
-    seed : seed or generator of the bootstrap.
 
     Returns
     -------
@@ -437,22 +301,63 @@ def nwire_uncertainty(
     DegenerateDataError
         Too few frames for a clustered covariance.
     """
+    opts = UncertaintyOptions() if options is None else options
     sol = getattr(result, "solution", None)
     if sol is None:
         raise InputError(
             f"uncertainty needs the nonlinear calibration (the {result.method} method has "
             "no Jacobian at an optimum)"
         )
-    if phantom_to_reference_error_mm is not None and phantom_covariance is not None:
-        raise InputError("give the PhantomToReference error or its covariance, not both")
     names = tuple(sol.parameter_names)
+    fit = _capture_sandwich(result, opts)
+    cov_phantom = _phantom_term(result, fit, opts)
+    cov_tracker = _tracker_term(result, fit, opts)
+    total = fit.covariance + cov_phantom + cov_tracker
+    total = 0.5 * (total + total.T)
+    size, grid_px, r_grid, r_lm = _radius_maps(result, total, names, opts.grid)
+    boot = cr = None
+    if opts.n_bootstrap > 0:
+        boot, cr = _bootstrap_term(result, size, fit.frames_per_second, opts, pose_track)
+    logger.info(
+        "uncertainty: radius95 centre %.3f mm, max %.3f mm", float(r_lm[0]), float(r_grid.max())
+    )
+    err = opts.phantom_to_reference_error_mm
+    return NWireUncertainty(
+        parameter_names=names,
+        parameters=np.asarray(sol.parameters, dtype=np.float64),
+        covariance=total,
+        capture_covariance=fit.covariance,
+        phantom_covariance=cov_phantom,
+        tracker_covariance=cov_tracker,
+        bandwidth_frames=int(fit.bandwidth_frames),
+        n_frames=int(fit.n_clusters),
+        image_size=(int(size[0]), int(size[1])),
+        radius95_landmarks_mm=r_lm,
+        radius95_grid_mm=r_grid,
+        grid_px=grid_px,
+        image_to_probe=result.fitted_image_to_probe,
+        phantom_error_mm=None if err is None else float(err),
+        tools=tuple(opts.tools),
+        bootstrap=boot,
+        bootstrap_covariance=None if boot is None else boot.covariance,
+        cr_mm=cr,
+    )
+
+
+def _capture_sandwich(result: Any, opts: UncertaintyOptions) -> _Sandwich:
+    """Frame-clustered sandwich covariance of the fit from its own residuals."""
     from uscal.calib.nwire.nonlinear import solution_whitener
 
+    sol = result.solution
     # a GLS fit (frame noise model) is least squares on whitened residuals: whiten J, r, dr/dx
     whiten = solution_whitener(sol) or (lambda a: a)
     jac = whiten(sol.jacobian)
     model = nwire_residual_model(result)
-    if phantom_to_reference_error_mm is not None or phantom_covariance is not None or tools:
+    if (
+        opts.phantom_to_reference_error_mm is not None
+        or opts.phantom_covariance is not None
+        or (opts.tools)
+    ):
         mismatch = float(
             np.max(
                 np.abs(model["residuals"](model["p2r"], model["ph2r"]) - sol.residuals_mm),
@@ -466,10 +371,10 @@ def nwire_uncertainty(
                 mismatch,
             )
     frames_solver = sol.residual_frame
-    times = result.timestamps_s[model["frames_capture"]]
     n_clusters = len(np.unique(frames_solver))
     used_times = result.timestamps_s[result.used]
     rate = (1.0 / float(np.median(np.diff(used_times)))) if len(used_times) > 2 else None
+    bandwidth_frames = opts.bandwidth_frames
     if bandwidth_frames is None:
         bandwidth_frames = max(
             1, default_block_length(max(n_clusters, 2), samples_per_second=rate) - 1
@@ -477,48 +382,68 @@ def nwire_uncertainty(
     cov_capture = sandwich_covariance(
         jac, whiten(sol.residuals_mm), frames_solver, bandwidth=bandwidth_frames
     )
-    n_par = len(names)
-    cov_phantom = np.zeros((n_par, n_par))
+    return _Sandwich(cov_capture, jac, whiten, model, bandwidth_frames, n_clusters, rate)
+
+
+def _phantom_term(result: Any, fit: _Sandwich, opts: UncertaintyOptions) -> NDArray[np.float64]:
+    """Covariance of the parameters from the stated PhantomToReference error (first order)."""
+    n_par = fit.jacobian.shape[1]
     sigma_phantom = None
-    if phantom_covariance is not None:
-        sigma_phantom = np.asarray(phantom_covariance, dtype=np.float64)
+    if opts.phantom_covariance is not None:
+        sigma_phantom = np.asarray(opts.phantom_covariance, dtype=np.float64)
         if sigma_phantom.shape != (6, 6):
             raise InputError(f"phantom_covariance must be (6, 6), got {sigma_phantom.shape}")
-    elif phantom_to_reference_error_mm is not None:
+    elif opts.phantom_to_reference_error_mm is not None:
         sigma_phantom = phantom_registration_covariance(
-            result.phantom, phantom_to_reference_error_mm
+            result.phantom, opts.phantom_to_reference_error_mm
         )
-    if sigma_phantom is not None:
-        a_ph = first_order_sensitivity(jac, whiten(_phantom_input_jacobian(model)))
-        cov_phantom = a_ph @ sigma_phantom @ a_ph.T
-    cov_tracker = np.zeros((n_par, n_par))
-    if tools:
-        bread = jac.T @ jac
-        for tool in tools:
-            d = whiten(_tool_input_jacobian(model, tool.frame))
-            per_res = jac[:, :, None] * d[:, None, :]  # (R, P, 6)
-            per_frame = np.zeros((len(times), n_par, 6))
-            np.add.at(per_frame, frames_solver, per_res)
-            a_f = -np.linalg.solve(bread[None], per_frame)  # (F, P, 6)
-            full = correlated_input_covariance(
-                a_f, tool.pose_covariance, times, correlation_s=tool.correlation_s
-            )
-            # the part of it the sandwich above already reports from the residuals
-            seen = sandwich_expectation(
-                jac,
-                d,
-                frames_solver,
-                tool.pose_covariance,
-                times,
-                correlation_s=tool.correlation_s,
-                bandwidth=bandwidth_frames,
-                seed=seed,
-            )
-            lam, vec = np.linalg.eigh(0.5 * ((full - seen) + (full - seen).T))
-            cov_tracker += (vec * np.clip(lam, 0.0, None)) @ vec.T
-    total = cov_capture + cov_phantom + cov_tracker
-    total = 0.5 * (total + total.T)
+    if sigma_phantom is None:
+        return np.zeros((n_par, n_par))
+    a_ph = first_order_sensitivity(fit.jacobian, fit.whiten(_phantom_input_jacobian(fit.model)))
+    return a_ph @ sigma_phantom @ a_ph.T
 
+
+def _tracker_term(result: Any, fit: _Sandwich, opts: UncertaintyOptions) -> NDArray[np.float64]:
+    """Covariance from the stated tool pose errors, less what the sandwich already sees."""
+    jac = fit.jacobian
+    n_par = jac.shape[1]
+    cov_tracker = np.zeros((n_par, n_par))
+    if not opts.tools:
+        return cov_tracker
+    frames_solver = result.solution.residual_frame
+    times = result.timestamps_s[fit.model["frames_capture"]]
+    bread = jac.T @ jac
+    for tool in opts.tools:
+        d = fit.whiten(_tool_input_jacobian(fit.model, tool.frame))
+        per_res = jac[:, :, None] * d[:, None, :]  # (R, P, 6)
+        per_frame = np.zeros((len(times), n_par, 6))
+        np.add.at(per_frame, frames_solver, per_res)
+        a_f = -np.linalg.solve(bread[None], per_frame)  # (F, P, 6)
+        full = correlated_input_covariance(
+            a_f, tool.pose_covariance, times, correlation_s=tool.correlation_s
+        )
+        # the part of it the sandwich above already reports from the residuals
+        seen = sandwich_expectation(
+            jac,
+            d,
+            frames_solver,
+            tool.pose_covariance,
+            times,
+            ExpectationOptions(
+                correlation_s=tool.correlation_s,
+                bandwidth=fit.bandwidth_frames,
+                seed=opts.seed,
+            ),
+        )
+        lam, vec = np.linalg.eigh(0.5 * ((full - seen) + (full - seen).T))
+        cov_tracker += (vec * np.clip(lam, 0.0, None)) @ vec.T
+    return cov_tracker
+
+
+def _radius_maps(
+    result: Any, total: NDArray[np.float64], names: tuple[str, ...], grid: tuple[int, int]
+) -> tuple[tuple[int, int], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Image size, grid points, 95 % radius on the grid and at the image landmarks (mm)."""
     size = tuple(result.image_size) if result.image_size is not None else None
     if size is None:
         pts = result.points_px[np.isfinite(result.points_px).all(axis=2)]
@@ -531,51 +456,32 @@ def nwire_uncertainty(
     cov_grid = point_covariance(image_point_jacobian(m, grid_px, names), total)
     r_grid = radius95(cov_grid).reshape(ny, nx)
     cov_lm = point_covariance(image_point_jacobian(m, image_landmarks_px(size), names), total)
-    r_lm = radius95(cov_lm)
+    return size, grid_px, r_grid, radius95(cov_lm)
 
-    boot = boot_cov = cr = None
-    if n_bootstrap > 0:
-        boot, samples_m = _nwire_bootstrap(
-            result,
-            n_bootstrap=n_bootstrap,
-            block_length=block_length,
-            seed=seed,
-            frames_per_second=rate,
-            pose_track=pose_track,
-        )
-        boot_cov = boot.covariance
-        lm = image_landmarks_px(size)
-        mapped = (
-            lm[None, :, :1] * samples_m[:, None, :3, 0]
-            + lm[None, :, 1:2] * samples_m[:, None, :3, 1]
-            + samples_m[:, None, :3, 3]
-        )
-        cr = calibration_reproducibility(mapped)
-    logger.info(
-        "uncertainty: radius95 centre %.3f mm, max %.3f mm", float(r_lm[0]), float(r_grid.max())
+
+def _bootstrap_term(
+    result: Any,
+    size: tuple[int, int],
+    rate: float | None,
+    opts: UncertaintyOptions,
+    pose_track: tuple[ArrayLike, ArrayLike, ArrayLike] | None,
+) -> tuple[BootstrapResult, Any]:
+    """Block bootstrap of the fit and the calibration reproducibility at the landmarks."""
+    boot, samples_m = _nwire_bootstrap(
+        result,
+        n_bootstrap=opts.n_bootstrap,
+        block_length=opts.block_length,
+        seed=opts.seed,
+        frames_per_second=rate,
+        pose_track=pose_track,
     )
-    return NWireUncertainty(
-        parameter_names=names,
-        parameters=np.asarray(sol.parameters, dtype=np.float64),
-        covariance=total,
-        capture_covariance=cov_capture,
-        phantom_covariance=cov_phantom,
-        tracker_covariance=cov_tracker,
-        bandwidth_frames=int(bandwidth_frames),
-        n_frames=int(n_clusters),
-        image_size=(int(size[0]), int(size[1])),
-        radius95_landmarks_mm=r_lm,
-        radius95_grid_mm=r_grid,
-        grid_px=grid_px,
-        image_to_probe=m,
-        phantom_error_mm=(
-            None if phantom_to_reference_error_mm is None else float(phantom_to_reference_error_mm)
-        ),
-        tools=tuple(tools),
-        bootstrap=boot,
-        bootstrap_covariance=boot_cov,
-        cr_mm=cr,
+    lm = image_landmarks_px(size)
+    mapped = (
+        lm[None, :, :1] * samples_m[:, None, :3, 0]
+        + lm[None, :, 1:2] * samples_m[:, None, :3, 1]
+        + samples_m[:, None, :3, 3]
     )
+    return boot, calibration_reproducibility(mapped)
 
 
 def _nwire_bootstrap(
@@ -661,15 +567,6 @@ def _nwire_bootstrap(
 
 
 @all_or_nothing
-def write_uncertainty_report(unc: NWireUncertainty, directory: str | Path) -> list[Path]:
-    """Write ``error_map.png`` (the 95% radius over the image) into ``directory``."""
-    from uscal._files import output_folder
-
-    out = output_folder(directory)
-    target = write_error_map(unc.radius95_grid_mm, unc.image_size, out / "error_map.png")
-    return [target]
-
-
 def add_uncertainty(
     result: Any,
     *,
@@ -687,13 +584,13 @@ def add_uncertainty(
 
     if getattr(result, "solution", None) is None:
         return result
-    unc = nwire_uncertainty(
-        result,
+    options = UncertaintyOptions(
         phantom_to_reference_error_mm=phantom_to_reference_error_mm,
         tools=tools,
         n_bootstrap=n_bootstrap,
         seed=seed,
     )
+    unc = nwire_uncertainty(result, options)
     return dataclasses.replace(result, uncertainty=unc.to_dict())
 
 
@@ -712,41 +609,13 @@ def default_tools(probe_rms_mm: float, reference_rms_mm: float) -> list[ToolErro
     ]
 
 
-def radius95_map_of(result: Any, *, grid: tuple[int, int] = (41, 31)) -> NDArray[np.float64]:
-    """The 95% radius (mm, Probe frame) over the image of a result whose ``uncertainty`` is set.
-
-    Recomputed from the JSON-level block (``parameters``, ``covariance``) and
-    the fitted ImageToProbe, so it needs nothing but the result; (ny, nx) grid
-    of pixel centres spanning the image.
-    """
-    block = result.uncertainty
-    if not block:
-        raise InputError("the result has no uncertainty block")
-    names = tuple(block["parameters"])
-    cov = np.asarray(block["covariance"], dtype=np.float64)
-    w, h = block.get("image_size") or result.image_size
-    nx, ny = grid
-    uu, vv = np.meshgrid(np.linspace(0, w - 1, nx), np.linspace(0, h - 1, ny))
-    uv = np.column_stack([uu.ravel(), vv.ravel()])
-    g = image_point_jacobian(result.fitted_image_to_probe, uv, names)
-    return radius95(point_covariance(g, cov)).reshape(ny, nx)
-
-
-def write_error_map_of(result: Any, path: str | Path) -> Path | None:
-    """Write the error-map PNG of an N-wire result (None when it has no uncertainty block)."""
-    block = getattr(result, "uncertainty", None)
-    if not block:
-        return None
-    size = block.get("image_size") or result.image_size
-    return write_error_map(radius95_map_of(result), (int(size[0]), int(size[1])), path)
-
-
 __all__ = [
     "MEAN_TO_RMS_3D",
     "RADIUS95_ISOTROPIC",
     "BootstrapResult",
     "NWireUncertainty",
     "ToolError",
+    "UncertaintyOptions",
     "add_uncertainty",
     "block_bootstrap",
     "calibration_reproducibility",
