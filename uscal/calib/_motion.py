@@ -10,31 +10,19 @@ monotonic pass it is indistinguishable from a translation offset.
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["FIRST_MOVE_RULES", "count_motion_reversals", "count_reversals"]
-
-FIRST_MOVE_RULES = ("extreme", "start")
-"""How :func:`count_reversals` finds the first direction of motion (see there)."""
+__all__ = ["count_motion_reversals", "count_reversals"]
 
 
-def count_reversals(
-    values: ArrayLike,
-    *,
-    hysteresis: float,
-    first_move: Literal["extreme", "start"] = "extreme",
-) -> int:
+def count_reversals(values: ArrayLike, *, hysteresis: float) -> int:
     """Number of reversals of motion of a 1D position signal.
 
-    A reversal is counted when the signal, after rising (falling), falls (rises)
-    by more than ``hysteresis`` from its running extreme, so that noise does not
-    count. Before the first direction is known, ``first_move`` says what the
-    signal must have moved away from: ``"extreme"`` (default), by more than
-    ``hysteresis`` from its running minimum (rising) or maximum (falling) so far;
-    ``"start"``, by more than ``hysteresis`` from its first sample.
+    A reversal is counted when the signal, after rising (falling), falls
+    (rises) by more than ``hysteresis`` from its running extreme, so that
+    noise does not count. The first direction is the first move of more than
+    ``hysteresis`` away from the running minimum (rising) or maximum (falling).
 
     Parameters
     ----------
@@ -42,8 +30,6 @@ def count_reversals(
         Time-ordered positions.
     hysteresis : float
         Same unit as ``values``, > 0.
-    first_move : {"extreme", "start"}
-        The rule for the first direction.
 
     Returns
     -------
@@ -54,25 +40,18 @@ def count_reversals(
     >>> t = np.linspace(0.0, 10.0, 201)
     >>> count_reversals(np.sin(2 * np.pi * 0.5 * t), hysteresis=0.2)
     10
-    >>> count_reversals([0.0, -0.9, 0.2, 0.5, -0.6], hysteresis=1.0)
-    1
-    >>> count_reversals([0.0, -0.9, 0.2, 0.5, -0.6], hysteresis=1.0, first_move="start")
+    >>> count_reversals(t, hysteresis=0.1)
     0
     """
-    if first_move not in FIRST_MOVE_RULES:
-        raise ValueError(f"first_move must be one of {', '.join(FIRST_MOVE_RULES)}")
     x = np.asarray(values, dtype=np.float64)
     if len(x) == 0:
         return 0
     direction = 0
-    start = hi = lo = ext = float(x[0])
+    hi = lo = ext = float(x[0])
     n = 0
     for v in x[1:].tolist():
         if direction == 0:
-            if first_move == "start":
-                hi = lo = start
-            else:
-                hi, lo = max(hi, v), min(lo, v)
+            hi, lo = max(hi, v), min(lo, v)
             if v - lo > hysteresis:
                 direction, ext = 1, v
             elif hi - v > hysteresis:
@@ -90,10 +69,7 @@ def count_reversals(
 
 
 def count_motion_reversals(
-    positions_mm: ArrayLike,
-    *,
-    min_swing_mm: float = 2.0,
-    first_move: Literal["extreme", "start"] = "extreme",
+    positions_mm: ArrayLike, *, min_swing_mm: float = 2.0
 ) -> tuple[int, float]:
     """Reversals of motion along the principal axis of a trajectory.
 
@@ -107,8 +83,6 @@ def count_motion_reversals(
     min_swing_mm : float
         A reversal counts only once the position has come back this far from
         the running extreme (hysteresis against tracker noise).
-    first_move : {"extreme", "start"}
-        The rule for the first direction (:func:`count_reversals`).
 
     Returns
     -------
@@ -121,5 +95,4 @@ def count_motion_reversals(
     centred = p - p.mean(axis=0)
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
     x = centred @ vt[0]
-    reversals = count_reversals(x, hysteresis=min_swing_mm, first_move=first_move)
-    return reversals, float(x.max() - x.min())
+    return count_reversals(x, hysteresis=min_swing_mm), float(x.max() - x.min())

@@ -540,7 +540,7 @@ def _lag_poses(
         raise InputError(f"timestamps_s must have shape ({n_frames},), got {times.shape}")
     lo = hi = fixed_lag_s
     if opts.estimate_lag:
-        reversals, swing = count_motion_reversals(track_p[track_v, :3, 3], first_move="start")
+        reversals, swing = count_motion_reversals(track_p[track_v, :3, 3])
         if reversals == 0:
             raise DegenerateDataError(
                 f"--estimate-lag: the sweep's velocity never reverses along its "

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from uscal._errors import DegenerateDataError, InputError, TimestampError
 from uscal._validation import check_choice
+from uscal.calib._motion import count_reversals  # noqa: F401  (the shared counter, re-exported)
 
 logger = logging.getLogger(__name__)
 
@@ -404,44 +405,6 @@ def tracker_position_signal(
     return TrackerSignal(
         timestamps_s=times[ok], values_mm=centred @ axis, axis=axis, n_frames=len(times)
     )
-
-
-def count_reversals(values: NDArray[np.float64], *, hysteresis: float) -> int:
-    """Number of reversals of motion of a 1D position signal.
-
-    A reversal is counted when the signal, after rising (falling), falls
-    (rises) by more than ``hysteresis`` from its running extreme, so that
-    noise does not count.
-
-    Parameters
-    ----------
-    values : (K,) ndarray of float, time-ordered positions.
-    hysteresis : same unit as ``values``, > 0.
-    """
-    x = np.asarray(values, dtype=np.float64)
-    if len(x) == 0:
-        return 0
-    direction = 0
-    hi = lo = ext = float(x[0])
-    n = 0
-    for v in x[1:].tolist():
-        if direction == 0:
-            hi, lo = max(hi, v), min(lo, v)
-            if v - lo > hysteresis:
-                direction, ext = 1, v
-            elif hi - v > hysteresis:
-                direction, ext = -1, v
-        elif direction == 1:
-            if v > ext:
-                ext = v
-            elif ext - v > hysteresis:
-                n, direction, ext = n + 1, -1, v
-        else:
-            if v < ext:
-                ext = v
-            elif v - ext > hysteresis:
-                n, direction, ext = n + 1, 1, v
-    return n
 
 
 def _noise_sd(x: NDArray[np.float64]) -> float:
