@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from uscal._commands._types import number_in
 from uscal._files import Paths
+
+if TYPE_CHECKING:
+    from uscal.calib.stylus.io import StylusCalibrationFile
+    from uscal.calib.stylus.phantom_registration import PhantomRegistration, RegistrationOptions
+    from uscal.phantoms.model import PhantomDefinition
 
 ORDER = 26
 NAME = "register-phantom"
@@ -148,36 +154,44 @@ def _tip_from_config(config: Path, stylus: str) -> tuple[object | None, str | No
     return None, None
 
 
-def run(args: argparse.Namespace) -> int:
-    """Detect the touches, register, write the JSON (and the PLUS config)."""
-    import logging
-
-    from uscal._commands._capture import load_stylus_poses
-    from uscal._errors import InputError
-    from uscal._files import write_json
-    from uscal.calib.stylus.io import read_stylus_calibration, write_registration_plus_xml
+def registration_options(args: argparse.Namespace) -> RegistrationOptions:
+    """The :class:`~uscal.calib.stylus.phantom_registration.RegistrationOptions` of the flags."""
     from uscal.calib.stylus.landmarks import DetectionParameters
-    from uscal.calib.stylus.phantom_registration import RegistrationOptions, register_phantom
-    from uscal.calib.stylus.pivot import stylus_tip_to_stylus
-    from uscal.trackers.interpolate import check_increasing
+    from uscal.calib.stylus.phantom_registration import RegistrationOptions
 
-    log = logging.getLogger("uscal.register_phantom")
     params = DetectionParameters(
         detection_time_s=args.min_dwell_s,
         tip_box_mm=args.tip_box_mm,
         shaft_motion_mm=args.shaft_motion_mm,
         min_landmark_distance_mm=args.min_landmark_distance_mm,
     )
+    return RegistrationOptions(
+        refine_tip=not args.no_refine_tip,
+        placement=args.landmark_placement,
+        detection=params,
+        fle_mm=args.fle_mm,
+        reject_outliers=not args.keep_outliers,
+    )
+
+
+def _phantom(args: argparse.Namespace) -> tuple[PhantomDefinition, str]:
+    """The phantom definition (from the config or built in) and how the result names it."""
     if args.config is not None:
         from uscal.phantoms.plus_xml import read_phantom_definition
 
-        phantom = read_phantom_definition(args.config)
-        phantom_label = str(args.config)
-    else:
-        from uscal.phantoms.builtin import builtin_phantom
+        return read_phantom_definition(args.config), str(args.config)
+    from uscal.phantoms.builtin import builtin_phantom
 
-        phantom = builtin_phantom(args.phantom).definition
-        phantom_label = args.phantom
+    return builtin_phantom(args.phantom).definition, args.phantom
+
+
+def _stylus_calibration(
+    args: argparse.Namespace,
+) -> tuple[StylusCalibrationFile | None, str | None]:
+    """The given stylus calibration (from --stylus-calibration, else the config) and its file."""
+    from uscal._errors import InputError
+    from uscal.calib.stylus.io import read_stylus_calibration
+
     calibration, tip_file = None, None
     if args.stylus_calibration is not None:
         calibration = read_stylus_calibration(args.stylus_calibration, stylus=args.stylus)
@@ -186,16 +200,54 @@ def run(args: argparse.Namespace) -> int:
         calibration, tip_file = _tip_from_config(args.config, args.stylus)
     if calibration is None and args.no_refine_tip:
         raise InputError("--no-refine-tip needs a stylus calibration (--stylus-calibration)")
+    return calibration, tip_file
+
+
+def _write_plus_xml(
+    args: argparse.Namespace,
+    result: PhantomRegistration,
+    calibration: StylusCalibrationFile | None,
+    phantom: Any,
+) -> None:
+    """The PLUS config with the new PhantomToReference and the stylus tip used."""
+    from uscal.calib.stylus.io import StylusTipTransform, write_registration_plus_xml
+    from uscal.calib.stylus.pivot import stylus_tip_to_stylus
+
+    tip_error = None
+    if result.tip_source == "given" and calibration is not None:
+        tip_error = calibration.error_mm
+    elif result.touches:
+        import numpy as np
+
+        tip_error = float(np.mean([t.residual_rms_mm for t in result.touches]))
+    write_registration_plus_xml(
+        args.plus_xml,
+        result.phantom_to_reference,
+        result.registration.fre_mean_mm,
+        config=args.config,
+        phantom=phantom if args.config is None else None,
+        stylus_tip=StylusTipTransform(stylus_tip_to_stylus(result.tip_mm), tip_error),
+        stylus=args.stylus,
+        reference=args.reference,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Detect the touches, register, write the JSON (and the PLUS config)."""
+    import logging
+
+    from uscal._commands._capture import load_stylus_poses
+    from uscal._files import write_json
+    from uscal.calib.stylus.phantom_registration import register_phantom
+    from uscal.trackers.interpolate import check_increasing
+
+    log = logging.getLogger("uscal.register_phantom")
+    options = registration_options(args)
+    phantom, phantom_label = _phantom(args)
+    calibration, tip_file = _stylus_calibration(args)
     sequence, poses, valid = load_stylus_poses(args)
     # touches are found by their duration: the times must be usable
     check_increasing(sequence.timestamps_s, name=f"{args.recording}: timestamps")
-    options = RegistrationOptions(
-        refine_tip=not args.no_refine_tip,
-        placement=args.landmark_placement,
-        detection=params,
-        fle_mm=args.fle_mm,
-        reject_outliers=not args.keep_outliers,
-    )
     result = register_phantom(
         poses,
         valid,
@@ -216,24 +268,7 @@ def run(args: argparse.Namespace) -> int:
         }
     )
     if args.plus_xml is not None:
-        tip_error = None
-        if result.tip_source == "given" and calibration is not None:
-            tip_error = calibration.error_mm
-        elif result.touches:
-            import numpy as np
-
-            tip_error = float(np.mean([t.residual_rms_mm for t in result.touches]))
-        write_registration_plus_xml(
-            args.plus_xml,
-            result.phantom_to_reference,
-            result.registration.fre_mean_mm,
-            config=args.config,
-            phantom=phantom if args.config is None else None,
-            stylus_tip_to_stylus=stylus_tip_to_stylus(result.tip_mm),
-            stylus_error_mm=tip_error,
-            stylus=args.stylus,
-            reference=args.reference,
-        )
+        _write_plus_xml(args, result, calibration, phantom)
     write_json(args.output, data)
     reg = result.registration
     print(

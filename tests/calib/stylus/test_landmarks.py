@@ -12,6 +12,7 @@ from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.rigid import register_rigid
 from uscal.calib.stylus.landmarks import (
     DetectionParameters,
+    LandmarkOptions,
     detect_touches,
     expected_tre_mm,
     match_touches,
@@ -88,7 +89,7 @@ def test_register_landmarks_flags_and_drops_wrong_divot(rng, random_rigid, fcal2
     assert "landmark #3" in reg.warnings[0] and "wrong divot" in reg.warnings[0]
     err, ang = volume_error(fcal20, reg.phantom_to_reference, truth)
     assert err < 0.3 and ang < 0.3
-    kept = register_landmarks(lms, pts, names=names, reject_outliers=False)
+    kept = register_landmarks(lms, pts, names=names, options=LandmarkOptions(reject_outliers=False))
     assert kept.flagged[2] and kept.used.all()
     assert volume_error(fcal20, kept.phantom_to_reference, truth)[0] > err
 
@@ -105,7 +106,7 @@ def test_register_landmarks_fle_and_tre(rng, random_rigid, fcal20):
     assert reg.fle_mm == pytest.approx(reg.fre_rms_mm * np.sqrt(8 / 6))
     assert 0.15 < reg.fle_mm < 0.6
     np.testing.assert_allclose(reg.tre_mm, expected_tre_mm(lms, wires, reg.fle_mm))
-    given = register_landmarks(lms, pts, fle_mm=0.5, targets_mm=wires)
+    given = register_landmarks(lms, pts, options=LandmarkOptions(fle_mm=0.5), targets_mm=wires)
     assert not given.fle_estimated and given.fle_mm == 0.5
     d = reg.to_dict()
     assert d["error_mm"] == reg.fre_mean_mm

@@ -6,6 +6,7 @@ the stylus result files.
 from uscal.calib.stylus.io import read_stylus_calibration
 from uscal.calib.stylus.landmarks import (
     DetectionParameters,
+    LandmarkOptions,
     LandmarkRegistration,
     detect_touches,
     register_landmarks,
@@ -25,6 +26,7 @@ from uscal.calib.stylus.pivot import (
 
 __all__ = [
     "DetectionParameters",
+    "LandmarkOptions",
     "LandmarkRegistration",
     "MultiPivotCalibration",
     "PhantomRegistration",

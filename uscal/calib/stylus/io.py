@@ -30,6 +30,7 @@ from uscal.trackers.se3 import check_rigid
 
 __all__ = [
     "StylusCalibrationFile",
+    "StylusTipTransform",
     "plus_date",
     "read_stylus_calibration",
     "stylus_poses",
@@ -247,6 +248,14 @@ def _existing_rotation(defs: ET.Element, tip: str, stylus: str) -> NDArray[np.fl
     return None
 
 
+@dataclass(frozen=True, slots=True)
+class StylusTipTransform:
+    """A stylus tip to write into a PLUS config: StylusTipToStylus (4, 4) and its Error (mm)."""
+
+    stylus_tip_to_stylus: NDArray[np.float64]
+    error_mm: float | None = None
+
+
 def write_registration_plus_xml(
     path: str | os.PathLike[str],
     phantom_to_reference: NDArray[np.float64],
@@ -254,8 +263,7 @@ def write_registration_plus_xml(
     *,
     config: str | os.PathLike[str] | None = None,
     phantom: Any = None,
-    stylus_tip_to_stylus: NDArray[np.float64] | None = None,
-    stylus_error_mm: float | None = None,
+    stylus_tip: StylusTipTransform | None = None,
     stylus: str = "Stylus",
     reference: str = "Reference",
 ) -> None:
@@ -272,13 +280,13 @@ def write_registration_plus_xml(
         Phantom <-> Reference transforms are replaced.
     phantom : PhantomDefinition, optional
         Without ``config``: the phantom definition to write into a new config.
-    stylus_tip_to_stylus : (4, 4) ndarray, optional
-        Also write the stylus tip used. When the copied config already has a
-        tip transform, only its translation is replaced: its axes are kept
-        (older PLUS configs put the shaft along X, and their stylus models
-        are drawn in that frame).
-    stylus_error_mm : float, optional
-        Its Error.
+    stylus_tip : StylusTipTransform, optional
+        Also write the stylus tip used (StylusTipToStylus and its Error). When
+        the copied config already has a tip transform, only its translation is
+        replaced: its axes are kept (older PLUS configs put the shaft along X,
+        and their stylus models are drawn in that frame).
+    stylus, reference : str
+        Names of the stylus and reference frames.
 
     Raises
     ------
@@ -305,15 +313,15 @@ def write_registration_plus_xml(
         ("Phantom", reference),
         _transform_element("Phantom", reference, phantom_to_reference, error_mm),
     )
-    if stylus_tip_to_stylus is not None:
-        matrix = np.array(stylus_tip_to_stylus, dtype=np.float64)
+    if stylus_tip is not None:
+        matrix = np.array(stylus_tip.stylus_tip_to_stylus, dtype=np.float64)
         old = _existing_rotation(defs, f"{stylus}Tip", stylus)
         if old is not None:
             matrix[:3, :3] = old  # keep the config's tip-frame axes (its stylus model uses them)
         _replace_transforms(
             defs,
             (f"{stylus}Tip", stylus),
-            _transform_element(f"{stylus}Tip", stylus, matrix, stylus_error_mm),
+            _transform_element(f"{stylus}Tip", stylus, matrix, stylus_tip.error_mm),
         )
     for item in root.iter():  # keep ElementTree's indentation clean on a copied file
         if item.text is not None and not item.text.strip():

@@ -49,12 +49,19 @@ from numpy.typing import ArrayLike, NDArray
 from uscal._errors import DegenerateDataError, InputError
 from uscal._validation import as_points
 from uscal.calib.rigid import register_rigid
-from uscal.calib.stylus.pivot import MIN_SPREAD_DEG, calibrate_pivots
+from uscal.calib.stylus.touches import (
+    DetectionParameters,
+    Touch,
+    TouchDetection,
+    detect_touches,
+    estimate_tip_from_dwells,
+)
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
     "DetectionParameters",
+    "LandmarkOptions",
     "LandmarkRegistration",
     "Touch",
     "TouchDetection",
@@ -285,35 +292,14 @@ def _loo_errors(
     return err, expected
 
 
-def register_landmarks(
-    landmarks_mm: ArrayLike,
-    points_mm: ArrayLike,
-    *,
-    names: Sequence[str] | None = None,
-    fle_mm: float | None = None,
-    targets_mm: ArrayLike | None = None,
-    target_names: Sequence[str] | None = None,
-    outlier_threshold_mm: float = 2.0,
-    outlier_ratio: float = 3.0,
-    reject_outliers: bool = True,
-    min_out_of_plane_mm: float = 1.0,
-    quiet: bool = False,
-) -> LandmarkRegistration:
-    """PhantomToReference from corresponding landmarks (Phantom) and touched points (Reference).
+@dataclass(frozen=True, slots=True)
+class LandmarkOptions:
+    """How :func:`register_landmarks` fits and screens the landmarks.
 
-    Parameters
+    Attributes
     ----------
-    landmarks_mm : (L, 3) array_like of float, mm
-        Landmark positions in the ``Phantom`` frame.
-    points_mm : (L, 3) array_like of float, mm
-        The stylus-tip points in the ``Reference`` frame, same order.
-    names : sequence of str, optional
-        Landmark names for messages (default ``#1``, ``#2``, ...).
     fle_mm : float, optional
         Known RMS fiducial localisation error; default: estimated from the FRE.
-    targets_mm : (M, 3) array_like, optional
-        Points of the ``Phantom`` frame where the expected TRE is wanted (the N-wires).
-    target_names : sequence of str, optional
     outlier_threshold_mm, outlier_ratio : float
         A landmark is flagged when its leave-one-out error (its distance from
         where a fit on the other landmarks puts it) exceeds both
@@ -328,6 +314,45 @@ def register_landmarks(
     quiet : bool
         Log the warnings at DEBUG level only (they are in the result either
         way): for a candidate fit that may not be kept.
+    """
+
+    fle_mm: float | None = None
+    outlier_threshold_mm: float = 2.0
+    outlier_ratio: float = 3.0
+    reject_outliers: bool = True
+    min_out_of_plane_mm: float = 1.0
+    quiet: bool = False
+
+    def __post_init__(self) -> None:
+        fle = self.fle_mm
+        if fle is not None and (not np.isfinite(fle) or fle < 0):
+            raise InputError(f"fle_mm must be a finite non-negative number, got {fle}")
+
+
+def register_landmarks(
+    landmarks_mm: ArrayLike,
+    points_mm: ArrayLike,
+    options: LandmarkOptions | None = None,
+    *,
+    names: Sequence[str] | None = None,
+    targets_mm: ArrayLike | None = None,
+    target_names: Sequence[str] | None = None,
+) -> LandmarkRegistration:
+    """PhantomToReference from corresponding landmarks (Phantom) and touched points (Reference).
+
+    Parameters
+    ----------
+    landmarks_mm : (L, 3) array_like of float, mm
+        Landmark positions in the ``Phantom`` frame.
+    points_mm : (L, 3) array_like of float, mm
+        The stylus-tip points in the ``Reference`` frame, same order.
+    options : LandmarkOptions, optional
+        FLE, outlier screening and coplanarity limit (default ``LandmarkOptions()``).
+    names : sequence of str, optional
+        Landmark names for messages (default ``#1``, ``#2``, ...).
+    targets_mm : (M, 3) array_like, optional
+        Points of the ``Phantom`` frame where the expected TRE is wanted (the N-wires).
+    target_names : sequence of str, optional
 
     Returns
     -------
@@ -340,6 +365,7 @@ def register_landmarks(
     DegenerateDataError
         Fewer than 4 landmarks, or coplanar ones.
     """
+    opts = LandmarkOptions() if options is None else options
     lm = as_points(landmarks_mm, 3, "landmarks_mm")
     pts = as_points(points_mm, 3, "points_mm")
     if lm.shape != pts.shape:
@@ -350,67 +376,19 @@ def register_landmarks(
     names = tuple(names) if names is not None else tuple(f"#{i + 1}" for i in range(n))
     if len(names) != n:
         raise InputError(f"names must have {n} entries, got {len(names)}")
-    _check_non_coplanar(lm, names, min_out_of_plane_mm)
-    use = np.ones(n, dtype=bool)
-    flagged = np.zeros(n, dtype=bool)
-    warnings: list[str] = []
-    while True:
-        loo, expected = _loo_errors(lm, pts, use)
-        valid = use & ~np.isnan(loo) & ~flagged
-        candidates = (
-            valid
-            & (loo > outlier_threshold_mm)
-            & (loo > outlier_ratio * np.maximum(expected, _FLE_FLOOR_MM))
-        )
-        if not candidates.any():
-            break
-        worst = int(np.argmax(np.where(candidates, loo, -np.inf)))
-        flagged[worst] = True
-        keep = use.copy()
-        keep[worst] = False
-        can_drop = reject_outliers and keep.sum() >= MIN_LANDMARKS
-        if can_drop:
-            try:
-                _check_non_coplanar(
-                    lm[keep], [names[i] for i in np.flatnonzero(keep)], min_out_of_plane_mm
-                )
-            except DegenerateDataError:
-                can_drop = False
-        action = "left out of the fit" if can_drop else "kept in the fit"
-        warnings.append(
-            f"landmark {names[worst]}: the touched point is {loo[worst]:.1f} mm from where the "
-            f"other landmarks put it (expected about {expected[worst]:.2f} mm): likely the "
-            f"wrong divot; {action}"
-        )
-        logger.log(logging.DEBUG if quiet else logging.WARNING, "%s", warnings[-1])
-        if not can_drop:
-            break
-        use = keep
+    _check_non_coplanar(lm, names, opts.min_out_of_plane_mm)
+    use, flagged, warnings = _screen_outliers(lm, pts, names, opts)
     reg = register_rigid(lm[use], pts[use])
     residuals = np.linalg.norm(reg.apply(lm) - pts, axis=1)
     loo, _ = _loo_errors(lm, pts, use)
     r_used = residuals[use]
     n_used = int(use.sum())
     rms = float(np.sqrt(np.mean(r_used**2)))
-    if fle_mm is None:
-        fle = rms * np.sqrt(n_used / max(n_used - 2, 1))
-        estimated = True
+    if opts.fle_mm is None:
+        fle, estimated = rms * np.sqrt(n_used / max(n_used - 2, 1)), True
     else:
-        if not np.isfinite(fle_mm) or fle_mm < 0:
-            raise InputError(f"fle_mm must be a finite non-negative number, got {fle_mm}")
-        fle, estimated = float(fle_mm), False
-    if targets_mm is not None:
-        tgt = as_points(targets_mm, 3, "targets_mm")
-        tre = expected_tre_mm(lm[use], tgt, fle)
-        tnames = (
-            tuple(target_names)
-            if target_names is not None
-            else tuple(f"target {i + 1}" for i in range(len(tgt)))
-        )
-        if len(tnames) != len(tgt):
-            raise InputError(f"target_names must have {len(tgt)} entries, got {len(tnames)}")
-    else:
-        tre, tnames = np.zeros(0), ()
+        fle, estimated = float(opts.fle_mm), False
+    tre, tnames = _expected_tre(lm[use], targets_mm, target_names, fle)
     return LandmarkRegistration(
         phantom_to_reference=reg.source_to_target,
         names=names,
@@ -431,376 +409,71 @@ def register_landmarks(
     )
 
 
-# ------------------------------------------------------------------- detection
-
-
-@dataclass(frozen=True, slots=True)
-class DetectionParameters:
-    """Landmark touch detector settings (PLUS ``vtkIGSIOLandmarkDetectionAlgo`` defaults).
-
-    Attributes
-    ----------
-    filter_window_s : float, s
-        Tip positions are averaged over windows of this length (PLUS 0.2 s).
-    detection_time_s : float, s
-        Shortest dwell accepted (PLUS 1 s).
-    tip_box_mm : float, mm
-        Diagonal of the bounding box the window-averaged tip must stay in (PLUS 1.5 mm).
-    shaft_point_mm : float, mm
-        Distance up the shaft (from the tip towards the marker) of the point
-        whose motion shows the pivoting (PLUS 100 mm).
-    shaft_motion_mm : float, mm
-        Smallest bounding-box diagonal of that point's path during a dwell (PLUS 30 mm).
-    min_landmark_distance_mm : float, mm
-        Landmarks are at least this far apart; touches closer than a third of
-        it are the same landmark (PLUS 15 mm).
-    """
-
-    filter_window_s: float = 0.2
-    detection_time_s: float = 1.0
-    tip_box_mm: float = 1.5
-    shaft_point_mm: float = 100.0
-    shaft_motion_mm: float = 30.0
-    min_landmark_distance_mm: float = 15.0
-
-    def __post_init__(self) -> None:
-        for name in (
-            "filter_window_s",
-            "detection_time_s",
-            "tip_box_mm",
-            "shaft_point_mm",
-            "min_landmark_distance_mm",
-        ):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise InputError(f"{name} must be a positive number, got {value}")
-        if self.shaft_motion_mm < 0:
-            raise InputError(f"shaft_motion_mm must be >= 0, got {self.shaft_motion_mm}")
-        if self.detection_time_s <= self.filter_window_s:
-            raise InputError(
-                f"detection_time_s ({self.detection_time_s}) must exceed filter_window_s "
-                f"({self.filter_window_s})"
-            )
-
-
-@dataclass(frozen=True, slots=True)
-class Touch:
-    """One detected dwell of the stylus tip in a divot.
-
-    Attributes
-    ----------
-    frames : (M,) ndarray of int
-        Indices (into the poses given) of the frames of the dwell.
-    start_s, end_s : float, s
-        Time of its first and last frame.
-    pivot_mm : (3,) ndarray of float, mm
-        Its pivot point in ``Reference``.
-    pivot_sd_mm : float, mm
-        Standard error of the pivot point.
-    residual_rms_mm : float, mm
-        RMS distance of the frames' tips from the pivot point.
-    shaft_motion_mm : float, mm
-        Bounding-box diagonal of the shaft point's path.
-    """
-
-    frames: NDArray[np.intp]
-    start_s: float
-    end_s: float
-    pivot_mm: NDArray[np.float64]
-    pivot_sd_mm: float
-    residual_rms_mm: float
-    shaft_motion_mm: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "start_s": self.start_s,
-            "end_s": self.end_s,
-            "frames": [int(self.frames[0]), int(self.frames[-1])],
-            "n_frames": len(self.frames),
-            "pivot_reference_mm": self.pivot_mm.tolist(),
-            "pivot_sd_mm": self.pivot_sd_mm,
-            "residual_rms_mm": self.residual_rms_mm,
-            "shaft_motion_mm": self.shaft_motion_mm,
-        }
-
-
-@dataclass(frozen=True, slots=True)
-class TouchDetection:
-    """Result of :func:`detect_touches`.
-
-    Attributes
-    ----------
-    touches : tuple of Touch
-        In time order.
-    tip_mm : (3,) ndarray of float, mm
-        The tip used for the pivot points (refined, or as given).
-    tip_sd_mm : (3,) ndarray of float, mm
-        Standard error of the refined tip per axis (zeros when not refined).
-    tip_refined : bool
-        Whether the tip was estimated from the touches.
-    warnings : tuple of str
-    """
-
-    touches: tuple[Touch, ...]
-    tip_mm: NDArray[np.float64]
-    tip_sd_mm: NDArray[np.float64]
-    tip_refined: bool
-    warnings: tuple[str, ...]
-
-
-def _bbox_diag(points: NDArray[np.float64]) -> float:
-    return float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
-
-
-def _dwell_segments(
-    tips: NDArray[np.float64],
-    shafts: NDArray[np.float64],
-    times_s: NDArray[np.float64],
-    params: DetectionParameters,
-) -> list[NDArray[np.intp]]:
-    """Frame index arrays of the dwells (PLUS's box tests, applied offline)."""
-    t0 = times_s[0]
-    window = np.floor((times_s - t0) / params.filter_window_s + 1e-9).astype(np.int64)
-    ids, first = np.unique(window, return_index=True)
-    bounds = np.r_[first, len(times_s)]
-    centres = np.array([tips[bounds[i] : bounds[i + 1]].mean(axis=0) for i in range(len(ids))])
-    n_needed = round(params.detection_time_s / params.filter_window_s)
-    segments: list[NDArray[np.intp]] = []
-    i = 0
-    w = len(ids)
-    while i < w:
-        lo, hi = centres[i].copy(), centres[i].copy()
-        j = i
-        while j + 1 < w and ids[j + 1] == ids[j] + 1:
-            nlo, nhi = np.minimum(lo, centres[j + 1]), np.maximum(hi, centres[j + 1])
-            if np.linalg.norm(nhi - nlo) > params.tip_box_mm:
-                break
-            lo, hi = nlo, nhi
-            j += 1
-        if j - i + 1 >= n_needed:
-            frames = np.arange(bounds[i], bounds[j + 1])
-            if _bbox_diag(shafts[frames]) >= params.shaft_motion_mm:
-                segments.append(frames)
-                i = j + 1
-                continue
-            # a still tip without enough swing: no later start inside it gains swing
-            # before window j, so resume near its end (keeps a long rest linear)
-            i = max(i + 1, j - n_needed + 1)
-            continue
-        i += 1
-    return segments
-
-
-def _tip_and_shaft(
-    poses: NDArray[np.float64], tip_mm: NDArray[np.float64], shaft_point_mm: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    rot, pos = poses[:, :3, :3], poses[:, :3, 3]
-    tip_dir = tip_mm / np.linalg.norm(tip_mm)
-    up = tip_mm - shaft_point_mm * tip_dir
-    return rot @ tip_mm + pos, rot @ up + pos
-
-
-def estimate_tip_from_dwells(
-    stylus_to_reference: ArrayLike,
-    times_s: ArrayLike,
-    *,
-    window_s: float = 2.0,
-    step_s: float = 0.5,
-    max_rms_mm: float = 1.0,
-    min_swing_deg: float = 10.0,
-) -> NDArray[np.float64]:
-    """A first tip offset (Stylus frame, mm) from a recording with no stylus calibration.
-
-    Fits a single pivot to every ``window_s`` window (every ``step_s``) whose
-    rotations span at least ``min_swing_deg``; windows where the stylus rests
-    in a divot fit with an RMS residual below ``max_rms_mm``. Returns the
-    median tip of those windows (refined later by :func:`calibrate_pivots`).
-
-    Raises
-    ------
-    DegenerateDataError
-        No window looks like a pivoting stylus.
-    """
-    from uscal.calib.stylus.pivot import angular_range_deg
-
-    poses = np.asarray(stylus_to_reference, dtype=np.float64)
-    times = np.asarray(times_s, dtype=np.float64)
-    rot, pos = poses[:, :3, :3], poses[:, :3, 3]
-    tips = []
-    start = times[0]
-    while start + window_s <= times[-1] + 1e-9:
-        sel = np.flatnonzero((times >= start) & (times < start + window_s))
-        start += step_s
-        if len(sel) < 10 or angular_range_deg(rot[sel]) < min_swing_deg:
-            continue
-        a = np.zeros((len(sel), 3, 6))
-        a[:, :, :3] = rot[sel]
-        a[:, :, 3:] = -np.eye(3)
-        x, *_ = np.linalg.lstsq(a.reshape(-1, 6), -pos[sel].reshape(-1), rcond=None)
-        res = rot[sel] @ x[:3] + pos[sel] - x[3:]
-        if np.sqrt(np.mean(np.sum(res**2, axis=1))) <= max_rms_mm:
-            tips.append(x[:3])
-    if not tips:
-        raise DegenerateDataError(
-            "no stylus calibration given and no part of the recording looks like the stylus "
-            f"pivoting in a divot ({window_s:g} s windows with >= {min_swing_deg:g} deg of swing "
-            f"and a pivot residual <= {max_rms_mm:g} mm): give --stylus-calibration"
-        )
-    return np.median(np.array(tips), axis=0)
-
-
-def detect_touches(
-    stylus_to_reference: ArrayLike,
-    times_s: ArrayLike,
-    tip_mm: ArrayLike,
-    *,
-    params: DetectionParameters | None = None,
-    refine_tip: bool = True,
-    tip_sd_mm: ArrayLike | None = None,
-    max_tip_sd_mm: float | None = None,
-    min_spread_deg: float = MIN_SPREAD_DEG,
-) -> TouchDetection:
-    """Find the dwells of the stylus tip in divots and their pivot points.
-
-    Parameters
-    ----------
-    stylus_to_reference : (N, 4, 4) array_like of float
-        StylusToReference of the valid frames, mm.
-    times_s : (N,) array_like of float, s
-        Their timestamps, strictly increasing.
-    tip_mm : (3,) array_like of float, mm
-        Tip offset in the ``Stylus`` frame (from a pivot calibration or
-        :func:`estimate_tip_from_dwells`).
-    params : DetectionParameters, optional
-    refine_tip : bool
-        Estimate the tip again from all touches together (one pivot per
-        touch) when their swings determine it; otherwise keep ``tip_mm``.
-    tip_sd_mm : (3,) array_like of float, mm, optional
-        Standard error of ``tip_mm`` (from its pivot calibration): the refined
-        tip is then the weighted combination of ``tip_mm`` and the touches.
-    max_tip_sd_mm : float, optional
-        Without ``tip_sd_mm``: replace ``tip_mm`` by the touches' estimate
-        only when its standard error (norm) is at most this.
-    min_spread_deg : float
-        Swing needed to refine the tip (see :func:`uscal.calib.stylus.pivot.calibrate_pivots`).
-
-    Returns
-    -------
-    TouchDetection
-        Touches in time order, the tip used, warnings.
-
-    Raises
-    ------
-    InputError
-        Shapes, non-increasing times.
-    """
-    from uscal._errors import TimestampError
-
-    params = params or DetectionParameters()
-    poses = np.asarray(stylus_to_reference, dtype=np.float64)
-    times = np.asarray(times_s, dtype=np.float64)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or times.shape != (len(poses),):
-        raise InputError(
-            "stylus_to_reference must be (N, 4, 4) with (N,) times, "
-            f"got {poses.shape} and {times.shape}"
-        )
-    if len(times) > 1 and np.any(np.diff(times) <= 0):
-        raise TimestampError("landmark detection: timestamps must be strictly increasing")
-    tip = np.asarray(tip_mm, dtype=np.float64)
+def _screen_outliers(
+    lm: NDArray[np.float64],
+    pts: NDArray[np.float64],
+    names: tuple[str, ...],
+    opts: LandmarkOptions,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], list[str]]:
+    """Landmarks used and flagged (wrong-divot touches, worst first), with the warnings."""
+    n = len(lm)
+    use = np.ones(n, dtype=bool)
+    flagged = np.zeros(n, dtype=bool)
     warnings: list[str] = []
-    nothing = TouchDetection((), tip, np.zeros(3), False, ())
-    if len(poses) == 0:
-        return nothing
-    tips, shafts = _tip_and_shaft(poses, tip, params.shaft_point_mm)
-    segments = _dwell_segments(tips, shafts, times, params)
-    if not segments:
-        return nothing
-    # merge dwells at the same place (a touch broken by a slip, or touched twice)
-    same = params.min_landmark_distance_mm / 3.0
-    centres = [np.median(tips[s], axis=0) for s in segments]
-    groups: list[list[int]] = []
-    for k, c in enumerate(centres):
-        for g in groups:
-            if (
-                np.linalg.norm(
-                    np.median(np.concatenate([tips[segments[m]] for m in g]), axis=0) - c
-                )
-                < same
-            ):
-                g.append(k)
-                break
-        else:
-            groups.append([k])
-    frames = [np.sort(np.concatenate([segments[m] for m in g])) for g in groups]
-    labels = np.full(len(poses), -1, dtype=np.intp)
-    for k, f in enumerate(frames):
-        labels[f] = k
-    sel = np.flatnonzero(labels >= 0)
-    refined = False
-    multi = None
-    if refine_tip:
-        try:
-            multi = calibrate_pivots(
-                poses[sel],
-                labels[sel],
-                tip_prior_mm=None if tip_sd_mm is None else tip,
-                tip_prior_sd_mm=tip_sd_mm,
-                min_spread_deg=min_spread_deg,
-            )
-            refined = True
-        except DegenerateDataError as exc:
-            warnings.append(f"tip offset not refined from the touches: {exc}")
-            logger.info("%s", warnings[-1])
-        if refined and max_tip_sd_mm is not None and tip_sd_mm is None:
-            sd = float(np.linalg.norm(multi.tip_sd_mm))
-            if sd > max_tip_sd_mm:
-                warnings.append(
-                    f"tip offset not refined from the touches: their swings fix it to only "
-                    f"{sd:.2f} mm (standard error; a refinement needs <= {max_tip_sd_mm:g} mm)"
-                )
-                logger.info("%s", warnings[-1])
-                multi, refined = None, False
-    if multi is None:
-        multi = calibrate_pivots(poses[sel], labels[sel], tip_mm=tip)
-    out_tip = multi.tip_mm
-    if refined:
-        change = float(np.linalg.norm(out_tip - tip))
-        if change > 2.0:
-            warnings.append(
-                f"the touches put the tip {change:.1f} mm from the stylus calibration "
-                "(a different stylus, or a bent tip?)"
-            )
-            logger.warning("%s", warnings[-1])
-    _, shafts2 = _tip_and_shaft(poses, out_tip, params.shaft_point_mm)
-    touches = []
-    for k, f in enumerate(frames):
-        touches.append(
-            Touch(
-                frames=f,
-                start_s=float(times[f[0]]),
-                end_s=float(times[f[-1]]),
-                pivot_mm=multi.pivots_mm[k],
-                pivot_sd_mm=float(multi.segment_pivot_sd_mm[k]),
-                residual_rms_mm=float(multi.segment_rms_mm[k]),
-                shaft_motion_mm=_bbox_diag(shafts2[f]),
-            )
+    while True:
+        loo, expected = _loo_errors(lm, pts, use)
+        valid = use & ~np.isnan(loo) & ~flagged
+        candidates = (
+            valid
+            & (loo > opts.outlier_threshold_mm)
+            & (loo > opts.outlier_ratio * np.maximum(expected, _FLE_FLOOR_MM))
         )
-    touches.sort(key=lambda t: t.start_s)
-    for a, b in itertools.combinations(range(len(touches)), 2):
-        d = float(np.linalg.norm(touches[a].pivot_mm - touches[b].pivot_mm))
-        if d < 2.0 * same:
-            warnings.append(
-                f"touches {a + 1} and {b + 1} are only {d:.1f} mm apart (landmarks are "
-                f"{params.min_landmark_distance_mm:g} mm or more apart)"
-            )
-            logger.warning("%s", warnings[-1])
-    return TouchDetection(
-        touches=tuple(touches),
-        tip_mm=out_tip,
-        tip_sd_mm=multi.tip_sd_mm,
-        tip_refined=refined,
-        warnings=tuple(warnings),
+        if not candidates.any():
+            break
+        worst = int(np.argmax(np.where(candidates, loo, -np.inf)))
+        flagged[worst] = True
+        keep = use.copy()
+        keep[worst] = False
+        can_drop = opts.reject_outliers and keep.sum() >= MIN_LANDMARKS
+        if can_drop:
+            try:
+                _check_non_coplanar(
+                    lm[keep], [names[i] for i in np.flatnonzero(keep)], opts.min_out_of_plane_mm
+                )
+            except DegenerateDataError:
+                can_drop = False
+        action = "left out of the fit" if can_drop else "kept in the fit"
+        warnings.append(
+            f"landmark {names[worst]}: the touched point is {loo[worst]:.1f} mm from where the "
+            f"other landmarks put it (expected about {expected[worst]:.2f} mm): likely the "
+            f"wrong divot; {action}"
+        )
+        logger.log(logging.DEBUG if opts.quiet else logging.WARNING, "%s", warnings[-1])
+        if not can_drop:
+            break
+        use = keep
+    return use, flagged, warnings
+
+
+def _expected_tre(
+    landmarks_used_mm: NDArray[np.float64],
+    targets_mm: ArrayLike | None,
+    target_names: Sequence[str] | None,
+    fle_mm: float,
+) -> tuple[NDArray[np.float64], tuple[str, ...]]:
+    """Expected TRE (mm) at the targets and their names (empty without targets)."""
+    if targets_mm is None:
+        return np.zeros(0), ()
+    tgt = as_points(targets_mm, 3, "targets_mm")
+    tre = expected_tre_mm(landmarks_used_mm, tgt, fle_mm)
+    tnames = (
+        tuple(target_names)
+        if target_names is not None
+        else tuple(f"target {i + 1}" for i in range(len(tgt)))
     )
+    if len(tnames) != len(tgt):
+        raise InputError(f"target_names must have {len(tgt)} entries, got {len(tnames)}")
+    return tre, tnames
 
 
 # -------------------------------------------------------------------- matching
@@ -859,63 +532,11 @@ def match_touches(
         raise DegenerateDataError(
             f"landmark matching needs at least 3 touches and 3 landmarks, got {k} and {n_lm}"
         )
-    dp = np.linalg.norm(pts[:, None] - pts[None], axis=2)
-    dl = np.linalg.norm(lms[:, None] - lms[None], axis=2)
-
-    def assign(transform: NDArray[np.float64]) -> tuple[NDArray[np.intp], float]:
-        mapped = lms @ transform[:3, :3].T + transform[:3, 3]
-        dist = np.linalg.norm(pts[:, None] - mapped[None], axis=2)  # (K, L)
-        out = np.full(k, -1, dtype=np.intp)
-        taken = np.zeros(n_lm, dtype=bool)
-        cost = 0.0
-        for flat in np.argsort(dist, axis=None):
-            i, j = divmod(int(flat), n_lm)
-            if dist[i, j] > match_tolerance_mm:
-                break
-            if out[i] >= 0 or taken[j]:
-                continue
-            out[i], taken[j] = j, True
-        for i in range(k):
-            d = dist[i, out[i]] if out[i] >= 0 else match_tolerance_mm
-            cost += min(d, match_tolerance_mm) ** 2
-        return out, cost
-
+    seen = _seeded_assignments(pts, lms, pair_tolerance_mm, match_tolerance_mm)
     best: tuple[int, float, NDArray[np.intp]] | None = None
-    seen: dict[bytes, tuple[int, float]] = {}
-    for i, j, m in itertools.combinations(range(k), 3):
-        a, b, c = pts[i], pts[j], pts[m]
-        if np.linalg.norm(np.cross(b - a, c - a)) < 1.0 * max(dp[i, j], dp[i, m], 1.0):
-            continue  # nearly collinear seed
-        ok = (
-            (np.abs(dl[:, :, None] - dp[i, j]) <= pair_tolerance_mm)
-            & (np.abs(dl[None, :, :] - dp[j, m]) <= pair_tolerance_mm)
-            & (np.abs(dl[:, None, :] - dp[i, m]) <= pair_tolerance_mm)
-        )
-        for la, lb, lc in zip(*np.nonzero(ok)):
-            if la == lb or lb == lc or la == lc:
-                continue
-            seed_lm = lms[[la, lb, lc]]
-            if np.linalg.norm(np.cross(seed_lm[1] - seed_lm[0], seed_lm[2] - seed_lm[0])) < 1.0:
-                continue
-            reg = register_rigid(seed_lm, pts[[i, j, m]])
-            out, _ = assign(reg.source_to_target)
-            used = out >= 0
-            if used.sum() >= 3:
-                lm_used = lms[out[used]]
-                try:
-                    reg = register_rigid(lm_used, pts[used])
-                except DegenerateDataError:
-                    continue
-                out, cost = assign(reg.source_to_target)
-            else:
-                continue
-            key = out.tobytes()
-            score = (int((out >= 0).sum()), cost)
-            if key in seen:
-                continue
-            seen[key] = score
-            if best is None or (score[0], -score[1]) > (best[0], -best[1]):
-                best = (score[0], score[1], out)
+    for key, score in seen.items():
+        if best is None or (score[0], -score[1]) > (best[0], -best[1]):
+            best = (score[0], score[1], np.frombuffer(key, dtype=np.intp))
     if best is None:
         raise DegenerateDataError(
             f"the {k} touched points match no part of the phantom's landmark geometry "
@@ -934,4 +555,74 @@ def match_touches(
                     f"way (a symmetric subset; residuals {rms_best:.2f} and "
                     f"{np.sqrt(cost / k):.2f} mm RMS): touch more landmarks"
                 )
-    return best[2]
+    return out_best.copy()
+
+
+def _assign(
+    pts: NDArray[np.float64],
+    lms: NDArray[np.float64],
+    transform: NDArray[np.float64],
+    match_tolerance_mm: float,
+) -> tuple[NDArray[np.intp], float]:
+    """Each point's nearest free landmark within the tolerance after ``transform``, and the
+    truncated sum of squared distances (unmatched points count the tolerance)."""
+    k, n_lm = len(pts), len(lms)
+    mapped = lms @ transform[:3, :3].T + transform[:3, 3]
+    dist = np.linalg.norm(pts[:, None] - mapped[None], axis=2)  # (K, L)
+    out = np.full(k, -1, dtype=np.intp)
+    taken = np.zeros(n_lm, dtype=bool)
+    cost = 0.0
+    for flat in np.argsort(dist, axis=None):
+        i, j = divmod(int(flat), n_lm)
+        if dist[i, j] > match_tolerance_mm:
+            break
+        if out[i] >= 0 or taken[j]:
+            continue
+        out[i], taken[j] = j, True
+    for i in range(k):
+        d = dist[i, out[i]] if out[i] >= 0 else match_tolerance_mm
+        cost += min(d, match_tolerance_mm) ** 2
+    return out, cost
+
+
+def _seeded_assignments(
+    pts: NDArray[np.float64],
+    lms: NDArray[np.float64],
+    pair_tolerance_mm: float,
+    match_tolerance_mm: float,
+) -> dict[bytes, tuple[int, float]]:
+    """Every assignment a matching seed triple leads to (refitted on all its points),
+    in the order found: ``{assignment bytes: (points matched, cost)}``."""
+    k = len(pts)
+    dp = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    dl = np.linalg.norm(lms[:, None] - lms[None], axis=2)
+    seen: dict[bytes, tuple[int, float]] = {}
+    for i, j, m in itertools.combinations(range(k), 3):
+        a, b, c = pts[i], pts[j], pts[m]
+        if np.linalg.norm(np.cross(b - a, c - a)) < 1.0 * max(dp[i, j], dp[i, m], 1.0):
+            continue  # nearly collinear seed
+        ok = (
+            (np.abs(dl[:, :, None] - dp[i, j]) <= pair_tolerance_mm)
+            & (np.abs(dl[None, :, :] - dp[j, m]) <= pair_tolerance_mm)
+            & (np.abs(dl[:, None, :] - dp[i, m]) <= pair_tolerance_mm)
+        )
+        for la, lb, lc in zip(*np.nonzero(ok)):
+            if la == lb or lb == lc or la == lc:
+                continue
+            seed_lm = lms[[la, lb, lc]]
+            if np.linalg.norm(np.cross(seed_lm[1] - seed_lm[0], seed_lm[2] - seed_lm[0])) < 1.0:
+                continue
+            reg = register_rigid(seed_lm, pts[[i, j, m]])
+            out, _ = _assign(pts, lms, reg.source_to_target, match_tolerance_mm)
+            used = out >= 0
+            if used.sum() < 3:
+                continue
+            try:
+                reg = register_rigid(lms[out[used]], pts[used])
+            except DegenerateDataError:
+                continue
+            out, cost = _assign(pts, lms, reg.source_to_target, match_tolerance_mm)
+            key = out.tobytes()
+            if key not in seen:
+                seen[key] = (int((out >= 0).sum()), cost)
+    return seen

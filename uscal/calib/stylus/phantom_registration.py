@@ -59,6 +59,7 @@ from uscal.calib.stylus.landmark_placement import place_touch_points
 from uscal.calib.stylus.landmarks import (
     MIN_LANDMARKS,
     DetectionParameters,
+    LandmarkOptions,
     LandmarkRegistration,
     Touch,
     detect_touches,
@@ -366,13 +367,15 @@ def _candidate(
     registration = register_landmarks(
         session.landmarks_mm,
         points.points_mm,
+        LandmarkOptions(
+            fle_mm=options.fle_mm,
+            outlier_threshold_mm=options.outlier_threshold_mm,
+            reject_outliers=options.reject_outliers,
+            quiet=True,
+        ),
         names=session.names,
-        fle_mm=options.fle_mm,
         targets_mm=session.targets_mm,
         target_names=session.target_names,
-        outlier_threshold_mm=options.outlier_threshold_mm,
-        reject_outliers=options.reject_outliers,
-        quiet=True,
     )
     nan = np.full(len(session.names), np.nan)
     return TipCandidate(source, tip.copy(), tip_sd.copy(), points, registration, nan)

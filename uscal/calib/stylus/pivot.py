@@ -48,6 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal._validation import as_transform_stack, check_choice
+from uscal.calib.stylus._swing import _check_swing, _tilt_spread, angular_range_deg, shaft_range_deg
 from uscal.trackers.se3 import project_rigid
 
 logger = logging.getLogger(__name__)
@@ -77,7 +78,6 @@ MIN_POSES = 10
 
 _SIGMA_FLOOR_MM = 1e-4
 _PARALLEL_DEG = 20.0
-_RANGE_SUBSAMPLE = 400
 
 
 def stylus_tip_to_stylus(tip_mm: ArrayLike) -> NDArray[np.float64]:
@@ -117,52 +117,6 @@ def stylus_tip_to_stylus(tip_mm: ArrayLike) -> NDArray[np.float64]:
     out = np.eye(4)
     out[:3, 0], out[:3, 1], out[:3, 2], out[:3, 3] = x, y, z, tip
     return out
-
-
-def angular_range_deg(rotations: NDArray[np.float64]) -> float:
-    """Largest rotation angle between two of the given (N, 3, 3) rotations, degrees.
-
-    Evaluated on at most 400 evenly spaced rotations (enough for a smooth swing).
-    """
-    r = rotations
-    if len(r) > _RANGE_SUBSAMPLE:
-        r = r[np.linspace(0, len(r) - 1, _RANGE_SUBSAMPLE).round().astype(int)]
-    flat = r.reshape(len(r), 9)
-    traces = flat @ flat.T  # tr(R_i^T R_j)
-    cos = np.clip((traces - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos.min())))
-
-
-def shaft_range_deg(rotations: NDArray[np.float64], tip_mm: ArrayLike) -> float:
-    """Largest angle between two shaft directions ``R_i tip / |tip|``, degrees.
-
-    ``rotations`` (N, 3, 3) are StylusToReference rotations; evaluated on at
-    most 400 evenly spaced poses.
-    """
-    tip = np.asarray(tip_mm, dtype=np.float64)
-    norm = float(np.linalg.norm(tip))
-    if norm == 0.0:
-        return 0.0
-    r = rotations
-    if len(r) > _RANGE_SUBSAMPLE:
-        r = r[np.linspace(0, len(r) - 1, _RANGE_SUBSAMPLE).round().astype(int)]
-    shafts = r @ (tip / norm)
-    cos = np.clip(shafts @ shafts.T, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos.min())))
-
-
-def _tilt_spread(rotations: NDArray[np.float64], labels: NDArray[np.intp], k: int) -> NDArray:
-    """Singular values (desc.) of the stacked ``R_i - mean_k(R)`` divided by sqrt(N): rad RMS.
-
-    The tip's standard error in direction v is about sigma / (sqrt(N) s(v)), so
-    the smallest value says how well the least-determined tip direction is fixed.
-    """
-    centred = rotations.copy()
-    for g in range(k):
-        sel = labels == g
-        centred[sel] -= rotations[sel].mean(axis=0)
-    sv = np.linalg.svd(centred.reshape(-1, 3), compute_uv=False)
-    return sv / np.sqrt(len(rotations))
 
 
 @dataclass(frozen=True, slots=True)
@@ -542,36 +496,6 @@ def calibrate_pivot(
     )
 
 
-def _check_swing(
-    rotations: NDArray[np.float64],
-    labels: NDArray[np.intp],
-    k: int,
-    min_swing_deg: float,
-    min_spread_deg: float,
-    *,
-    after: bool = False,
-) -> None:
-    """Refuse poses whose rotations cannot determine the tip (DegenerateDataError)."""
-    which = "the inlier poses" if after else "the poses"
-    if k == 1:
-        rng_deg = angular_range_deg(rotations)
-        if rng_deg < min_swing_deg:
-            raise DegenerateDataError(
-                f"stylus swing too small to determine the tip: angular range of {which} "
-                f"{rng_deg:.1f} deg, need at least {min_swing_deg:g} deg "
-                "(swing the shaft further while the tip rests in the divot)"
-            )
-    spread = float(np.degrees(_tilt_spread(rotations, labels, k)[-1]))
-    if spread < min_spread_deg:
-        ranges = f"angular range {angular_range_deg(rotations):.1f} deg, " if k == 1 else ""
-        raise DegenerateDataError(
-            f"stylus swing does not determine the tip in every direction: {ranges}"
-            f"RMS tilt in the weakest direction {spread:.2f} deg, need at least "
-            f"{min_spread_deg:g} deg (swing the shaft in two directions, not in one "
-            "plane or only about its axis)"
-        )
-
-
 def calibrate_pivots(
     stylus_to_reference: ArrayLike,
     labels: ArrayLike,
@@ -625,16 +549,7 @@ def calibrate_pivots(
     """
     poses = _check_poses(stylus_to_reference)
     n = len(poses)
-    lab = np.asarray(labels)
-    if lab.shape != (n,) or (n and not np.issubdtype(lab.dtype, np.integer)):
-        raise InputError(f"labels must be ({n},) integers, got shape {lab.shape}")
-    lab = lab.astype(np.intp)
-    if n == 0 or lab.min() < 0:
-        raise InputError("labels must be non-negative and there must be poses")
-    k = int(lab.max()) + 1
-    counts = np.bincount(lab, minlength=k)
-    if np.any(counts < 3):
-        raise InputError(f"every segment needs at least 3 poses, got counts {counts.tolist()}")
+    lab, k = _check_labels(labels, n)
     rotations, positions = poses[:, :3, :3], poses[:, :3, 3]
     estimate = tip_mm is None
     if estimate:
@@ -653,18 +568,7 @@ def calibrate_pivots(
     rows = np.repeat(inl, 3)
     a_fit, b_fit = a[rows], b[rows]
     if estimate and tip_prior_mm is not None:
-        prior = np.asarray(tip_prior_mm, dtype=np.float64)
-        prior_sd = np.asarray(tip_prior_sd_mm, dtype=np.float64) * np.ones(3)
-        if prior.shape != (3,) or not np.all(np.isfinite(prior)):
-            raise InputError("tip_prior_mm must be a finite (3,) vector")
-        if not np.all(np.isfinite(prior_sd)) or np.any(prior_sd <= 0):
-            raise InputError("tip_prior_sd_mm must be positive and finite (one or three values)")
-        sigma = float(np.sqrt(np.mean(res[inl] ** 2)))
-        weight = sigma / prior_sd
-        prior_rows = np.zeros((3, a.shape[1]))
-        prior_rows[:, :3] = np.diag(weight)
-        a_fit = np.r_[a_fit, prior_rows]
-        b_fit = np.r_[b_fit, weight * prior]
+        a_fit, b_fit = _with_tip_prior(a_fit, b_fit, res[inl], tip_prior_mm, tip_prior_sd_mm)
         x, *_ = np.linalg.lstsq(a_fit, b_fit, rcond=None)
         res = (a @ x - b).reshape(n, 3)
     if estimate:
@@ -672,7 +576,6 @@ def calibrate_pivots(
     else:
         tip, pivots = tip_fixed, x.reshape(k, 3)
     dist = np.linalg.norm(res, axis=1)
-    seg_mean, seg_rms, seg_max, seg_sd = (np.full(k, np.nan) for _ in range(4))
     dof = max(int(rows.sum()) - a.shape[1], 1)
     sigma2 = float(np.sum(res[inl] ** 2)) / dof
     ata = a_fit.T @ a_fit
@@ -682,18 +585,9 @@ def calibrate_pivots(
         raise DegenerateDataError(
             "pivot points: a segment has no poses left after outlier rejection"
         ) from exc
-    off = 3 if estimate else 0
-    for g in range(k):
-        sel = inl & (lab == g)
-        if not sel.any():
-            raise DegenerateDataError(
-                f"pivot points: segment {g} has no poses left after outlier rejection"
-            )
-        seg_mean[g] = dist[sel].mean()
-        seg_rms[g] = np.sqrt(np.mean(dist[sel] ** 2))
-        seg_max[g] = dist[sel].max()
-        block = cov[off + 3 * g : off + 3 * g + 3, off + 3 * g : off + 3 * g + 3]
-        seg_sd[g] = np.sqrt(np.trace(block))
+    seg_mean, seg_rms, seg_max, seg_sd = _segment_figures(
+        dist, inl, lab, k, cov, 3 if estimate else 0
+    )
     spread = float(np.degrees(_tilt_spread(rotations[inl], lab[inl], k)[-1]))
     return MultiPivotCalibration(
         tip_mm=np.array(tip, dtype=np.float64),
@@ -708,3 +602,63 @@ def calibrate_pivots(
         tip_estimated=estimate,
         weakest_spread_deg=spread,
     )
+
+
+def _check_labels(labels: ArrayLike, n: int) -> tuple[NDArray[np.intp], int]:
+    """The segment labels as integers, and the number of segments (each of 3 poses or more)."""
+    lab = np.asarray(labels)
+    if lab.shape != (n,) or (n and not np.issubdtype(lab.dtype, np.integer)):
+        raise InputError(f"labels must be ({n},) integers, got shape {lab.shape}")
+    lab = lab.astype(np.intp)
+    if n == 0 or lab.min() < 0:
+        raise InputError("labels must be non-negative and there must be poses")
+    k = int(lab.max()) + 1
+    counts = np.bincount(lab, minlength=k)
+    if np.any(counts < 3):
+        raise InputError(f"every segment needs at least 3 poses, got counts {counts.tolist()}")
+    return lab, k
+
+
+def _with_tip_prior(
+    a_fit: NDArray[np.float64],
+    b_fit: NDArray[np.float64],
+    inlier_residuals: NDArray[np.float64],
+    tip_prior_mm: ArrayLike,
+    tip_prior_sd_mm: ArrayLike | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The rows of the fit with the three prior rows ``(sigma / sd_j) (p_tip,j - prior_j) = 0``."""
+    prior = np.asarray(tip_prior_mm, dtype=np.float64)
+    prior_sd = np.asarray(tip_prior_sd_mm, dtype=np.float64) * np.ones(3)
+    if prior.shape != (3,) or not np.all(np.isfinite(prior)):
+        raise InputError("tip_prior_mm must be a finite (3,) vector")
+    if not np.all(np.isfinite(prior_sd)) or np.any(prior_sd <= 0):
+        raise InputError("tip_prior_sd_mm must be positive and finite (one or three values)")
+    sigma = float(np.sqrt(np.mean(inlier_residuals**2)))
+    weight = sigma / prior_sd
+    prior_rows = np.zeros((3, a_fit.shape[1]))
+    prior_rows[:, :3] = np.diag(weight)
+    return np.r_[a_fit, prior_rows], np.r_[b_fit, weight * prior]
+
+
+def _segment_figures(
+    dist: NDArray[np.float64],
+    inl: NDArray[np.bool_],
+    lab: NDArray[np.intp],
+    k: int,
+    cov: NDArray[np.float64],
+    off: int,
+) -> tuple[NDArray[np.float64], ...]:
+    """Per segment: mean, RMS and max inlier residual, and the pivot's standard error (mm)."""
+    seg_mean, seg_rms, seg_max, seg_sd = (np.full(k, np.nan) for _ in range(4))
+    for g in range(k):
+        sel = inl & (lab == g)
+        if not sel.any():
+            raise DegenerateDataError(
+                f"pivot points: segment {g} has no poses left after outlier rejection"
+            )
+        seg_mean[g] = dist[sel].mean()
+        seg_rms[g] = np.sqrt(np.mean(dist[sel] ** 2))
+        seg_max[g] = dist[sel].max()
+        block = cov[off + 3 * g : off + 3 * g + 3, off + 3 * g : off + 3 * g + 3]
+        seg_sd[g] = np.sqrt(np.trace(block))
+    return seg_mean, seg_rms, seg_max, seg_sd
