@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 from uscal._commands.simulate import (
     add_phantom_option,
@@ -76,7 +77,6 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     out: Path = args.output
     capture, files = simulate_from_args(args, out)
-    g = capture.geometry
     t_sim = time.perf_counter() - start
     # every file lands in DIR together when the run succeeds (uscal._files); until then
     # the capture and config are read back from the staging folder, as a user would:
@@ -121,37 +121,38 @@ def run(args: argparse.Namespace) -> int:
         report_path = write_report(
             result, out / "report", images=sequence.images, title="uscal demo (simulated)"
         )
-    cal = result.calibration
-    sx, sy = g.spacing_mm_per_px
-    ex, ey = result.spacing_mm_per_px
-    within = check.mapped_mean_mm <= MEAN_BOUND_MM and check.mapped_max_mm <= MAX_BOUND_MM
-    w, h = g.image_size_px
-    print(
-        f"uscal demo: simulated {args.phantom} capture, {g.n_frames} frames of {w}x{h} px "
-        f"(seed {args.seed}, tracker noise {', '.join(f'{n:g}' for n in args.tracker_noise_mm)}"
-        f" mm per marker), {t_sim:.1f} s"
-    )
-    print(f"  frames segmented: {cal.segmented} of {cal.frames} ({cal.used} used by the solver)")
-    print(
-        f"  2D reprojection RMS: {cal.reprojection.rms_mm:.3f} mm "
-        f"({cal.reprojection.rms_px:.2f} px)"
-    )
-    print(f"  PRE3D: {cal.pre3d.mean_mm:.3f} +- {cal.pre3d.std_mm:.3f} mm")
-    print(
-        f"  spacing: {ex:.5f} x {ey:.5f} mm/px (true {sx:.5f} x {sy:.5f}); "
-        f"calibration {t_cal:.1f} s"
-    )
-    print(
-        f"  error vs truth over the image: mean {check.mapped_mean_mm:.3f} mm, "
-        f"95% {check.mapped_p95_mm:.3f} mm, max {check.mapped_max_mm:.3f} mm; "
-        f"rotation {check.rotation_error_deg:.3f} deg"
-    )
-    print(
-        f"  {'within' if within else 'OUTSIDE'} the accuracy target "
-        f"(mean <= {MEAN_BOUND_MM} mm, max <= {MAX_BOUND_MM} mm)"
-    )
+    for line in _summary(args, capture.geometry, result, check, (t_sim, t_cal)):
+        print(line)
     for path in (files.capture, files.config, files.truth, result_path, validation_path):
         print(f"wrote {final_path(path)}")
     if report_path is not None:
         print(f"wrote {final_path(report_path)}")
     return 0
+
+
+def _summary(
+    args: argparse.Namespace, g: Any, result: Any, check: Any, times_s: tuple[float, float]
+) -> list[str]:
+    """What the demo prints: the capture, the figures, the error against the truth."""
+    t_sim, t_cal = times_s
+    cal = result.calibration
+    sx, sy = g.spacing_mm_per_px
+    ex, ey = result.spacing_mm_per_px
+    within = check.mapped_mean_mm <= MEAN_BOUND_MM and check.mapped_max_mm <= MAX_BOUND_MM
+    w, h = g.image_size_px
+    return [
+        f"uscal demo: simulated {args.phantom} capture, {g.n_frames} frames of {w}x{h} px "
+        f"(seed {args.seed}, tracker noise {', '.join(f'{n:g}' for n in args.tracker_noise_mm)}"
+        f" mm per marker), {t_sim:.1f} s",
+        f"  frames segmented: {cal.segmented} of {cal.frames} ({cal.used} used by the solver)",
+        f"  2D reprojection RMS: {cal.reprojection.rms_mm:.3f} mm "
+        f"({cal.reprojection.rms_px:.2f} px)",
+        f"  PRE3D: {cal.pre3d.mean_mm:.3f} +- {cal.pre3d.std_mm:.3f} mm",
+        f"  spacing: {ex:.5f} x {ey:.5f} mm/px (true {sx:.5f} x {sy:.5f}); "
+        f"calibration {t_cal:.1f} s",
+        f"  error vs truth over the image: mean {check.mapped_mean_mm:.3f} mm, "
+        f"95% {check.mapped_p95_mm:.3f} mm, max {check.mapped_max_mm:.3f} mm; "
+        f"rotation {check.rotation_error_deg:.3f} deg",
+        f"  {'within' if within else 'OUTSIDE'} the accuracy target "
+        f"(mean <= {MEAN_BOUND_MM} mm, max <= {MAX_BOUND_MM} mm)",
+    ]

@@ -78,7 +78,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import DegenerateDataError, InputError
-from uscal.calib._motion import count_motion_reversals
+from uscal.calib._motion import count_motion_reversals, smooth_pose_track
 from uscal.calib.nwire._model import (
     LAG_STEP_S,
     _condition,
@@ -94,9 +94,10 @@ from uscal.calib.nwire._noise import (
     frame_noise_components,
     pose_noise_components,
 )
-from uscal.calib.nwire._noise import frame_whiten as _whiten
-from uscal.calib.nwire._noise import pose_whitener as _pose_whitener
+from uscal.calib.nwire._noise import frame_whiten as _whiten  # noqa: F401  (tests use it)
+from uscal.calib.nwire._noise import pose_whitener as _pose_whitener  # noqa: F401
 from uscal.calib.nwire.closed_form import complete_image_to_probe
+from uscal.calib.nwire.solution import NonlinearSolution, solution_whitener
 
 logger = logging.getLogger(__name__)
 
@@ -140,179 +141,6 @@ def split_image_to_probe(
     if np.linalg.det(u @ vt) < 0:
         u[:, 2] *= -1
     return u @ vt, m[:3, 3].copy(), np.array([sx, sy])
-
-
-def smooth_pose_track(
-    times_s: ArrayLike,
-    poses: ArrayLike,
-    valid: ArrayLike,
-    *,
-    upsample: int = 4,
-    max_gap_s: float = 0.5,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-    """A tracker track with its noise smoothed out (cubic smoothing splines, GCV).
-
-    Linear interpolation between noisy samples has less noise midway between
-    samples than at them, so a lag estimated on raw poses is pulled towards
-    half a sample period (by 15-35 ms at 10 Hz and 0.1-0.25 mm marker noise in
-    simulation). The track is smoothed instead: positions, and rotation vectors
-    relative to the mean rotation, each by a cubic smoothing spline whose weight
-    is chosen by generalised cross-validation (a symmetric smoother: no phase
-    shift), and sampled ``upsample`` times per original interval so that linear
-    interpolation of the result (:func:`uscal.trackers.interpolate.interpolate_poses`)
-    follows the spline.
-
-    Parameters
-    ----------
-    times_s : (N,) array_like of float, s (strictly increasing over valid samples)
-    poses : (N, 4, 4) array_like of float
-    valid : (N,) array_like of bool
-    upsample : int
-        Samples per original interval.
-    max_gap_s : float
-        Intervals longer than this (s) are not bridged: their inner samples are invalid.
-
-    Returns
-    -------
-    times_s : (M,) ndarray of float, s
-    poses : (M, 4, 4) ndarray of float
-    valid : (M,) ndarray of bool
-
-    References
-    ----------
-    Wahba G., "Spline Models for Observational Data", SIAM 1990, ch. 4 (GCV).
-    """
-    from scipy.interpolate import make_smoothing_spline
-
-    t = np.asarray(times_s, dtype=np.float64)
-    p = np.asarray(poses, dtype=np.float64)
-    ok = np.asarray(valid, dtype=bool)
-    tv, pv = t[ok], p[ok]
-    rot = Rotation.from_matrix(pv[:, :3, :3])
-    mean = rot.mean()
-    rotvec = (mean.inv() * rot).as_rotvec()
-    steps = np.arange(upsample) / upsample
-    fine = np.concatenate([(tv[:-1, None] + steps * np.diff(tv)[:, None]).ravel(), tv[-1:]])
-    gap = np.repeat(np.diff(tv), upsample)
-    fine_ok = np.concatenate([(gap <= max_gap_s) | (np.arange(len(gap)) % upsample == 0), [True]])
-    smooth = np.empty((len(fine), 6))
-    for k in range(3):
-        smooth[:, k] = make_smoothing_spline(tv, pv[:, k, 3])(fine)
-        smooth[:, 3 + k] = make_smoothing_spline(tv, rotvec[:, k])(fine)
-    out = np.tile(np.eye(4), (len(fine), 1, 1))
-    out[:, :3, 3] = smooth[:, :3]
-    out[:, :3, :3] = (mean * Rotation.from_rotvec(smooth[:, 3:])).as_matrix()
-    return fine, out, fine_ok
-
-
-@dataclass(frozen=True, slots=True)
-class NonlinearSolution:
-    """Result of :func:`refine_nonlinear`.
-
-    Attributes
-    ----------
-    image_to_probe : (4, 4) ndarray of float
-        ``[[R diag(sx, sy, 1), t], [0, 1]]``; R exactly orthogonal, third column unit.
-    spacing_mm_per_px : (2,) ndarray of float
-        (sx, sy) in mm/px (equal when isotropic).
-    phantom_to_reference : (4, 4) ndarray of float
-        PhantomToReference as used: the input, times the estimated correction
-        when ``refine_phantom``.
-    phantom_correction : (4, 4) ndarray of float
-        The rigid correction C (Phantom frame): ``phantom_to_reference = input @ C``.
-    tracker_lag_s : float
-        Estimated lag (``estimate_lag``), else the lag given.
-    parameter_names : tuple of str
-        Names of the parameters, in Jacobian column order.
-    parameters : (P,) ndarray of float
-        Their values at the optimum (rotations as rotation vectors, rad).
-    jacobian : (M, P) ndarray of float
-        d(residuals)/d(parameters) at the optimum, residuals in mm. Rotation
-        columns are with respect to a left perturbation ``exp([e]x) R`` of the
-        optimum (rad, Probe frame for ImageToProbe, Phantom frame for the correction).
-    residuals_mm : (M,) ndarray of float, mm
-        Residual components (x, y alternating) of the used frames at the optimum.
-    residual_frame : (M,) ndarray of int
-        Frame (index into the input frames) of each residual.
-    residual_wire : (M,) ndarray of int
-        Wire (index into the phantom's wires) of each residual.
-    used : (F,) ndarray of bool
-        Frames kept (not outliers, valid pose).
-    frame_rms_mm : (F,) ndarray of float, mm
-        RMS in-plane residual of each input frame at the optimum (NaN without a pose).
-    condition_number : float
-        Of the column-normalised Jacobian at the optimum.
-    rounds : int
-        Solve / outlier-exclusion rounds.
-    cost : float
-        Final value of the robust cost.
-    noise : FrameNoise or None
-        The estimated variance components of a GLS fit (``noise_model`` other
-        than ``"independent"``); its ``model`` names the residual model.
-    """
-
-    image_to_probe: NDArray[np.float64]
-    spacing_mm_per_px: NDArray[np.float64]
-    phantom_to_reference: NDArray[np.float64]
-    phantom_correction: NDArray[np.float64]
-    tracker_lag_s: float
-    parameter_names: tuple[str, ...]
-    parameters: NDArray[np.float64]
-    jacobian: NDArray[np.float64]
-    residuals_mm: NDArray[np.float64]
-    residual_frame: NDArray[np.int64]
-    residual_wire: NDArray[np.int64]
-    used: NDArray[np.bool_]
-    frame_rms_mm: NDArray[np.float64]
-    condition_number: float
-    rounds: int
-    cost: float
-    noise: FrameNoise | None = None
-
-
-def solution_whitener(
-    solution: NonlinearSolution,
-) -> Callable[[NDArray[np.float64]], NDArray[np.float64]] | None:
-    """The GLS whitening ``W`` of a solution fitted with a frame noise model (else None).
-
-    A generalised least-squares fit (``noise_model`` "frame", "pose" or "rigid") is
-    the ordinary least-squares fit of the whitened residuals ``W r`` (``W`` block
-    diagonal by frame, :func:`_whiten` / :func:`_pose_whitener` with the
-    solution's variance components, at the optimum). Its sandwich covariance
-    and first-order sensitivities are those of least squares with ``W J``,
-    ``W r`` and ``W dr/dx`` in place of ``J``, ``r`` and ``dr/dx``
-    (``cov = (J^T W^T W J)^-1 J^T W^T Omega W J (J^T W^T W J)^-1``).
-
-    Returns
-    -------
-    callable or None
-        ``apply(a)`` for an (R,) or (R, Q) array whose rows are the solution's
-        residual components (``residual_frame`` order); None for an
-        ``"independent"`` fit (W = I).
-    """
-    noise = solution.noise
-    if noise is None:
-        return None
-    frames = np.asarray(solution.residual_frame[::2], dtype=np.int64)
-    if noise.pose_cov_mm2 is None:
-        n_frames = int(frames.max()) + 1 if len(frames) else 0
-
-        def apply_frame(a: NDArray[np.float64]) -> NDArray[np.float64]:
-            a = np.asarray(a, dtype=np.float64)
-            if a.ndim == 1:
-                return _whiten(a, None, frames, n_frames, noise)[0]
-            return _whiten(np.zeros(len(a)), a, frames, n_frames, noise)[1]
-
-        return apply_frame
-    pose_w = _pose_whitener(solution.jacobian[:, POSE_COLUMNS[noise.model]], frames, noise)
-
-    def apply_pose(a: NDArray[np.float64]) -> NDArray[np.float64]:
-        a = np.asarray(a, dtype=np.float64)
-        if a.ndim == 1:
-            return pose_w(a)[0]
-        return pose_w(np.zeros(len(a)), a)[1]
-
-    return apply_pose
 
 
 @dataclass(frozen=True, slots=True)
