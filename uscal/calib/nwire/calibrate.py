@@ -1,22 +1,27 @@
 """The N-wire calibration workflow: a tracked capture in, ImageToProbe and honest figures out.
 
-:func:`calibrate_nwire` runs DESIGN.md's pipeline on a :class:`TrackedSequence`:
+:func:`calibrate_nwire` runs DESIGN.md's pipeline on a :class:`TrackedSequence` with one
+:class:`~uscal.calib.nwire.options.NWireOptions` (what ``uscal nwire`` builds from its flags):
 
 1. ProbeToReference per frame through the transform repository
-   (``inv(ReferenceToTracker) @ ProbeToTracker``), PhantomToReference from the config;
-2. N-fiducial detection (:mod:`uscal.calib.nwire.detection`), unless dots are given;
-3. middle-wire points and the closed forms (:mod:`uscal.calib.nwire.closed_form`):
+   (``inv(ReferenceToTracker) @ ProbeToTracker``), PhantomToReference from the config,
+   and N-fiducial detection (:mod:`uscal.calib.nwire.detection`), unless dots are
+   given (:mod:`uscal.calib.nwire._inputs`);
+2. middle-wire points and the closed forms (:mod:`uscal.calib.nwire.closed_form`):
    the PLUS affine fit with 3-sigma trimming and, for ``method="besl"``, the
    Besl/Horn rigid fit with the affine fit's spacing (for a single image, the
-   spacing of its all-wire fit);
-4. for ``method="nonlinear"`` (default), the in-plane reprojection of every wire
-   minimised over rotation, translation and spacing (optionally a
-   PhantomToReference correction and the tracker lag) with outlier frames
-   excluded (:mod:`uscal.calib.nwire.nonlinear`), by generalised least squares with
-   one random pose error per frame (:data:`DEFAULT_NOISE_MODEL`);
-5. PRE3D and 2D figures over all segmented frames and the used ones, on an
+   spacing of its all-wire fit); for ``method="nonlinear"`` (default), the in-plane
+   reprojection of every wire minimised over rotation, translation and spacing
+   (optionally a PhantomToReference correction and the tracker lag) with outlier
+   frames excluded (:mod:`uscal.calib.nwire.nonlinear`), by generalised least
+   squares with one random pose error per frame (:data:`DEFAULT_NOISE_MODEL`;
+   :mod:`uscal.calib.nwire._solve`);
+3. with ``refine_phantom="auto"``, the PhantomToReference correction kept only when
+   it predicts held-out time blocks better (:mod:`uscal.calib.nwire.phantom_correction`);
+4. PRE3D and 2D figures over all segmented frames and the used ones, on an
    optional validation capture, and K-fold cross-validation over contiguous
-   time blocks (:mod:`uscal.calib.nwire.metrics`).
+   time blocks (:mod:`uscal.calib.nwire.metrics`);
+5. the result, at the scanner's speed of sound (:mod:`uscal.calib.nwire.result`).
 
 The result's :meth:`NWireCalibration.to_dict` is the ``uscal.nwire/1`` JSON of
 DESIGN.md.
