@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import DegenerateDataError, InputError, NoTransformPathError
-from uscal.calib.nwire.nonlinear import smooth_pose_track
+from uscal.calib._motion import smooth_pose_track
 from uscal.phantoms.model import PhantomDefinition
 from uscal.trackers.sequence import TrackedSequence
 

@@ -10,12 +10,15 @@ out-of-sample evidence (``benchmarks/bench_estimators.py``, ``docs/nwire.md``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from uscal._errors import InputError
 from uscal._validation import check_choice
+
+if TYPE_CHECKING:
+    from uscal.calib.nwire.segmentation import SegmentationParameters
 
 __all__ = [
     "DEFAULT_NOISE_MODEL",
@@ -119,7 +122,7 @@ class NWireOptions:
     """
 
     method: Literal["nonlinear", "linear", "besl"] = "nonlinear"
-    segmentation: Any = None
+    segmentation: SegmentationParameters | None = None
     isotropic: bool = False
     estimate_lag: bool = False
     refine_phantom: bool | Literal["auto", "on", "off"] = DEFAULT_PHANTOM_CORRECTION

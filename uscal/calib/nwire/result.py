@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from uscal.calib.nwire.closed_form import AffineFit, BeslFit
 from uscal.calib.nwire.metrics import SetMetrics
-from uscal.calib.nwire.nonlinear import NonlinearSolution
+from uscal.calib.nwire.solution import NonlinearSolution
 from uscal.phantoms.model import PhantomDefinition
 
 __all__ = ["SCHEMA", "NWireCalibration"]
