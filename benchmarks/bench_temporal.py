@@ -32,7 +32,8 @@ import time
 import numpy as np
 
 from uscal.calib.nwire.calibrate import LAG_NOISE_MODEL, calibrate_nwire
-from uscal.calib.nwire.uncertainty import nwire_uncertainty
+from uscal.calib.nwire.options import NWireOptions
+from uscal.calib.nwire.uncertainty import UncertaintyOptions, nwire_uncertainty
 from uscal.calib.temporal.lag import temporal_calibration
 from uscal.phantoms.builtin import builtin_phantom
 from uscal.simulate.nwire import simulate_nwire_geometry
@@ -90,10 +91,13 @@ def nwire_errors(
                 rng = np.random.default_rng(s)
                 pts = sim.points_px + rng.normal(0.0, 0.3, sim.points_px.shape)
                 res = calibrate_nwire(
-                    seq, phantom, sim.phantom_to_reference, fiducials=pts, estimate_lag=True,
-                    noise_model=lag_noise_model,
+                    seq,
+                    phantom,
+                    sim.phantom_to_reference,
+                    fiducials=pts,
+                    options=NWireOptions(estimate_lag=True, noise_model=lag_noise_model),
                 )
-                unc = nwire_uncertainty(res, grid=(3, 3))
+                unc = nwire_uncertainty(res, options=UncertaintyOptions(grid=(3, 3)))
                 sd = float(unc.sd[list(unc.parameter_names).index("tracker_lag_s")])
                 errs.append(1e3 * (res.tracker_lag_s - lag))
                 z_scores.append((res.tracker_lag_s - lag) / sd)
