@@ -12,7 +12,15 @@ import pytest
 
 from uscal._files import outputs
 from uscal.calib import read_calibration_config, write_plus_config
-from uscal.calib.stylus.io import write_pivot_plus_xml, write_registration_plus_xml
+from uscal.calib.stylus.io import (
+    StylusTipTransform,
+    write_pivot_plus_xml,
+    write_registration_plus_xml,
+)
+    StylusTipTransform,
+    write_pivot_plus_xml,
+    write_registration_plus_xml,
+)
 from uscal.phantoms import builtin_phantom, read_phantom_definition, write_phantom_definition
 from uscal.simulate.nwire import simulate_nwire_capture, write_simulated_capture
 from uscal.trackers.plus_config import (
@@ -53,7 +61,7 @@ def _registration(folder: Path) -> Path:
         np.eye(4),
         0.5,
         phantom=builtin_phantom("fcal-2.0").definition,
-        stylus_tip_to_stylus=TIP_TO_STYLUS,
+        stylus_tip=StylusTipTransform(TIP_TO_STYLUS),
     )
     return path
 

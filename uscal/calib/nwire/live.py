@@ -271,6 +271,7 @@ class LiveCalibration:
     def _fit_on(self, times, poses, fiducials, image_size) -> _Fit | None:
         """Fit ImageToProbe on these accepted frames: the running figures (None: cannot yet)."""
         from uscal.calib.nwire.calibrate import calibrate_nwire
+        from uscal.calib.nwire.options import NWireOptions
         from uscal.calib.nwire.uncertainty import add_uncertainty
         from uscal.trackers.sequence import TrackedSequence
 
@@ -286,10 +287,13 @@ class LiveCalibration:
         )
         cfg = self.config
         try:
-            result = calibrate_nwire(
-                sequence, cfg.phantom, cfg.phantom_to_reference, segmentation=cfg.segmentation,
-                fiducials=list(fiducials), refine_phantom="off",
+            options = NWireOptions(
+                segmentation=cfg.segmentation,
+                refine_phantom="off",
                 phantom_to_reference_error_mm=cfg.phantom_to_reference_error_mm,
+            )
+            result = calibrate_nwire(
+                sequence, cfg.phantom, cfg.phantom_to_reference, options, fiducials=list(fiducials)
             )
             result = add_uncertainty(
                 result, phantom_to_reference_error_mm=cfg.phantom_to_reference_error_mm
