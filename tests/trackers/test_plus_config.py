@@ -17,10 +17,6 @@ from uscal.calib.stylus.io import (
     write_pivot_plus_xml,
     write_registration_plus_xml,
 )
-    StylusTipTransform,
-    write_pivot_plus_xml,
-    write_registration_plus_xml,
-)
 from uscal.phantoms import builtin_phantom, read_phantom_definition, write_phantom_definition
 from uscal.simulate.nwire import simulate_nwire_capture, write_simulated_capture
 from uscal.trackers.plus_config import (
