@@ -149,6 +149,31 @@ def test_estimate_lag_fills_tracker_lag(phantom):
     assert err["mean_mm"] < 0.1
 
 
+
+def test_a_lag_estimate_can_be_bootstrapped_from_the_result_alone(phantom):
+    """``uscal nwire --estimate-lag --bootstrap N``: the result keeps its pose track.
+
+    The block bootstrap refits the lag on each resample against the tracker's pose
+    samples; calibrate_nwire keeps them on the result (not in its JSON), so
+    add_uncertainty needs nothing else.
+    """
+    from uscal.calib.nwire.uncertainty import add_uncertainty
+
+    sim = simulate_nwire_geometry(phantom, n_frames=80, seed=34, tracker_lag_s=0.05,
+                                  tracker_noise_mm=0.05)
+    res = calibrate_nwire(
+        sequence_of(sim),
+        phantom,
+        sim.phantom_to_reference,
+        fiducials=noisy_points(sim, 0.5),
+        options=NWireOptions(estimate_lag=True),
+    )
+    assert res.pose_track is not None and "pose_track" not in res.to_dict()
+    boot = add_uncertainty(res, n_bootstrap=20).uncertainty["bootstrap"]
+    assert boot["resamples"] - boot["failures"] >= 15
+    sd = np.asarray(boot["sd"], dtype=float)
+    assert sd.size and np.all(np.isfinite(sd)) and np.all(sd >= 0)
+
 def test_estimate_lag_weights_by_the_frame_pose_noise(phantom):
     """Polaris-like marker noise: the GLS lag (pose noise model, the default) beats plain LS.
 

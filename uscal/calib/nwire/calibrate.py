@@ -235,4 +235,5 @@ def _assemble(
         fiducials=capture.fiducials,
         notes=tuple(notes),
         refinement=None if decision is None else {"phantom_correction": decision},
+        pose_track=problem.pose_track if opts.estimate_lag else None,
     )

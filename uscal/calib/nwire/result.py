@@ -77,6 +77,10 @@ class NWireCalibration:
         The PhantomToReference correction decision (nonlinear method):
         ``{"phantom_correction": {"mode", "kept", "reason", "blocks", "margin",
         "candidates": {"uncorrected" | "corrected": held-out figures or "refused"}}}``.
+    pose_track : (times_s, ProbeToReference, valid) or None
+        The tracker's pose samples the lag was estimated against (``estimate_lag``
+        only): what a bootstrap of the lag refits on (:func:`nwire_uncertainty`).
+        Not written to the JSON.
     """
 
     image_to_probe: NDArray[np.float64]
@@ -105,6 +109,7 @@ class NWireCalibration:
     uncertainty: dict[str, Any] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
     refinement: dict[str, Any] | None = None
+    pose_track: tuple[Any, Any, Any] | None = field(default=None, repr=False)
 
     @property
     def residual_capture_frame(self) -> NDArray[np.int64] | None:

@@ -510,6 +510,8 @@ def _nwire_bootstrap(
     isotropic = "s_mm_per_px" in names
     refine_phantom = "phantom_tx_mm" in names
     estimate_lag = "tracker_lag_s" in names
+    if pose_track is None:
+        pose_track = getattr(result, "pose_track", None)  # kept by calibrate_nwire
     if estimate_lag and pose_track is None:
         raise InputError("the bootstrap of a lag estimate needs the pose track (pose_track=)")
     track = None if pose_track is None else tuple(np.asarray(x) for x in pose_track)
