@@ -14,10 +14,7 @@ import zlib
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
-from typing import BinaryIO
-
-import numpy as np
-from numpy.typing import NDArray
+from typing import BinaryIO, Protocol
 
 from uscal._errors import SequenceFormatError
 
@@ -306,34 +303,36 @@ def parse_bool(value: str, key: str, source: str) -> bool:
 
 
 def read_raw_pixels(
-    handle: BinaryIO, n_bytes: int, source: str, *, what: str
-) -> tuple[NDArray[np.uint8], int]:
-    """Read exactly ``n_bytes`` from ``handle`` into a new array; count bytes left over.
+    handle: BinaryIO, n_bytes: int, source: str, *, what: str, sink: PixelSink
+) -> int:
+    """Read exactly ``n_bytes`` from ``handle`` into ``sink``; count the bytes left over.
 
-    Returns (pixels (n_bytes,) uint8, number of stray bytes after them).
+    Returns the number of stray bytes after the pixels.
 
     Raises
     ------
     SequenceFormatError
         Fewer bytes than ``n_bytes`` (truncated data).
     """
-    pixels = np.empty(n_bytes, dtype=np.uint8)
-    view = memoryview(pixels)
     got = 0
+    first = b""
     while got < n_bytes:
-        count = handle.readinto(view[got:])
+        view = sink.view(min(_CHUNK_BYTES, n_bytes - got))
+        count = handle.readinto(view)
         if not count:
             break
+        if got < 2:
+            first += bytes(view[: 2 - got])
+        sink.advance(count)
         got += count
     if got < n_bytes:
         hint = ""
-        if got >= 2 and _looks_zlib(bytes(view[:2])):
+        if got >= 2 and _looks_zlib(first[:2]):
             hint = " (the data look zlib-compressed although the header says they are not)"
         raise SequenceFormatError(
             f"{source}: truncated pixel data: {what} needs {n_bytes} bytes, only {got} follow{hint}"
         )
-    stray = _count_rest(handle)
-    return pixels, stray
+    return _count_rest(handle)
 
 
 def zlib_hint(handle: BinaryIO) -> str:
@@ -470,16 +469,18 @@ def inflate_pixels(
     *,
     what: str,
     gzip: bool = False,
-) -> tuple[NDArray[np.uint8], int]:
-    """Decompress the next ``stream_bytes`` of ``handle`` (zlib or gzip) into a new array.
+    sink: PixelSink,
+) -> int:
+    """Decompress the next ``stream_bytes`` of ``handle`` (zlib or gzip) into ``sink``.
 
     The stream is read in 1 MB pieces and inflated in bounded chunks straight
-    into the preallocated ``(n_bytes,)`` array, so the pixels exist once in
-    memory and never more than ``n_bytes`` are inflated, whatever the stream
-    holds.
+    into the places ``sink`` gives (a preallocated array, at most one frame at
+    a time), so the pixels exist once in memory, each frame can be used as
+    soon as it is inflated, and never more than ``n_bytes`` are inflated,
+    whatever the stream holds.
 
-    Returns (pixels, number of compressed bytes after the end of the stream
-    within ``stream_bytes``).
+    Returns the number of compressed bytes after the end of the stream
+    within ``stream_bytes``.
 
     Raises
     ------
@@ -487,16 +488,16 @@ def inflate_pixels(
         Not a zlib/gzip stream, a corrupt stream, a stream that ends before
         ``n_bytes`` (truncated) or holds more than ``n_bytes``.
     """
-    pixels = np.empty(n_bytes, dtype=np.uint8)
-    view = memoryview(pixels)
     kind = "gzip" if gzip else "zlib"
     inflater = zlib.decompressobj(wbits=31 if gzip else 15)
     feed = _Feed(handle, stream_bytes)
     pos = 0
     try:
         while pos < n_bytes and not inflater.eof and feed.more():
-            chunk = inflater.decompress(feed.pending, min(_CHUNK_BYTES, n_bytes - pos))
-            view[pos : pos + len(chunk)] = chunk
+            view = sink.view(min(_CHUNK_BYTES, n_bytes - pos))
+            chunk = inflater.decompress(feed.pending, len(view))
+            view[: len(chunk)] = chunk
+            sink.advance(len(chunk))
             pos += len(chunk)
             feed.pending = inflater.unconsumed_tail
         while pos == n_bytes and not inflater.eof and feed.more():
@@ -524,7 +525,19 @@ def inflate_pixels(
             f"{source}: truncated compressed data: the {kind} stream does not end "
             f"after the {n_bytes} bytes of {what}"
         )
-    return pixels, len(inflater.unused_data) + feed.left
+    return len(inflater.unused_data) + feed.left
+
+
+class PixelSink(Protocol):
+    """Where decoded pixel bytes go, in order (:class:`uscal.trackers._frames.FrameSink`)."""
+
+    def view(self, max_bytes: int) -> memoryview:
+        """A writable place for the next at most ``max_bytes`` bytes (at least one)."""
+        ...
+
+    def advance(self, count: int) -> None:
+        """``count`` bytes were written into the last view."""
+        ...
 
 
 class _Feed:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -16,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from uscal._errors import InputError
 from uscal._progress import progress as _progress_bar
 from uscal.calib.nwire import _dots
+from uscal.calib.nwire._parallel import opencv_threads, ordered_map, resolve_jobs
 from uscal.calib.nwire.detection import (
     MIN_SPACING_FRAMES,
     SPACING_ENOUGH_FRAMES,
@@ -86,6 +88,8 @@ def estimate_pixel_spacing(
     *,
     max_frames: int = SPACING_SAMPLE_FRAMES,
     enough_frames: int = SPACING_ENOUGH_FRAMES,
+    n_jobs: int | None = None,
+    caches: list[dict[int, _dots.DotCandidates]] | None = None,
 ) -> SpacingEstimate:
     """Estimate the pixel spacing ``(sx, sy)`` of a capture from its N-wire dots.
 
@@ -107,6 +111,15 @@ def estimate_pixel_spacing(
         Its ``spacing_mm_per_px`` is ignored; the labelling is always by geometry.
     max_frames, enough_frames : int
         Most sample frames detected, and labelled frames that suffice.
+    n_jobs : int, optional
+        Frames detected at once (threads); default every available core. The
+        result does not depend on it: the frames are taken in the same order
+        and the first ``enough_frames`` labelled ones are used.
+    caches : list of dict, optional
+        Per frame, its dots by disk radius (filled here, reused by
+        :func:`detect_capture`'s passes: the morphology does not depend on the
+        spacing). ``images`` may then be ``None`` for frames whose every
+        radius is cached.
 
     Returns
     -------
@@ -128,20 +141,57 @@ def estimate_pixel_spacing(
     arr = _check_images(images)
     if max_frames < 1:
         raise InputError(f"max_frames must be >= 1, got {max_frames!r}")
+    with opencv_threads(1):
+        return _estimate(
+            _frame_source(arr),
+            len(arr),
+            phantom,
+            params,
+            max_frames,
+            enough_frames,
+            resolve_jobs(n_jobs),
+            caches,
+        )
+
+
+def _frame_source(arr: NDArray[np.uint8]) -> Callable[[int], NDArray[np.uint8] | None]:
+    """Frame ``i`` of ``arr`` as a C-contiguous (H, W) array (the detector's input)."""
+    return lambda i: np.ascontiguousarray(arr[i])
+
+
+def _estimate(
+    frame: Callable[[int], NDArray[np.uint8] | None],
+    n: int,
+    phantom: PhantomDefinition,
+    params: SegmentationParameters | None,
+    max_frames: int,
+    enough_frames: int,
+    n_jobs: int,
+    caches: list[dict[int, _dots.DotCandidates]] | None,
+) -> SpacingEstimate:
+    """:func:`estimate_pixel_spacing` over frames given one by one (``frame(i)``)."""
     base = SegmentationParameters() if params is None else params
     base = dataclasses.replace(base, spacing_mm_per_px=None, labelling="geometry")
     detector = _Detector.prepare(phantom, base)
     variants = _spacing_variants(detector)
-    n = len(arr)
     sample = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(np.int64))
+
+    def detect(index: int) -> tuple[int, FrameFiducials, dict[int, _dots.DotCandidates]]:
+        cache = {} if caches is None else caches[index]
+        return index, detector.detect_any_spacing(frame(index), variants, cache), cache
+
     found: list[NDArray[np.float64]] = []
     tried = 0
-    for index in sample[_spread_order(len(sample))]:
+    # in the spread order, stopping at the same frame whatever the number of workers
+    results = ordered_map(detect, (int(i) for i in sample[_spread_order(len(sample))]), n_jobs)
+    for index, result, cache in results:
+        if caches is not None:  # a worker process filled its own copy
+            caches[index].update(cache)
         tried += 1
-        result = detector.detect_any_spacing(np.ascontiguousarray(arr[index]), variants)
         if result.ok and np.all(np.isfinite(result.image_to_phantom)):
             found.append(np.linalg.norm(result.image_to_phantom[:3, :2], axis=0))
             if len(found) >= enough_frames:
+                results.close()
                 break
     if len(found) < MIN_SPACING_FRAMES:
         return SpacingEstimate(None, (math.nan, math.nan), len(found), tried)
@@ -219,23 +269,49 @@ class CaptureDetection:
         return sum(f.ok for f in self.frames)
 
 
+@dataclass(frozen=True, slots=True)
+class _Frames:
+    """The frames of a capture as the passes see them (internal).
+
+    ``frame(i)`` gives frame ``i``'s pixels (None when they are no longer
+    held and ``caches[i]`` has every disk radius); ``caches[i]`` its dots per
+    disk radius; ``n_jobs`` the workers.
+    """
+
+    frame: Callable[[int], NDArray[np.uint8] | None]
+    caches: list[dict[int, _dots.DotCandidates]]
+    n_jobs: int
+    progress: bool | None
+
+
 def _detect_all(
     detector: _Detector,
-    arr: NDArray[np.uint8],
-    caches: list[dict[int, _dots.DotCandidates]],
+    frames: _Frames,
     *,
-    progress: bool | None,
     desc: str,
     max_failures: int | None = None,
 ) -> list[FrameFiducials] | None:
-    """Every frame with ``detector``; None once more than ``max_failures`` frames failed."""
+    """Every frame with ``detector``, in frame order; None if more than ``max_failures`` fail.
+
+    The frames are detected on ``frames.n_jobs`` threads; whether more than
+    ``max_failures`` fail does not depend on the order, so neither does the
+    result (the pass only stops early).
+    """
+    frame, caches, n_jobs, progress = frames.frame, frames.caches, frames.n_jobs, frames.progress
     results: list[FrameFiducials] = []
     failures = 0
-    for i in _progress_bar(range(len(arr)), total=len(arr), desc=desc, enabled=progress):
-        result = detector.detect(np.ascontiguousarray(arr[i]), caches[i])
+    n = len(caches)
+
+    def detect(i: int) -> tuple[FrameFiducials, dict[int, _dots.DotCandidates]]:
+        return detector.detect(frame(i), caches[i]), caches[i]
+
+    found = ordered_map(detect, range(n), n_jobs)
+    for i, (result, cache) in enumerate(_progress_bar(found, total=n, desc=desc, enabled=progress)):
+        caches[i].update(cache)  # a worker process filled its own copy
         results.append(result)
         failures += not result.ok
         if max_failures is not None and failures > max_failures:
+            found.close()  # the same frames fail whatever the order: None either way
             return None
     return results
 
@@ -248,6 +324,7 @@ def detect_capture(
     progress: bool | None = None,
     estimate_spacing: bool = True,
     spacing_estimate: SpacingEstimate | None = None,
+    n_jobs: int | None = None,
 ) -> CaptureDetection:
     """:func:`detect_fiducials` on every frame of a capture, at the spacing that segments most.
 
@@ -270,6 +347,10 @@ def detect_capture(
         Use this estimate (e.g. from another capture of the same probe and
         depth) instead of estimating one from ``images``; it is still compared
         with the approximate spacing.
+    n_jobs : int, optional
+        Frames detected at once (threads, :mod:`uscal.calib.nwire._parallel`);
+        default every available core. The result is the same, byte for byte,
+        for any number.
 
     Returns
     -------
@@ -301,29 +382,47 @@ def detect_capture(
     estimate segments every frame.
     """
     arr = _check_images(images)
-    base = SegmentationParameters() if params is None else params
     caches: list[dict[int, _dots.DotCandidates]] = [{} for _ in range(len(arr))]
-    if base.spacing_mm_per_px is not None or not estimate_spacing or not len(arr):
-        return _detect_once(arr, phantom, base, caches, progress=progress)
+    n = resolve_jobs(n_jobs)
+    frames = _Frames(_frame_source(arr), caches, n, progress)
+    with opencv_threads(1):
+        return detect_frames(frames, phantom, params, estimate_spacing, spacing_estimate)
+
+
+def detect_frames(
+    frames: _Frames,
+    phantom: PhantomDefinition,
+    params: SegmentationParameters | None,
+    estimate_spacing: bool,
+    spacing_estimate: SpacingEstimate | None,
+) -> CaptureDetection:
+    """:func:`detect_capture` of frames given one by one (internal)."""
+    base = SegmentationParameters() if params is None else params
+    if base.spacing_mm_per_px is not None or not estimate_spacing or not frames.caches:
+        return _detect_once(frames, phantom, base)
     if spacing_estimate is None:
-        spacing_estimate = estimate_pixel_spacing(arr, phantom, base)
-    return _detect_both(arr, phantom, base, spacing_estimate, caches, progress=progress)
+        spacing_estimate = _estimate(
+            frames.frame,
+            len(frames.caches),
+            phantom,
+            base,
+            SPACING_SAMPLE_FRAMES,
+            SPACING_ENOUGH_FRAMES,
+            frames.n_jobs,
+            frames.caches,
+        )
+    return _detect_both(frames, phantom, base, spacing_estimate)
 
 
 def _detect_once(
-    arr: NDArray[np.uint8],
-    phantom: PhantomDefinition,
-    base: SegmentationParameters,
-    caches: list[dict[int, _dots.DotCandidates]],
-    *,
-    progress: bool | None,
+    frames: _Frames, phantom: PhantomDefinition, base: SegmentationParameters
 ) -> CaptureDetection:
     """One pass at the given spacing, or at the approximate one (PLUS's rule)."""
     given = base.spacing_mm_per_px is not None
     detector = _Detector.prepare(phantom, base)
-    frames = _detect_all(detector, arr, caches, progress=progress, desc="detecting dots")
-    assert frames is not None
-    count = sum(f.ok for f in frames)
+    found = _detect_all(detector, frames, desc="detecting dots")
+    assert found is not None
+    count = sum(f.ok for f in found)
     choice = SpacingChoice(
         "given" if given else "approximate",
         (float(detector.spacing_mm_per_px[0]), float(detector.spacing_mm_per_px[1])),
@@ -333,23 +432,20 @@ def _detect_once(
         None if given else count,
         "given" if given else "spacing estimation not asked for (PLUS's rule)",
     )
-    return CaptureDetection(tuple(frames), choice)
+    return CaptureDetection(tuple(found), choice)
 
 
 def _detect_both(
-    arr: NDArray[np.uint8],
+    source: _Frames,
     phantom: PhantomDefinition,
     base: SegmentationParameters,
     estimate: SpacingEstimate,
-    caches: list[dict[int, _dots.DotCandidates]],
-    *,
-    progress: bool | None,
 ) -> CaptureDetection:
     """The estimated spacing first, then the approximate one while it can still segment more."""
     approx = base.approximate_spacing_mm_per_pixel
     plus_rule = _Detector.prepare(phantom, base)
     if estimate.spacing_mm_per_px is None:
-        frames = _detect_all(plus_rule, arr, caches, progress=progress, desc="detecting dots")
+        frames = _detect_all(plus_rule, source, desc="detecting dots")
         assert frames is not None
         reason = (
             f"no estimate: only {estimate.frames_used} of {estimate.frames_tried} sample "
@@ -367,18 +463,16 @@ def _detect_both(
         return CaptureDetection(tuple(frames), choice)
     sx, sy = estimate.spacing_mm_per_px
     estimated = _Detector.prepare(phantom, dataclasses.replace(base, spacing_mm_per_px=(sx, sy)))
-    first = _detect_all(estimated, arr, caches, progress=progress, desc="detecting dots")
+    first = _detect_all(estimated, source, desc="detecting dots")
     assert first is not None
     n_first = sum(f.ok for f in first)
-    failures = len(arr) - n_first
+    failures = len(source.caches) - n_first
     second = None
     if failures:
         # the approximate spacing only matters if it fails fewer frames: stop once it cannot
         second = _detect_all(
             plus_rule,
-            arr,
-            caches,
-            progress=progress,
+            source,
             desc="detecting dots (approximate spacing)",
             max_failures=failures - 1,
         )
@@ -392,7 +486,7 @@ def _detect_both(
             "the estimate segments every frame"
             if not failures
             else f"the approximate spacing does not segment more frames than the estimate "
-            f"({n_first} of {len(arr)})"
+            f"({n_first} of {len(source.caches)})"
         )
     log.info(
         "pixel spacing for the checks: %s %.4g x %.4g mm/px (%s; approximate %g)",
@@ -420,6 +514,7 @@ def detect_sequence(
     *,
     progress: bool | None = None,
     estimate_spacing: bool = True,
+    n_jobs: int | None = None,
 ) -> list[FrameFiducials]:
     """The frames of :func:`detect_capture` (same parameters), as a list.
 
@@ -434,7 +529,12 @@ def detect_sequence(
         ``images`` is not a 3-D uint8 array.
     """
     found = detect_capture(
-        images, phantom, params, progress=progress, estimate_spacing=estimate_spacing
+        images,
+        phantom,
+        params,
+        progress=progress,
+        estimate_spacing=estimate_spacing,
+        n_jobs=n_jobs,
     )
     log.debug("detected the N-wire dots in %d of %d frames", found.segmented, len(found.frames))
     return list(found.frames)

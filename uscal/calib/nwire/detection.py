@@ -258,7 +258,9 @@ class _Detector:
         )
 
     def detect(
-        self, image: NDArray[np.uint8], cache: dict[int, _dots.DotCandidates] | None = None
+        self,
+        image: NDArray[np.uint8] | None,
+        cache: dict[int, _dots.DotCandidates] | None = None,
     ) -> FrameFiducials:
         """Detect one image; ``cache`` keeps its dots per disk radius for another pass.
 
@@ -266,16 +268,9 @@ class _Detector:
         (it always uses the approximate one), so a second detector at another
         spacing can reuse the dots of the first.
         """
-        roi = _dots.roi_bounds(
-            image.shape, self.params.clip_rectangle_origin_px, self.params.clip_rectangle_size_px
-        )
 
         def dots(radius: int) -> _dots.DotCandidates:
-            if cache is None:
-                return self._dots(image, roi, radius)
-            if radius not in cache:
-                cache[radius] = self._dots(image, roi, radius)
-            return cache[radius]
+            return self.cached_dots(image, cache, radius)
 
         result, labelled = self._attempt(dots(self.disk_radius_px))
         if result.ok or labelled or self.retry_disk_radius_px == self.disk_radius_px:
@@ -291,22 +286,49 @@ class _Detector:
             return retry
         return result
 
+    def cached_dots(
+        self,
+        image: NDArray[np.uint8] | None,
+        cache: dict[int, _dots.DotCandidates] | None,
+        radius: int,
+    ) -> _dots.DotCandidates:
+        """The dots of ``image`` with a disk of ``radius`` px, from ``cache`` when there.
+
+        ``image`` may be None when ``cache`` holds every radius asked for (the
+        frame's pixels are no longer held: ``detect_capture(low_memory=True)``).
+        """
+        if cache is not None and radius in cache:
+            return cache[radius]
+        assert image is not None, "the frame's dots were not kept for this disk"
+        roi = _dots.roi_bounds(
+            image.shape, self.params.clip_rectangle_origin_px, self.params.clip_rectangle_size_px
+        )
+        found = self._dots(image, roi, radius)
+        if cache is not None:
+            cache[radius] = found
+        return found
+
+    @property
+    def disk_radii_px(self) -> tuple[int, ...]:
+        """The disk radii a frame may need: the first one, then the retry's (when different)."""
+        return tuple(dict.fromkeys((self.disk_radius_px, self.retry_disk_radius_px)))
+
     def detect_any_spacing(
-        self, image: NDArray[np.uint8], variants: list[_Detector]
+        self,
+        image: NDArray[np.uint8] | None,
+        variants: list[_Detector],
+        cache: dict[int, _dots.DotCandidates] | None = None,
     ) -> FrameFiducials:
         """:meth:`detect` trying the geometric checks at each spacing of ``variants`` in turn.
 
         The dots are found once per disk (the morphology does not depend on
-        the spacing variants); the first variant whose dots give a labelled
-        line set wins. The status of a frame that fails them all is that of
-        the first variant.
+        the spacing variants) and kept in ``cache`` when given; the first
+        variant whose dots give a labelled line set wins. The status of a
+        frame that fails them all is that of the first variant.
         """
-        roi = _dots.roi_bounds(
-            image.shape, self.params.clip_rectangle_origin_px, self.params.clip_rectangle_size_px
-        )
         first: FrameFiducials | None = None
-        for radius in dict.fromkeys((self.disk_radius_px, self.retry_disk_radius_px)):
-            dots = self._dots(image, roi, radius)
+        for radius in self.disk_radii_px:
+            dots = self.cached_dots(image, cache, radius)
             for variant in variants:
                 result, _ = variant._attempt(dots)
                 if result.ok:
