@@ -130,6 +130,57 @@ def add_external_data_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+MAX_JOBS = 256
+"""Most ``--jobs`` (uscal.calib.nwire._parallel.MAX_JOBS)."""
+
+
+def add_speed_options(parser: argparse.ArgumentParser) -> None:
+    """``--jobs`` and ``--low-memory``, for the commands that detect the N-wire dots."""
+    from uscal._commands._types import integer_in
+
+    parser.add_argument(
+        "--jobs",
+        type=integer_in(1, MAX_JOBS, "a number of workers", "workers"),
+        metavar="N",
+        help="frames detected at once (default: every core available); the result is the "
+        "same for any number",
+    )
+    parser.add_argument(
+        "--low-memory",
+        action="store_true",
+        help="keep no frame: each is reduced to its candidate dots as it is inflated",
+    )
+
+
+def read_capture_and_detect(
+    path: Path, config: Any, args: argparse.Namespace, *, whole: bool = False
+) -> tuple[Any, Any, tuple[int, int]]:
+    """Read a PLUS capture and detect its N-wire dots while it is inflated.
+
+    Returns (sequence, the frames' FrameFiducials, or the CaptureDetection
+    when ``whole``, image size (width, height) px).
+    """
+    from uscal.calib.nwire.capture_stream import read_and_detect
+    from uscal.trackers.io import read_sequence
+
+    allow = bool(getattr(args, "allow_external_data", False))
+
+    def read(on_frame: Callable[..., None], keep_images: bool) -> Any:
+        return read_sequence(
+            path, allow_external_data=allow, on_frame=on_frame, keep_images=keep_images
+        )
+
+    streamed = read_and_detect(
+        read,
+        config.phantom,
+        config.segmentation,
+        n_jobs=args.jobs,
+        low_memory=args.low_memory,
+    )
+    detection = streamed.detection
+    return streamed.sequence, detection if whole else detection.frames, streamed.image_size
+
+
 def sequence_reader(args: argparse.Namespace) -> Callable[[Path], Any]:
     """:func:`uscal.trackers.io.read_sequence` with the command's ``--allow-external-data``."""
     from uscal.trackers.io import read_sequence

@@ -7,7 +7,7 @@ import re
 from collections import Counter
 from pathlib import Path
 
-from uscal._commands._capture import add_external_data_option
+from uscal._commands._capture import add_external_data_option, add_speed_options
 from uscal._files import Paths
 
 ORDER = 29
@@ -47,6 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="JSON",
         help="dots file (schema uscal.dots/1)",
     )
+    add_speed_options(parser)
     add_external_data_option(parser)
     parser.set_defaults(run=run, paths=paths)
 
@@ -91,24 +92,22 @@ def summary_lines(dots: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uscal._commands._capture import sequence_reader
-    from uscal._errors import InputError
+    from uscal._commands._capture import read_capture_and_detect
     from uscal._files import final_path, write_json
-    from uscal.calib.nwire.capture_detection import detect_capture
     from uscal.calib.nwire.config import read_detection_config
     from uscal.calib.nwire.dots_io import dots_to_dict
 
     config = read_detection_config(args.config)
-    sequence = sequence_reader(args)(args.capture)
-    if not sequence.has_images or sequence.n_frames == 0:
-        raise InputError(f"{args.capture}: has no images to detect the N-wire dots in")
-    detection = detect_capture(sequence.images, config.phantom, config.segmentation)
+    # the dots are found while the pixels are inflated (uscal.calib.nwire.capture_stream)
+    sequence, detection, image_size = read_capture_and_detect(
+        args.capture, config, args, whole=True
+    )
     dots = dots_to_dict(
         detection,
         config.phantom.wire_names,
         sequence.timestamps_s,
         capture=str(args.capture),
-        image_size=sequence.image_size,
+        image_size=image_size,
         image_valid=sequence.image_valid,
     )
     write_json(args.output, dots)

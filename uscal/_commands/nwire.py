@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from uscal._commands._capture import add_external_data_option
+from uscal._commands._capture import add_external_data_option, add_speed_options
 from uscal._commands._types import integer_in, number_in, speed_of_sound
 from uscal._files import Paths
 
@@ -139,6 +139,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also re-fit N moving-block bootstrap resamples over time: checks the "
         "covariance and gives the calibration reproducibility (CR); nonlinear method only",
     )
+    add_speed_options(parser)
     add_external_data_option(parser)
     parser.set_defaults(run=run, paths=paths)
 
@@ -263,27 +264,34 @@ def _refinement_line(result) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uscal._commands._capture import sequence_reader
+    import dataclasses
+
+    from uscal._commands._capture import read_capture_and_detect
     from uscal._errors import InputError
     from uscal._files import write_json
     from uscal.calib.nwire.calibrate import calibrate_nwire
     from uscal.calib.nwire.config import read_calibration_config
 
-    read_sequence = sequence_reader(args)
-
     if args.bootstrap and args.method != "nonlinear":
         raise InputError(
             f"--bootstrap re-fits the nonlinear method only, not --method {args.method}"
         )
+    if args.low_memory and args.report is not None:
+        raise InputError("--report shows the frames: it cannot be used with --low-memory")
     config = read_calibration_config(args.config)
-    sequence = read_sequence(args.capture)
-    validation = read_sequence(args.validation) if args.validation is not None else None
+    # the dots are found while the pixels are inflated (uscal.calib.nwire.capture_stream)
+    sequence, found, image_size = read_capture_and_detect(args.capture, config, args)
+    validation = validation_found = None
+    if args.validation is not None:
+        validation, validation_found, _ = read_capture_and_detect(args.validation, config, args)
     result = calibrate_nwire(
         sequence,
         config.phantom,
         config.phantom_to_reference,
         method=args.method,
         segmentation=config.segmentation,
+        fiducials=found,
+        validation_fiducials=validation_found,
         isotropic=args.isotropic,
         estimate_lag=args.estimate_lag,
         refine_phantom=_phantom_correction(args),
@@ -295,6 +303,8 @@ def run(args: argparse.Namespace) -> int:
         validation=validation,
         cross_validate=args.cross_validate,
     )
+    if result.image_size is None:  # --low-memory: the frames were not kept, their size was
+        result = dataclasses.replace(result, image_size=image_size)
     from uscal.calib.nwire.uncertainty import add_uncertainty, default_tools
 
     result = add_uncertainty(
