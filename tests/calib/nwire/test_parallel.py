@@ -1,0 +1,131 @@
+"""Detection on several workers and while reading: the same result, byte for byte."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uscal._errors import InputError
+from uscal.calib.nwire._parallel import available_cores, ordered_map, resolve_jobs
+from uscal.calib.nwire.capture_detection import detect_capture, estimate_pixel_spacing
+from uscal.calib.nwire.capture_stream import read_and_detect
+from uscal.calib.nwire.config import read_calibration_config
+from uscal.cli import main
+from uscal.trackers.io import read_sequence
+
+
+@pytest.fixture(scope="module")
+def config(fcal20_config_path: Path):
+    return read_calibration_config(fcal20_config_path)
+
+
+@pytest.fixture(scope="module")
+def real(real_capture_path: Path):
+    return read_sequence(real_capture_path)
+
+
+def _fingerprint(detection) -> list:
+    """Everything a detection says, frame by frame, as bytes (NaN-safe, order-sensitive)."""
+    frames = [
+        (
+            f.ok,
+            f.status,
+            f.labelled_by,
+            f.points_px.tobytes(),
+            f.candidates_px.tobytes(),
+            f.candidate_scores.tobytes(),
+            f.line_fits.tobytes(),
+            f.image_to_phantom.tobytes(),
+            np.float64(f.labelling_score_mm).tobytes(),
+            np.float64(f.labelling_runner_up_mm).tobytes(),
+        )
+        for f in detection.frames
+    ]
+    return [*frames, repr(detection.spacing)]
+
+
+def test_nwire_json_is_byte_identical_for_any_number_of_workers_and_low_memory(
+    real_capture_path: Path, fcal20_config_path: Path, tmp_path: Path, capsys
+):
+    outputs = []
+    for extra in (["--jobs", "1"], ["--jobs", "2"], ["--jobs", "3", "--low-memory"]):
+        out = tmp_path / f"nwire{len(outputs)}.json"
+        argv = ["nwire", str(real_capture_path), "--config", str(fcal20_config_path), "-o",
+                str(out), *extra]  # fmt: skip
+        assert main(argv) == 0, capsys.readouterr().err
+        outputs.append(out.read_bytes())
+    assert outputs[0] == outputs[1] == outputs[2]
+    assert b'"image_size": [\n    820,\n    616\n  ]' in outputs[2] or b"820" in outputs[2]
+
+
+def test_detect_capture_is_the_same_on_one_and_on_three_workers(real, config):
+    # frames 0..59 and a mirrored copy: a capture where some frames fail and are retried
+    images = np.concatenate([real.images[:30], real.images[30:60, :, ::-1]])
+    one = detect_capture(images, config.phantom, config.segmentation, n_jobs=1)
+    three = detect_capture(images, config.phantom, config.segmentation, n_jobs=3)
+    assert _fingerprint(one) == _fingerprint(three)
+    assert one.segmented == 60
+
+
+def test_the_spacing_estimate_stops_at_the_same_frame_whatever_the_workers(real, config):
+    one = estimate_pixel_spacing(real.images, config.phantom, config.segmentation, n_jobs=1)
+    four = estimate_pixel_spacing(real.images, config.phantom, config.segmentation, n_jobs=4)
+    assert one == four
+    assert one.frames_used == 10 and one.frames_tried >= 10
+
+
+@pytest.mark.parametrize("low_memory", [False, True])
+def test_detection_while_reading_equals_detection_of_the_read_frames(
+    real_capture_path: Path, real, config, low_memory: bool
+):
+    def read(on_frame, keep_images):
+        return read_sequence(real_capture_path, on_frame=on_frame, keep_images=keep_images)
+
+    streamed = read_and_detect(
+        read, config.phantom, config.segmentation, n_jobs=2, low_memory=low_memory
+    )
+    whole = detect_capture(real.images, config.phantom, config.segmentation, n_jobs=1)
+    assert _fingerprint(streamed.detection) == _fingerprint(whole)
+    assert streamed.image_size == real.image_size
+    assert (streamed.sequence.images is None) == low_memory
+    np.testing.assert_array_equal(streamed.sequence.image_valid, real.image_valid)
+
+
+def test_frames_handed_on_while_reading_are_the_frames_read(real_capture_path: Path, real):
+    seen: list[tuple[int, np.ndarray]] = []
+    kept = read_sequence(real_capture_path, on_frame=lambda i, f: seen.append((i, f.copy())))
+    assert [i for i, _ in seen] == list(range(real.n_frames))
+    np.testing.assert_array_equal(np.stack([f for _, f in seen]), real.images)
+    np.testing.assert_array_equal(kept.images, real.images)
+    frames: list[np.ndarray] = []
+    none = read_sequence(real_capture_path, on_frame=lambda i, f: frames.append(f),
+                         keep_images=False)  # fmt: skip
+    assert none.images is None
+    np.testing.assert_array_equal(np.stack(frames), real.images)
+    np.testing.assert_array_equal(none.timestamps_s, real.timestamps_s)
+
+
+def test_ordered_map_keeps_the_order_and_stops_early():
+    assert list(ordered_map(lambda i: i * i, range(50), 3)) == [i * i for i in range(50)]
+    produced: list[int] = []
+
+    def items():
+        for i in range(10_000):
+            produced.append(i)
+            yield i
+
+    results = ordered_map(lambda i: -i, items(), 2)
+    assert [next(results) for _ in range(5)] == [0, -1, -2, -3, -4]
+    results.close()
+    assert len(produced) < 200  # consumed lazily, not all at once
+
+
+def test_the_number_of_workers_is_checked():
+    assert resolve_jobs(None) == available_cores() >= 1
+    assert resolve_jobs(2) == 2
+    for bad in (0, -1, True, 2.0, 10_000):
+        with pytest.raises(InputError, match="n_jobs"):
+            resolve_jobs(bad)
