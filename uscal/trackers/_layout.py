@@ -250,4 +250,3 @@ def _nrrd_layout(fields: dict[str, str], source: str) -> _Layout:
         channels=channels,
         notes=layout_notes,
     )
-

@@ -28,6 +28,7 @@ from uscal.trackers.sequence import TrackedSequence
 
 logger = logging.getLogger("uscal.trackers.io")
 
+
 def read_plus(
     path: Path,
     *,
@@ -124,7 +125,6 @@ def _read_data_file(
         return _read_pixels(
             data_handle, layout, f"{source}: data file {layout.data_file}", notes, sink
         )
-
 
 
 def _read_pixels(

@@ -312,4 +312,3 @@ def _write_nrrd(sequence: TrackedSequence, path: Path, *, compress: bool, level:
         handle.write(("\n".join(lines) + "\n\n").encode("latin-1"))
         for chunk in _pixel_chunks(sequence.images, compress=compressed, gzip=True, level=level):
             handle.write(chunk)
-

@@ -196,5 +196,3 @@ def read_nrrd_sequence(
         on_frame=on_frame,
         keep_images=keep_images,
     )
-
-

@@ -58,7 +58,7 @@ def test_nwire_json_is_byte_identical_for_any_number_of_workers_and_low_memory(
         assert main(argv) == 0, capsys.readouterr().err
         outputs.append(out.read_bytes())
     assert outputs[0] == outputs[1] == outputs[2]
-    assert b'"image_size": [\n    820,\n    616\n  ]' in outputs[2] or b"820" in outputs[2]
+    assert json.loads(outputs[2])["image_size"] == [820, 616]  # kept without the frames
 
 
 def test_detect_capture_is_the_same_on_one_and_on_three_workers(real, config):
