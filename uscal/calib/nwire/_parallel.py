@@ -6,11 +6,14 @@ frames can be detected in any order and on any number of workers. The results
 are taken back in frame order, so a run gives the same output, byte for byte,
 whatever the number of workers (``tests/calib/nwire/test_parallel.py``).
 
-Why threads: OpenCV releases the GIL in its morphology, which is most of a
-frame's time; the rest (lines, labelling) is small numpy work. Threads share
-the pixels without a copy, start in microseconds and can detect a frame as
-soon as the reader has inflated it, so they give the memory and start-up a
-process pool over shared memory would have to buy back
+Why threads: OpenCV releases the GIL in its morphology (about half of a
+frame's time), and zlib releases it while inflating; the rest (lines,
+labelling) is small numpy work under the GIL. Threads share the pixels
+without a copy, start in microseconds and can detect a frame as soon as the
+reader has inflated it. A pool of forked processes was measured too (the
+labelling passes on 2 workers, fork after the dots): it cost 40-70 % more
+CPU time than the threads for the same frames (copy-on-write faults and
+results sent back), more than the GIL costs the threads on 2 cores
 (``benchmarks/bench_speed.py`` prints the scaling). Each worker runs OpenCV on
 one thread (:func:`opencv_threads`) so that ``n_jobs`` workers use ``n_jobs``
 cores and not ``n_jobs`` times OpenCV's own pool.
@@ -18,13 +21,11 @@ cores and not ``n_jobs`` times OpenCV's own pool.
 
 from __future__ import annotations
 
-import functools
 import itertools
-import multiprocessing
 import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import TypeVar
 
@@ -36,8 +37,8 @@ R = TypeVar("R")
 MAX_JOBS = 256
 """Most workers accepted (``--jobs``)."""
 
-CHUNK_ITEMS = 4
-"""Frames sent to a worker at once (fewer, larger messages between processes)."""
+CHUNK_ITEMS = 2
+"""Frames given to a worker at once."""
 
 _AHEAD_PER_WORKER = 3
 """Chunks queued per worker: keeps every worker busy while bounding the work done past an
@@ -81,35 +82,24 @@ def opencv_threads(count: int) -> Iterator[None]:
 
 
 def ordered_map(func: Callable[[T], R], items: Iterable[T], n_jobs: int) -> Iterator[R]:
-    """``map(func, items)`` on ``n_jobs`` workers, results in the order of ``items``.
+    """``map(func, items)`` on ``n_jobs`` threads, results in the order of ``items``.
 
     ``items`` is consumed lazily (a reader may still be producing them), at
-    most :data:`_AHEAD_PER_WORKER` chunks per worker ahead of the result taken
-    last. Stopping the iteration early (``break``, ``close()``, an exception)
-    cancels the work not started. With ``n_jobs == 1`` nothing is started:
-    the plain ``map``. Where ``fork`` exists the workers are forked processes
-    (:func:`_forked`), elsewhere threads.
+    most :data:`_AHEAD_PER_WORKER` chunks of :data:`CHUNK_ITEMS` per worker
+    ahead of the result taken last. Stopping the iteration early (``break``,
+    ``close()``, an exception) cancels the work not started. With
+    ``n_jobs == 1`` no thread is started: the plain ``map``.
     """
     if n_jobs <= 1:
         yield from map(func, items)
         return
     chunks = _chunks(iter(items), CHUNK_ITEMS)
-    if "fork" in multiprocessing.get_all_start_methods():
-        pool: Executor = ProcessPoolExecutor(
-            max_workers=n_jobs,
-            mp_context=multiprocessing.get_context("fork"),
-            initializer=_install,
-            initargs=(func,),
-        )
-        call: Callable[[list[T]], list[R]] = _call_installed
-    else:  # pragma: no cover - not Linux
-        pool = ThreadPoolExecutor(max_workers=n_jobs, thread_name_prefix="uscal-frames")
-        call = functools.partial(_call, func)
     window = n_jobs * _AHEAD_PER_WORKER
     pending: deque[Future[list[R]]] = deque()
+    pool = ThreadPoolExecutor(max_workers=n_jobs, thread_name_prefix="uscal-frames")
     try:
         for chunk in chunks:
-            pending.append(pool.submit(call, chunk))
+            pending.append(pool.submit(_call, func, chunk))
             if len(pending) >= window:
                 yield from pending.popleft().result()
         while pending:
@@ -125,19 +115,3 @@ def _chunks(items: Iterator[T], size: int) -> Iterator[list[T]]:
 
 def _call(func: Callable[[T], R], chunk: list[T]) -> list[R]:
     return [func(item) for item in chunk]
-
-
-_installed: list[Callable[..., object]] = []
-"""In a forked worker only: the function of the map it serves (set by :func:`_install`)."""
-
-
-def _install(func: Callable[..., object]) -> None:
-    """Worker initialiser: keep ``func`` (inherited by ``fork``, never pickled)."""
-    import cv2
-
-    cv2.setNumThreads(1)  # one core per worker
-    _installed[:] = [func]
-
-
-def _call_installed(chunk: list[T]) -> list[object]:
-    return _call(_installed[0], chunk)
