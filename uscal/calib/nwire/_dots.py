@@ -115,11 +115,25 @@ def enhance_dots(
         The processed image; the openings see the image up to ``b`` pixels
         beyond the region of interest so that its edge is not an artificial border.
     """
+    out = np.zeros_like(image)
+    region, (px0, py0) = _enhanced_region(image, bar_half_length_px, disk_radius_px, roi)
+    out[py0 : py0 + region.shape[0], px0 : px0 + region.shape[1]] = region
+    return out
+
+
+def _enhanced_region(
+    image: NDArray[np.uint8], bar_half_length_px: int, disk_radius_px: int, roi: tuple[int, ...]
+) -> tuple[NDArray[np.uint8], tuple[int, int]]:
+    """The part of :func:`enhance_dots` that can be non-zero, and its offset (x, y) in px.
+
+    Everything of the enhanced image outside the returned (possibly empty)
+    region is 0, so the later stages need only look at it.
+    """
     height, width = image.shape
     x0, y0, x1, y1 = roi
-    out = np.zeros_like(image)
+    empty = np.zeros((0, 0), np.uint8)
     if x1 <= x0 or y1 <= y0:
-        return out
+        return empty, (x0, y0)
     margin = bar_half_length_px + disk_radius_px
     cx0, cy0 = max(x0 - margin, 0), max(y0 - margin, 0)
     cx1, cy1 = min(x1 + margin, width), min(y1 + margin, height)
@@ -128,7 +142,7 @@ def enhance_dots(
     # elements' reach gives exactly the result of the whole image: process only that.
     bx, by, bw, bh = cv2.boundingRect(image[cy0:cy1, cx0:cx1])
     if bw == 0 or bh == 0:
-        return out
+        return empty, (x0, y0)
     cx0, cy0, cx1, cy1 = (
         max(cx0 + bx - margin - 1, cx0),
         max(cy0 + by - margin - 1, cy0),
@@ -144,9 +158,9 @@ def enhance_dots(
         work = cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px))
     px0, py0 = max(x0, cx0), max(y0, cy0)
     px1, py1 = min(x1, cx1), min(y1, cy1)
-    if px1 > px0 and py1 > py0:
-        out[py0:py1, px0:px1] = work[py0 - cy0 : py1 - cy0, px0 - cx0 : px1 - cx0]
-    return out
+    if px1 <= px0 or py1 <= py0:
+        return empty, (x0, y0)
+    return work[py0 - cy0 : py1 - cy0, px0 - cx0 : px1 - cx0], (px0, py0)
 
 
 def find_dots(
@@ -164,21 +178,37 @@ def find_dots(
     Parameters are those of :func:`enhance_dots` plus ``threshold_percent``
     (PLUS ThresholdImagePercent), ``max_candidates`` (NumberOfMaximumFiducialPointCandidates)
     and ``use_original_intensity`` (UseOriginalImageIntensityForDotIntensityScore).
+
+    Notes
+    -----
+    The result is that of thresholding and clustering the whole enhanced
+    image (:func:`enhance_dots`), computed on the part that can be non-zero
+    and then on the bounding box of the pixels above the threshold: a
+    rectangle keeps the raster order of its pixels, so the clusters, their
+    numbering and every sum are the same, and the clustering costs a small
+    box instead of the image.
     """
-    processed = enhance_dots(
-        image, bar_half_length_px=bar_half_length_px, disk_radius_px=disk_radius_px, roi=roi
-    )
-    low, high, _, _ = cv2.minMaxLoc(processed)
+    empty = DotCandidates(np.zeros((0, 2)), np.zeros(0), 0)
+    region, (ox, oy) = _enhanced_region(image, bar_half_length_px, disk_radius_px, roi)
+    if region.size == 0:
+        return empty
+    low, high, _, _ = cv2.minMaxLoc(region)
+    if region.shape != image.shape:
+        low = 0.0  # the rest of the enhanced image is 0
     threshold = low + round((high - low) * threshold_percent / 100.0)
     # keep pixels >= threshold (and non-zero: zero pixels never form a dot)
-    _, thresholded = cv2.threshold(processed, max(threshold, 1) - 1, 255, cv2.THRESH_TOZERO)
-    count, labels = cv2.connectedComponents(thresholded, connectivity=8, ltype=cv2.CV_32S)
-    if count <= 1:
-        return DotCandidates(np.zeros((0, 2)), np.zeros(0), 0)
-    xy = cv2.findNonZero(thresholded).reshape(-1, 2)
-    xs, ys = xy[:, 0], xy[:, 1]
-    label_of = labels[ys, xs]
-    weight = thresholded[ys, xs].astype(np.float64) / 255.0
+    _, thresholded = cv2.threshold(region, max(threshold, 1) - 1, 255, cv2.THRESH_TOZERO)
+    points = cv2.findNonZero(thresholded)
+    if points is None:
+        return empty
+    xy = points.reshape(-1, 2)
+    bx0, by0 = xy.min(axis=0)
+    bx1, by1 = xy.max(axis=0) + 1
+    box = thresholded[by0:by1, bx0:bx1]
+    count, labels = cv2.connectedComponents(box, connectivity=8, ltype=cv2.CV_32S)
+    label_of = labels[xy[:, 1] - by0, xy[:, 0] - bx0]
+    weight = thresholded[xy[:, 1], xy[:, 0]].astype(np.float64) / 255.0
+    xs, ys = xy[:, 0] + ox, xy[:, 1] + oy  # image coordinates
     total = np.bincount(label_of, weights=weight, minlength=count)[1:]
     cx = np.bincount(label_of, weights=weight * xs, minlength=count)[1:] / total
     cy = np.bincount(label_of, weights=weight * ys, minlength=count)[1:] / total
