@@ -61,13 +61,32 @@ def timed(argv: list[str]) -> tuple[float, str]:
     return wall, done.stdout.decode()
 
 
+_HWM = """
+import atexit, runpy, sys
+out, module, *rest = sys.argv[1:]
+def _report():
+    with open("/proc/self/status") as status:
+        hwm = next(line.split()[1] for line in status if line.startswith("VmHWM"))
+    with open(out, "w") as handle:
+        handle.write(hwm)
+atexit.register(_report)
+if module == "-c":
+    sys.argv = [out]
+    exec(rest[0])
+else:
+    sys.argv = [module, *rest]
+    runpy.run_module(module, run_name="__main__", alter_sys=True)
+"""
+
+
 def peak_rss_mb(argv: list[str]) -> float:
-    """Peak resident memory (MB) of one run of ``argv``."""
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
-    _, status, usage = os.wait4(proc.pid, 0)
-    if status:
-        raise SystemExit(f"{' '.join(argv)} failed: {proc.stderr.read().decode()[-2000:]}")
-    return usage.ru_maxrss / 1024
+    """Peak resident memory (MB) of one run of ``argv`` = ``[PY, "-m", module, ...]`` or
+    ``[PY, "-c", code]``: the process's own ``VmHWM`` (``ru_maxrss`` of a child would count
+    the benchmark's memory at the fork before the exec)."""
+    with tempfile.NamedTemporaryFile("r", suffix=".hwm") as out:
+        words = argv[1:] if argv[1] == "-c" else argv[2:]
+        timed([PY, "-c", _HWM, out.name, *words])
+        return int(out.read()) / 1024
 
 
 def uscal(*words: str) -> list[str]:

@@ -149,13 +149,19 @@ def _enhanced_region(
         min(cx0 + bx + bw + margin + 1, cx1),
         min(cy0 + by + bh + margin + 1, cy1),
     )
-    work = image[cy0:cy1, cx0:cx1]
+    source = image[cy0:cy1, cx0:cx1]
+    # two buffers for the whole chain (the image itself is never written)
+    work = np.empty_like(source)
+    opened = np.empty_like(source)
     if bar_half_length_px > 0:
-        for kernel in _line_kernels(bar_half_length_px):
-            opened = cv2.morphologyEx(work, cv2.MORPH_OPEN, kernel)
-            work = cv2.subtract(work, opened)  # saturating: clamped at 0
+        for i, kernel in enumerate(_line_kernels(bar_half_length_px)):
+            cv2.morphologyEx(source if i == 0 else work, cv2.MORPH_OPEN, kernel, dst=opened)
+            cv2.subtract(source if i == 0 else work, opened, dst=work)  # saturating: >= 0
+    else:
+        work[:] = source
     if disk_radius_px > 0:
-        work = cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px))
+        cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px), dst=opened)
+        work, opened = opened, work
     px0, py0 = max(x0, cx0), max(y0, cy0)
     px1, py1 = min(x1, cx1), min(y1, cy1)
     if px1 <= px0 or py1 <= py0:
