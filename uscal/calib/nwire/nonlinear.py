@@ -75,7 +75,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib.nwire._noise import (
@@ -87,6 +86,7 @@ from uscal.calib.nwire._noise import (
 )
 from uscal.calib.nwire._noise import frame_whiten as _whiten
 from uscal.calib.nwire._noise import pose_whitener as _pose_whitener
+from uscal.calib.nwire._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from uscal.calib.nwire.closed_form import complete_image_to_probe
 from uscal.trackers.se3 import invert
 
@@ -238,6 +238,7 @@ def smooth_pose_track(
     Wahba G., "Spline Models for Observational Data", SIAM 1990, ch. 4 (GCV).
     """
     from scipy.interpolate import make_smoothing_spline
+    from scipy.spatial.transform import Rotation
 
     t = np.asarray(times_s, dtype=np.float64)
     p = np.asarray(poses, dtype=np.float64)
@@ -379,7 +380,7 @@ class _Model:
             phi, rho = x[i : i + 3], x[i + 3 : i + 6]
             i += 6
         lag = x[i] if self.pose_at_lag is not None else 0.0
-        rot = Rotation.from_rotvec(w).as_matrix() @ r0
+        rot = rotvec_to_matrix(w) @ r0
         return w, rot, t, sx, sy, phi, rho, lag
 
     def _phantom_to_probe(self, lag: float) -> NDArray[np.float64]:
@@ -394,7 +395,7 @@ class _Model:
         a = self.origins[self.obs_wire]
         d = self.directions[self.obs_wire]
         if phi is not None:
-            rc = Rotation.from_rotvec(phi).as_matrix()
+            rc = rotvec_to_matrix(phi)
             a = a @ rc.T + rho
             d = d @ rc.T
         g_rot = g[:, :3, :3]
@@ -857,10 +858,10 @@ def refine_nonlinear(
     image_to_probe[:3, 2] = rot[:, 2]
     correction = np.eye(4)
     if phi is not None:
-        correction[:3, :3] = Rotation.from_rotvec(phi).as_matrix()
+        correction[:3, :3] = rotvec_to_matrix(phi)
         correction[:3, 3] = rho
     params = x.copy()
-    params[:3] = Rotation.from_matrix(rot).as_rotvec()
+    params[:3] = matrix_to_rotvec(rot)
     if not estimate_lag:
         lag = fixed_lag_s
     elif max_lag_s > NARROW_LAG_S:

@@ -114,10 +114,10 @@ def summarize_radius(radius_landmarks_mm: ArrayLike, radius_grid_mm: ArrayLike) 
 
 def _small_pose(xi: NDArray[np.float64]) -> NDArray[np.float64]:
     """``exp(xi)`` as a 4x4 (rotation vector rad, translation mm)."""
-    from scipy.spatial.transform import Rotation
+    from uscal.calib.nwire._rotvec import rotvec_to_matrix
 
     out = np.eye(4)
-    out[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
+    out[:3, :3] = rotvec_to_matrix(xi[:3])
     out[:3, 3] = xi[3:]
     return out
 
