@@ -152,16 +152,21 @@ def add_speed_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def read_capture_and_detect(
-    path: Path, config: Any, args: argparse.Namespace, *, whole: bool = False
-) -> tuple[Any, Any, tuple[int, int]]:
-    """Read a PLUS capture and detect its N-wire dots while it is inflated.
+IN_FLIGHT_PER_WORKER = 4
+"""With ``--low-memory``, frames decoded and waiting per worker, at most
+(uscal.calib.nwire.capture_stream.IN_FLIGHT_PER_WORKER)."""
 
-    Returns (sequence, the frames' FrameFiducials, or the CaptureDetection
-    when ``whole``, image size (width, height) px).
+
+def start_reading(path: Path, args: argparse.Namespace) -> Any:
+    """Start reading a PLUS capture on a background thread (a ``FrameStream``).
+
+    Only the light reader is imported here, so that the reading overlaps the
+    imports of the calibration modules and the config that come next.
     """
-    from uscal.calib.nwire.capture_stream import read_and_detect
+    import os
+
     from uscal.trackers.io import read_sequence
+    from uscal.trackers.streaming import FrameStream
 
     allow = bool(getattr(args, "allow_external_data", False))
 
@@ -170,15 +175,24 @@ def read_capture_and_detect(
             path, allow_external_data=allow, on_frame=on_frame, keep_images=keep_images
         )
 
-    streamed = read_and_detect(
-        read,
-        config.phantom,
-        config.segmentation,
-        n_jobs=args.jobs,
-        low_memory=args.low_memory,
-    )
-    detection = streamed.detection
-    return streamed.sequence, detection if whole else detection.frames, streamed.image_size
+    jobs = args.jobs or len(os.sched_getaffinity(0))
+    queued = IN_FLIGHT_PER_WORKER * jobs if args.low_memory else 0
+    return FrameStream(read, keep_images=not args.low_memory, max_queued=queued)
+
+
+def detect_streamed(stream: Any, config: Any, args: argparse.Namespace) -> Any:
+    """The N-wire dots of a capture being read (``uscal.calib.nwire.capture_stream``):
+    a ``StreamedCapture`` (sequence, detection, image size)."""
+    from uscal.calib.nwire.capture_stream import read_and_detect
+
+    with stream:
+        return read_and_detect(
+            stream,
+            config.phantom,
+            config.segmentation,
+            n_jobs=args.jobs,
+            low_memory=args.low_memory,
+        )
 
 
 def sequence_reader(args: argparse.Namespace) -> Callable[[Path], Any]:

@@ -92,15 +92,22 @@ def summary_lines(dots: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uscal._commands._capture import read_capture_and_detect
+    from uscal._commands._capture import detect_streamed, start_reading
+
+    # read on a background thread from here on: it overlaps the imports and the config;
+    # the dots are found as the frames are inflated (uscal.calib.nwire.capture_stream)
+    with start_reading(args.capture, args) as stream:
+        from uscal.calib.nwire.config import read_detection_config
+
+        config = read_detection_config(args.config)
+        streamed = detect_streamed(stream, config, args)
     from uscal._files import final_path, write_json
-    from uscal.calib.nwire.config import read_detection_config
     from uscal.calib.nwire.dots_io import dots_to_dict
 
-    config = read_detection_config(args.config)
-    # the dots are found while the pixels are inflated (uscal.calib.nwire.capture_stream)
-    sequence, detection, image_size = read_capture_and_detect(
-        args.capture, config, args, whole=True
+    sequence, detection, image_size = (
+        streamed.sequence,
+        streamed.detection,
+        streamed.image_size,
     )
     dots = dots_to_dict(
         detection,

@@ -266,11 +266,8 @@ def _refinement_line(result) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from uscal._commands._capture import read_capture_and_detect
+    from uscal._commands._capture import detect_streamed, start_reading
     from uscal._errors import InputError
-    from uscal._files import write_json
-    from uscal.calib.nwire.calibrate import calibrate_nwire
-    from uscal.calib.nwire.config import read_calibration_config
 
     if args.bootstrap and args.method != "nonlinear":
         raise InputError(
@@ -278,12 +275,21 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.low_memory and args.report is not None:
         raise InputError("--report shows the frames: it cannot be used with --low-memory")
-    config = read_calibration_config(args.config)
-    # the dots are found while the pixels are inflated (uscal.calib.nwire.capture_stream)
-    sequence, found, image_size = read_capture_and_detect(args.capture, config, args)
+    # read on a background thread from here on: it overlaps the imports and the config;
+    # the dots are found as the frames are inflated (uscal.calib.nwire.capture_stream)
+    with start_reading(args.capture, args) as stream:
+        from uscal.calib.nwire.config import read_calibration_config
+
+        config = read_calibration_config(args.config)
+        streamed = detect_streamed(stream, config, args)
+    from uscal._files import write_json
+    from uscal.calib.nwire.calibrate import calibrate_nwire
+
+    sequence, found, image_size = streamed.sequence, streamed.detection.frames, streamed.image_size
     validation = validation_found = None
     if args.validation is not None:
-        validation, validation_found, _ = read_capture_and_detect(args.validation, config, args)
+        checked = detect_streamed(start_reading(args.validation, args), config, args)
+        validation, validation_found = checked.sequence, checked.detection.frames
     result = calibrate_nwire(
         sequence,
         config.phantom,

@@ -11,7 +11,7 @@ import pytest
 from uscal._errors import InputError
 from uscal.calib.nwire._parallel import available_cores, ordered_map, resolve_jobs
 from uscal.calib.nwire.capture_detection import detect_capture, estimate_pixel_spacing
-from uscal.calib.nwire.capture_stream import read_and_detect
+from uscal.calib.nwire.capture_stream import open_capture_stream, read_and_detect
 from uscal.calib.nwire.config import read_calibration_config
 from uscal.cli import main
 from uscal.trackers.io import read_sequence
@@ -81,12 +81,10 @@ def test_the_spacing_estimate_stops_at_the_same_frame_whatever_the_workers(real,
 def test_detection_while_reading_equals_detection_of_the_read_frames(
     real_capture_path: Path, real, config, low_memory: bool
 ):
-    def read(on_frame, keep_images):
-        return read_sequence(real_capture_path, on_frame=on_frame, keep_images=keep_images)
-
-    streamed = read_and_detect(
-        read, config.phantom, config.segmentation, n_jobs=2, low_memory=low_memory
-    )
+    with open_capture_stream(real_capture_path, low_memory=low_memory, n_jobs=2) as stream:
+        streamed = read_and_detect(
+            stream, config.phantom, config.segmentation, n_jobs=2, low_memory=low_memory
+        )
     whole = detect_capture(real.images, config.phantom, config.segmentation, n_jobs=1)
     assert _fingerprint(streamed.detection) == _fingerprint(whole)
     assert streamed.image_size == real.image_size
@@ -129,3 +127,22 @@ def test_the_number_of_workers_is_checked():
     for bad in (0, -1, True, 2.0, 10_000):
         with pytest.raises(InputError, match="n_jobs"):
             resolve_jobs(bad)
+
+
+def test_a_stream_closed_early_stops_its_reader(real_capture_path: Path):
+    with open_capture_stream(real_capture_path, low_memory=True, n_jobs=1) as stream:
+        first = next(stream.frames())
+    assert first[0] == 0 and first[1].shape == (616, 820)
+    assert not stream._thread.is_alive()
+
+
+def test_the_readers_error_reaches_the_caller(tmp_path: Path):
+    from uscal._errors import SequenceFormatError
+
+    bad = tmp_path / "bad.igs.mha"
+    bad.write_bytes(b"ObjectType = Image\nNDims = 3\nDimSize = 4 3 2\nElementType = MET_UCHAR\n"
+                    b"ElementDataFile = LOCAL\n" + bytes(5))  # fmt: skip
+    with open_capture_stream(bad) as stream:
+        assert list(stream.frames()) == []
+        with pytest.raises(SequenceFormatError, match="truncated"):
+            stream.result()

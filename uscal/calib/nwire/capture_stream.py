@@ -16,6 +16,7 @@ decoded, and the pixels are dropped; at most a few frames per worker are in memo
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -31,12 +32,11 @@ from uscal.calib.nwire.detection import _Detector
 from uscal.calib.nwire.segmentation import SegmentationParameters
 from uscal.phantoms.model import PhantomDefinition
 from uscal.trackers.sequence import TrackedSequence
+from uscal.trackers.streaming import FrameStream
 
-__all__ = ["read_and_detect"]
+__all__ = ["StreamedCapture", "open_capture_stream", "read_and_detect"]
 
 FrameCallback = Callable[[int, NDArray[np.uint8]], None]
-Reader = Callable[[FrameCallback, bool], TrackedSequence]
-"""``read(on_frame, keep_images)``: e.g. ``uscal.trackers.io.read_sequence`` of one path."""
 
 IN_FLIGHT_PER_WORKER = 4
 """With ``low_memory``, frames handed to a worker and not done yet, at most (per worker):
@@ -65,7 +65,7 @@ class StreamedCapture:
 
 
 def read_and_detect(
-    read: Reader,
+    stream: FrameStream,
     phantom: PhantomDefinition,
     params: SegmentationParameters | None = None,
     *,
@@ -73,21 +73,21 @@ def read_and_detect(
     low_memory: bool = False,
     progress: bool | None = None,
 ) -> StreamedCapture:
-    """Read a capture with ``read`` and detect the N-wire dots of every frame while it reads.
+    """Detect the N-wire dots of every frame of a capture while ``stream`` reads it.
 
     Parameters
     ----------
-    read : callable
-        ``read(on_frame, keep_images) -> TrackedSequence``, calling
-        ``on_frame(index, image)`` with each MF grey frame in order as it is
-        decoded (:func:`uscal.trackers.io.read_sequence` with those keywords).
+    stream : FrameStream
+        The capture being read (:func:`open_capture_stream`), with
+        ``keep_images=not low_memory``.
     phantom : PhantomDefinition
     params : SegmentationParameters, optional
     n_jobs : int, optional
         Workers (threads); default every available core. The result does not
         depend on it.
     low_memory : bool
-        Keep no frame: each is reduced to its candidate dots as it is decoded.
+        The stream keeps no frame: each is reduced to its candidate dots (every
+        disk radius it may need) as it is decoded.
     progress : bool or None
         Progress bars of the labelling passes (None: only on a terminal).
 
@@ -99,6 +99,8 @@ def read_and_detect(
     ------
     InputError
         The capture has no images.
+    SequenceFormatError
+        The reader's error.
     """
     jobs = resolve_jobs(n_jobs)
     base = SegmentationParameters() if params is None else params
@@ -115,8 +117,7 @@ def read_and_detect(
         return cache
 
     with opencv_threads(1), ThreadPoolExecutor(jobs, thread_name_prefix="uscal-dots") as pool:
-
-        def on_frame(index: int, image: NDArray[np.uint8]) -> None:
+        for _, image in stream.frames():
             if not shape:
                 shape.append(image.shape)
             future = pool.submit(dots_of, image)
@@ -125,8 +126,7 @@ def read_and_detect(
                 in_flight.append(future)
                 while len(in_flight) > IN_FLIGHT_PER_WORKER * jobs:
                     in_flight.popleft().result()
-
-        sequence = read(on_frame, not low_memory)
+        sequence = stream.result()
         caches = [future.result() for future in found]
         if not sequence.n_frames or not shape or len(caches) != sequence.n_frames:
             raise InputError(
@@ -139,3 +139,29 @@ def read_and_detect(
         detection = detect_frames(frames, phantom, base, True, None)
     height, width = shape[0]
     return StreamedCapture(sequence, detection, (int(width), int(height)))
+
+
+def open_capture_stream(
+    path: str | os.PathLike[str],
+    *,
+    low_memory: bool = False,
+    n_jobs: int | None = None,
+    allow_external_data: bool = False,
+) -> FrameStream:
+    """Start reading a PLUS capture on a background thread, for :func:`read_and_detect`.
+
+    With ``low_memory`` no frame is kept and at most a few per worker wait
+    to be detected (the reader waits beyond that).
+    """
+    from uscal.trackers.io import read_sequence
+
+    def read(on_frame: FrameCallback, keep_images: bool) -> TrackedSequence:
+        return read_sequence(
+            path,
+            allow_external_data=allow_external_data,
+            on_frame=on_frame,
+            keep_images=keep_images,
+        )
+
+    queued = IN_FLIGHT_PER_WORKER * resolve_jobs(n_jobs) if low_memory else 0
+    return FrameStream(read, keep_images=not low_memory, max_queued=queued)
