@@ -286,6 +286,10 @@ def run(args: argparse.Namespace) -> int:
     from uscal.calib.nwire.calibrate import calibrate_nwire
 
     sequence, found, image_size = streamed.sequence, streamed.detection.frames, streamed.image_size
+    del streamed
+    if args.report is None and sequence.images is not None:
+        # the fit needs the dots, not the pixels: free them before it runs
+        sequence = dataclasses.replace(sequence, images=None)
     validation = validation_found = None
     if args.validation is not None:
         checked = detect_streamed(start_reading(args.validation, args), config, args)
