@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 from uscal._errors import SequenceFormatError
 from uscal.trackers import _metaio
 from uscal.trackers._plus_keys import (
@@ -14,46 +16,20 @@ from uscal.trackers._plus_keys import (
 )
 
 
+@dataclass(kw_only=True, slots=True)
 class _Layout:
     """What the header says about the pixel data (internal)."""
 
-    __slots__ = (
-        "channels",
-        "compressed",
-        "compressed_size",
-        "data_file",
-        "element",
-        "gzip",
-        "height",
-        "n_frames",
-        "notes",
-        "width",
-    )
-
-    def __init__(
-        self,
-        *,
-        width: int,
-        height: int,
-        n_frames: int,
-        element: str,
-        compressed: bool,
-        compressed_size: int | None,
-        data_file: str | None,
-        gzip: bool,
-        channels: int = 1,
-        notes: list[str] | None = None,
-    ) -> None:
-        self.channels = channels
-        self.notes = notes if notes is not None else []
-        self.width = width
-        self.height = height
-        self.n_frames = n_frames
-        self.element = element
-        self.compressed = compressed
-        self.compressed_size = compressed_size
-        self.data_file = data_file
-        self.gzip = gzip
+    width: int
+    height: int
+    n_frames: int
+    element: str
+    compressed: bool
+    compressed_size: int | None
+    data_file: str | None
+    gzip: bool
+    channels: int = 1
+    notes: list[str] = field(default_factory=list)
 
     @property
     def n_bytes(self) -> int:
