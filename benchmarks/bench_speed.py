@@ -162,7 +162,7 @@ def per_frame(repeats: int, floor_detect_s: float, frames: int, work: Path) -> N
     from uscal.calib import read_calibration_config
     from uscal.calib.nwire.calibrate import calibrate_nwire
     from uscal.calib.nwire.capture_detection import detect_capture
-    from uscal.calib.nwire.capture_stream import read_and_detect
+    from uscal.calib.nwire.capture_stream import open_capture_stream, read_and_detect
     from uscal.calib.nwire.uncertainty import add_uncertainty
     from uscal.trackers.io import read_sequence
 
@@ -182,12 +182,8 @@ def per_frame(repeats: int, floor_detect_s: float, frames: int, work: Path) -> N
     del images
     stages = {}
     start = time.perf_counter()
-    streamed = read_and_detect(
-        lambda on_frame, keep: read_sequence(CAPTURE, on_frame=on_frame, keep_images=keep),
-        config.phantom,
-        config.segmentation,
-        n_jobs=None,
-    )
+    with open_capture_stream(CAPTURE) as stream:
+        streamed = read_and_detect(stream, config.phantom, config.segmentation)
     stages["read + detect while reading (all cores)"] = time.perf_counter() - start
     start = time.perf_counter()
     result = calibrate_nwire(

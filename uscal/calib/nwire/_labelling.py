@@ -302,7 +302,7 @@ def fit_orthogonal_affine(m: NDArray[np.float64], c: NDArray[np.float64]) -> NDA
             inv2 = inv * inv
             pn = (w_pn * inv2[:, None, :]).sum(axis=2)
             p, n = pn[:, 0], pn[:, 1]
-            if np.all(np.abs(p - n) <= ROOT_TOLERANCE * (p + n)):
+            if (np.abs(p - n) <= ROOT_TOLERANCE * (p + n)).all():
                 break
             above = p > n
             lo = np.where(above, lam, lo)

@@ -152,10 +152,14 @@ class FrameFiducials:
     labelled_by: str = ""
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
+        for name in _ARRAY_FIELDS:
+            value = getattr(self, name)
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
+
+
+_ARRAY_FIELDS = tuple(f.name for f in fields(FrameFiducials) if "NDArray" in str(f.type))
+"""The array fields of :class:`FrameFiducials`, made read-only (looked up once)."""
 
 
 def _fmt(value: float) -> str:
