@@ -213,8 +213,8 @@ def memory(work: Path) -> None:
     w, h, n = map(int, re.search(r"DimSize = (\d+) (\d+) (\d+)", header).groups())
     decoded_mb = w * h * n / 2**20
     base = peak_rss_mb([PY, "-c", "import numpy, scipy, cv2"])
-    used = peak_rss_mb([PY, "-c", "import numpy, scipy, scipy.linalg, scipy.optimize, "
-                        "scipy.sparse, scipy.spatial.transform, scipy.special, cv2"])  # fmt: skip
+    # the SciPy submodules an nwire run imports (tests/calib/nwire/test_parallel.py checks)
+    used = peak_rss_mb([PY, "-c", "import numpy, scipy.sparse, scipy.special, cv2"])
     print(f"\n4. Memory (decoded pixels {w} x {h} x {n} = {decoded_mb:.1f} MB)")
     print(f"   baseline: import numpy, scipy, cv2 {base:.1f} MB; with the scipy submodules "
           f"uscal nwire uses {used:.1f} MB")  # fmt: skip

@@ -146,3 +146,27 @@ def test_the_readers_error_reaches_the_caller(tmp_path: Path):
         assert list(stream.frames()) == []
         with pytest.raises(SequenceFormatError, match="truncated"):
             stream.result()
+
+
+def test_an_nwire_run_imports_no_scipy_spatial_linalg_or_matplotlib(
+    real_capture_path: Path, fcal20_config_path: Path, tmp_path: Path
+):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from uscal.cli import main\n"
+        f"code = main(['nwire', {str(real_capture_path)!r}, '--config', "
+        f"{str(fcal20_config_path)!r}, '-o', {str(tmp_path / 'r.json')!r}])\n"
+        "heavy = sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib' or "
+        "m.startswith(('scipy.spatial', 'scipy.linalg', 'scipy.optimize')))\n"
+        "print(code, heavy)\n"
+    )
+    import os
+
+    repo = Path(__file__).resolve().parents[3]  # this checkout's uscal, not an installed one
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "0 []"
