@@ -166,7 +166,8 @@ def test_an_nwire_run_imports_no_scipy_spatial_linalg_or_matplotlib(
     import os
 
     repo = Path(__file__).resolve().parents[3]  # this checkout's uscal, not an installed one
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")])}
+    path = os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")])
+    env = {**os.environ, "PYTHONPATH": path}
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip().splitlines()[-1] == "0 []"
