@@ -180,6 +180,26 @@ def start_reading(path: Path, args: argparse.Namespace) -> Any:
     return FrameStream(read, keep_images=not args.low_memory, max_queued=queued)
 
 
+def warm_imports(*modules: str) -> Any:
+    """Import ``modules`` on a background thread (returned, started): the solver's
+    modules load while the capture is inflated and its dots found, which hold the GIL
+    little (zlib and OpenCV release it), instead of after. An import that fails here is
+    left for the command's own import to report."""
+    import importlib
+    import threading
+
+    def load() -> None:
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except Exception:  # reported by the command's own import
+                return
+
+    thread = threading.Thread(target=load, name="uscal-imports", daemon=True)
+    thread.start()
+    return thread
+
+
 def detect_streamed(stream: Any, config: Any, args: argparse.Namespace) -> Any:
     """The N-wire dots of a capture being read (``uscal.calib.nwire.capture_stream``):
     a ``StreamedCapture`` (sequence, detection, image size)."""

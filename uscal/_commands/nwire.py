@@ -266,7 +266,7 @@ def _refinement_line(result) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from uscal._commands._capture import detect_streamed, start_reading
+    from uscal._commands._capture import detect_streamed, start_reading, warm_imports
     from uscal._errors import InputError
 
     if args.bootstrap and args.method != "nonlinear":
@@ -281,7 +281,10 @@ def run(args: argparse.Namespace) -> int:
         from uscal.calib.nwire.config import read_calibration_config
 
         config = read_calibration_config(args.config)
+        # what the fit and the uncertainty import, loaded while the dots are found
+        warm = warm_imports("scipy.sparse", "scipy.special", "uscal.calib.nwire.uncertainty")
         streamed = detect_streamed(stream, config, args)
+        warm.join()
     from uscal._files import write_json
     from uscal.calib.nwire.calibrate import calibrate_nwire
 
