@@ -8,7 +8,9 @@ whatever the number of workers (``tests/calib/nwire/test_parallel.py``).
 
 Why threads: OpenCV releases the GIL in its morphology (about half of a
 frame's time), and zlib releases it while inflating; the rest (lines,
-labelling) is small numpy work under the GIL. Threads share the pixels
+labelling) is small numpy work under the GIL, which is why only the dots are
+found on several threads and the labelling runs on one
+(:func:`uscal.calib.nwire.capture_detection._find_dots`). Threads share the pixels
 without a copy, start in microseconds and can detect a frame as soon as the
 reader has inflated it. A pool of forked processes was measured too (the
 labelling passes on 2 workers, fork after the dots): it cost 40-70 % more

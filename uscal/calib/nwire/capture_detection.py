@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -112,9 +112,10 @@ def estimate_pixel_spacing(
     max_frames, enough_frames : int
         Most sample frames detected, and labelled frames that suffice.
     n_jobs : int, optional
-        Frames detected at once (threads); default every available core. The
-        result does not depend on it: the frames are taken in the same order
-        and the first ``enough_frames`` labelled ones are used.
+        Threads finding the sample frames' dots (the morphology); default
+        every available core. The result does not depend on it: the frames are
+        labelled in the same order and the first ``enough_frames`` labelled
+        ones are used.
     caches : list of dict, optional
         Per frame, its dots by disk radius (filled here, reused by
         :func:`detect_capture`'s passes: the morphology does not depend on the
@@ -176,22 +177,18 @@ def _estimate(
     variants = _spacing_variants(detector)
     sample = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(np.int64))
 
-    def detect(index: int) -> tuple[int, FrameFiducials, dict[int, _dots.DotCandidates]]:
-        cache = {} if caches is None else caches[index]
-        return index, detector.detect_any_spacing(frame(index), variants, cache), cache
-
+    frames = _Frames(frame, [{} for _ in range(n)] if caches is None else caches, n_jobs, None)
+    order = [int(i) for i in sample[_spread_order(len(sample))]]
+    _find_dots(frames, detector, order)  # the morphology on every core
     found: list[NDArray[np.float64]] = []
     tried = 0
     # in the spread order, stopping at the same frame whatever the number of workers
-    results = ordered_map(detect, (int(i) for i in sample[_spread_order(len(sample))]), n_jobs)
-    for index, result, cache in results:
-        if caches is not None:  # a worker process filled its own copy
-            caches[index].update(cache)
+    for index in order:
+        result = detector.detect_any_spacing(frame(index), variants, frames.caches[index])
         tried += 1
         if result.ok and np.all(np.isfinite(result.image_to_phantom)):
             found.append(np.linalg.norm(result.image_to_phantom[:3, :2], axis=0))
             if len(found) >= enough_frames:
-                results.close()
                 break
     if len(found) < MIN_SPACING_FRAMES:
         return SpacingEstimate(None, (math.nan, math.nan), len(found), tried)
@@ -269,6 +266,24 @@ class CaptureDetection:
         return sum(f.ok for f in self.frames)
 
 
+def _find_dots(frames: _Frames, detector: _Detector, indices: Iterable[int]) -> None:
+    """The first disk's dots of the frames ``indices`` not cached yet, on ``frames.n_jobs``
+    threads (OpenCV releases the GIL), into ``frames.caches``.
+
+    The labelling that follows runs on one thread: it is small numpy work under
+    the GIL, and two threads cost 40-80 % more CPU time than one for no gain in
+    wall time (``benchmarks/bench_speed.py``, scaling). The smaller retry disk
+    is found in the pass, for the few frames that need it.
+    """
+    radius = detector.disk_radius_px
+    todo = [i for i in indices if radius not in frames.caches[i]]
+    found = ordered_map(
+        lambda i: detector.cached_dots(frames.frame(i), None, radius), todo, frames.n_jobs
+    )
+    for i, dots in zip(todo, found, strict=True):
+        frames.caches[i][radius] = dots
+
+
 @dataclass(frozen=True, slots=True)
 class _Frames:
     """The frames of a capture as the passes see them (internal).
@@ -293,25 +308,19 @@ def _detect_all(
 ) -> list[FrameFiducials] | None:
     """Every frame with ``detector``, in frame order; None if more than ``max_failures`` fail.
 
-    The frames are detected on ``frames.n_jobs`` threads; whether more than
-    ``max_failures`` fail does not depend on the order, so neither does the
-    result (the pass only stops early).
+    The dots are found on ``frames.n_jobs`` threads first (:func:`_find_dots`),
+    the labelling in frame order.
     """
-    frame, caches, n_jobs, progress = frames.frame, frames.caches, frames.n_jobs, frames.progress
+    frame, caches, progress = frames.frame, frames.caches, frames.progress
     results: list[FrameFiducials] = []
     failures = 0
     n = len(caches)
-
-    def detect(i: int) -> tuple[FrameFiducials, dict[int, _dots.DotCandidates]]:
-        return detector.detect(frame(i), caches[i]), caches[i]
-
-    found = ordered_map(detect, range(n), n_jobs)
-    for i, (result, cache) in enumerate(_progress_bar(found, total=n, desc=desc, enabled=progress)):
-        caches[i].update(cache)  # a worker process filled its own copy
+    _find_dots(frames, detector, range(n))  # the morphology on every core
+    found = (detector.detect(frame(i), caches[i]) for i in range(n))
+    for result in _progress_bar(found, total=n, desc=desc, enabled=progress):
         results.append(result)
         failures += not result.ok
         if max_failures is not None and failures > max_failures:
-            found.close()  # the same frames fail whatever the order: None either way
             return None
     return results
 
@@ -348,9 +357,10 @@ def detect_capture(
         depth) instead of estimating one from ``images``; it is still compared
         with the approximate spacing.
     n_jobs : int, optional
-        Frames detected at once (threads, :mod:`uscal.calib.nwire._parallel`);
-        default every available core. The result is the same, byte for byte,
-        for any number.
+        Threads finding the frames' dots (the morphology, most of a frame's
+        cost; :mod:`uscal.calib.nwire._parallel`); default every available
+        core. The labelling runs on one thread. The result is the same, byte
+        for byte, for any number.
 
     Returns
     -------
