@@ -304,7 +304,7 @@ def main() -> int:
     best, best_cpu = np.inf, np.inf
     for _ in range(args.repeats):
         t0, c0 = time.perf_counter(), time.process_time()
-        detect_sequence(images, phantom, params)
+        detect_sequence(images, phantom, params, n_jobs=1)  # one core
         best = min(best, time.perf_counter() - t0)
         best_cpu = min(best_cpu, time.process_time() - c0)
     roi = _dots.roi_bounds(
@@ -318,7 +318,7 @@ def main() -> int:
     best_ustc = np.inf
     for _ in range(args.repeats):
         c0 = time.process_time()
-        detect_sequence(ustc_images, ical.phantom, ical.segmentation)
+        detect_sequence(ustc_images, ical.phantom, ical.segmentation, n_jobs=1)
         best_ustc = min(best_ustc, time.process_time() - c0)
     threads = os.environ.get("OMP_NUM_THREADS", "unset")
     print(
