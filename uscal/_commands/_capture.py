@@ -130,6 +130,91 @@ def add_external_data_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+MAX_JOBS = 256
+"""Most ``--jobs`` (uscal.calib.nwire._parallel.MAX_JOBS)."""
+
+
+def add_speed_options(parser: argparse.ArgumentParser) -> None:
+    """``--jobs`` and ``--low-memory``, for the commands that detect the N-wire dots."""
+    from uscal._commands._types import integer_in
+
+    parser.add_argument(
+        "--jobs",
+        type=integer_in(1, MAX_JOBS, "a number of workers", "workers"),
+        metavar="N",
+        help="frames detected at once (default: every core available); the result is the "
+        "same for any number",
+    )
+    parser.add_argument(
+        "--low-memory",
+        action="store_true",
+        help="keep no frame: each is reduced to its candidate dots as it is inflated",
+    )
+
+
+IN_FLIGHT_PER_WORKER = 4
+"""With ``--low-memory``, frames decoded and waiting per worker, at most
+(uscal.calib.nwire.capture_stream.IN_FLIGHT_PER_WORKER)."""
+
+
+def start_reading(path: Path, args: argparse.Namespace) -> Any:
+    """Start reading a PLUS capture on a background thread (a ``FrameStream``).
+
+    Only the light reader is imported here, so that the reading overlaps the
+    imports of the calibration modules and the config that come next.
+    """
+    import os
+
+    from uscal.trackers.io import read_sequence
+    from uscal.trackers.streaming import FrameStream
+
+    allow = bool(getattr(args, "allow_external_data", False))
+
+    def read(on_frame: Callable[..., None], keep_images: bool) -> Any:
+        return read_sequence(
+            path, allow_external_data=allow, on_frame=on_frame, keep_images=keep_images
+        )
+
+    jobs = args.jobs or len(os.sched_getaffinity(0))
+    queued = IN_FLIGHT_PER_WORKER * jobs if args.low_memory else 0
+    return FrameStream(read, keep_images=not args.low_memory, max_queued=queued)
+
+
+def warm_imports(*modules: str) -> Any:
+    """Import ``modules`` on a background thread (returned, started): the solver's
+    modules load while the capture is inflated and its dots found, which hold the GIL
+    little (zlib and OpenCV release it), instead of after. An import that fails here is
+    left for the command's own import to report."""
+    import importlib
+    import threading
+
+    def load() -> None:
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except Exception:  # reported by the command's own import
+                return
+
+    thread = threading.Thread(target=load, name="uscal-imports", daemon=True)
+    thread.start()
+    return thread
+
+
+def detect_streamed(stream: Any, config: Any, args: argparse.Namespace) -> Any:
+    """The N-wire dots of a capture being read (``uscal.calib.nwire.capture_stream``):
+    a ``StreamedCapture`` (sequence, detection, image size)."""
+    from uscal.calib.nwire.capture_stream import read_and_detect
+
+    with stream:
+        return read_and_detect(
+            stream,
+            config.phantom,
+            config.segmentation,
+            n_jobs=args.jobs,
+            low_memory=args.low_memory,
+        )
+
+
 def sequence_reader(args: argparse.Namespace) -> Callable[[Path], Any]:
     """:func:`uscal.trackers.io.read_sequence` with the command's ``--allow-external-data``."""
     from uscal.trackers.io import read_sequence

@@ -7,7 +7,7 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from uscal._commands._capture import add_external_data_option
+from uscal._commands._capture import add_external_data_option, add_speed_options
 from uscal._commands._types import integer_in, number_in, speed_of_sound
 from uscal._files import Paths
 
@@ -143,6 +143,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also re-fit N moving-block bootstrap resamples over time: checks the "
         "covariance and gives the calibration reproducibility (CR); nonlinear method only",
     )
+    add_speed_options(parser)
     add_external_data_option(parser)
     parser.set_defaults(run=run, paths=paths)
 
@@ -301,27 +302,49 @@ def calibrate_from_args(args: argparse.Namespace) -> tuple:
     Also the pipeline of ``uscal live`` on its received capture, so that both give
     the same result.
     """
-    from uscal._commands._capture import sequence_reader
-    from uscal._errors import InputError
-    from uscal.calib.nwire.calibrate import calibrate_nwire
-    from uscal.calib.nwire.config import read_calibration_config
+    import dataclasses
 
-    read_sequence = sequence_reader(args)
+    from uscal._commands._capture import detect_streamed, start_reading, warm_imports
+    from uscal._errors import InputError
 
     if args.bootstrap and args.method != "nonlinear":
         raise InputError(
             f"--bootstrap re-fits the nonlinear method only, not --method {args.method}"
         )
-    config = read_calibration_config(args.config)
-    sequence = read_sequence(args.capture)
-    validation = read_sequence(args.validation) if args.validation is not None else None
+    if args.low_memory and args.report is not None:
+        raise InputError("--report shows the frames: it cannot be used with --low-memory")
+    # read on a background thread from here on: it overlaps the imports and the config;
+    # the dots are found as the frames are inflated (uscal.calib.nwire.capture_stream)
+    with start_reading(args.capture, args) as stream:
+        from uscal.calib.nwire.config import read_calibration_config
+
+        config = read_calibration_config(args.config)
+        # what the fit and the uncertainty import, loaded while the dots are found
+        warm = warm_imports("scipy.sparse", "scipy.special", "uscal.calib.nwire.uncertainty")
+        streamed = detect_streamed(stream, config, args)
+        warm.join()
+    from uscal.calib.nwire.calibrate import calibrate_nwire
+
+    sequence, found, image_size = streamed.sequence, streamed.detection.frames, streamed.image_size
+    del streamed
+    if args.report is None and sequence.images is not None:
+        # the fit needs the dots, not the pixels: free them before it runs
+        sequence = dataclasses.replace(sequence, images=None)
+    validation = validation_found = None
+    if args.validation is not None:
+        checked = detect_streamed(start_reading(args.validation, args), config, args)
+        validation, validation_found = checked.sequence, checked.detection.frames
     result = calibrate_nwire(
         sequence,
         config.phantom,
         config.phantom_to_reference,
         nwire_options(args, config),
+        fiducials=found,
         validation=validation,
+        validation_fiducials=validation_found,
     )
+    if result.image_size is None:  # --low-memory: the frames were not kept, their size was
+        result = dataclasses.replace(result, image_size=image_size)
     from uscal.calib.nwire.uncertainty import add_uncertainty, default_tools
 
     result = add_uncertainty(

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from uscal.calib.nwire._noise import POSE_COLUMNS, FrameNoise
 from uscal.calib.nwire._noise import frame_whiten as _whiten
 from uscal.calib.nwire._noise import pose_whitener as _pose_whitener
+from uscal.calib.nwire._rotvec import rotvec_to_matrix
 from uscal.trackers.se3 import invert
 
 LAG_STEP_S = 1e-3
@@ -100,7 +100,7 @@ class _Model:
             phi, rho = x[i : i + 3], x[i + 3 : i + 6]
             i += 6
         lag = x[i] if self.pose_at_lag is not None else 0.0
-        rot = Rotation.from_rotvec(w).as_matrix() @ r0
+        rot = rotvec_to_matrix(w) @ r0
         return w, rot, t, sx, sy, phi, rho, lag
 
     def _phantom_to_probe(self, lag: float) -> NDArray[np.float64]:
@@ -115,7 +115,7 @@ class _Model:
         a = self.origins[self.obs_wire]
         d = self.directions[self.obs_wire]
         if phi is not None:
-            rc = Rotation.from_rotvec(phi).as_matrix()
+            rc = rotvec_to_matrix(phi)
             a = a @ rc.T + rho
             d = d @ rc.T
         g_rot = g[:, :3, :3]

@@ -75,7 +75,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib._motion import count_motion_reversals, smooth_pose_track
@@ -96,6 +95,7 @@ from uscal.calib.nwire._noise import (
 )
 from uscal.calib.nwire._noise import frame_whiten as _whiten  # noqa: F401  (tests use it)
 from uscal.calib.nwire._noise import pose_whitener as _pose_whitener  # noqa: F401
+from uscal.calib.nwire._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from uscal.calib.nwire.closed_form import complete_image_to_probe
 from uscal.calib.nwire.solution import NonlinearSolution, solution_whitener
 
@@ -597,10 +597,10 @@ def _solution(
     image_to_probe[:3, 2] = rot[:, 2]
     correction = np.eye(4)
     if phi is not None:
-        correction[:3, :3] = Rotation.from_rotvec(phi).as_matrix()
+        correction[:3, :3] = rotvec_to_matrix(phi)
         correction[:3, 3] = rho
     params = x.copy()
-    params[:3] = Rotation.from_matrix(rot).as_rotvec()
+    params[:3] = matrix_to_rotvec(rot)
     if not opts.estimate_lag:
         lag = fixed_lag_s
     logger.info(
