@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from uscal.calib.nwire._multiplier import constraint_multipliers
 from uscal.phantoms.model import PhantomDefinition
 
 PARALLEL_PLANES_TOLERANCE = 1e-6
@@ -229,12 +230,6 @@ class Labelling:
 MAX_SPACING_FACTOR = 2.0
 """A hypothesis whose fitted spacing is off the approximate one by more than this is implausible."""
 
-ROOT_STEPS = 60
-"""Most safeguarded Newton steps on the Lagrange multiplier of the orthogonality constraint."""
-
-ROOT_TOLERANCE = 1e-10
-"""Relative tolerance on the constraint ``c0 . c1 = 0`` (as ``|P - N| / (P + N)``)."""
-
 CHUNK = 2
 """Hypotheses given the constrained fit at a time, in order of their unconstrained residual."""
 
@@ -294,27 +289,8 @@ def fit_orthogonal_affine(m: NDArray[np.float64], c: NDArray[np.float64]) -> NDA
     weights = d * g * g
     # f = P - N with P, N > 0: the terms with d > 0 and d < 0, stacked as (H, 2, 9)
     w_pn = np.stack([np.where(d > 0, weights, 0.0), np.where(d < 0, -weights, 0.0)], axis=1)
-    w_pn_d = -2.0 * w_pn * d[:, None, :]  # for the derivatives dP/dlam, dN/dlam
-    lam = np.zeros_like(lo)  # the unconstrained solution; the bracket holds 0
+    lam = constraint_multipliers(d, w_pn, lo, hi)
     with np.errstate(divide="ignore", invalid="ignore"):  # at a pole: the hard case below
-        for _ in range(ROOT_STEPS):
-            inv = 1.0 / (1.0 + lam[:, None] * d)
-            inv2 = inv * inv
-            pn = (w_pn * inv2[:, None, :]).sum(axis=2)
-            p, n = pn[:, 0], pn[:, 1]
-            if (np.abs(p - n) <= ROOT_TOLERANCE * (p + n)).all():
-                break
-            above = p > n
-            lo = np.where(above, lam, lo)
-            hi = np.where(above, hi, lam)
-            # Newton on phi = P^-1/2 - N^-1/2: increasing, nearly linear near either pole
-            dpn = (w_pn_d * (inv2 * inv)[:, None, :]).sum(axis=2)
-            root = np.sqrt(pn)
-            phi = 1.0 / root[:, 0] - 1.0 / root[:, 1]
-            slope = 0.5 * (dpn[:, 1] / (n * root[:, 1]) - dpn[:, 0] / (p * root[:, 0]))
-            step = lam - phi / slope
-            inside = np.isfinite(step) & (step > lo) & (step < hi)
-            lam = np.where(inside, step, 0.5 * (lo + hi))
         y = g / (1.0 + lam[:, None] * d)
     for h in np.flatnonzero(~np.all(np.isfinite(y), axis=1)):
         y[h] = _hard_case(d[h], g[h])

@@ -1,0 +1,137 @@
+"""The Lagrange multiplier of the orthogonal-axis fit: safeguarded Newton steps on ``P - N``.
+
+The root search of :func:`uscal.calib.nwire._labelling.fit_orthogonal_affine`
+(Gander, Golub and von Matt, "A constrained eigenvalue problem", Linear Algebra
+Appl. 114/115, 1989, doi:10.1016/0024-3795(89)90494-1). It runs on a handful
+of systems at a time (the labelling hands it two hypotheses), each of nine
+terms, for about ten steps: numpy's per-call overhead on arrays that small is
+most of its time, so the steps are taken on Python floats
+(:func:`_scalar_multipliers`), which round every operation as numpy does;
+the sums are taken in numpy's order (:func:`_sum9`), so the multipliers are
+the same, bit for bit, as those of the array version (:func:`_array_multipliers`,
+``tests/calib/nwire/test_multiplier.py``). The array version takes over for
+anything else (a zero denominator at a pole: the hard case; not nine terms).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+ROOT_STEPS = 60
+"""Most safeguarded Newton steps on the Lagrange multiplier of the orthogonality constraint."""
+
+ROOT_TOLERANCE = 1e-10
+"""Relative tolerance on the constraint ``c0 . c1 = 0`` (as ``|P - N| / (P + N)``)."""
+
+
+def constraint_multipliers(
+    d: NDArray[np.float64],
+    w_pn: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Root ``lam`` of ``f(lam) = P(lam) - N(lam)`` in ``(lo, hi)`` for each system.
+
+    Parameters
+    ----------
+    d : (H, 9) ndarray of float
+        Eigenvalues of the whitened constraint, ascending.
+    w_pn : (H, 2, 9) ndarray of float
+        ``d g^2`` split into its positive (``P``) and negative (``N``) terms, both >= 0.
+    lo, hi : (H,) ndarray of float
+        The bracket ``(-1/d_max, -1/d_min)``; it holds 0.
+
+    Returns
+    -------
+    (H,) ndarray of float
+        The multipliers after the steps of :func:`_array_multipliers` (all systems step
+        together until every one meets :data:`ROOT_TOLERANCE`); a pole (the hard case)
+        gives a non-finite ``1 + lam d``, which the caller handles.
+    """
+    if d.shape[1] == 9:
+        try:
+            found = _scalar_multipliers(d.tolist(), w_pn.tolist(), lo.tolist(), hi.tolist())
+        except (ZeroDivisionError, ValueError, OverflowError):  # a pole: numpy gives inf, nan
+            pass
+        else:
+            return np.array(found, dtype=np.float64)
+    return _array_multipliers(d, w_pn, lo, hi)
+
+
+def _array_multipliers(
+    d: NDArray[np.float64],
+    w_pn: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """:func:`constraint_multipliers` on arrays (any number of terms, poles included)."""
+    w_pn_d = -2.0 * w_pn * d[:, None, :]  # for the derivatives dP/dlam, dN/dlam
+    lam = np.zeros_like(lo)  # the unconstrained solution; the bracket holds 0
+    with np.errstate(divide="ignore", invalid="ignore"):  # at a pole: the hard case
+        for _ in range(ROOT_STEPS):
+            inv = 1.0 / (1.0 + lam[:, None] * d)
+            inv2 = inv * inv
+            pn = (w_pn * inv2[:, None, :]).sum(axis=2)
+            p, n = pn[:, 0], pn[:, 1]
+            if (np.abs(p - n) <= ROOT_TOLERANCE * (p + n)).all():
+                break
+            above = p > n
+            lo = np.where(above, lam, lo)
+            hi = np.where(above, hi, lam)
+            # Newton on phi = P^-1/2 - N^-1/2: increasing, nearly linear near either pole
+            dpn = (w_pn_d * (inv2 * inv)[:, None, :]).sum(axis=2)
+            root = np.sqrt(pn)
+            phi = 1.0 / root[:, 0] - 1.0 / root[:, 1]
+            slope = 0.5 * (dpn[:, 1] / (n * root[:, 1]) - dpn[:, 0] / (p * root[:, 0]))
+            step = lam - phi / slope
+            inside = np.isfinite(step) & (step > lo) & (step < hi)
+            lam = np.where(inside, step, 0.5 * (lo + hi))
+    return lam
+
+
+def _sum9(t: list[float]) -> float:
+    """Sum of nine terms in the order of numpy's pairwise sum (eight partial sums, then the
+    ninth), so that it rounds as ``ndarray.sum`` along a contiguous axis of nine."""
+    return ((t[0] + t[1]) + (t[2] + t[3])) + ((t[4] + t[5]) + (t[6] + t[7])) + t[8]
+
+
+def _scalar_multipliers(
+    d: list[list[float]], w_pn: list[list[list[float]]], lo: list[float], hi: list[float]
+) -> list[float]:
+    """:func:`_array_multipliers` on Python floats, operation for operation.
+
+    Raises ZeroDivisionError where numpy would give inf or nan (a pole).
+    """
+    h_range = range(len(d))
+    w_p = [row[0] for row in w_pn]
+    w_n = [row[1] for row in w_pn]
+    # -2.0 * w_pn * d, in that order of the products
+    w_pd = [[-2.0 * w * e for w, e in zip(w_p[h], d[h])] for h in h_range]
+    w_nd = [[-2.0 * w * e for w, e in zip(w_n[h], d[h])] for h in h_range]
+    lam = [0.0 for _ in h_range]
+    lo, hi = list(lo), list(hi)
+    for _ in range(ROOT_STEPS):
+        invs = [[1.0 / (1.0 + lam[h] * e) for e in d[h]] for h in h_range]
+        inv2s = [[i * i for i in inv] for inv in invs]
+        p = [_sum9([w * i2 for w, i2 in zip(w_p[h], inv2s[h])]) for h in h_range]
+        n = [_sum9([w * i2 for w, i2 in zip(w_n[h], inv2s[h])]) for h in h_range]
+        if all(abs(p[h] - n[h]) <= ROOT_TOLERANCE * (p[h] + n[h]) for h in h_range):
+            break
+        for h in h_range:
+            if p[h] > n[h]:
+                lo[h] = lam[h]
+            else:
+                hi[h] = lam[h]
+            inv3 = [i2 * i for i2, i in zip(inv2s[h], invs[h])]
+            dp = _sum9([w * i3 for w, i3 in zip(w_pd[h], inv3)])
+            dn = _sum9([w * i3 for w, i3 in zip(w_nd[h], inv3)])
+            root_p, root_n = math.sqrt(p[h]), math.sqrt(n[h])
+            phi = 1.0 / root_p - 1.0 / root_n
+            slope = 0.5 * (dn / (n[h] * root_n) - dp / (p[h] * root_p))
+            step = lam[h] - phi / slope
+            inside = math.isfinite(step) and lo[h] < step < hi[h]
+            lam[h] = step if inside else 0.5 * (lo[h] + hi[h])
+    return lam
