@@ -16,6 +16,7 @@ anything else (a zero denominator at a pole: the hard case; not nine terms).
 from __future__ import annotations
 
 import math
+from operator import mul
 
 import numpy as np
 from numpy.typing import NDArray
@@ -98,6 +99,12 @@ def _sum9(t: list[float]) -> float:
     return ((t[0] + t[1]) + (t[2] + t[3])) + ((t[4] + t[5]) + (t[6] + t[7])) + t[8]
 
 
+def _dot9(a: list[float], b: list[float]) -> float:
+    """``(a * b).sum()`` of nine terms, rounded as numpy (:func:`_sum9`)."""
+    t0, t1, t2, t3, t4, t5, t6, t7, t8 = map(mul, a, b)
+    return ((t0 + t1) + (t2 + t3)) + ((t4 + t5) + (t6 + t7)) + t8
+
+
 def _scalar_multipliers(
     d: list[list[float]], w_pn: list[list[list[float]]], lo: list[float], hi: list[float]
 ) -> list[float]:
@@ -105,32 +112,40 @@ def _scalar_multipliers(
 
     Raises ZeroDivisionError where numpy would give inf or nan (a pole).
     """
-    h_range = range(len(d))
-    w_p = [row[0] for row in w_pn]
-    w_n = [row[1] for row in w_pn]
-    # -2.0 * w_pn * d, in that order of the products
-    w_pd = [[-2.0 * w * e for w, e in zip(w_p[h], d[h])] for h in h_range]
-    w_nd = [[-2.0 * w * e for w, e in zip(w_n[h], d[h])] for h in h_range]
-    lam = [0.0 for _ in h_range]
+    # per system: d, the P and N weights, and -2.0 * w_pn * d in that order of the products
+    systems = [
+        (
+            e,
+            w_p,
+            w_n,
+            [-2.0 * w * x for w, x in zip(w_p, e)],
+            [-2.0 * w * x for w, x in zip(w_n, e)],
+        )
+        for e, (w_p, w_n) in zip(d, w_pn)
+    ]
+    lam = [0.0] * len(systems)
     lo, hi = list(lo), list(hi)
     for _ in range(ROOT_STEPS):
-        invs = [[1.0 / (1.0 + lam[h] * e) for e in d[h]] for h in h_range]
-        inv2s = [[i * i for i in inv] for inv in invs]
-        p = [_sum9([w * i2 for w, i2 in zip(w_p[h], inv2s[h])]) for h in h_range]
-        n = [_sum9([w * i2 for w, i2 in zip(w_n[h], inv2s[h])]) for h in h_range]
-        if all(abs(p[h] - n[h]) <= ROOT_TOLERANCE * (p[h] + n[h]) for h in h_range):
+        state = []
+        converged = True
+        for lam_h, (e, w_p, w_n, _, _) in zip(lam, systems):
+            inv = [1.0 / (1.0 + lam_h * x) for x in e]
+            inv2 = list(map(mul, inv, inv))
+            p, n = _dot9(w_p, inv2), _dot9(w_n, inv2)
+            converged = converged and abs(p - n) <= ROOT_TOLERANCE * (p + n)
+            state.append((inv, inv2, p, n))
+        if converged:
             break
-        for h in h_range:
-            if p[h] > n[h]:
+        for h, ((inv, inv2, p, n), (_, _, _, w_pd, w_nd)) in enumerate(zip(state, systems)):
+            if p > n:
                 lo[h] = lam[h]
             else:
                 hi[h] = lam[h]
-            inv3 = [i2 * i for i2, i in zip(inv2s[h], invs[h])]
-            dp = _sum9([w * i3 for w, i3 in zip(w_pd[h], inv3)])
-            dn = _sum9([w * i3 for w, i3 in zip(w_nd[h], inv3)])
-            root_p, root_n = math.sqrt(p[h]), math.sqrt(n[h])
+            inv3 = list(map(mul, inv2, inv))
+            dp, dn = _dot9(w_pd, inv3), _dot9(w_nd, inv3)
+            root_p, root_n = math.sqrt(p), math.sqrt(n)
             phi = 1.0 / root_p - 1.0 / root_n
-            slope = 0.5 * (dn / (n[h] * root_n) - dp / (p[h] * root_p))
+            slope = 0.5 * (dn / (n * root_n) - dp / (p * root_p))
             step = lam[h] - phi / slope
             inside = math.isfinite(step) and lo[h] < step < hi[h]
             lam[h] = step if inside else 0.5 * (lo[h] + hi[h])
