@@ -603,7 +603,7 @@ def label_lines(
         x_best = _nearer_alike(a[best], b, m[best], x_best, max_spacing_factor)
     lin_px = x_best[:6].reshape(3, 2) * spacing_mm_per_px
     t_px = x_best[6:] - lin_px @ mean
-    normal = np.cross(lin_px[:, 0], lin_px[:, 1])
+    normal = _cross3(lin_px[:, 0], lin_px[:, 1])
     normal /= max(np.linalg.norm(normal), 1e-12)
     image_to_phantom = np.eye(4)
     image_to_phantom[:3, 0] = lin_px[:, 0]
@@ -617,6 +617,12 @@ def label_lines(
         runner_up_mm=runner_up,
         image_to_phantom=image_to_phantom,
     )
+
+
+def _cross3(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cross`` of two 3-vectors on Python floats (the same operations, a tenth of the time)."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def label_by_image_position(line_points_px: NDArray[np.float64]) -> NDArray[np.float64]:
