@@ -19,16 +19,18 @@ def _systems(seed: int, h: int) -> tuple[np.ndarray, ...]:
     g = rng.standard_normal((h, 9)) * 10.0 ** rng.integers(-6, 3, (h, 9))
     weights = d * g * g
     w_pn = np.stack([np.where(d > 0, weights, 0.0), np.where(d < 0, -weights, 0.0)], axis=1)
-    return d, w_pn, -1.0 / d[:, -1], -1.0 / d[:, 0]
+    return d, w_pn, -1.0 / d[:, -1], -1.0 / d[:, 0], g
 
 
 @pytest.mark.parametrize("h", [1, 2, 5])
 def test_scalar_steps_equal_the_array_steps_bit_for_bit(h: int):
     for seed in range(60):
-        d, w_pn, lo, hi = _systems(seed, h)
+        d, w_pn, lo, hi, g = _systems(seed, h)
         expected = _multiplier._array_multipliers(d, w_pn, lo, hi)
         found = _multiplier.constraint_multipliers(d, w_pn, lo, hi)
         assert found.tobytes() == expected.tobytes()
+        # from (d, g), the weights and the bracket on Python floats as well
+        assert _multiplier.multipliers(d, g).tobytes() == expected.tobytes()
         # and the multiplier meets the constraint (P = N), so the test can fail
         inv2 = 1.0 / (1.0 + found[:, None] * d) ** 2
         p, n = (w_pn * inv2[:, None, :]).sum(axis=2).T

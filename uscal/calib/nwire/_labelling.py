@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal.calib.nwire._multiplier import constraint_multipliers
+from uscal.calib.nwire._multiplier import multipliers
 from uscal.phantoms.model import PhantomDefinition
 
 PARALLEL_PLANES_TOLERANCE = 1e-6
@@ -284,12 +284,7 @@ def fit_orthogonal_affine(m: NDArray[np.float64], c: NDArray[np.float64]) -> NDA
     w = chol_inv @ _Q @ np.swapaxes(chol_inv, 1, 2)
     d, v = np.linalg.eigh(0.5 * (w + np.swapaxes(w, 1, 2)))
     g = (np.swapaxes(v, 1, 2) @ (chol_inv @ c[..., None]))[..., 0]
-    lo = -1.0 / d[:, -1]  # d ascending: d[:, -1] > 0 > d[:, 0]
-    hi = -1.0 / d[:, 0]
-    weights = d * g * g
-    # f = P - N with P, N > 0: the terms with d > 0 and d < 0, stacked as (H, 2, 9)
-    w_pn = np.stack([np.where(d > 0, weights, 0.0), np.where(d < 0, -weights, 0.0)], axis=1)
-    lam = constraint_multipliers(d, w_pn, lo, hi)
+    lam = multipliers(d, g)  # f = P - N: the terms with d > 0 and d < 0
     with np.errstate(divide="ignore", invalid="ignore"):  # at a pole: the hard case below
         y = g / (1.0 + lam[:, None] * d)
     for h in np.flatnonzero(~np.all(np.isfinite(y), axis=1)):

@@ -16,6 +16,7 @@ anything else (a zero denominator at a pole: the hard case; not nine terms).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from operator import mul
 
 import numpy as np
@@ -26,6 +27,44 @@ ROOT_STEPS = 60
 
 ROOT_TOLERANCE = 1e-10
 """Relative tolerance on the constraint ``c0 . c1 = 0`` (as ``|P - N| / (P + N)``)."""
+
+
+def multipliers(d: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`constraint_multipliers` of the whitened systems ``(d, g)`` (H, 9) each.
+
+    The bracket is ``(-1/d_max, -1/d_min)`` and the weights ``d g^2`` are split
+    into ``P`` (``d > 0``) and ``N`` (``d < 0``); on Python floats when the
+    steps are (the same operations as numpy's), else on arrays.
+    """
+    if d.shape[1] == 9:
+        try:
+            found = _scalar_multipliers_of(d.tolist(), g.tolist())
+        except (ZeroDivisionError, ValueError, OverflowError):  # a pole: numpy gives inf, nan
+            pass
+        else:
+            return np.array(found, dtype=np.float64)
+    lo = -1.0 / d[:, -1]  # d ascending: d[:, -1] > 0 > d[:, 0]
+    hi = -1.0 / d[:, 0]
+    weights = d * g * g
+    # f = P - N with P, N > 0: the terms with d > 0 and d < 0, stacked as (H, 2, 9)
+    w_pn = np.stack([np.where(d > 0, weights, 0.0), np.where(d < 0, -weights, 0.0)], axis=1)
+    return _array_multipliers(d, w_pn, lo, hi)
+
+
+def _scalar_multipliers_of(d: list[list[float]], g: list[list[float]]) -> list[float]:
+    """:func:`multipliers` on Python floats (raises ZeroDivisionError at a pole)."""
+    w_pn = []
+    for e, x in zip(d, g):
+        weights = [di * gi * gi for di, gi in zip(e, x)]
+        w_pn.append(
+            (
+                [w if di > 0 else 0.0 for w, di in zip(weights, e)],
+                [-w if di < 0 else 0.0 for w, di in zip(weights, e)],
+            )
+        )
+    lo = [-1.0 / e[-1] for e in d]
+    hi = [-1.0 / e[0] for e in d]
+    return _scalar_multipliers(d, w_pn, lo, hi)
 
 
 def constraint_multipliers(
@@ -106,7 +145,10 @@ def _dot9(a: list[float], b: list[float]) -> float:
 
 
 def _scalar_multipliers(
-    d: list[list[float]], w_pn: list[list[list[float]]], lo: list[float], hi: list[float]
+    d: list[list[float]],
+    w_pn: Sequence[Sequence[list[float]]],
+    lo: list[float],
+    hi: list[float],
 ) -> list[float]:
     """:func:`_array_multipliers` on Python floats, operation for operation.
 
