@@ -79,6 +79,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError
+from uscal.calib._radius95 import bisect_radius2, sphere_points
 from uscal.calib.bootstrap import BootstrapResult, block_bootstrap, calibration_reproducibility
 
 logger = logging.getLogger(__name__)
@@ -581,23 +582,6 @@ def reference_point_covariance(
 # ----------------------------------------------------------------------------- radius95
 
 
-def _chi2_3_cdf(y: NDArray[np.float64]) -> NDArray[np.float64]:
-    """CDF of the chi-square distribution with 3 degrees of freedom."""
-    from scipy.special import erf
-
-    y = np.maximum(y, 0.0)
-    return erf(np.sqrt(0.5 * y)) - np.sqrt(2.0 * y / np.pi) * np.exp(-0.5 * y)
-
-
-def _sphere_points(n: int) -> NDArray[np.float64]:
-    """``n`` nearly uniform unit vectors (Fibonacci lattice), (n, 3)."""
-    k = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * k / n
-    phi = np.pi * (3.0 - math.sqrt(5.0)) * k
-    r = np.sqrt(1.0 - z * z)
-    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
-
-
 def radius95(covariance: ArrayLike, *, level: float = 0.95) -> NDArray[np.float64]:
     """Radius of the sphere about the mean that holds ``level`` of a 3D Gaussian error.
 
@@ -635,19 +619,17 @@ def radius95(covariance: ArrayLike, *, level: float = 0.95) -> NDArray[np.float6
     out = np.zeros(len(lam))
     ok = lmax > 0
     if np.any(ok):
-        w2 = _sphere_points(512) ** 2
+        w2 = sphere_points(512) ** 2
         q = lam[ok] @ w2.T  # (K, n)
         # P(|e|^2 <= x) lies between F_chi2_3(x / lmax) and F_chi2_1(x / lmax)
         lo = np.full(int(ok.sum()), chdtri(1.0, 1.0 - level)) * lmax[ok]
         hi = np.full(int(ok.sum()), chdtri(3.0, 1.0 - level)) * lmax[ok]
         inv_q = 1.0 / np.maximum(q, 1e-300 * lmax[ok][:, None])
-        for _ in range(26):  # bracket ratio 2.03: 26 halvings = 3e-8 relative
-            mid = 0.5 * (lo + hi)
-            arg = np.minimum(mid[:, None] * inv_q, 1e3)  # F_chi2_3(1e3) = 1 in double precision
-            below = _chi2_3_cdf(arg).mean(axis=1) < level
-            lo = np.where(below, mid, lo)
-            hi = np.where(below, hi, mid)
-        out[ok] = np.sqrt(0.5 * (lo + hi))
+        # the 26 halvings of the bracket, decided mostly without evaluating (uscal.calib._radius95)
+        # Newton's start: the scaled chi-square of the same mean and variance (Satterthwaite)
+        s1, s2 = lam[ok].sum(axis=1), (lam[ok] ** 2).sum(axis=1)
+        start = s2 / s1 * chdtri(s1 * s1 / s2, 1.0 - level)
+        out[ok] = np.sqrt(0.5 * bisect_radius2(lo, hi, inv_q, level, start))
     return out.reshape(shape)
 
 
