@@ -261,12 +261,21 @@ def _frame_rms(res: NDArray[np.float64], frames: NDArray[np.int64], n: int) -> N
 
 
 def _whitener(
-    model: _Model, x: NDArray[np.float64], r0: NDArray[np.float64], lag: float, noise: FrameNoise
+    model: _Model,
+    x: NDArray[np.float64],
+    r0: NDArray[np.float64],
+    lag: float,
+    noise: FrameNoise,
+    jac: NDArray[np.float64] | None = None,
 ) -> Callable[..., tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
-    """The whitening of ``model``'s current frames under ``noise`` (fixed for one round)."""
+    """The whitening of ``model``'s current frames under ``noise`` (fixed for one round).
+
+    ``jac``: the model's Jacobian at ``x`` on its current frames, when already known.
+    """
     frames = model.obs_frame.copy()
     n_frames = len(model.points)
     if noise.pose_cov_mm2 is None:
         return lambda r, j=None: _whiten(r, j, frames, n_frames, noise)
-    _, jac = model.evaluate(x, r0, jacobian=True, fixed_lag_s=lag)
+    if jac is None:
+        _, jac = model.evaluate(x, r0, jacobian=True, fixed_lag_s=lag)
     return _pose_whitener(jac[:, POSE_COLUMNS[noise.model]], frames, noise)

@@ -30,7 +30,6 @@ and axial localisation differ: the PSF is wider laterally).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +39,7 @@ __all__ = [
     "NOISE_MODELS",
     "POSE_COLUMNS",
     "FrameNoise",
+    "PoseWhitening",
     "frame_noise_components",
     "pose_noise_components",
 ]
@@ -158,17 +158,43 @@ def pose_noise_components(
     )
 
 
+class PoseWhitening:
+    """``(res, jac) -> (W res, W jac)`` with ``W`` block-diagonal, one block per frame.
+
+    Built by :func:`pose_whitener`; :meth:`restricted` gives the whitening of a subset
+    of its frames without recomputing a block (each block depends on its frame only).
+    """
+
+    __slots__ = ("blocks", "frame_ids", "w")
+
+    def __init__(self, blocks: list[NDArray[np.float64]], frame_ids: NDArray[np.int64]) -> None:
+        from scipy.sparse import block_diag
+
+        self.blocks, self.frame_ids = blocks, frame_ids
+        self.w = block_diag(blocks, format="csr")
+
+    def __call__(
+        self, res: NDArray[np.float64], jac: NDArray[np.float64] | None = None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        return self.w @ res, None if jac is None else np.asarray(self.w @ jac)
+
+    def restricted(self, used: NDArray[np.bool_]) -> PoseWhitening:
+        """The whitening of the frames ``used`` (a mask over frame indices) of these."""
+        keep = used[self.frame_ids]
+        return PoseWhitening(
+            [b for b, k in zip(self.blocks, keep, strict=True) if k], self.frame_ids[keep]
+        )
+
+
 def pose_whitener(
     pose_jacobian: NDArray[np.float64], frames: NDArray[np.int64], noise: FrameNoise
-) -> Callable[..., tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
+) -> PoseWhitening:
     """``(res, jac) -> (W res, W jac)``: ``W = s C^(-1/2)`` per frame, ``C = A Sigma A^T + D``.
 
     ``A`` is minus ``pose_jacobian`` (at the round's start), ``D`` the dot
     noise (``rest_var_mm2`` on the x and y rows), ``s`` the mean of the two
     axes' sd (so that the whitened residuals stay in mm).
     """
-    from scipy.sparse import block_diag
-
     a = -pose_jacobian
     cov = noise.pose_cov_mm2
     assert cov is not None
@@ -186,12 +212,7 @@ def pose_whitener(
         w = (vec / np.sqrt(eig)[:, None, :]) @ vec.transpose(0, 2, 1) * gain
         for j, i in enumerate(which):
             blocks[i] = w[j]
-    w = block_diag(blocks, format="csr")
-
-    def apply(res, jac=None):
-        return w @ res, None if jac is None else np.asarray(w @ jac)
-
-    return apply
+    return PoseWhitening(blocks, np.array([frames[run.start] for run in runs], dtype=np.int64))
 
 
 def frame_noise_components(

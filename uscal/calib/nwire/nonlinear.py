@@ -72,6 +72,7 @@ import dataclasses
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -90,6 +91,7 @@ from uscal.calib.nwire._noise import (
     NOISE_MODELS,
     POSE_COLUMNS,
     FrameNoise,
+    PoseWhitening,
     frame_noise_components,
     pose_noise_components,
 )
@@ -250,6 +252,8 @@ class _Rounds:
     frame_rms_mm: NDArray[np.float64]
     rounds: int
     cost: float
+    # residuals and Jacobian at x on every usable frame (the last round's, reused by _solution)
+    evaluation: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
 
 def refine_nonlinear(
@@ -448,21 +452,19 @@ def _check_conditioning(
 
 
 def _noise_round(
-    model: _Model,
-    x: NDArray[np.float64],
-    r0: NDArray[np.float64],
+    res_u: NDArray[np.float64],
+    jac_u: NDArray[np.float64],
+    frames: NDArray[np.int64],
+    n_frames: int,
     opts: RefineOptions,
 ) -> tuple[FrameNoise, NDArray[np.float64]]:
-    """Variance components of the GLS noise model at ``x``, and their sizes (to compare)."""
-    res_u, jac_u = model.evaluate(x, r0, jacobian=True, fixed_lag_s=opts.tracker_lag_s)
+    """Variance components of the GLS noise model from a round's residuals and Jacobian
+    on the frames in use (dot frame ``frames``), and their sizes (to compare)."""
     if opts.noise_model == "frame":
-        noise = frame_noise_components(res_u, model.obs_frame, len(model.points))
+        noise = frame_noise_components(res_u, frames, n_frames)
         return noise, np.concatenate([noise.common_var_mm2, noise.rest_var_mm2])
     noise = pose_noise_components(
-        res_u,
-        jac_u[:, POSE_COLUMNS[opts.noise_model]],
-        model.obs_frame,
-        model=opts.noise_model,
+        res_u, jac_u[:, POSE_COLUMNS[opts.noise_model]], frames, model=opts.noise_model
     )
     assert noise.pose_cov_mm2 is not None
     return noise, np.concatenate([noise.pose_cov_mm2.ravel(), noise.rest_var_mm2])
@@ -475,16 +477,20 @@ def _frame_outliers(
     noise: FrameNoise | None,
     used: NDArray[np.bool_],
     opts: RefineOptions,
-) -> tuple[NDArray[np.float64], float, float | None]:
-    """Per-frame RMS (whitened under ``noise``), outlier threshold and adaptive Huber scale.
+    evaluation: tuple[NDArray[np.float64], NDArray[np.float64]],
+) -> tuple[NDArray[np.float64], float, float | None, Any]:
+    """Per-frame RMS (whitened under ``noise``), outlier threshold, adaptive Huber scale
+    and the whitening of every usable frame (None without a noise model).
 
-    ``model`` must be set to every usable frame; the threshold is
-    ``median + n_sigma * 1.4826 * MAD`` over the frames in use.
+    ``model`` must be set to every usable frame and ``evaluation`` be its residuals and
+    Jacobian at ``x``; the threshold is ``median + n_sigma * 1.4826 * MAD`` over the
+    frames in use.
     """
     lag = opts.tracker_lag_s
-    res_all = model.evaluate(x, r0, jacobian=False, fixed_lag_s=lag)
+    res_all, whitener = evaluation[0], None
     if noise is not None:
-        res_all = _whitener(model, x, r0, lag, noise)(res_all)[0]
+        whitener = _whitener(model, x, r0, lag, noise, jac=evaluation[1])
+        res_all = whitener(res_all)[0]
     frame_rms = _frame_rms(res_all, model.obs_frame, len(model.points))
     in_use = frame_rms[used]
     med = float(np.median(in_use))
@@ -493,7 +499,7 @@ def _frame_outliers(
     if opts.robust_scale_mm is None:
         res_used = res_all.reshape(-1, 2)[used[model.obs_frame]].reshape(-1)
         scale = max(2.5 * 1.4826 * float(np.median(np.abs(res_used))), 1e-3)
-    return frame_rms, med + opts.n_sigma * max(mad, 1e-6), scale
+    return frame_rms, med + opts.n_sigma * max(mad, 1e-6), scale, whitener
 
 
 def _solve_rounds(
@@ -505,16 +511,24 @@ def _solve_rounds(
     bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
     opts: RefineOptions,
 ) -> _Rounds:
-    """Solve, re-estimate the noise model and exclude outlier frames until both settle."""
+    """Solve, re-estimate the noise model and exclude outlier frames until both settle.
+
+    One evaluation per round on every usable frame serves the noise model (its rows of
+    the frames in use), the outlier rule and the next round's whitening (each frame's
+    block depends on that frame only: :meth:`PoseWhitening.restricted`).
+    """
     lag = opts.tracker_lag_s
     scale = 1.0 if opts.robust_scale_mm is None else float(opts.robust_scale_mm)
     noise: FrameNoise | None = None
     sizes = np.zeros(0)
-    rounds, result = 0, None
+    rounds, result, whitener = 0, None, None
     while rounds < opts.max_rounds:
         rounds += 1
         model.set_frames(used)
-        whitener = None if noise is None else _whitener(model, x, r0, lag, noise)
+        if isinstance(whitener, PoseWhitening):
+            whitener = whitener.restricted(used)
+        elif noise is not None:
+            whitener = _whitener(model, x, r0, lag, noise)
 
         def fun_jac(z, _r0=r0, _w=whitener):
             res_z, jac_z = model.evaluate(z, _r0, jacobian=True, fixed_lag_s=lag)
@@ -525,23 +539,33 @@ def _solve_rounds(
         _, rot, *_ = model.unpack(result.x, r0)
         r0, x = rot, result.x.copy()
         x[:3] = 0.0
+        model.set_frames(usable)
+        evaluation = model.evaluate(x, r0, jacobian=True, fixed_lag_s=lag)
         settled = True
         if opts.noise_model != "independent":
-            noise, new_sizes = _noise_round(model, x, r0, opts)
+            rows = np.repeat(used[model.obs_frame], 2)
+            noise, new_sizes = _noise_round(
+                evaluation[0][rows],
+                evaluation[1][rows],
+                model.obs_frame[rows[::2]],
+                len(model.points),
+                opts,
+            )
             # iterated feasible GLS: stop once the variance components settle
             settled = sizes.shape == new_sizes.shape and np.allclose(
                 np.sqrt(np.abs(new_sizes)), np.sqrt(np.abs(sizes)), rtol=0.01, atol=1e-4
             )
             sizes = new_sizes
-        model.set_frames(usable)
-        frame_rms, threshold, new_scale = _frame_outliers(model, x, r0, noise, used, opts)
+        frame_rms, threshold, new_scale, whitener = _frame_outliers(
+            model, x, r0, noise, used, opts, evaluation
+        )
         scale = scale if new_scale is None else new_scale
         new_used = usable & (frame_rms <= threshold)
         if (np.array_equal(new_used, used) and settled) or not new_used.any():
             break
         used = new_used
     assert result is not None
-    return _Rounds(x, r0, used, noise, frame_rms, rounds, float(result.cost))
+    return _Rounds(x, r0, used, noise, frame_rms, rounds, float(result.cost), evaluation)
 
 
 def _narrow_lag_search(
@@ -586,12 +610,14 @@ def _solution(
     x, r0, used, fixed_lag_s = state.x, state.r0, state.used, opts.tracker_lag_s
     n_frames = len(model.points)
     frame_rms = state.frame_rms_mm
+    model.set_frames(usable)
+    assert state.evaluation is not None
+    residuals, jac_all = state.evaluation  # at x on every usable frame
+    rows = np.repeat(used[model.obs_frame], 2)
     if state.noise is not None:  # report the plain in-plane RMS of every frame
-        model.set_frames(usable)
-        residuals = model.evaluate(x, r0, jacobian=False, fixed_lag_s=fixed_lag_s)
         frame_rms = _frame_rms(residuals, model.obs_frame, n_frames)
     model.set_frames(used)
-    res, jac_opt = model.evaluate(x, r0, jacobian=True, fixed_lag_s=fixed_lag_s)
+    res, jac_opt = residuals[rows], jac_all[rows]
     _, rot, t, sx, sy, phi, rho, lag = model.unpack(x, r0)
     image_to_probe = complete_image_to_probe(rot[:, 0] * sx, rot[:, 1] * sy, t)
     image_to_probe[:3, 2] = rot[:, 2]
