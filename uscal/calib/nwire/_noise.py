@@ -84,6 +84,36 @@ def _frame_slices(frames: NDArray[np.int64]) -> list[slice]:
     return [slice(int(lo), int(hi)) for lo, hi in zip(starts, ends, strict=True)]
 
 
+def _frame_projections(
+    a: NDArray[np.float64], runs: list[slice]
+) -> list[tuple[NDArray[np.float64], NDArray[np.float64]] | tuple[None, None]]:
+    """Per frame, ``B = (A^T A)^-1 A^T`` and ``Q = I - A B`` of its rows of ``a`` (k columns),
+    or ``(None, None)`` when ``A`` has no more rows than columns or is rank deficient.
+
+    Frames with the same number of dots are done together: the batched SVD, product and
+    solve give each frame's matrices as the per-frame calls do (LAPACK runs per matrix).
+    """
+    k = a.shape[1]
+    out: list = [(None, None)] * len(runs)
+    sizes = np.array([run.stop - run.start for run in runs])
+    for n in np.unique(sizes):
+        if 2 * n <= k:
+            continue
+        which = np.flatnonzero(sizes == n)
+        af = np.stack([a[2 * runs[i].start : 2 * runs[i].stop] for i in which])  # (B, 2n, k)
+        sv = np.linalg.svd(af, compute_uv=False)
+        full_rank = sv[:, -1] > 1e-9 * sv[:, 0]
+        which, af = which[full_rank], af[full_rank]
+        if not len(which):
+            continue
+        at = af.transpose(0, 2, 1)
+        b = np.linalg.solve(at @ af, at)  # (B, k, 2n)
+        q = np.eye(2 * n) - af @ b
+        for j, i in enumerate(which):
+            out[i] = (b[j], q[j])
+    return out
+
+
 def pose_noise_components(
     residuals_mm: NDArray[np.float64],
     pose_jacobian: NDArray[np.float64],
@@ -125,15 +155,11 @@ def pose_noise_components(
     a = -pose_jacobian
     lhs, rhs = np.zeros((2, 2)), np.zeros(2)
     outer, spread_x, spread_y, count = np.zeros((k, k)), np.zeros((k, k)), np.zeros((k, k)), 0
-    for run in _frame_slices(frames):
-        af, rf = a[2 * run.start : 2 * run.stop], r[2 * run.start : 2 * run.stop]
-        if len(rf) <= k:
+    runs = _frame_slices(frames)
+    for run, (b, q) in zip(runs, _frame_projections(a, runs), strict=True):
+        if b is None:
             continue
-        sv = np.linalg.svd(af, compute_uv=False)
-        if sv[-1] <= 1e-9 * sv[0]:
-            continue
-        b = np.linalg.solve(af.T @ af, af.T)  # (k, 2n)
-        q = np.eye(len(rf)) - af @ b
+        rf = r[2 * run.start : 2 * run.stop]
         e = q @ rf
         q2 = q**2  # rows / columns alternate x, y
         lhs += [
@@ -158,6 +184,24 @@ def pose_noise_components(
     )
 
 
+def _block_diagonal_csr(blocks: list[NDArray[np.float64]]):
+    """``scipy.sparse.block_diag(blocks, format="csr")`` of square dense blocks, built directly.
+
+    The same matrix, entry for entry and in the same order (each row's block in column
+    order, zeros kept), without block_diag's COO detour.
+    """
+    from scipy.sparse import csr_matrix
+
+    sizes = np.array([len(b) for b in blocks], dtype=np.int64)
+    row_len = np.repeat(sizes, sizes)
+    indptr = np.concatenate([[0], np.cumsum(row_len)])
+    row_start = np.repeat(np.repeat(np.cumsum(sizes) - sizes, sizes), row_len)
+    indices = row_start + np.arange(indptr[-1]) - np.repeat(indptr[:-1], row_len)
+    n, dtype = int(sizes.sum()), np.int32 if indptr[-1] < 2**31 else np.int64
+    data = np.concatenate([b.ravel() for b in blocks])
+    return csr_matrix((data, indices.astype(dtype), indptr.astype(dtype)), shape=(n, n))
+
+
 class PoseWhitening:
     """``(res, jac) -> (W res, W jac)`` with ``W`` block-diagonal, one block per frame.
 
@@ -168,10 +212,8 @@ class PoseWhitening:
     __slots__ = ("blocks", "frame_ids", "w")
 
     def __init__(self, blocks: list[NDArray[np.float64]], frame_ids: NDArray[np.int64]) -> None:
-        from scipy.sparse import block_diag
-
         self.blocks, self.frame_ids = blocks, frame_ids
-        self.w = block_diag(blocks, format="csr")
+        self.w = _block_diagonal_csr(blocks)
 
     def __call__(
         self, res: NDArray[np.float64], jac: NDArray[np.float64] | None = None
