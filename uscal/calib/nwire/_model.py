@@ -81,6 +81,9 @@ class _Model:
         ok = used[:, None] & np.all(np.isfinite(self.points), axis=2)
         self.obs_frame, self.obs_wire = np.nonzero(ok)
         self.obs_uv = self.points[self.obs_frame, self.obs_wire]
+        # without a lag to estimate, the poses do not depend on x: the wires of these
+        # frames in Probe are computed once (the same arrays every evaluation would make)
+        self._fixed: tuple[NDArray[np.float64], ...] | None = None
 
     # parameter vector layout ------------------------------------------------
     def unpack(self, x: NDArray[np.float64], r0: NDArray[np.float64]):
@@ -107,10 +110,12 @@ class _Model:
         p2r = self.probe_to_reference if self.pose_at_lag is None else self.pose_at_lag(lag)
         return invert(p2r) @ self.phantom_to_reference
 
-    def evaluate(self, x, r0, *, jacobian: bool, fixed_lag_s: float = 0.0):
-        w, rot, t, sx, sy, phi, rho, lag = self.unpack(x, r0)
-        if self.pose_at_lag is None:
-            lag = fixed_lag_s
+    def _wires_in_probe(self, lag: float, phi, rho) -> tuple[NDArray[np.float64], ...]:
+        """PhantomToProbe rotation, the wires' points and directions (Phantom, after the
+        correction) and both in Probe, per observation of the current frames."""
+        fixed = self.pose_at_lag is None and phi is None
+        if fixed and self._fixed is not None:
+            return self._fixed
         g = self._phantom_to_probe(lag)[self.obs_frame]  # (M, 4, 4)
         a = self.origins[self.obs_wire]
         d = self.directions[self.obs_wire]
@@ -121,6 +126,15 @@ class _Model:
         g_rot = g[:, :3, :3]
         a_p = np.einsum("mij,mj->mi", g_rot, a) + g[:, :3, 3]
         d_p = np.einsum("mij,mj->mi", g_rot, d)
+        if fixed:
+            self._fixed = (g_rot, a, d, a_p, d_p)
+        return g_rot, a, d, a_p, d_p
+
+    def evaluate(self, x, r0, *, jacobian: bool, fixed_lag_s: float = 0.0):
+        w, rot, t, sx, sy, phi, rho, lag = self.unpack(x, r0)
+        if self.pose_at_lag is None:
+            lag = fixed_lag_s
+        g_rot, a, d, a_p, d_p = self._wires_in_probe(lag, phi, rho)
         a_i = np.einsum("mi,ij->mj", a_p - t, rot)  # R^T (a_p - t), row form
         d_i = np.einsum("mi,ij->mj", d_p, rot)
         s = -a_i[:, 2] / d_i[:, 2]

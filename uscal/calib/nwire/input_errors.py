@@ -33,21 +33,6 @@ _STEPS = np.array([1e-5, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3])
 """Central-difference steps of pose perturbations (rad, mm)."""
 
 
-def _predicted_px(
-    image_to_probe: NDArray[np.float64],
-    probe_to_reference: NDArray[np.float64],
-    phantom_to_reference: NDArray[np.float64],
-    origins: NDArray[np.float64],
-    directions: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    from uscal.calib.nwire.middle_wire import wire_image_points
-    from uscal.trackers.se3 import invert
-
-    return wire_image_points(
-        image_to_probe, invert(probe_to_reference) @ phantom_to_reference, origins, directions
-    )
-
-
 def nwire_residual_model(result: Any) -> dict[str, Any]:
     """The pieces of a nonlinear N-wire solution needed for propagation.
 
@@ -56,7 +41,8 @@ def nwire_residual_model(result: Any) -> dict[str, Any]:
     the solver's residual vector (mm, x/y alternating, the solver's order) for
     perturbed poses.
     """
-    from uscal.calib.nwire.middle_wire import wire_lines
+    from uscal.calib.nwire.middle_wire import wire_image_points, wire_lines
+    from uscal.trackers.se3 import invert
 
     sol = result.solution
     frames_capture = np.flatnonzero(result.segmented)
@@ -68,9 +54,11 @@ def nwire_residual_model(result: Any) -> dict[str, Any]:
     pts = result.points_px[frames_capture]
     p2r = result.probe_to_reference[frames_capture]
     ph2r = result.phantom_to_reference
+    reference_to_probe = invert(p2r)  # the phantom's perturbations keep the poses: once
 
     def residuals(p2r_f: NDArray[np.float64], ph2r_x: NDArray[np.float64]) -> NDArray[np.float64]:
-        pred = _predicted_px(m, p2r_f, ph2r_x, origins, directions)
+        r2p = reference_to_probe if p2r_f is p2r else invert(p2r_f)
+        pred = wire_image_points(m, r2p @ ph2r_x, origins, directions)
         d = pred[obs_frame, obs_wire] - pts[obs_frame, obs_wire]
         return (d * spacing).reshape(-1)
 
