@@ -6,9 +6,10 @@ when ``P(|e|^2 <= mid) < level``, where ``P`` is the mean of the chi-square CDF 
 :func:`bisect_radius2` gives the same 26 decisions, hence the same bits, with a
 fraction of the evaluations:
 
-1. a safeguarded Newton iteration from the moment-matched (Satterthwaite) guess finds
-   the root ``x*`` of ``P(x) = level`` to about 1e-13 relative in 3-4 steps (``P'`` is
-   the chi-square density, ``t / 2`` below, at no extra cost);
+1. a safeguarded Halley iteration from the moment-matched (Satterthwaite) guess finds
+   the root ``x*`` of ``P(x) = level`` to about 1e-13 relative in 2-3 steps (``P'`` is
+   the chi-square density, ``t / 2`` below, and ``P''`` follows, at no extra special
+   function);
 2. two evaluations, exactly as the bisection computes them, check that
    ``P(a) < level - DELTA`` and ``P(b) > level + DELTA`` at ``a, b = x* (1 -+ MARGIN)``;
 3. the bisection then runs on the bracket, deciding ``mid <= a`` (below) and
@@ -73,8 +74,9 @@ def _newton_root(
     level: float,
     start: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """Root of ``P(x) = level`` in ``[lo, hi]`` per row (Newton from ``start``, bisection
-    when a step leaves the bracket); each step evaluates only the rows still moving."""
+    """Root of ``P(x) = level`` in ``[lo, hi]`` per row (Halley's method from ``start``,
+    bisection when a step leaves the bracket); each step evaluates only the rows still
+    moving."""
     from scipy.special import erf
 
     lo, hi = lo.copy(), hi.copy()
@@ -85,12 +87,14 @@ def _newton_root(
         y = np.minimum(xa[:, None] * iq, 1e3)
         t = np.sqrt(2.0 * y / np.pi) * np.exp(-0.5 * y)
         g = (erf(np.sqrt(0.5 * y)) - t).mean(axis=1) - level
-        slope = 0.5 * (t * iq).mean(axis=1)  # d/dx F_chi2_3(x / q) = f(x / q) / q, f = t / 2
+        # d/dx F_chi2_3(x / q) = f(x / q) / q with f = t / 2, and f'(y) = f(y) (1 / y - 1) / 2
+        slope = 0.5 * (t * iq).mean(axis=1)
+        curve = 0.25 * (t * (1.0 / y - 1.0) * iq * iq).mean(axis=1)
         la = np.where(g < 0.0, xa, lo[active])
         ha = np.where(g < 0.0, hi[active], xa)
         lo[active], hi[active] = la, ha
         with np.errstate(divide="ignore", invalid="ignore"):
-            step = xa - g / slope
+            step = xa - 2.0 * g * slope / (2.0 * slope * slope - g * curve)  # Halley
         inside = np.isfinite(step) & (step >= la) & (step <= ha)
         new = np.where(inside, step, 0.5 * (la + ha))
         x[active] = new
