@@ -208,6 +208,7 @@ def _huber_levenberg_marquardt(
     f_scale: float,
     max_iterations: int = 100,
     tol: float = 1e-12,
+    first: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> _LMResult:
     """Minimise the Huber cost of ``fun_jac``'s residuals (Levenberg-Marquardt, IRLS).
 
@@ -225,7 +226,8 @@ def _huber_levenberg_marquardt(
     Holland P. W., Welsch R. E., Commun. Stat. 6(9):813-827, 1977. doi:10.1080/03610927708827533
     """
     x = np.clip(x0, lower, upper)
-    res, jac = fun_jac(x)
+    # first: fun_jac(x0) when the caller has it already
+    res, jac = first if first is not None and np.array_equal(x, x0) else fun_jac(x)
     cost, w = _huber(res, f_scale)
     damping = 1e-3
     it = 0

@@ -521,7 +521,7 @@ def _solve_rounds(
     scale = 1.0 if opts.robust_scale_mm is None else float(opts.robust_scale_mm)
     noise: FrameNoise | None = None
     sizes = np.zeros(0)
-    rounds, result, whitener = 0, None, None
+    rounds, result, whitener, first = 0, None, None, None
     while rounds < opts.max_rounds:
         rounds += 1
         model.set_frames(used)
@@ -534,7 +534,9 @@ def _solve_rounds(
             res_z, jac_z = model.evaluate(z, _r0, jacobian=True, fixed_lag_s=lag)
             return (res_z, jac_z) if _w is None else _w(res_z, jac_z)
 
-        result = _huber_levenberg_marquardt(fun_jac, x, *bounds, f_scale=scale)
+        if first is not None and whitener is not None:
+            first = whitener(*first)
+        result = _huber_levenberg_marquardt(fun_jac, x, *bounds, f_scale=scale, first=first)
         # re-centre the rotation so that w stays small (exact: R = exp([w]) R0)
         _, rot, *_ = model.unpack(result.x, r0)
         r0, x = rot, result.x.copy()
@@ -564,6 +566,9 @@ def _solve_rounds(
         if (np.array_equal(new_used, used) and settled) or not new_used.any():
             break
         used = new_used
+        # the next round starts where this one ended: its rows of the evaluation above
+        rows = np.repeat(used[model.obs_frame], 2)
+        first = (evaluation[0][rows], evaluation[1][rows])
     assert result is not None
     return _Rounds(x, r0, used, noise, frame_rms, rounds, float(result.cost), evaluation)
 
