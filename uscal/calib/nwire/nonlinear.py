@@ -325,8 +325,8 @@ def refine_nonlinear(
     if not used.any():
         raise DegenerateDataError(f"{opts.method_name} calibration: no frame with 3 or more dots")
     x, r0, bounds = _initial_parameters(initial_image_to_probe, opts)
-    _check_conditioning(model, x, r0, used, opts)
-    state = _solve_rounds(model, x, r0, used, candidate & enough, bounds, opts)
+    first = _check_conditioning(model, x, r0, used, opts)
+    state = _solve_rounds(model, x, r0, used, candidate & enough, bounds, opts, first)
     if opts.estimate_lag and opts.max_lag_s > NARROW_LAG_S:
         return _narrow_lag_search(model, state, data, opts, lag_track)
     return _solution(model, state, candidate & enough, data.phantom_to_reference, opts)
@@ -423,10 +423,13 @@ def _check_conditioning(
     r0: NDArray[np.float64],
     used: NDArray[np.bool_],
     opts: RefineOptions,
-) -> None:
-    """DegenerateDataError when the frames do not determine the parameters (DESIGN.md step 6)."""
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """DegenerateDataError when the frames do not determine the parameters (DESIGN.md step 6).
+
+    Returns the residuals and Jacobian at ``x`` on ``used`` (where the solver starts).
+    """
     model.set_frames(used)
-    _, jac0 = model.evaluate(x, r0, jacobian=True, fixed_lag_s=opts.tracker_lag_s)
+    res0, jac0 = model.evaluate(x, r0, jacobian=True, fixed_lag_s=opts.tracker_lag_s)
     name = opts.method_name
     if 2 * len(model.obs_frame) < len(x):
         raise DegenerateDataError(
@@ -434,7 +437,7 @@ def _check_conditioning(
         )
     cond = _condition(jac0)
     if cond <= opts.max_condition:
-        return
+        return res0, jac0
     norms = np.linalg.norm(jac0, axis=0)
     _, sv, vt = np.linalg.svd(jac0 / np.where(norms > 0, norms, 1.0), full_matrices=False)
     weakest = model.names[int(np.argmax(np.abs(vt[-1])))]
@@ -510,6 +513,7 @@ def _solve_rounds(
     usable: NDArray[np.bool_],
     bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
     opts: RefineOptions,
+    first: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> _Rounds:
     """Solve, re-estimate the noise model and exclude outlier frames until both settle.
 
@@ -521,7 +525,7 @@ def _solve_rounds(
     scale = 1.0 if opts.robust_scale_mm is None else float(opts.robust_scale_mm)
     noise: FrameNoise | None = None
     sizes = np.zeros(0)
-    rounds, result, whitener, first = 0, None, None, None
+    rounds, result, whitener = 0, None, None  # first: the model at x on used, if known
     while rounds < opts.max_rounds:
         rounds += 1
         model.set_frames(used)
