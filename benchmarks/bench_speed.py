@@ -163,6 +163,7 @@ def per_frame(repeats: int, floor_detect_s: float, frames: int, work: Path) -> N
     from uscal.calib.nwire.calibrate import calibrate_nwire
     from uscal.calib.nwire.capture_detection import detect_capture
     from uscal.calib.nwire.capture_stream import open_capture_stream, read_and_detect
+    from uscal.calib.nwire.options import NWireOptions
     from uscal.calib.nwire.uncertainty import add_uncertainty
     from uscal.trackers.io import read_sequence
 
@@ -190,9 +191,11 @@ def per_frame(repeats: int, floor_detect_s: float, frames: int, work: Path) -> N
         streamed.sequence,
         config.phantom,
         config.phantom_to_reference,
-        segmentation=config.segmentation,
+        NWireOptions(
+            segmentation=config.segmentation,
+            phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
+        ),
         fiducials=streamed.detection.frames,
-        phantom_to_reference_error_mm=config.phantom_to_reference_error_mm,
     )
     stages["calibrate_nwire (solve, metrics)"] = time.perf_counter() - start
     start = time.perf_counter()
