@@ -407,6 +407,11 @@ def project_scaled_rigid(
     return out, np.where(finite, defect, np.nan), ok, reasons
 
 
+def is_pixel_frame(frame: str) -> bool:
+    """A frame in pixels (``Image``, ``TransducerOriginPixel``): its transforms carry a scale."""
+    return "Image" in frame or "Pixel" in frame
+
+
 def project_tracked(
     name: str, transforms: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], list[str]]:
@@ -416,13 +421,12 @@ def project_tracked(
     calibrated sequence) carries the spacing: :func:`project_scaled_rigid`;
     every other one maps mm to mm: :func:`project_rigid`.
     """
-    from uscal.trackers.coordinate_definitions import _is_pixel_frame
     from uscal.trackers.repository import split_transform_name
 
     try:
         from_frame, to_frame = split_transform_name(name)
     except InputError:
         from_frame = to_frame = ""
-    if _is_pixel_frame(from_frame) and not _is_pixel_frame(to_frame):
+    if is_pixel_frame(from_frame) and not is_pixel_frame(to_frame):
         return project_scaled_rigid(transforms)
     return project_rigid(transforms)

@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import ConfigError, InputError, TransformCycleError
 from uscal._validation import as_transform
-from uscal.trackers._rigid import MAX_TRANSLATION_MM, invert
+from uscal.trackers._rigid import MAX_TRANSLATION_MM, invert, is_pixel_frame
 
 if TYPE_CHECKING:
     from uscal.trackers.repository import TransformRepository
@@ -104,11 +104,6 @@ def read_coordinate_definitions(
     return repo
 
 
-def _is_pixel_frame(frame: str) -> bool:
-    """A frame in pixels (``Image``, ``TransducerOriginPixel``): its transforms carry a scale."""
-    return "Image" in frame or "Pixel" in frame
-
-
 def config_transform(from_frame: str, to_frame: str, matrix: ArrayLike) -> NDArray[np.float64]:
     """Check a transform read from a config by what its frames are; return it as used.
 
@@ -135,7 +130,7 @@ def config_transform(from_frame: str, to_frame: str, matrix: ArrayLike) -> NDArr
         if from_frame == "Image":
             return as_image_to_probe(arr, name)
         return invert(as_image_to_probe(invert(arr), f"inverse of {name}"))
-    if _is_pixel_frame(from_frame) or _is_pixel_frame(to_frame):
+    if is_pixel_frame(from_frame) or is_pixel_frame(to_frame):
         if abs(np.linalg.det(arr[:3, :3])) < 1e-12:
             raise InputError(f"{name} is singular (its 3x3 part has determinant 0)")
         largest = float(np.max(np.abs(arr[:3, 3])))

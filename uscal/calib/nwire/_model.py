@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from uscal.calib.nwire._noise import POSE_COLUMNS, FrameNoise
 from uscal.calib.nwire._noise import frame_whiten as _whiten
 from uscal.calib.nwire._noise import pose_whitener as _pose_whitener
-from uscal.calib.nwire._rotvec import rotvec_to_matrix
+from uscal.trackers._rotvec import rotvec_to_matrix
 from uscal.trackers.se3 import invert
 
 LAG_STEP_S = 1e-3

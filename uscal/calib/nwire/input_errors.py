@@ -21,7 +21,7 @@ __all__ = ["nwire_residual_model", "phantom_registration_covariance"]
 
 def _small_pose(xi: NDArray[np.float64]) -> NDArray[np.float64]:
     """``exp(xi)`` as a 4x4 (rotation vector rad, translation mm)."""
-    from uscal.calib.nwire._rotvec import rotvec_to_matrix
+    from uscal.trackers._rotvec import rotvec_to_matrix
 
     out = np.eye(4)
     out[:3, :3] = rotvec_to_matrix(xi[:3])

@@ -97,9 +97,9 @@ from uscal.calib.nwire._noise import (
 )
 from uscal.calib.nwire._noise import frame_whiten as _whiten  # noqa: F401  (tests use it)
 from uscal.calib.nwire._noise import pose_whitener as _pose_whitener  # noqa: F401
-from uscal.calib.nwire._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from uscal.calib.nwire.closed_form import complete_image_to_probe
 from uscal.calib.nwire.solution import NonlinearSolution, solution_whitener
+from uscal.trackers._rotvec import matrix_to_rotvec, rotvec_to_matrix
 
 logger = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from uscal._errors import InputError
-from uscal.calib.nwire._rotvec import matrix_to_rotvec, rotvec_to_matrix
+from uscal.trackers._rotvec import matrix_to_rotvec, rotvec_to_matrix
 
 
 @pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-4, 1e-3, 0.02, 0.7, 2.0, 3.1])

@@ -7,7 +7,7 @@ Qhull, distances): about a third of ``uscal nwire``'s start-up
 route operation for operation (``scipy/spatial/transform/_rotation_xp.py``:
 ``from_rotvec``, ``as_matrix``, ``from_matrix``, ``as_rotvec``), so their
 results are SciPy's, to the last bit on every input tested
-(``tests/calib/nwire/test_rotvec.py``).
+(``tests/trackers/test_rotvec.py``).
 
 Convention: a rotation vector ``w`` (rad) is the axis times the angle;
 ``R = exp([w]x)`` rotates column vectors (``x' = R x``).
