@@ -30,7 +30,7 @@ MAX_HEADER_BYTES = 1 << 28
 MAX_LINE_BYTES = 1 << 20
 """Longest header line (1 MB; PLUS writes lines of a few hundred bytes)."""
 
-_READ_BYTES = 1 << 20
+_READ_BYTES = 1 << 16
 """Compressed bytes read per step while inflating."""
 
 _TABLE_SLACK = 1 << 16

@@ -150,18 +150,19 @@ def _enhanced_region(
         min(cy0 + by + bh + margin + 1, cy1),
     )
     source = image[cy0:cy1, cx0:cx1]
-    # two buffers for the whole chain (the image itself is never written)
+    # two buffers for the whole chain (the image itself is never written); a top-hat is
+    # the image minus its opening (>= 0: an opening is anti-extensive), in one call
     work = np.empty_like(source)
-    opened = np.empty_like(source)
+    spare = np.empty_like(source)
     if bar_half_length_px > 0:
         for i, kernel in enumerate(_line_kernels(bar_half_length_px)):
-            cv2.morphologyEx(source if i == 0 else work, cv2.MORPH_OPEN, kernel, dst=opened)
-            cv2.subtract(source if i == 0 else work, opened, dst=work)  # saturating: >= 0
+            cv2.morphologyEx(source if i == 0 else work, cv2.MORPH_TOPHAT, kernel, dst=spare)
+            work, spare = spare, work
     else:
         work[:] = source
     if disk_radius_px > 0:
-        cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px), dst=opened)
-        work, opened = opened, work
+        cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px), dst=spare)
+        work, spare = spare, work
     px0, py0 = max(x0, cx0), max(y0, cy0)
     px1, py1 = min(x1, cx1), min(y1, cy1)
     if px1 <= px0 or py1 <= py0:
