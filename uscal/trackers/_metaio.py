@@ -21,7 +21,7 @@ from uscal._errors import SequenceFormatError
 FRAME_FIELD = re.compile(r"^Seq_Frame(\d+)_(.+)$")
 """``Seq_Frame<number>_<name>``: a per-frame field."""
 
-_CHUNK_BYTES = 1 << 22
+_CHUNK_BYTES = 1 << 20
 """Decompressed bytes produced per zlib call (bounds the transient buffer)."""
 
 MAX_HEADER_BYTES = 1 << 28

@@ -105,12 +105,19 @@ class FrameStream:
             yield item  # type: ignore[misc]
 
     def result(self) -> TrackedSequence:
-        """The sequence read (after every frame), or the reader's error raised here."""
+        """The sequence read (after every frame), or the reader's error raised here.
+
+        The stream hands the sequence over and keeps no reference to it, so that its
+        frames are freed as soon as the caller lets go of them (``uscal nwire`` drops
+        them before the fit); a second call raises RuntimeError.
+        """
         self._thread.join()
         if self._error is not None:
             raise self._error
-        assert self._sequence is not None
-        return self._sequence
+        if self._sequence is None:
+            raise RuntimeError("FrameStream.result() was already called")
+        sequence, self._sequence = self._sequence, None
+        return sequence
 
     def close(self) -> None:
         """Stop the reader (if still reading) and wait for it."""

@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import json
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from uscal._errors import InputError
-from uscal.calib.nwire._parallel import available_cores, ordered_map, resolve_jobs
+from uscal.calib.nwire._parallel import (
+    available_cores,
+    gil_switch_interval,
+    ordered_map,
+    resolve_jobs,
+)
 from uscal.calib.nwire.capture_detection import detect_capture, estimate_pixel_spacing
-from uscal.calib.nwire.capture_stream import open_capture_stream, read_and_detect
+from uscal.calib.nwire.capture_stream import _PendingDots, open_capture_stream, read_and_detect
 from uscal.calib.nwire.config import read_calibration_config
 from uscal.cli import main
 from uscal.trackers.io import read_sequence
@@ -119,6 +127,36 @@ def test_ordered_map_keeps_the_order_and_stops_early():
     assert [next(results) for _ in range(5)] == [0, -1, -2, -3, -4]
     results.close()
     assert len(produced) < 200  # consumed lazily, not all at once
+
+
+def test_dots_no_worker_has_started_are_found_by_the_thread_that_asks():
+    release = threading.Event()
+    threads: dict[int, str] = {}
+
+    def dots_of(image: np.ndarray) -> dict:
+        index = int(image[0, 0])
+        if index == 0:
+            release.wait(10)  # the only worker is held on frame 0
+        threads[index] = threading.current_thread().name
+        return {3: index * 10}
+
+    with ThreadPoolExecutor(1, thread_name_prefix="worker") as pool:
+        pending = _PendingDots(pool, dots_of)
+        for i in range(5):
+            pending.submit(np.full((2, 2), i, np.uint8))
+        assert pending[4] == {3: 40}  # queued behind frame 0: taken back, done here
+        assert threads[4] == threading.current_thread().name
+        release.set()
+        assert [pending[i] for i in range(5)] == [{3: 10 * i} for i in range(5)]
+        assert pending[1:3] == [{3: 10}, {3: 20}] and len(pending) == 5
+    assert threads[0].startswith("worker")
+
+
+def test_the_switch_interval_is_restored():
+    before = sys.getswitchinterval()
+    with gil_switch_interval(0.0005):
+        assert sys.getswitchinterval() == pytest.approx(0.0005)
+    assert sys.getswitchinterval() == before
 
 
 def test_the_number_of_workers_is_checked():

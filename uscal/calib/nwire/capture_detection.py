@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -168,7 +168,7 @@ def _estimate(
     max_frames: int,
     enough_frames: int,
     n_jobs: int,
-    caches: list[dict[int, _dots.DotCandidates]] | None,
+    caches: Sequence[dict[int, _dots.DotCandidates]] | None,
 ) -> SpacingEstimate:
     """:func:`estimate_pixel_spacing` over frames given one by one (``frame(i)``)."""
     base = SegmentationParameters() if params is None else params
@@ -276,6 +276,8 @@ def _find_dots(frames: _Frames, detector: _Detector, indices: Iterable[int]) -> 
     is found in the pass, for the few frames that need it.
     """
     radius = detector.disk_radius_px
+    if radius in frames.scheduled_radii:  # found (or being found) for every frame already
+        return
     todo = [i for i in indices if radius not in frames.caches[i]]
     found = ordered_map(
         lambda i: detector.cached_dots(frames.frame(i), None, radius), todo, frames.n_jobs
@@ -290,13 +292,17 @@ class _Frames:
 
     ``frame(i)`` gives frame ``i``'s pixels (None when they are no longer
     held and ``caches[i]`` has every disk radius); ``caches[i]`` its dots per
-    disk radius; ``n_jobs`` the workers.
+    disk radius (a sequence that may wait for them: the reader's workers may still
+    be finding them, :mod:`uscal.calib.nwire.capture_stream`); ``n_jobs`` the
+    workers; ``scheduled_radii`` the disk radii whose dots every frame's cache has
+    or will have.
     """
 
     frame: Callable[[int], NDArray[np.uint8] | None]
-    caches: list[dict[int, _dots.DotCandidates]]
+    caches: Sequence[dict[int, _dots.DotCandidates]]
     n_jobs: int
     progress: bool | None
+    scheduled_radii: frozenset[int] = frozenset()
 
 
 def _detect_all(

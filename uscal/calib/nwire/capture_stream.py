@@ -17,16 +17,16 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from typing import overload
 
 import numpy as np
 from numpy.typing import NDArray
 
 from uscal._errors import InputError
 from uscal.calib.nwire import _dots
-from uscal.calib.nwire._parallel import opencv_threads, resolve_jobs
+from uscal.calib.nwire._parallel import gil_switch_interval, opencv_threads, resolve_jobs
 from uscal.calib.nwire.capture_detection import CaptureDetection, _Frames, detect_frames
 from uscal.calib.nwire.detection import _Detector
 from uscal.calib.nwire.segmentation import SegmentationParameters
@@ -43,6 +43,13 @@ IN_FLIGHT_PER_WORKER = 4
 the reader waits beyond that, so the pixels held stay a few frames."""
 
 _Dots = dict[int, _dots.DotCandidates]
+
+SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's thread switch interval while the dots are found (``sys.setswitchinterval``;
+Python's default is 5 ms). A worker back from an OpenCV call waits for the GIL until the
+thread holding it gives it up, which a busy thread (the labelling) does only at this
+interval: at 5 ms the workers spend most of their time waiting
+(``benchmarks/bench_speed.py``)."""
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -106,8 +113,6 @@ def read_and_detect(
     base = SegmentationParameters() if params is None else params
     detector = _Detector.prepare(phantom, base)
     radii = detector.disk_radii_px if low_memory else (detector.disk_radius_px,)
-    found: list[Future[_Dots]] = []
-    in_flight: deque[Future[_Dots]] = deque()
     shape: list[tuple[int, int]] = []
 
     def dots_of(image: NDArray[np.uint8]) -> _Dots:
@@ -116,29 +121,85 @@ def read_and_detect(
             detector.cached_dots(image, cache, radius)
         return cache
 
-    with opencv_threads(1), ThreadPoolExecutor(jobs, thread_name_prefix="uscal-dots") as pool:
+    with (
+        opencv_threads(1),
+        gil_switch_interval(SWITCH_INTERVAL_S),
+        ThreadPoolExecutor(jobs, thread_name_prefix="uscal-dots") as pool,
+    ):
+        pending = _PendingDots(pool, dots_of)
         for _, image in stream.frames():
             if not shape:
                 shape.append(image.shape)
-            future = pool.submit(dots_of, image)
-            found.append(future)
+            pending.submit(image)
             if low_memory:  # bounded pixels in flight: wait for the oldest
-                in_flight.append(future)
-                while len(in_flight) > IN_FLIGHT_PER_WORKER * jobs:
-                    in_flight.popleft().result()
+                pending.wait_oldest(IN_FLIGHT_PER_WORKER * jobs)
         sequence = stream.result()
-        caches = [future.result() for future in found]
-        if not sequence.n_frames or not shape or len(caches) != sequence.n_frames:
+        if not sequence.n_frames or not shape or len(pending) != sequence.n_frames:
             raise InputError(
                 f"{sequence.source or 'capture'}: has no images to detect the N-wire dots in"
             )
         images = sequence.images
         frames = _Frames(
-            (lambda i: None) if images is None else (lambda i: images[i]), caches, jobs, progress
+            (lambda i: None) if images is None else (lambda i: images[i]),
+            pending,
+            jobs,
+            progress,
+            frozenset(radii),
         )
+        # the labelling starts now, in frame order, while the workers still find dots
         detection = detect_frames(frames, phantom, base, True, None)
     height, width = shape[0]
     return StreamedCapture(sequence, detection, (int(width), int(height)))
+
+
+class _PendingDots(Sequence[_Dots]):
+    """The dots of each frame submitted, found on a thread pool; ``self[i]`` waits for frame
+    ``i``'s (internal).
+
+    A frame whose dots no worker has started yet is taken back and done at once on
+    the calling thread, so the labelling, which asks for the frames in order, never
+    waits behind frames it does not need yet (the spacing estimate's sample frames
+    are spread over the capture). Each frame's dots are the same whoever finds
+    them, so the result does not depend on the timing.
+    """
+
+    def __init__(self, pool: ThreadPoolExecutor, dots_of: Callable[[NDArray[np.uint8]], _Dots]):
+        self._pool, self._dots_of = pool, dots_of
+        self._futures: list[Future[_Dots]] = []
+        self._images: dict[int, NDArray[np.uint8]] = {}  # frames whose dots are not found yet
+        self._oldest = 0
+
+    def submit(self, image: NDArray[np.uint8]) -> None:
+        """Find the dots of the next frame, ``image``, on the pool."""
+        index = len(self._futures)
+        self._images[index] = image
+        future = self._pool.submit(self._dots_of, image)
+        future.add_done_callback(lambda _: self._images.pop(index, None))
+        self._futures.append(future)
+
+    def wait_oldest(self, in_flight: int) -> None:
+        """Wait until at most ``in_flight`` submitted frames are not done."""
+        while len(self._futures) - self._oldest > in_flight:
+            self._futures[self._oldest].result()
+            self._oldest += 1
+
+    def __len__(self) -> int:
+        return len(self._futures)
+
+    @overload
+    def __getitem__(self, index: int) -> _Dots: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[_Dots]: ...
+    def __getitem__(self, index: int | slice) -> _Dots | list[_Dots]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        future = self._futures[index]
+        image = self._images.get(index)  # before cancel(): its callback drops the frame
+        if image is not None and future.cancel():  # not started: do it here, not wait
+            done: Future[_Dots] = Future()
+            done.set_result(self._dots_of(image))
+            self._futures[index] = future = done
+        return future.result()
 
 
 def open_capture_stream(
