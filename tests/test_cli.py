@@ -18,6 +18,12 @@ def test_version(capsys: pytest.CaptureFixture[str]) -> None:
     assert __version__ in capsys.readouterr().out
 
 
+def test_the_installed_version_is_the_one_in_the_package() -> None:
+    from importlib.metadata import version
+
+    assert version("uscal") == __version__  # pyproject.toml reads uscal.__version__
+
+
 def test_no_command_is_one_error_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([]) == 2
     err = capsys.readouterr().err

@@ -13,13 +13,11 @@ Subpackages (dependencies point one way, ``trackers <- phantoms <- calib <- shap
 - :mod:`uscal.simulate` -- every simulator with known truth (over the packages above).
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
 from uscal._errors import UscalError
 
-try:
-    __version__ = version("uscal")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0"
+# the one place the version is written (pyproject.toml reads it: [tool.setuptools.dynamic]);
+# a literal rather than importlib.metadata, whose lookup costs every command ~20 ms and
+# 2 MB of start-up (csv, email, zipfile and a scan of site-packages)
+__version__ = "0.1.0"
 
 __all__ = ["UscalError", "__version__"]
