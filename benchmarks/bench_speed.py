@@ -23,7 +23,7 @@ kind; the ratios are the result):
    one in-process run (read + detect while reading, solve, uncertainty, JSON).
 4. Memory: peak RSS of ``uscal nwire`` (``--jobs 2``, and with ``--low-memory``) above the
    libraries' baseline (a process that imported numpy, scipy and cv2), against the decoded
-   pixel bytes (target <= 1.2).
+   pixel bytes (target <= 1.2); also above numpy and cv2 alone (the run imports no scipy).
 5. Scaling on a simulated capture (``uscal simulate nwire --frames N``): detection wall
    time on the first 100, 200 and N frames with 1, 2 and 4 workers (4 workers on a 2-core
    machine are oversubscribed: they show the overhead, not a gain), and ``uscal nwire`` end
@@ -216,11 +216,11 @@ def memory(work: Path) -> None:
     w, h, n = map(int, re.search(r"DimSize = (\d+) (\d+) (\d+)", header).groups())
     decoded_mb = w * h * n / 2**20
     base = peak_rss_mb([PY, "-c", "import numpy, scipy, cv2"])
-    # the SciPy submodules an nwire run imports (tests/calib/nwire/test_parallel.py checks)
-    used = peak_rss_mb([PY, "-c", "import numpy, scipy.sparse, scipy.special, cv2"])
+    # what an nwire run imports of them: no scipy module (tests/calib/nwire/test_parallel.py)
+    used = peak_rss_mb([PY, "-c", "import numpy, cv2"])
     print(f"\n4. Memory (decoded pixels {w} x {h} x {n} = {decoded_mb:.1f} MB)")
-    print(f"   baseline: import numpy, scipy, cv2 {base:.1f} MB; with the scipy submodules "
-          f"uscal nwire uses {used:.1f} MB")  # fmt: skip
+    print(f"   baseline: import numpy, scipy, cv2 {base:.1f} MB; the libraries uscal nwire "
+          f"imports (numpy, cv2, no scipy) {used:.1f} MB")  # fmt: skip
     for extra in ([], ["--low-memory"]):
         out = work / "mem.json"
         argv = uscal("nwire", str(CAPTURE), "--config", str(CONFIG), "-o", str(out),
@@ -228,8 +228,8 @@ def memory(work: Path) -> None:
         peak = peak_rss_mb(argv)
         name = " ".join(["uscal nwire --jobs 2", *extra])
         print(f"   {name:<34} peak {peak:6.1f} MB; above the baseline {peak - base:6.1f} MB = "
-              f"{(peak - base) / decoded_mb:.2f}x the pixels (target <= 1.2x); above the "
-              f"submodules' {(peak - used) / decoded_mb:.2f}x")  # fmt: skip
+              f"{(peak - base) / decoded_mb:.2f}x the pixels (target <= 1.2x); above numpy "
+              f"and cv2 {(peak - used) / decoded_mb:.2f}x")  # fmt: skip
 
 
 def scaling(sim_frames: int, work: Path) -> None:

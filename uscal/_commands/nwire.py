@@ -320,7 +320,7 @@ def calibrate_from_args(args: argparse.Namespace) -> tuple:
 
         config = read_calibration_config(args.config)
         # what the fit and the uncertainty import, loaded while the dots are found
-        warm = warm_imports("scipy.sparse", "scipy.special", "uscal.calib.nwire.uncertainty")
+        warm = warm_imports("uscal.calib.nwire.uncertainty")
         streamed = detect_streamed(stream, config, args)
         warm.join()
     from uscal.calib.nwire.calibrate import calibrate_nwire

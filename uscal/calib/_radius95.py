@@ -32,6 +32,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from uscal.calib._special import erf
+
 HALVINGS = 26
 """Bracket halvings (the bracket's ratio is 2.03: 26 halvings = 3e-8 relative)."""
 
@@ -46,8 +48,6 @@ NEWTON_STEPS = 12
 
 def chi2_3_cdf(y: NDArray[np.float64]) -> NDArray[np.float64]:
     """CDF of the chi-square distribution with 3 degrees of freedom."""
-    from scipy.special import erf
-
     y = np.maximum(y, 0.0)
     return erf(np.sqrt(0.5 * y)) - np.sqrt(2.0 * y / np.pi) * np.exp(-0.5 * y)
 
@@ -77,8 +77,6 @@ def _newton_root(
     """Root of ``P(x) = level`` in ``[lo, hi]`` per row (Halley's method from ``start``,
     bisection when a step leaves the bracket); each step evaluates only the rows still
     moving."""
-    from scipy.special import erf
-
     lo, hi = lo.copy(), hi.copy()
     x = np.clip(start, lo, hi)
     active = np.arange(len(x))

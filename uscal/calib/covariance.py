@@ -80,6 +80,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from uscal._errors import DegenerateDataError, InputError
 from uscal.calib._radius95 import bisect_radius2, sphere_points
+from uscal.calib._special import chi2_quantile_wilson_hilferty, chi2_upper_quantile
 from uscal.calib.bootstrap import BootstrapResult, block_bootstrap, calibration_reproducibility
 
 logger = logging.getLogger(__name__)
@@ -276,16 +277,27 @@ def sandwich_expectation(
     e = np.einsum("iq,niq->ni", d, x[:, c, :])  # (n, R)
     bread = j.T @ j
     r = e - (j @ np.linalg.solve(bread, j.T @ e.T)).T
-    from scipy.sparse import csr_matrix
-
-    one_hot = csr_matrix((np.ones(n_res), (inverse, np.arange(n_res))), shape=(g, n_res))
     per_res = (r[:, :, None] * j[None, :, :]).transpose(1, 0, 2).reshape(n_res, -1)
-    scores = (one_hot @ per_res).reshape(g, n_draws, n_par).transpose(1, 0, 2)
+    scores = _group_sums(inverse, g, per_res).reshape(g, n_draws, n_par).transpose(1, 0, 2)
     meat = _hac_meat(scores, bandwidth)
     factor = g / (g - 1.0) * (n_res - 1.0) / (n_res - n_par)
     half = np.linalg.solve(bread, meat)
     cov = np.linalg.solve(bread, half.T).T * factor
     return 0.5 * (cov + cov.T)
+
+
+def _group_sums(
+    group: NDArray[np.intp], n_groups: int, rows: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """(G, C) sums of the rows of ``rows`` (R, C) by ``group`` (R,) in 0..G-1.
+
+    Each sum starts from 0.0 and adds its rows one by one in row order (``np.add.at``
+    is unbuffered and in index order): the bits of the one-hot CSR product it replaced
+    (``csr_matvecs`` adds ``1.0 * row`` in column order), without importing scipy.sparse.
+    """
+    sums = np.zeros((n_groups, rows.shape[1]))
+    np.add.at(sums, group, rows)
+    return sums
 
 
 def first_order_sensitivity(jacobian: ArrayLike, input_jacobian: ArrayLike) -> NDArray[np.float64]:
@@ -606,8 +618,6 @@ def radius95(covariance: ArrayLike, *, level: float = 0.95) -> NDArray[np.float6
     >>> round(float(radius95(np.eye(3) * 0.01)), 3)  # sd 0.1 mm per axis
     0.28
     """
-    from scipy.special import chdtri
-
     c = np.asarray(covariance, dtype=np.float64)
     if c.shape[-2:] != (3, 3):
         raise InputError(f"covariance must have shape (..., 3, 3), got {c.shape}")
@@ -622,13 +632,13 @@ def radius95(covariance: ArrayLike, *, level: float = 0.95) -> NDArray[np.float6
         w2 = sphere_points(512) ** 2
         q = lam[ok] @ w2.T  # (K, n)
         # P(|e|^2 <= x) lies between F_chi2_3(x / lmax) and F_chi2_1(x / lmax)
-        lo = np.full(int(ok.sum()), chdtri(1.0, 1.0 - level)) * lmax[ok]
-        hi = np.full(int(ok.sum()), chdtri(3.0, 1.0 - level)) * lmax[ok]
+        lo = np.full(int(ok.sum()), chi2_upper_quantile(1, 1.0 - level)) * lmax[ok]
+        hi = np.full(int(ok.sum()), chi2_upper_quantile(3, 1.0 - level)) * lmax[ok]
         inv_q = 1.0 / np.maximum(q, 1e-300 * lmax[ok][:, None])
         # the 26 halvings of the bracket, decided mostly without evaluating (uscal.calib._radius95)
         # Newton's start: the scaled chi-square of the same mean and variance (Satterthwaite)
         s1, s2 = lam[ok].sum(axis=1), (lam[ok] ** 2).sum(axis=1)
-        start = s2 / s1 * chdtri(s1 * s1 / s2, 1.0 - level)
+        start = s2 / s1 * chi2_quantile_wilson_hilferty(s1 * s1 / s2, level)
         out[ok] = np.sqrt(0.5 * bisect_radius2(lo, hi, inv_q, level, start))
     return out.reshape(shape)
 

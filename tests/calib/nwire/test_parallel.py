@@ -148,9 +148,11 @@ def test_the_readers_error_reaches_the_caller(tmp_path: Path):
             stream.result()
 
 
-def test_an_nwire_run_imports_no_scipy_spatial_linalg_or_matplotlib(
+def test_an_nwire_run_imports_no_scipy_or_matplotlib(
     real_capture_path: Path, fcal20_config_path: Path, tmp_path: Path
 ):
+    """The default run: no scipy module at all (its fit, GLS whitening and radius95 are
+    numpy only: scipy.sparse and scipy.special cost ~0.2 s of import under the GIL)."""
     import subprocess
     import sys
 
@@ -159,8 +161,7 @@ def test_an_nwire_run_imports_no_scipy_spatial_linalg_or_matplotlib(
         "from uscal.cli import main\n"
         f"code = main(['nwire', {str(real_capture_path)!r}, '--config', "
         f"{str(fcal20_config_path)!r}, '-o', {str(tmp_path / 'r.json')!r}])\n"
-        "heavy = sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib' or "
-        "m.startswith(('scipy.spatial', 'scipy.linalg', 'scipy.optimize')))\n"
+        "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'matplotlib'))\n"
         "print(code, heavy)\n"
     )
     import os

@@ -40,6 +40,7 @@ __all__ = [
     "POSE_COLUMNS",
     "FrameNoise",
     "PoseWhitening",
+    "block_diagonal_product",
     "frame_noise_components",
     "pose_noise_components",
 ]
@@ -184,22 +185,41 @@ def pose_noise_components(
     )
 
 
-def _block_diagonal_csr(blocks: list[NDArray[np.float64]]):
-    """``scipy.sparse.block_diag(blocks, format="csr")`` of square dense blocks, built directly.
+def block_diagonal_product(
+    groups: list[tuple[NDArray[np.intp], NDArray[np.float64]]], x: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``W @ x`` for a block-diagonal ``W`` given as :func:`_size_groups`, (R,) or (R, p).
 
-    The same matrix, entry for entry and in the same order (each row's block in column
-    order, zeros kept), without block_diag's COO detour.
+    Each output row sums its block row's products in column order, starting from 0.0
+    (``y_i = 0 + w_i1 x_1 + w_i2 x_2 + ...``, no fused multiply-add): the arithmetic of
+    scipy's CSR product (``csr_matvec`` / ``csr_matvecs``) of the block-diagonal CSR matrix
+    this replaced, so the same bits. A BLAS product would sum in another order.
     """
-    from scipy.sparse import csr_matrix
+    x = np.asarray(x, dtype=np.float64)
+    flat = x.reshape(len(x), -1)
+    out = np.empty_like(flat)
+    for rows, w in groups:  # rows (B, m): the blocks' rows; w (B, m, m)
+        xb = flat[rows]  # (B, m, p)
+        acc = np.zeros(xb.shape)
+        for k in range(w.shape[2]):
+            acc += w[:, :, k, None] * xb[:, None, k, :]
+        out[rows.reshape(-1)] = acc.reshape(-1, flat.shape[1])
+    return out.reshape(x.shape)
 
-    sizes = np.array([len(b) for b in blocks], dtype=np.int64)
-    row_len = np.repeat(sizes, sizes)
-    indptr = np.concatenate([[0], np.cumsum(row_len)])
-    row_start = np.repeat(np.repeat(np.cumsum(sizes) - sizes, sizes), row_len)
-    indices = row_start + np.arange(indptr[-1]) - np.repeat(indptr[:-1], row_len)
-    n, dtype = int(sizes.sum()), np.int32 if indptr[-1] < 2**31 else np.int64
-    data = np.concatenate([b.ravel() for b in blocks])
-    return csr_matrix((data, indices.astype(dtype), indptr.astype(dtype)), shape=(n, n))
+
+def _size_groups(
+    blocks: list[NDArray[np.float64]],
+) -> list[tuple[NDArray[np.intp], NDArray[np.float64]]]:
+    """The square blocks of a block-diagonal matrix grouped by size: per size ``m``, the
+    (B, m) row indices of its blocks and their (B, m, m) stack (blocks in diagonal order)."""
+    sizes = np.array([len(b) for b in blocks], dtype=np.intp)
+    starts = np.cumsum(sizes) - sizes
+    groups = []
+    for m in np.unique(sizes):
+        which = np.flatnonzero(sizes == m)
+        rows = starts[which, None] + np.arange(m)
+        groups.append((rows, np.stack([blocks[i] for i in which]).reshape(len(which), m, m)))
+    return groups
 
 
 class PoseWhitening:
@@ -207,18 +227,20 @@ class PoseWhitening:
 
     Built by :func:`pose_whitener`; :meth:`restricted` gives the whitening of a subset
     of its frames without recomputing a block (each block depends on its frame only).
+    The products are :func:`block_diagonal_product` (numpy only: no scipy.sparse import).
     """
 
-    __slots__ = ("blocks", "frame_ids", "w")
+    __slots__ = ("blocks", "frame_ids", "groups")
 
     def __init__(self, blocks: list[NDArray[np.float64]], frame_ids: NDArray[np.int64]) -> None:
         self.blocks, self.frame_ids = blocks, frame_ids
-        self.w = _block_diagonal_csr(blocks)
+        self.groups = _size_groups(blocks)
 
     def __call__(
         self, res: NDArray[np.float64], jac: NDArray[np.float64] | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-        return self.w @ res, None if jac is None else np.asarray(self.w @ jac)
+        w_res = block_diagonal_product(self.groups, res)
+        return w_res, None if jac is None else block_diagonal_product(self.groups, jac)
 
     def restricted(self, used: NDArray[np.bool_]) -> PoseWhitening:
         """The whitening of the frames ``used`` (a mask over frame indices) of these."""
