@@ -148,12 +148,22 @@ def add_speed_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--low-memory",
         action="store_true",
-        help="keep no frame: each is reduced to its candidate dots as it is inflated",
+        help="never keep the frames (refuses --report); without it they are kept only for "
+        "--report, which draws them: each frame is reduced to its candidate dots as it is "
+        "inflated",
     )
 
 
+def keeps_frames(args: argparse.Namespace) -> bool:
+    """Whether a command's run keeps the frames it reads: only for a ``--report`` that draws
+    them. Otherwise each frame is reduced to its candidate dots (every disk it may need)
+    as it is inflated and dropped: as fast as keeping them (no 100 MB array to allocate
+    and fault in) and a fraction of the memory (``benchmarks/bench_speed.py``)."""
+    return getattr(args, "report", None) is not None and not args.low_memory
+
+
 IN_FLIGHT_PER_WORKER = 4
-"""With ``--low-memory``, frames decoded and waiting per worker, at most
+"""When the frames are not kept, frames decoded and waiting per worker, at most
 (uscal.calib.nwire.capture_stream.IN_FLIGHT_PER_WORKER)."""
 
 
@@ -176,28 +186,10 @@ def start_reading(path: Path, args: argparse.Namespace) -> Any:
         )
 
     jobs = args.jobs or len(os.sched_getaffinity(0))
-    queued = IN_FLIGHT_PER_WORKER * jobs if args.low_memory else 0
-    return FrameStream(read, keep_images=not args.low_memory, max_queued=queued)
-
-
-def warm_imports(*modules: str) -> Any:
-    """Import ``modules`` on a background thread (returned, started): the solver's
-    modules load while the capture is inflated and its dots found, which hold the GIL
-    little (zlib and OpenCV release it), instead of after. An import that fails here is
-    left for the command's own import to report."""
-    import importlib
-    import threading
-
-    def load() -> None:
-        for name in modules:
-            try:
-                importlib.import_module(name)
-            except Exception:  # reported by the command's own import
-                return
-
-    thread = threading.Thread(target=load, name="uscal-imports", daemon=True)
-    thread.start()
-    return thread
+    keep = keeps_frames(args)
+    return FrameStream(
+        read, keep_images=keep, max_queued=0 if keep else IN_FLIGHT_PER_WORKER * jobs
+    )
 
 
 def detect_streamed(stream: Any, config: Any, args: argparse.Namespace) -> Any:
@@ -211,7 +203,7 @@ def detect_streamed(stream: Any, config: Any, args: argparse.Namespace) -> Any:
             config.phantom,
             config.segmentation,
             n_jobs=args.jobs,
-            low_memory=args.low_memory,
+            low_memory=not keeps_frames(args),
         )
 
 

@@ -304,7 +304,7 @@ def calibrate_from_args(args: argparse.Namespace) -> tuple:
     """
     import dataclasses
 
-    from uscal._commands._capture import detect_streamed, start_reading, warm_imports
+    from uscal._commands._capture import detect_streamed, start_reading
     from uscal._errors import InputError
 
     if args.bootstrap and args.method != "nonlinear":
@@ -318,11 +318,10 @@ def calibrate_from_args(args: argparse.Namespace) -> tuple:
     with start_reading(args.capture, args) as stream:
         from uscal.calib.nwire.config import read_calibration_config
 
+        # the config's import loads the whole N-wire package (the fit and the uncertainty
+        # too) while the first frames are inflated
         config = read_calibration_config(args.config)
-        # what the fit and the uncertainty import, loaded while the dots are found
-        warm = warm_imports("uscal.calib.nwire.uncertainty")
         streamed = detect_streamed(stream, config, args)
-        warm.join()
     from uscal.calib.nwire.calibrate import calibrate_nwire
 
     sequence, found, image_size = streamed.sequence, streamed.detection.frames, streamed.image_size

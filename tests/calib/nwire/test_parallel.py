@@ -69,6 +69,31 @@ def test_nwire_json_is_byte_identical_for_any_number_of_workers_and_low_memory(
     assert json.loads(outputs[2])["image_size"] == [820, 616]  # kept without the frames
 
 
+def test_a_run_keeps_the_frames_only_for_a_report_that_draws_them():
+    from argparse import Namespace
+
+    from uscal._commands._capture import keeps_frames
+
+    assert not keeps_frames(Namespace(report=None, low_memory=False))
+    assert keeps_frames(Namespace(report=Path("report"), low_memory=False))
+    assert not keeps_frames(Namespace(report=Path("report"), low_memory=True))  # then refused
+    assert not keeps_frames(Namespace(low_memory=False))  # uscal detect: no report
+
+
+def test_all_dots_share_the_line_top_hats_and_equal_each_disk_alone(real, config):
+    from uscal.calib.nwire.detection import _Detector
+
+    detector = _Detector.prepare(config.phantom, config.segmentation)
+    assert len(detector.disk_radii_px) == 2  # the first disk and the retry's smaller one
+    for image in real.images[::37]:
+        both = detector.all_dots(image)
+        for radius in detector.disk_radii_px:
+            alone = detector.cached_dots(image, None, radius)
+            assert both[radius].centres_px.tobytes() == alone.centres_px.tobytes()
+            assert both[radius].scores.tobytes() == alone.scores.tobytes()
+            assert both[radius].found == alone.found
+
+
 def test_detect_capture_is_the_same_on_one_and_on_three_workers(real, config):
     # frames 0..59 and a mirrored copy: a capture where some frames fail and are retried
     images = np.concatenate([real.images[:30], real.images[30:60, :, ::-1]])

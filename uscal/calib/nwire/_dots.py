@@ -122,27 +122,52 @@ def enhance_dots(
 
 
 def _enhanced_region(
-    image: NDArray[np.uint8], bar_half_length_px: int, disk_radius_px: int, roi: tuple[int, ...]
+    image: NDArray[np.uint8],
+    bar_half_length_px: int,
+    disk_radius_px: int,
+    roi: tuple[int, ...],
+    margin_px: int | None = None,
 ) -> tuple[NDArray[np.uint8], tuple[int, int]]:
     """The part of :func:`enhance_dots` that can be non-zero, and its offset (x, y) in px.
 
     Everything of the enhanced image outside the returned (possibly empty)
-    region is 0, so the later stages need only look at it.
+    region is 0, so the later stages need only look at it. ``margin_px``: how far
+    beyond the region of interest the openings see (default ``b + r``).
+    """
+    margin = bar_half_length_px + disk_radius_px if margin_px is None else margin_px
+    tophats = _line_tophats(image, bar_half_length_px, roi, margin)
+    return _disk_opened(tophats, disk_radius_px, roi)
+
+
+@dataclass(frozen=True, slots=True)
+class _TopHats:
+    """The line top-hats of a frame on the box that can be non-zero (internal).
+
+    ``work`` covers ``box`` = (x0, y0, x1, y1) of the image (None: nothing non-zero).
+    """
+
+    work: NDArray[np.uint8] | None
+    box: tuple[int, int, int, int]
+
+
+def _line_tophats(
+    image: NDArray[np.uint8], bar_half_length_px: int, roi: tuple[int, ...], margin: int
+) -> _TopHats:
+    """The four line top-hats of ``image`` seen up to ``margin`` px beyond ``roi``.
+
+    Openings are anti-extensive, so nothing outside the bounding box of the
+    non-zero pixels ever becomes non-zero, and a box grown by the structuring
+    elements' reach gives exactly the result of the whole window: only that is processed.
     """
     height, width = image.shape
     x0, y0, x1, y1 = roi
-    empty = np.zeros((0, 0), np.uint8)
     if x1 <= x0 or y1 <= y0:
-        return empty, (x0, y0)
-    margin = bar_half_length_px + disk_radius_px
+        return _TopHats(None, (x0, y0, x0, y0))
     cx0, cy0 = max(x0 - margin, 0), max(y0 - margin, 0)
     cx1, cy1 = min(x1 + margin, width), min(y1 + margin, height)
-    # Openings are anti-extensive, so nothing outside the bounding box of the
-    # non-zero pixels ever becomes non-zero, and a box grown by the structuring
-    # elements' reach gives exactly the result of the whole image: process only that.
     bx, by, bw, bh = cv2.boundingRect(image[cy0:cy1, cx0:cx1])
     if bw == 0 or bh == 0:
-        return empty, (x0, y0)
+        return _TopHats(None, (x0, y0, x0, y0))
     cx0, cy0, cx1, cy1 = (
         max(cx0 + bx - margin - 1, cx0),
         max(cy0 + by - margin - 1, cy0),
@@ -150,19 +175,30 @@ def _enhanced_region(
         min(cy0 + by + bh + margin + 1, cy1),
     )
     source = image[cy0:cy1, cx0:cx1]
+    if bar_half_length_px <= 0:
+        return _TopHats(source.copy(), (cx0, cy0, cx1, cy1))
     # two buffers for the whole chain (the image itself is never written); a top-hat is
     # the image minus its opening (>= 0: an opening is anti-extensive), in one call
     work = np.empty_like(source)
     spare = np.empty_like(source)
-    if bar_half_length_px > 0:
-        for i, kernel in enumerate(_line_kernels(bar_half_length_px)):
-            cv2.morphologyEx(source if i == 0 else work, cv2.MORPH_TOPHAT, kernel, dst=spare)
-            work, spare = spare, work
-    else:
-        work[:] = source
-    if disk_radius_px > 0:
-        cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px), dst=spare)
+    for i, kernel in enumerate(_line_kernels(bar_half_length_px)):
+        cv2.morphologyEx(source if i == 0 else work, cv2.MORPH_TOPHAT, kernel, dst=spare)
         work, spare = spare, work
+    return _TopHats(work, (cx0, cy0, cx1, cy1))
+
+
+def _disk_opened(
+    tophats: _TopHats, disk_radius_px: int, roi: tuple[int, ...]
+) -> tuple[NDArray[np.uint8], tuple[int, int]]:
+    """The disk opening of the top-hats, on their box within ``roi``, and its offset (x, y)."""
+    x0, y0, x1, y1 = roi
+    empty = np.zeros((0, 0), np.uint8)
+    if tophats.work is None:
+        return empty, (x0, y0)
+    work = tophats.work
+    cx0, cy0, cx1, cy1 = tophats.box
+    if disk_radius_px > 0:
+        work = cv2.morphologyEx(work, cv2.MORPH_OPEN, _disk_kernel(disk_radius_px))
     px0, py0 = max(x0, cx0), max(y0, cy0)
     px1, py1 = min(x1, cx1), min(y1, cy1)
     if px1 <= px0 or py1 <= py0:
@@ -195,10 +231,60 @@ def find_dots(
     numbering and every sum are the same, and the clustering costs a small
     box instead of the image.
     """
+    return find_dots_radii(
+        image,
+        bar_half_length_px=bar_half_length_px,
+        disk_radii_px=(disk_radius_px,),
+        roi=roi,
+        threshold_percent=threshold_percent,
+        max_candidates=max_candidates,
+        use_original_intensity=use_original_intensity,
+    )[disk_radius_px]
+
+
+def find_dots_radii(
+    image: NDArray[np.uint8],
+    *,
+    bar_half_length_px: int,
+    disk_radii_px: tuple[int, ...],
+    roi: tuple[int, int, int, int],
+    threshold_percent: float,
+    max_candidates: int,
+    use_original_intensity: bool = False,
+    margin_px: int | None = None,
+) -> dict[int, DotCandidates]:
+    """:func:`find_dots` for each disk radius of ``disk_radii_px``, the line top-hats shared.
+
+    The top-hats do not depend on the disk, so they are computed once (most of a
+    frame's cost). ``margin_px``: how far beyond the region of interest the openings
+    see (default ``b`` + the largest radius; pass the same value for every call whose
+    results must agree).
+    """
+    margin = bar_half_length_px + max(disk_radii_px) if margin_px is None else margin_px
+    tophats = _line_tophats(image, bar_half_length_px, roi, margin)
+    out = {}
+    for radius in disk_radii_px:
+        region, offset = _disk_opened(tophats, radius, roi)
+        out[radius] = _clusters(
+            image, region, offset, roi, threshold_percent, max_candidates, use_original_intensity
+        )
+    return out
+
+
+def _clusters(
+    image: NDArray[np.uint8],
+    region: NDArray[np.uint8],
+    offset: tuple[int, int],
+    roi: tuple[int, int, int, int],
+    threshold_percent: float,
+    max_candidates: int,
+    use_original_intensity: bool,
+) -> DotCandidates:
+    """Threshold and 8-connected clusters of an enhanced ``region`` at ``offset`` (x, y) px."""
     empty = DotCandidates(np.zeros((0, 2)), np.zeros(0), 0)
-    region, (ox, oy) = _enhanced_region(image, bar_half_length_px, disk_radius_px, roi)
     if region.size == 0:
         return empty
+    ox, oy = offset
     low, high, _, _ = cv2.minMaxLoc(region)
     if region.shape != image.shape:
         low = 0.0  # the rest of the enhanced image is 0

@@ -116,10 +116,9 @@ def read_and_detect(
     shape: list[tuple[int, int]] = []
 
     def dots_of(image: NDArray[np.uint8]) -> _Dots:
-        cache: _Dots = {}
-        for radius in radii:
-            detector.cached_dots(image, cache, radius)
-        return cache
+        if low_memory:  # the pixels are dropped: every disk now (the top-hats are shared)
+            return detector.all_dots(image)
+        return {detector.disk_radius_px: detector.cached_dots(image, None, detector.disk_radius_px)}
 
     with (
         opencv_threads(1),

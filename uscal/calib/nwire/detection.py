@@ -304,13 +304,15 @@ class _Detector:
         if cache is not None and radius in cache:
             return cache[radius]
         assert image is not None, "the frame's dots were not kept for this disk"
-        roi = _dots.roi_bounds(
-            image.shape, self.params.clip_rectangle_origin_px, self.params.clip_rectangle_size_px
-        )
-        found = self._dots(image, roi, radius)
+        found = self._dots(image, (radius,))[radius]
         if cache is not None:
             cache[radius] = found
         return found
+
+    def all_dots(self, image: NDArray[np.uint8]) -> dict[int, _dots.DotCandidates]:
+        """The dots of ``image`` for every disk a frame may need (:attr:`disk_radii_px`), the
+        line top-hats computed once: a cache with which the frame's pixels can be dropped."""
+        return self._dots(image, self.disk_radii_px)
 
     @property
     def disk_radii_px(self) -> tuple[int, ...]:
@@ -342,18 +344,27 @@ class _Detector:
         return first
 
     def _dots(
-        self, image: NDArray[np.uint8], roi: tuple[int, int, int, int], disk_radius_px: int
-    ) -> _dots.DotCandidates:
-        """Candidate dots of ``image`` with the given disk."""
+        self, image: NDArray[np.uint8], radii: tuple[int, ...]
+    ) -> dict[int, _dots.DotCandidates]:
+        """Candidate dots of ``image`` for each disk of ``radii``.
+
+        The openings see the image up to ``b`` + the largest disk a frame may need beyond
+        the region of interest, whichever disk is asked for, so that the dots of one
+        disk are the same whether or not the other one is found with them.
+        """
         params = self.params
-        return _dots.find_dots(
+        roi = _dots.roi_bounds(
+            image.shape, params.clip_rectangle_origin_px, params.clip_rectangle_size_px
+        )
+        return _dots.find_dots_radii(
             image,
             bar_half_length_px=self.bar_half_length_px,
-            disk_radius_px=disk_radius_px,
+            disk_radii_px=radii,
             roi=roi,
             threshold_percent=params.threshold_image_percent,
             max_candidates=params.number_of_maximum_fiducial_point_candidates,
             use_original_intensity=params.use_original_image_intensity_for_dot_intensity_score,
+            margin_px=self.bar_half_length_px + max(self.disk_radii_px),
         )
 
     def _attempt(self, dots: _dots.DotCandidates) -> tuple[FrameFiducials, bool]:
