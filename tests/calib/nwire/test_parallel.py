@@ -12,12 +12,7 @@ import numpy as np
 import pytest
 
 from uscal._errors import InputError
-from uscal.calib.nwire._parallel import (
-    available_cores,
-    gil_switch_interval,
-    ordered_map,
-    resolve_jobs,
-)
+from uscal.calib.nwire._parallel import available_cores, ordered_map, resolve_jobs
 from uscal.calib.nwire.capture_detection import detect_capture, estimate_pixel_spacing
 from uscal.calib.nwire.capture_stream import _PendingDots, open_capture_stream, read_and_detect
 from uscal.calib.nwire.config import read_calibration_config
@@ -177,13 +172,6 @@ def test_dots_no_worker_has_started_are_found_by_the_thread_that_asks():
     assert threads[0].startswith("worker")
 
 
-def test_the_switch_interval_is_restored():
-    before = sys.getswitchinterval()
-    with gil_switch_interval(0.0005):
-        assert sys.getswitchinterval() == pytest.approx(0.0005)
-    assert sys.getswitchinterval() == before
-
-
 def test_the_number_of_workers_is_checked():
     assert resolve_jobs(None) == available_cores() >= 1
     assert resolve_jobs(2) == 2
@@ -217,7 +205,6 @@ def test_an_nwire_run_imports_no_scipy_or_matplotlib(
     """The default run: no scipy module at all (its fit, GLS whitening and radius95 are
     numpy only: scipy.sparse and scipy.special cost ~0.2 s of import under the GIL)."""
     import subprocess
-    import sys
 
     code = (
         "import sys\n"

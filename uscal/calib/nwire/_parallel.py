@@ -83,20 +83,6 @@ def opencv_threads(count: int) -> Iterator[None]:
         cv2.setNumThreads(before)
 
 
-@contextmanager
-def gil_switch_interval(seconds: float) -> Iterator[None]:
-    """The interpreter's thread switch interval (``sys.setswitchinterval``) set to ``seconds``
-    inside the block, restored after."""
-    import sys
-
-    before = sys.getswitchinterval()
-    sys.setswitchinterval(seconds)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(before)
-
-
 def ordered_map(func: Callable[[T], R], items: Iterable[T], n_jobs: int) -> Iterator[R]:
     """``map(func, items)`` on ``n_jobs`` threads, results in the order of ``items``.
 

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from uscal._errors import InputError
 from uscal.calib.nwire import _dots
-from uscal.calib.nwire._parallel import gil_switch_interval, opencv_threads, resolve_jobs
+from uscal.calib.nwire._parallel import opencv_threads, resolve_jobs
 from uscal.calib.nwire.capture_detection import CaptureDetection, _Frames, detect_frames
 from uscal.calib.nwire.detection import _Detector
 from uscal.calib.nwire.segmentation import SegmentationParameters
@@ -43,13 +43,6 @@ IN_FLIGHT_PER_WORKER = 4
 the reader waits beyond that, so the pixels held stay a few frames."""
 
 _Dots = dict[int, _dots.DotCandidates]
-
-SWITCH_INTERVAL_S = 0.0005
-"""The interpreter's thread switch interval while the dots are found (``sys.setswitchinterval``;
-Python's default is 5 ms). A worker back from an OpenCV call waits for the GIL until the
-thread holding it gives it up, which a busy thread (the labelling) does only at this
-interval: at 5 ms the workers spend most of their time waiting
-(``benchmarks/bench_speed.py``)."""
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -120,11 +113,7 @@ def read_and_detect(
             return detector.all_dots(image)
         return {detector.disk_radius_px: detector.cached_dots(image, None, detector.disk_radius_px)}
 
-    with (
-        opencv_threads(1),
-        gil_switch_interval(SWITCH_INTERVAL_S),
-        ThreadPoolExecutor(jobs, thread_name_prefix="uscal-dots") as pool,
-    ):
+    with opencv_threads(1), ThreadPoolExecutor(jobs, thread_name_prefix="uscal-dots") as pool:
         pending = _PendingDots(pool, dots_of)
         for _, image in stream.frames():
             if not shape:
