@@ -21,9 +21,10 @@ kind; the ratios are the result):
 3. Detection per frame on one core (``detect_capture(n_jobs=1)`` in-process, best of the
    repeats) against the floor's PLUS-pipeline frame time (target <= 0.5); the stages of
    one in-process run (read + detect while reading, solve, uncertainty, JSON).
-4. Memory: peak RSS of ``uscal nwire`` (``--jobs 2``, and with ``--low-memory``) above the
-   libraries' baseline (a process that imported numpy, scipy and cv2), against the decoded
-   pixel bytes (target <= 1.2); also above numpy and cv2 alone (the run imports no scipy).
+4. Memory: peak RSS of ``uscal nwire`` (``--jobs 2``; with ``--low-memory``; with
+   ``--report``, which keeps the frames to draw them) above the libraries' baseline (a
+   process that imported numpy, scipy and cv2), against the decoded pixel bytes (target
+   <= 1.2); also above numpy and cv2 alone (the run imports no scipy).
 5. Scaling on a simulated capture (``uscal simulate nwire --frames N``): detection wall
    time on the first 100, 200 and N frames with 1, 2 and 4 workers (4 workers on a 2-core
    machine are oversubscribed: they show the overhead, not a gain), and ``uscal nwire`` end
@@ -221,12 +222,13 @@ def memory(work: Path) -> None:
     print(f"\n4. Memory (decoded pixels {w} x {h} x {n} = {decoded_mb:.1f} MB)")
     print(f"   baseline: import numpy, scipy, cv2 {base:.1f} MB; the libraries uscal nwire "
           f"imports (numpy, cv2, no scipy) {used:.1f} MB")  # fmt: skip
-    for extra in ([], ["--low-memory"]):
+    # the default keeps no frame; --report keeps them all (it draws them)
+    for extra in ([], ["--low-memory"], ["--report", str(work / "report")]):
         out = work / "mem.json"
         argv = uscal("nwire", str(CAPTURE), "--config", str(CONFIG), "-o", str(out),
                      "--jobs", "2", *extra)  # fmt: skip
         peak = peak_rss_mb(argv)
-        name = " ".join(["uscal nwire --jobs 2", *extra])
+        name = " ".join(["uscal nwire --jobs 2", *extra[:1]])
         print(f"   {name:<34} peak {peak:6.1f} MB; above the baseline {peak - base:6.1f} MB = "
               f"{(peak - base) / decoded_mb:.2f}x the pixels (target <= 1.2x); above numpy "
               f"and cv2 {(peak - used) / decoded_mb:.2f}x")  # fmt: skip
