@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from uscal._errors import InputError
 from uscal._validation import as_points
@@ -163,6 +162,8 @@ class _Polylines:
         has_next[ends - 1] = False
         self.has_next = has_next
         self.has_prev = np.r_[False, has_next[:-1]]
+        from scipy.spatial import cKDTree  # here: importing scipy.spatial costs ~0.3 s
+
         self.tree = cKDTree(self.vertices)
         cum = [np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(r, axis=0), axis=1))] for r in runs]
         self.arclength = np.concatenate(cum)
@@ -256,6 +257,8 @@ def hausdorff(a: ArrayLike, b: ArrayLike) -> float:
     pb = pb[np.all(np.isfinite(pb), axis=1)]
     if len(pa) == 0 or len(pb) == 0:
         raise InputError("Hausdorff distance needs two non-empty point sets")
+    from scipy.spatial import cKDTree
+
     return float(max(cKDTree(pb).query(pa)[0].max(), cKDTree(pa).query(pb)[0].max()))
 
 

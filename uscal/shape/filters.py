@@ -45,7 +45,6 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from uscal._errors import InputError
 from uscal._options import with_fields
@@ -583,6 +582,8 @@ class ParticleFilter(_SequentialFilter):
     ) -> FilterState:
         x = self._particles
         j = self.n_particles
+        from scipy.spatial import cKDTree  # here: only the particle filter needs it
+
         # -- weights from the distance to the contour -------------------------------------
         dist, _ = cKDTree(contour).query(x[:, :2])
         logw = -0.5 * (dist / self.weight_sigma_px) ** 2
