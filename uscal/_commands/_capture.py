@@ -134,17 +134,22 @@ MAX_JOBS = 256
 """Most ``--jobs`` (uscal.calib.nwire._parallel.MAX_JOBS)."""
 
 
-def add_speed_options(parser: argparse.ArgumentParser) -> None:
-    """``--jobs`` and ``--low-memory``, for the commands that detect the N-wire dots."""
+def add_jobs_option(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--jobs N``: the workers of a command's per-frame work (``what``)."""
     from uscal._commands._types import integer_in
 
     parser.add_argument(
         "--jobs",
         type=integer_in(1, MAX_JOBS, "a number of workers", "workers"),
         metavar="N",
-        help="frames detected at once (default: every core available); the result is the "
-        "same for any number",
+        help=f"{what} (default: every core available); the result is the same for any number",
     )
+
+
+def add_speed_options(parser: argparse.ArgumentParser) -> None:
+    """``--jobs`` and ``--low-memory``, for the commands that detect the N-wire dots."""
+
+    add_jobs_option(parser, "frames detected at once")
     parser.add_argument(
         "--low-memory",
         action="store_true",

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from uscal._commands._capture import add_external_data_option, is_table
+from uscal._commands._capture import add_external_data_option, add_jobs_option, is_table
 from uscal._commands._types import integer_in, number_in, seed
 from uscal._files import Paths
 
@@ -96,6 +96,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="block-bootstrap resamples for the lag's sd (default 200)",
     )
     p.add_argument("--seed", type=seed, default=0, help="seed of the bootstrap (default 0)")
+    add_jobs_option(p, "frames whose N-wire dots are detected at once (--signal nwire)")
     p.add_argument(
         "-o",
         "--output",
@@ -136,6 +137,7 @@ def lag_options(args: argparse.Namespace) -> Any:
         metric=args.metric,
         n_bootstrap=args.bootstrap,
         seed=args.seed,
+        n_jobs=args.jobs,
     )
 
 

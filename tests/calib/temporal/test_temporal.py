@@ -413,3 +413,21 @@ def test_cli_on_a_tracker_with_real_rotation_defects(
     assert abs(lag - 0.137) < LAG_TOL_S
     # the projection removes the defects; what is left moves the lag by far less than its sd
     assert abs(lag - exact) < 2e-4
+
+
+def test_nwire_video_signal_is_the_same_for_any_number_of_workers(
+    real_capture_path: Path, fcal20_config_path: Path
+) -> None:
+    from uscal.calib.nwire.config import read_calibration_config
+    from uscal.calib.temporal.lag import LagOptions, _video_signal
+    from uscal.trackers.io import read_sequence
+
+    config = read_calibration_config(fcal20_config_path)
+    video = read_sequence(real_capture_path).select_frames(slice(0, 60))
+    phantom, segmentation = config.phantom, config.segmentation
+    signals = [
+        _video_signal(video, LagOptions(signal="nwire", n_jobs=jobs), phantom, segmentation)
+        for jobs in (1, 2)
+    ]
+    assert signals[0].values_px.tobytes() == signals[1].values_px.tobytes()
+    assert np.isfinite(signals[0].values_px).sum() >= 50  # the dots were found

@@ -268,6 +268,9 @@ class LagOptions:
         second of video).
     seed : int, Generator or None
         Seed or generator of the bootstrap.
+    n_jobs : int or None
+        Workers detecting the N-wire dots of ``signal="nwire"`` (default every available
+        core; the result does not depend on it: ``detect_sequence``).
     """
 
     probe_transform: str = "ProbeToReference"
@@ -289,6 +292,7 @@ class LagOptions:
     n_bootstrap: int = 200
     block_length: int | None = None
     seed: int | np.random.Generator | None = 0
+    n_jobs: int | None = None
 
     def __post_init__(self) -> None:
         check_choice(self.signal, ("line", "nwire"), "signal")
@@ -355,9 +359,7 @@ def _tracker_curve(tracker: TrackerSignal, options: LagOptions) -> TrackerCurve:
     return TrackerCurve(tt, x, options.max_gap_s, spline)
 
 
-def _residual(
-    fine: FineSearch, curve: TrackerCurve, polarity: int
-) -> tuple[float, float]:
+def _residual(fine: FineSearch, curve: TrackerCurve, polarity: int) -> tuple[float, float]:
     """RMS residual (mm) and correlation at the refined lag (tracker interpolated there)."""
     a_f = fine.a
     b_star = curve.at(fine.times_s + fine.lag_s)
@@ -578,7 +580,7 @@ def _video_signal(
     from uscal.calib.nwire.capture_detection import detect_sequence
 
     _check_increasing(np.asarray(video.timestamps_s, dtype=np.float64), vname)
-    found = detect_sequence(video.images, phantom, segmentation)
+    found = detect_sequence(video.images, phantom, segmentation, n_jobs=options.n_jobs)
     pts = np.stack([f.points_px for f in found])
     ok = np.array([f.ok for f in found]) & np.asarray(video.image_valid, dtype=bool)
     pts[~ok] = np.nan
