@@ -113,7 +113,8 @@ class FrameSink:
         if self._flat is not None:
             start = self.index * self.frame_bytes + self._filled
             return memoryview(self._flat[start : start + max_bytes])
-        assert self._frame is not None
+        if self._frame is None:  # handed on with the last frame: a new one
+            self._frame = np.empty(self.frame_bytes, np.uint8)
         count = min(max_bytes, self.frame_bytes - self._filled)
         return memoryview(self._frame[self._filled : self._filled + count])
 
@@ -133,8 +134,8 @@ class FrameSink:
             assert self._frame is not None
             if self.channels > 1:
                 frame = grey_frame(self._frame.reshape(h, w, self.channels))
-            else:
-                frame = self._frame.reshape(h, w).copy()  # the buffer is reused
+            else:  # the buffer itself: the next frame is decoded into a new one
+                frame, self._frame = self._frame.reshape(h, w), None
         flip_frame(frame, *self.flips)
         if self.images is not None and self._flat is None:
             self.images[i] = frame
