@@ -118,6 +118,25 @@ class FrameSink:
         count = min(max_bytes, self.frame_bytes - self._filled)
         return memoryview(self._frame[self._filled : self._filled + count])
 
+    def room(self, max_bytes: int) -> int:
+        """How many of the next at most ``max_bytes`` decoded bytes :meth:`write` takes."""
+        if not self._allocated:
+            self._allocate()
+        if self._flat is not None:
+            return max_bytes
+        return min(max_bytes, self.frame_bytes - self._filled)
+
+    def write(self, chunk: bytes) -> None:
+        """The next decoded bytes (at most :meth:`room`), copied into :meth:`view`; except a
+        whole grey frame, not kept and not flipped, which is handed on as ``chunk`` itself
+        (a read-only array: no copy of the pixels)."""
+        whole = len(chunk) == self.frame_bytes > 0 and not self._filled
+        if whole and self._flat is None and self.channels == 1 and not any(self.flips):
+            self._frame = np.frombuffer(chunk, np.uint8)
+        else:
+            self.view(len(chunk))[:] = chunk
+        self.advance(len(chunk))
+
     def advance(self, count: int) -> None:
         """``count`` bytes were written into the last :meth:`view`; hand on the frames completed."""
         self._filled += count

@@ -473,9 +473,10 @@ def inflate_pixels(
 ) -> int:
     """Decompress the next ``stream_bytes`` of ``handle`` (zlib or gzip) into ``sink``.
 
-    The stream is read in 1 MB pieces and inflated in bounded chunks straight
-    into the places ``sink`` gives (a preallocated array, at most one frame at
-    a time), so the pixels exist once in memory, each frame can be used as
+    The stream is read in 64 KB pieces and inflated in bounded chunks that
+    ``sink`` takes (:meth:`PixelSink.room`, :meth:`PixelSink.write`: into a
+    preallocated array, or a frame at a time, a whole frame handed on as it was
+    inflated), so the pixels exist once in memory, each frame can be used as
     soon as it is inflated, and never more than ``n_bytes`` are inflated,
     whatever the stream holds.
 
@@ -494,10 +495,8 @@ def inflate_pixels(
     pos = 0
     try:
         while pos < n_bytes and not inflater.eof and feed.more():
-            view = sink.view(min(_CHUNK_BYTES, n_bytes - pos))
-            chunk = inflater.decompress(feed.pending, len(view))
-            view[: len(chunk)] = chunk
-            sink.advance(len(chunk))
+            chunk = inflater.decompress(feed.pending, sink.room(min(_CHUNK_BYTES, n_bytes - pos)))
+            sink.write(chunk)
             pos += len(chunk)
             feed.pending = inflater.unconsumed_tail
         while pos == n_bytes and not inflater.eof and feed.more():
@@ -537,6 +536,14 @@ class PixelSink(Protocol):
 
     def advance(self, count: int) -> None:
         """``count`` bytes were written into the last view."""
+        ...
+
+    def room(self, max_bytes: int) -> int:
+        """How many of the next at most ``max_bytes`` bytes :meth:`write` takes at once."""
+        ...
+
+    def write(self, chunk: bytes) -> None:
+        """The next bytes, at most :meth:`room` of them."""
         ...
 
 
