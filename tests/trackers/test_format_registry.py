@@ -76,7 +76,15 @@ def test_registering_a_sequence_format_makes_it_usable_end_to_end(tmp_path, caps
     assert again.transform_valid["ProbeToTracker"].tolist() == [True, True, False, True]
     capsys.readouterr()
     assert main(["info", str(tmp_path / "b.npz")]) == 0
-    assert "ProbeToTracker  3/4 valid" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "ProbeToTracker  3/4 valid" in out and "pixels not kept" not in out
+    # a reader that reads the whole file still hands its frames on one by one
+    handed: list = []
+    streamed = read_sequence(
+        tmp_path / "b.npz", on_frame=lambda i, f: handed.append((i, f)), keep_images=False
+    )
+    assert streamed.images is None and [i for i, _ in handed] == list(range(len(handed)))
+    np.testing.assert_array_equal(np.stack([f for _, f in handed]), capture.images)
 
     monkeypatch.undo()
     assert main(["info", str(tmp_path / "b.npz")]) == 2

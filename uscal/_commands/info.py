@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
-from uscal._commands._capture import add_tracker_table_options, load_capture
+from uscal._commands._capture import add_tracker_table_options, is_table, load_capture
 from uscal._files import Paths
 
 ORDER = 10
@@ -34,9 +35,39 @@ def run(args: argparse.Namespace) -> int:
     from uscal._files import json_text
     from uscal.trackers.summary import summarize_sequence
 
-    summary = summarize_sequence(load_capture(args.capture, args))
+    if is_table(args.capture):
+        summary = summarize_sequence(load_capture(args.capture, args))
+    else:
+        sequence, size = _read_without_pixels(args)
+        summary = summarize_sequence(sequence, image_size_px=size)
     if args.json:
         sys.stdout.write(json_text(summary.to_dict(), name=args.capture))
     else:
         print(summary.to_text())
     return 0
+
+
+def _read_without_pixels(args: argparse.Namespace) -> tuple[Any, tuple[int, int] | None]:
+    """The sequence, every pixel inflated (the file is checked whole) but none kept, and its
+    image size (width, height) px. Keeping the pixels would cost allocating and faulting
+    in the whole array, about as long as inflating it."""
+    import dataclasses
+
+    from uscal.trackers._reading import PIXELS_NOT_KEPT
+    from uscal.trackers.io import read_sequence
+
+    shape: list[tuple[int, ...]] = []
+
+    def first_shape(index: int, frame: Any) -> None:
+        if not shape:
+            shape.append(frame.shape)
+
+    sequence = read_sequence(
+        args.capture,
+        allow_external_data=bool(getattr(args, "allow_external_data", False)),
+        on_frame=first_shape,
+        keep_images=False,
+    )
+    size = (int(shape[0][1]), int(shape[0][0])) if shape else None
+    notes = tuple(note for note in sequence.notes if note != PIXELS_NOT_KEPT)  # info's own choice
+    return dataclasses.replace(sequence, notes=notes), size

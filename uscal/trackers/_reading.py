@@ -28,6 +28,9 @@ from uscal.trackers.sequence import TrackedSequence
 
 logger = logging.getLogger("uscal.trackers.io")
 
+PIXELS_NOT_KEPT = "pixels not kept: each frame was handed on as it was decoded"
+"""The note of a sequence read with ``keep_images=False``."""
+
 
 def read_plus(
     path: Path,
@@ -381,7 +384,7 @@ def _images(
         if any(sink.flips):
             notes.append(f"images converted from {orientation} to MF orientation")
     if images is None:
-        notes.append("pixels not kept: each frame was handed on as it was decoded")
+        notes.append(PIXELS_NOT_KEPT)
     return images, orientation, image_ok
 
 

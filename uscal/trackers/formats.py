@@ -57,6 +57,10 @@ class SequenceFormat:
         A tracker table (rows of poses whose columns the caller names), not a sequence file.
     no_writer : str
         Why there is no writer and what to use instead (the error message's end).
+    streams : bool
+        The reader also takes ``on_frame`` and ``keep_images`` (each frame handed on as
+        it is decoded, :func:`uscal.trackers.io.read_sequence`); for one that does not,
+        the frames are handed on once it has read them all.
     """
 
     kind: str
@@ -64,6 +68,7 @@ class SequenceFormat:
     writer: str | Callable[..., Any] | None = None
     table: bool = False
     no_writer: str = ""
+    streams: bool = False
 
     def load_reader(self) -> Callable[..., Any]:
         """The reader function (its module imported now)."""
@@ -77,20 +82,25 @@ class SequenceFormat:
 _METAIO_READ = "uscal.trackers.io:read_metaio_sequence"
 _NRRD_READ = "uscal.trackers.io:read_nrrd_sequence"
 _TABLE_READ = "uscal.trackers.tracker_csv:read_tracker_csv"
-_MHA = SequenceFormat("mha", _METAIO_READ, "uscal.trackers.io:write_mha_sequence")
-_NRRD = SequenceFormat("nrrd", _NRRD_READ, "uscal.trackers.io:write_nrrd_sequence")
+_MHA = SequenceFormat("mha", _METAIO_READ, "uscal.trackers.io:write_mha_sequence", streams=True)
+_NRRD = SequenceFormat("nrrd", _NRRD_READ, "uscal.trackers.io:write_nrrd_sequence", streams=True)
 _TABLE = SequenceFormat("table", _TABLE_READ, table=True)
 
 SEQUENCE_FORMATS: dict[str, SequenceFormat] = {
     ".igs.mha": _MHA,
     ".seq.mha": _MHA,
     ".mha": _MHA,
-    ".mhd": SequenceFormat("mhd", _METAIO_READ, "uscal.trackers.io:write_mhd_sequence"),
+    ".mhd": SequenceFormat(
+        "mhd", _METAIO_READ, "uscal.trackers.io:write_mhd_sequence", streams=True
+    ),
     ".igs.nrrd": _NRRD,
     ".seq.nrrd": _NRRD,
     ".nrrd": _NRRD,
     ".nhdr": SequenceFormat(
-        "nrrd", _NRRD_READ, no_writer="writing detached NRRD headers is not supported; use .nrrd"
+        "nrrd",
+        _NRRD_READ,
+        no_writer="writing detached NRRD headers is not supported; use .nrrd",
+        streams=True,
     ),
     ".csv": _TABLE,
     ".tsv": _TABLE,

@@ -47,7 +47,7 @@ import os
 from pathlib import Path
 
 from uscal.trackers._frames import FrameCallback
-from uscal.trackers._reading import read_plus
+from uscal.trackers._reading import PIXELS_NOT_KEPT, read_plus
 from uscal.trackers._writing import (
     format_number,
     write_mha_sequence,
@@ -153,15 +153,35 @@ def read_sequence(
     >>> seq.images.shape, seq.transform_names
     ((190, 616, 820), ('ProbeToTracker', 'ReferenceToTracker', 'StylusToTracker'))
     """
-    reader = sequence_format(path).load_reader()
+    fmt = sequence_format(path)
+    reader = fmt.load_reader()
     if on_frame is None and keep_images:  # the form every registered reader takes
         return reader(Path(path), allow_external_data=allow_external_data)
+    if not fmt.streams:
+        whole = reader(Path(path), allow_external_data=allow_external_data)
+        return _hand_on(whole, on_frame, keep_images)
     return reader(
         Path(path),
         allow_external_data=allow_external_data,
         on_frame=on_frame,
         keep_images=keep_images,
     )
+
+
+def _hand_on(
+    sequence: TrackedSequence, on_frame: FrameCallback | None, keep_images: bool
+) -> TrackedSequence:
+    """``on_frame`` and ``keep_images`` for a reader that reads the whole file at once."""
+    import dataclasses
+
+    if sequence.images is None:
+        return sequence
+    if on_frame is not None:
+        for index, frame in enumerate(sequence.images):
+            on_frame(index, frame if keep_images else frame.copy())
+    if keep_images:
+        return sequence
+    return dataclasses.replace(sequence, images=None, notes=(*sequence.notes, PIXELS_NOT_KEPT))
 
 
 def read_metaio_sequence(

@@ -194,12 +194,17 @@ class SequenceSummary:
         return "\n".join(lines)
 
 
-def summarize_sequence(sequence: TrackedSequence) -> SequenceSummary:
+def summarize_sequence(
+    sequence: TrackedSequence, *, image_size_px: tuple[int, int] | None = None
+) -> SequenceSummary:
     """Frames, image size, timing statistics, transform validity and warnings of a sequence.
 
     Parameters
     ----------
     sequence : TrackedSequence
+    image_size_px : (width, height), optional
+        The size of its images when it was read without keeping them
+        (``read_sequence(..., keep_images=False)``, as ``uscal info`` does).
 
     Returns
     -------
@@ -260,11 +265,12 @@ def summarize_sequence(sequence: TrackedSequence) -> SequenceSummary:
             warnings.append(f"ProbeToReference cannot be derived: {exc}")
         else:
             derived = (TransformSummary("ProbeToReference", int(valid.sum()), n),)
-    valid_images = int(np.sum(sequence.image_valid)) if sequence.images is not None else 0
+    size = sequence.image_size or image_size_px
+    valid_images = int(np.sum(sequence.image_valid)) if size is not None else 0
     return SequenceSummary(
         source=sequence.source,
         frames=n,
-        image_size_px=sequence.image_size,
+        image_size_px=size,
         orientation=sequence.orientation,
         valid_images=valid_images,
         duration_s=duration,
