@@ -5,12 +5,15 @@ The morphology (line top-hats, disk opening, clusters; :mod:`uscal.calib.nwire._
 most of a frame's detection and does not depend on the pixel spacing of the geometric
 checks, so it can run on each frame while the next ones are inflated; the spacing
 estimate and the labelling passes (:mod:`uscal.calib.nwire.capture_detection`) then start
-from the cached dots. The result is that of :func:`detect_capture` on the same frames,
-byte for byte (``tests/calib/nwire/test_parallel.py``).
+from the dots as soon as the reader ends (a frame no worker has started is done by the
+thread that asks for it: :class:`_PendingDots`). The result is that of
+:func:`detect_capture` on the same frames, byte for byte (``tests/calib/nwire/test_parallel.py``).
 
-With ``low_memory=True`` the frames are not kept: the dots of every disk radius a
-frame may need (the first disk and the retry's smaller one) are found as it is
-decoded, and the pixels are dropped; at most a few frames per worker are in memory.
+With ``low_memory=True`` (what ``uscal nwire`` does unless a report draws the frames)
+the frames are not kept: the dots of every disk a frame may need (the first disk and
+the retry's smaller one, sharing the line top-hats: ``_Detector.all_dots``) are found
+as it is decoded, and the pixels are dropped; at most a few frames per worker are in
+memory.
 """
 
 from __future__ import annotations
