@@ -295,9 +295,8 @@ def _clusters(
     if points is None:
         return empty
     xy = points.reshape(-1, 2)
-    bx0, by0 = xy.min(axis=0)
-    bx1, by1 = xy.max(axis=0) + 1
-    box = thresholded[by0:by1, bx0:bx1]
+    bx0, by0, bw, bh = cv2.boundingRect(points)  # of the points: xy.min/max in one C call
+    box = thresholded[by0 : by0 + bh, bx0 : bx0 + bw]
     count, labels = cv2.connectedComponents(box, connectivity=8, ltype=cv2.CV_32S)
     label_of = labels[xy[:, 1] - by0, xy[:, 0] - bx0]
     weight = thresholded[xy[:, 1], xy[:, 0]].astype(np.float64) / 255.0

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -126,7 +127,7 @@ def find_lines(
     m = len(centres_mm)
     if m < 3:
         return _empty_lines()
-    i, j = np.triu_indices(m, 1)
+    i, j = _pairs(m)
     delta = centres_mm[j] - centres_mm[i]
     length = np.hypot(delta[:, 0], delta[:, 1])
     theta = _wrap_half_turn(np.arctan2(delta[:, 1], delta[:, 0]))
@@ -176,6 +177,14 @@ def find_lines(
     intensity = scores[dots].sum(axis=1)
     order = np.argsort(-intensity, kind="stable")
     return Lines(dots[order], centres[order], direction[order], intensity[order])
+
+
+@lru_cache(maxsize=64)
+def _pairs(m: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """``np.triu_indices(m, 1)``, read-only (built once per number of dots)."""
+    i, j = np.triu_indices(m, 1)
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
 
 
 def _empty_lines() -> Lines:
