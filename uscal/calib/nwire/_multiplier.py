@@ -4,7 +4,7 @@ The root search of :func:`uscal.calib.nwire._labelling.fit_orthogonal_affine`
 (Gander, Golub and von Matt, "A constrained eigenvalue problem", Linear Algebra
 Appl. 114/115, 1989, doi:10.1016/0024-3795(89)90494-1). It runs on a handful
 of systems at a time (the labelling hands it two hypotheses), each of nine
-terms, for about ten steps: numpy's per-call overhead on arrays that small is
+terms, for five to ten steps each: numpy's per-call overhead on arrays that small is
 most of its time, so the steps are taken on Python floats
 (:func:`_scalar_multipliers`), which round every operation as numpy does;
 the sums are taken in numpy's order (:func:`_sum9`), so the multipliers are
@@ -87,9 +87,9 @@ def constraint_multipliers(
     Returns
     -------
     (H,) ndarray of float
-        The multipliers after the steps of :func:`_array_multipliers` (all systems step
-        together until every one meets :data:`ROOT_TOLERANCE`); a pole (the hard case)
-        gives a non-finite ``1 + lam d``, which the caller handles.
+        The multipliers after the steps of :func:`_array_multipliers` (each system until
+        it meets :data:`ROOT_TOLERANCE`); a pole (the hard case) gives a non-finite
+        ``1 + lam d``, which the caller handles.
     """
     if d.shape[1] == 9:
         try:
@@ -107,20 +107,27 @@ def _array_multipliers(
     lo: NDArray[np.float64],
     hi: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """:func:`constraint_multipliers` on arrays (any number of terms, poles included)."""
+    """:func:`constraint_multipliers` on arrays (any number of terms, poles included).
+
+    Each system stops at its own convergence: a converged multiplier is not stepped
+    again while the others go on (a step from the root can leave the bracket just
+    narrowed to it and bisect away from it).
+    """
     w_pn_d = -2.0 * w_pn * d[:, None, :]  # for the derivatives dP/dlam, dN/dlam
     lam = np.zeros_like(lo)  # the unconstrained solution; the bracket holds 0
+    active = np.ones(len(lam), dtype=bool)
     with np.errstate(divide="ignore", invalid="ignore"):  # at a pole: the hard case
         for _ in range(ROOT_STEPS):
             inv = 1.0 / (1.0 + lam[:, None] * d)
             inv2 = inv * inv
             pn = (w_pn * inv2[:, None, :]).sum(axis=2)
             p, n = pn[:, 0], pn[:, 1]
-            if (np.abs(p - n) <= ROOT_TOLERANCE * (p + n)).all():
+            active &= ~(np.abs(p - n) <= ROOT_TOLERANCE * (p + n))
+            if not active.any():
                 break
             above = p > n
-            lo = np.where(above, lam, lo)
-            hi = np.where(above, hi, lam)
+            lo = np.where(active & above, lam, lo)
+            hi = np.where(active & ~above, lam, hi)
             # Newton on phi = P^-1/2 - N^-1/2: increasing, nearly linear near either pole
             dpn = (w_pn_d * (inv2 * inv)[:, None, :]).sum(axis=2)
             root = np.sqrt(pn)
@@ -128,7 +135,7 @@ def _array_multipliers(
             slope = 0.5 * (dpn[:, 1] / (n * root[:, 1]) - dpn[:, 0] / (p * root[:, 0]))
             step = lam - phi / slope
             inside = np.isfinite(step) & (step > lo) & (step < hi)
-            lam = np.where(inside, step, 0.5 * (lo + hi))
+            lam = np.where(active, np.where(inside, step, 0.5 * (lo + hi)), lam)
     return lam
 
 
@@ -150,45 +157,38 @@ def _scalar_multipliers(
     lo: list[float],
     hi: list[float],
 ) -> list[float]:
-    """:func:`_array_multipliers` on Python floats, operation for operation.
+    """:func:`_array_multipliers` on Python floats, operation for operation (each system
+    on its own, as each stops at its own convergence there).
 
     Raises ZeroDivisionError where numpy would give inf or nan (a pole).
     """
-    # per system: d, the P and N weights, and -2.0 * w_pn * d in that order of the products
-    systems = [
-        (
-            e,
-            w_p,
-            w_n,
-            [-2.0 * w * x for w, x in zip(w_p, e)],
-            [-2.0 * w * x for w, x in zip(w_n, e)],
-        )
-        for e, (w_p, w_n) in zip(d, w_pn)
+    return [
+        _scalar_root(e, w_p, w_n, lo_h, hi_h)
+        for e, (w_p, w_n), lo_h, hi_h in zip(d, w_pn, lo, hi, strict=True)
     ]
-    lam = [0.0] * len(systems)
-    lo, hi = list(lo), list(hi)
+
+
+def _scalar_root(e: list[float], w_p: list[float], w_n: list[float], lo: float, hi: float) -> float:
+    """One system of :func:`_scalar_multipliers`: its safeguarded Newton steps from 0."""
+    # -2.0 * w_pn * d in that order of the products (the array version's w_pn_d)
+    w_pd = [-2.0 * w * x for w, x in zip(w_p, e)]
+    w_nd = [-2.0 * w * x for w, x in zip(w_n, e)]
+    lam = 0.0
     for _ in range(ROOT_STEPS):
-        state = []
-        converged = True
-        for lam_h, (e, w_p, w_n, _, _) in zip(lam, systems):
-            inv = [1.0 / (1.0 + lam_h * x) for x in e]
-            inv2 = list(map(mul, inv, inv))
-            p, n = _dot9(w_p, inv2), _dot9(w_n, inv2)
-            converged = converged and abs(p - n) <= ROOT_TOLERANCE * (p + n)
-            state.append((inv, inv2, p, n))
-        if converged:
+        inv = [1.0 / (1.0 + lam * x) for x in e]
+        inv2 = list(map(mul, inv, inv))
+        p, n = _dot9(w_p, inv2), _dot9(w_n, inv2)
+        if abs(p - n) <= ROOT_TOLERANCE * (p + n):
             break
-        for h, ((inv, inv2, p, n), (_, _, _, w_pd, w_nd)) in enumerate(zip(state, systems)):
-            if p > n:
-                lo[h] = lam[h]
-            else:
-                hi[h] = lam[h]
-            inv3 = list(map(mul, inv2, inv))
-            dp, dn = _dot9(w_pd, inv3), _dot9(w_nd, inv3)
-            root_p, root_n = math.sqrt(p), math.sqrt(n)
-            phi = 1.0 / root_p - 1.0 / root_n
-            slope = 0.5 * (dn / (n * root_n) - dp / (p * root_p))
-            step = lam[h] - phi / slope
-            inside = math.isfinite(step) and lo[h] < step < hi[h]
-            lam[h] = step if inside else 0.5 * (lo[h] + hi[h])
+        if p > n:
+            lo = lam
+        else:
+            hi = lam
+        inv3 = list(map(mul, inv2, inv))
+        dp, dn = _dot9(w_pd, inv3), _dot9(w_nd, inv3)
+        root_p, root_n = math.sqrt(p), math.sqrt(n)
+        phi = 1.0 / root_p - 1.0 / root_n
+        slope = 0.5 * (dn / (n * root_n) - dp / (p * root_p))
+        step = lam - phi / slope
+        lam = step if math.isfinite(step) and lo < step < hi else 0.5 * (lo + hi)
     return lam
