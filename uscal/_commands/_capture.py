@@ -148,7 +148,6 @@ def add_jobs_option(parser: argparse.ArgumentParser, what: str) -> None:
 
 def add_speed_options(parser: argparse.ArgumentParser) -> None:
     """``--jobs`` and ``--low-memory``, for the commands that detect the N-wire dots."""
-
     add_jobs_option(parser, "frames detected at once")
     parser.add_argument(
         "--low-memory",
