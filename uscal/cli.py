@@ -202,14 +202,18 @@ def main(argv: Sequence[str] | None = None) -> int:
 def entry_point() -> NoReturn:
     """The ``uscal`` executable (and ``python -m uscal``): :func:`main`, then exit with its code."""
     code = main()
-    if code == 130:
-        # CPython exits by re-raising SIGINT (status -2, not 130) when a KeyboardInterrupt
-        # went through an exec() of a string, as a lazily imported numpy or scipy module
-        # does, even though main() handled it; everything is cleaned up by now.
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(130)
-    sys.exit(code)
+    # Every output is committed and closed by now (uscal._files), so leave without the
+    # interpreter's teardown: the module finalisers of numpy and OpenCV cost 50-100 ms
+    # a run (bench_speed.py), and after a KeyboardInterrupt that went through an exec()
+    # of a string (a lazily imported numpy or scipy module) CPython would exit by
+    # re-raising SIGINT (status -2, not 130) even though main() handled it.
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more to say
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover
