@@ -63,7 +63,7 @@ def timed(argv: list[str]) -> tuple[float, str]:
 
 
 _HWM = """
-import atexit, runpy, sys
+import atexit, os, runpy, sys
 out, module, *rest = sys.argv[1:]
 def _report():
     with open("/proc/self/status") as status:
@@ -71,6 +71,11 @@ def _report():
     with open(out, "w") as handle:
         handle.write(hwm)
 atexit.register(_report)
+_exit = os._exit
+def _report_and_exit(code):  # uscal's entry point leaves by os._exit, past atexit
+    _report()
+    _exit(code)
+os._exit = _report_and_exit
 if module == "-c":
     sys.argv = [out]
     exec(rest[0])
