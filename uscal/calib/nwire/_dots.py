@@ -122,20 +122,14 @@ def enhance_dots(
 
 
 def _enhanced_region(
-    image: NDArray[np.uint8],
-    bar_half_length_px: int,
-    disk_radius_px: int,
-    roi: tuple[int, ...],
-    margin_px: int | None = None,
+    image: NDArray[np.uint8], bar_half_length_px: int, disk_radius_px: int, roi: tuple[int, ...]
 ) -> tuple[NDArray[np.uint8], tuple[int, int]]:
     """The part of :func:`enhance_dots` that can be non-zero, and its offset (x, y) in px.
 
     Everything of the enhanced image outside the returned (possibly empty)
-    region is 0, so the later stages need only look at it. ``margin_px``: how far
-    beyond the region of interest the openings see (default ``b + r``).
+    region is 0, so the later stages need only look at it.
     """
-    margin = bar_half_length_px + disk_radius_px if margin_px is None else margin_px
-    tophats = _line_tophats(image, bar_half_length_px, roi, margin)
+    tophats = _line_tophats(image, bar_half_length_px, roi, bar_half_length_px + disk_radius_px)
     return _disk_opened(tophats, disk_radius_px, roi)
 
 
@@ -206,42 +200,6 @@ def _disk_opened(
     return work[py0 - cy0 : py1 - cy0, px0 - cx0 : px1 - cx0], (px0, py0)
 
 
-def find_dots(
-    image: NDArray[np.uint8],
-    *,
-    bar_half_length_px: int,
-    disk_radius_px: int,
-    roi: tuple[int, int, int, int],
-    threshold_percent: float,
-    max_candidates: int,
-    use_original_intensity: bool = False,
-) -> DotCandidates:
-    """Candidate dots of one image (PLUS ``PlusFidSegmentation``), strongest first.
-
-    Parameters are those of :func:`enhance_dots` plus ``threshold_percent``
-    (PLUS ThresholdImagePercent), ``max_candidates`` (NumberOfMaximumFiducialPointCandidates)
-    and ``use_original_intensity`` (UseOriginalImageIntensityForDotIntensityScore).
-
-    Notes
-    -----
-    The result is that of thresholding and clustering the whole enhanced
-    image (:func:`enhance_dots`), computed on the part that can be non-zero
-    and then on the bounding box of the pixels above the threshold: a
-    rectangle keeps the raster order of its pixels, so the clusters, their
-    numbering and every sum are the same, and the clustering costs a small
-    box instead of the image.
-    """
-    return find_dots_radii(
-        image,
-        bar_half_length_px=bar_half_length_px,
-        disk_radii_px=(disk_radius_px,),
-        roi=roi,
-        threshold_percent=threshold_percent,
-        max_candidates=max_candidates,
-        use_original_intensity=use_original_intensity,
-    )[disk_radius_px]
-
-
 def find_dots_radii(
     image: NDArray[np.uint8],
     *,
@@ -253,12 +211,24 @@ def find_dots_radii(
     use_original_intensity: bool = False,
     margin_px: int | None = None,
 ) -> dict[int, DotCandidates]:
-    """:func:`find_dots` for each disk radius of ``disk_radii_px``, the line top-hats shared.
+    """Candidate dots of one image (PLUS ``PlusFidSegmentation``), strongest first, for each
+    disk radius of ``disk_radii_px``: {radius: DotCandidates}.
 
-    The top-hats do not depend on the disk, so they are computed once (most of a
-    frame's cost). ``margin_px``: how far beyond the region of interest the openings
-    see (default ``b`` + the largest radius; pass the same value for every call whose
-    results must agree).
+    Parameters are those of :func:`enhance_dots` plus ``threshold_percent``
+    (PLUS ThresholdImagePercent), ``max_candidates`` (NumberOfMaximumFiducialPointCandidates),
+    ``use_original_intensity`` (UseOriginalImageIntensityForDotIntensityScore) and
+    ``margin_px``: how far beyond the region of interest the openings see (default ``b``
+    + the largest radius; pass the same value for every call whose results must agree).
+
+    Notes
+    -----
+    The line top-hats do not depend on the disk, so they are computed once (most of a
+    frame's cost). The result is that of thresholding and clustering the whole enhanced
+    image (:func:`enhance_dots`), computed on the part that can be non-zero
+    and then on the bounding box of the pixels above the threshold: a
+    rectangle keeps the raster order of its pixels, so the clusters, their
+    numbering and every sum are the same, and the clustering costs a small
+    box instead of the image.
     """
     margin = bar_half_length_px + max(disk_radii_px) if margin_px is None else margin_px
     tophats = _line_tophats(image, bar_half_length_px, roi, margin)
